@@ -1,0 +1,149 @@
+//! The environment seam: what an environment returns each step (RGB-D images with camera
+//! poses, and the agent's proprioceptive state) and the [`Environment`] trait that the
+//! orchestrator drives.
+//!
+//! Invariant: no simulator types appear here. `env-mujoco` implements the trait; nothing
+//! else needs to know MuJoCo exists.
+
+use cmp_messages::geometry::{Transform, Vec3};
+use cmp_messages::{Action, AgentState};
+use nalgebra::Point3;
+use serde::{Deserialize, Serialize};
+
+/// Which agent an episode uses (ALGORITHM.md 7.1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AgentKind {
+    /// Fixed position; yaws its body and pitches its sensor mount.
+    Distant,
+    /// Moves over the surface; its view finder sits 3 cm behind the patch.
+    Surface,
+}
+
+/// One rendered camera image with the pose it was taken from.
+///
+/// Pixel `(row, col)` has row 0 at the **top** and col 0 at the left; flat index
+/// `row * width + col`. Depth is the planar z-depth along the camera's -z axis, in metres;
+/// pixels that hit nothing read the far-plane depth (always far beyond 1 m).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraImage {
+    /// Sensor id (`"patch"`, `"view_finder"`, `"patch_1"`, ...).
+    pub sensor_id: String,
+    /// Image width in pixels.
+    pub width: usize,
+    /// Image height in pixels.
+    pub height: usize,
+    /// Tangent of half the vertical field of view (0.1 for the patch, 1.0 for the view
+    /// finder). Square pixels: the horizontal tangent is this times width / height.
+    pub tan_half_fov: f64,
+    /// RGB, 3 bytes per pixel, row-major from the top row.
+    pub rgb: Vec<u8>,
+    /// Metric z-depth per pixel, row-major from the top row.
+    pub depth_m: Vec<f32>,
+    /// The camera pose: the camera looks along its -z, x right, y up.
+    pub body_from_camera: Transform,
+}
+
+impl CameraImage {
+    /// Focal length in pixels: `(height / 2) / tan_half_fov`.
+    pub fn focal_px(&self) -> f64 {
+        0.5 * self.height as f64 / self.tan_half_fov
+    }
+
+    /// The flat index of pixel `(row, col)`.
+    pub fn index(&self, row: usize, col: usize) -> usize {
+        row * self.width + col
+    }
+
+    /// The camera-frame point seen at pixel `(row, col)` with depth `depth_m`, using the
+    /// exact pixel-centre pinhole mapping (ALGORITHM.md 2.1; not Monty's `linspace`).
+    pub fn point_in_camera(&self, row: usize, col: usize, depth_m: f64) -> Vec3 {
+        let f = self.focal_px();
+        let x = (col as f64 + 0.5 - 0.5 * self.width as f64) / f;
+        let y = -(row as f64 + 0.5 - 0.5 * self.height as f64) / f;
+        Vec3::new(x * depth_m, y * depth_m, -depth_m)
+    }
+
+    /// The body-frame point seen at pixel `(row, col)` with its rendered depth.
+    pub fn point_in_body(&self, row: usize, col: usize) -> Vec3 {
+        let d = f64::from(self.depth_m[self.index(row, col)]);
+        let p = self.point_in_camera(row, col, d);
+        (self.body_from_camera * Point3::from(p)).coords
+    }
+
+    /// The RGB of pixel `(row, col)`.
+    pub fn rgb_at(&self, row: usize, col: usize) -> [u8; 3] {
+        let i = 3 * self.index(row, col);
+        [self.rgb[i], self.rgb[i + 1], self.rgb[i + 2]]
+    }
+}
+
+/// Everything an environment returns after a step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Observation {
+    /// One image per sensor, in the agent's sensor order.
+    pub images: Vec<CameraImage>,
+    /// The agent's proprioceptive state after the step.
+    pub agent: AgentState,
+}
+
+impl Observation {
+    /// The image of the sensor named `sensor_id`.
+    pub fn image(&self, sensor_id: &str) -> Option<&CameraImage> {
+        self.images.iter().find(|i| i.sensor_id == sensor_id)
+    }
+}
+
+/// Where and how the episode's single object is placed (ALGORITHM.md 8.4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ObjectPlacement {
+    /// Object name as the environment's object set knows it.
+    pub object: String,
+    /// `body_from_model`: the object's rotation and position in B.
+    pub body_from_model: Transform,
+}
+
+/// An environment the orchestrator can run episodes in.
+pub trait Environment {
+    /// The environment's error type.
+    type Error: std::error::Error + Send + Sync + 'static;
+
+    /// The objects this environment can place.
+    fn object_names(&self) -> Vec<String>;
+
+    /// Start an episode: place `placement`'s object (removing any other), put the agent
+    /// at its start pose with the sensor mount level, and render.
+    fn reset(&mut self, placement: &ObjectPlacement) -> Result<Observation, Self::Error>;
+
+    /// Apply `actions` in order, then render once.
+    fn step(&mut self, actions: &[Action]) -> Result<Observation, Self::Error>;
+
+    /// The agent's current proprioceptive state, without rendering.
+    fn agent_state(&self) -> AgentState;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pixel_centres_are_symmetric_about_the_axis() {
+        let image = CameraImage {
+            sensor_id: "patch".into(),
+            width: 64,
+            height: 64,
+            tan_half_fov: 0.1,
+            rgb: vec![0; 64 * 64 * 3],
+            depth_m: vec![0.2; 64 * 64],
+            body_from_camera: Transform::identity(),
+        };
+        assert_eq!(image.focal_px(), 320.0);
+        let top_left = image.point_in_camera(0, 0, 1.0);
+        let bottom_right = image.point_in_camera(63, 63, 1.0);
+        assert!((top_left + bottom_right - Vec3::new(0.0, 0.0, -2.0)).norm() < 1e-15);
+        // The outer pixel edge lies exactly on the frustum: centre + half a pixel.
+        assert!((top_left.x - (-0.1 + 0.5 / 320.0)).abs() < 1e-15);
+        assert!((top_left.y - (0.1 - 0.5 / 320.0)).abs() < 1e-15);
+        assert!((image.point_in_body(32, 32) - Vec3::new(0.5 / 320.0 * 0.2, -0.5 / 320.0 * 0.2, -0.2)).norm() < 1e-7);
+    }
+}
