@@ -1,0 +1,57 @@
+//! The evidence-based learning module of a thousand-brains system (ALGORITHM.md
+//! sections 3 and 4): object models as point clouds in their own reference frames,
+//! learned under supervision, and inference of object identity and pose by
+//! accumulating evidence for hypotheses `(object, location, rotation)` as a sensor moves
+//! over an object. Also the model file format ([`store`]) and the observation-stream
+//! format and replay ([`stream`], [`replay`]) of STREAM.md.
+//!
+//! Invariant: `learning-module` never sees simulator types; it consumes CMP States
+//! only. It does no IO except the explicit save/load ([`ModelStore::save`],
+//! [`ModelStore::load`]) and stream APIs ([`stream`], [`replay::run`]). Inference is a pure
+//! function of (models, config, States), so a run can be replayed exactly, and its
+//! result does not depend on the number of threads.
+//!
+//! Options implemented: the paper's default hypotheses updater (4.1, no resampling) and
+//! every `evidence_threshold_config` of 4.3 (paper default "80%"). Burst sampling (4.6)
+//! and voting (section 5) are not implemented yet; the per-hypothesis evidence is
+//! reachable through [`LearningModule::hypotheses`] for them.
+
+pub mod config;
+pub mod evidence;
+pub mod hypotheses;
+pub mod learner;
+pub mod lm;
+pub mod model;
+pub mod observation;
+pub mod replay;
+pub mod store;
+pub mod stream;
+
+pub use config::{
+    ConfigError, EvidenceThreshold, GraphDeltaThresholds, LearnerConfig, LmConfig, TerminalConfig,
+};
+pub use hypotheses::Hypotheses;
+pub use learner::Learner;
+pub use lm::{Detection, LearningModule, Mlh, StepResult, TerminalState};
+pub use model::ObjectModel;
+pub use observation::Observation;
+pub use store::{ModelStore, StoreError};
+
+use thiserror::Error;
+
+/// Errors of learning and inference.
+#[derive(Debug, Error)]
+pub enum LmError {
+    /// A State failed the CMP checks.
+    #[error(transparent)]
+    Message(#[from] cmp_messages::MessageError),
+    /// A delivered State without a location.
+    #[error("state from '{sender}' has no location")]
+    MissingLocation {
+        /// The sender id.
+        sender: String,
+    },
+    /// An invalid configuration.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+}

@@ -1,0 +1,616 @@
+//! The evidence learning module (ALGORITHM.md section 4): one episode of inference over
+//! a shared, read-only [`ModelStore`].
+//!
+//! Inference is a pure function of (models, config, the sequence of States): the same
+//! inputs give bit-identical evidence whatever the number of rayon threads, because
+//! every object and every hypothesis is computed independently and the only reductions
+//! (min, max, argmax with first-index ties) do not depend on the order of evaluation.
+
+use std::sync::Arc;
+
+use cmp_messages::geometry::Mat3;
+use cmp_messages::{Rot3, State, Vec3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{EvidenceThreshold, LmConfig};
+use crate::evidence::{relevant_curvature, FeatureEvidence, QueryFeatures};
+use crate::hypotheses::{
+    candidate_frames, feature_evidence_of, rotation_angle_between, to_matrix, Hypotheses, Query,
+    RowMajor3,
+};
+use crate::observation::Observation;
+use crate::store::ModelStore;
+use crate::LmError;
+
+/// How an LM's episode ended (ALGORITHM.md 4.4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TerminalState {
+    /// One possible object with a resolved (or symmetric) pose.
+    Match,
+    /// No object is possible.
+    NoMatch,
+    /// The step limit was reached first.
+    TimeOut,
+}
+
+impl TerminalState {
+    /// The stream and report name: `match`, `no_match`, `time_out`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TerminalState::Match => "match",
+            TerminalState::NoMatch => "no_match",
+            TerminalState::TimeOut => "time_out",
+        }
+    }
+}
+
+/// The most likely hypothesis (ALGORITHM.md 4.4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Mlh {
+    /// Object id.
+    pub object: String,
+    /// Index of the object in memory order.
+    pub object_index: usize,
+    /// Index of the hypothesis within the object.
+    pub hypothesis: usize,
+    /// Its evidence.
+    pub evidence: f64,
+    /// `clip(evidence / processed steps, 0, 1)`.
+    pub confidence: f64,
+    /// Hypothesis location in the model frame.
+    pub location: Vec3,
+    /// The hypothesised object pose `body_from_model = R_k^T`.
+    pub body_from_model: Rot3,
+}
+
+/// The LM's answer at the end of an episode (ALGORITHM.md 4.4 "What is reported").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Detection {
+    /// How the episode ended.
+    pub terminal_state: TerminalState,
+    /// The detected object: the match, or on time-out the MLH object if its evidence
+    /// exceeds `object_evidence_threshold`.
+    pub object: Option<String>,
+    /// The MLH pose `body_from_model`, when an object is detected.
+    pub body_from_model: Option<Rot3>,
+    /// The MLH location in the model frame.
+    pub location: Option<Vec3>,
+    /// With symmetry (4.5): the `body_from_model` of every possible pose; else empty.
+    pub symmetric_rotations: Vec<Rot3>,
+    /// The locations of the symmetric poses, in M.
+    pub symmetric_locations: Vec<Vec3>,
+    /// Processed steps at termination.
+    pub lm_steps: usize,
+}
+
+impl Detection {
+    /// The rotation error of 4.5: the smallest geodesic angle between the ground truth
+    /// and the reported set (the symmetric poses, or the MLH alone), radians.
+    pub fn rotation_error(&self, true_body_from_model: &Rot3) -> Option<f64> {
+        if !self.symmetric_rotations.is_empty() {
+            return cmp_messages::geometry::min_geodesic_angle(
+                true_body_from_model,
+                &self.symmetric_rotations,
+            );
+        }
+        self.body_from_model
+            .map(|r| cmp_messages::geometry::geodesic_angle(&r, true_body_from_model))
+    }
+}
+
+/// Per-step introspection for reports and plots.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepResult {
+    /// True when the State was processed for features (not location-only).
+    pub processed: bool,
+    /// Processed steps so far this episode.
+    pub lm_steps: usize,
+    /// Per object in memory order, the best evidence (`None` without hypotheses).
+    pub best_evidence: Vec<Option<f64>>,
+    /// The MLH after this step.
+    pub mlh: Option<Mlh>,
+    /// Indices (memory order) of the possible matches.
+    pub possible_matches: Vec<usize>,
+    /// Hypotheses whose evidence was tested this step (4.3 step 1).
+    pub hypotheses_updated: usize,
+    /// All hypotheses of all objects.
+    pub hypotheses_total: usize,
+    /// Set once the episode has ended.
+    pub terminal_state: Option<TerminalState>,
+}
+
+/// The evidence LM of ALGORITHM.md section 4 with the default hypotheses updater (4.1).
+#[derive(Debug, Clone)]
+pub struct LearningModule {
+    config: LmConfig,
+    store: Arc<ModelStore>,
+    hypotheses: Vec<Hypotheses>,
+    initialised: bool,
+    last_location: Option<Vec3>,
+    lm_steps: usize,
+    mlh: Option<Mlh>,
+    possible_matches: Vec<usize>,
+    no_match: bool,
+    symmetry_evidence: usize,
+    detection: Option<Detection>,
+}
+
+impl LearningModule {
+    /// An LM over `store`; the config is validated here.
+    pub fn new(config: LmConfig, store: Arc<ModelStore>) -> Result<Self, LmError> {
+        config.validate()?;
+        let n = store.len();
+        Ok(Self {
+            config,
+            store,
+            hypotheses: vec![Hypotheses::default(); n],
+            initialised: false,
+            last_location: None,
+            lm_steps: 0,
+            mlh: None,
+            possible_matches: Vec::new(),
+            no_match: false,
+            symmetry_evidence: 0,
+            detection: None,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &LmConfig {
+        &self.config
+    }
+
+    /// The models.
+    pub fn store(&self) -> &Arc<ModelStore> {
+        &self.store
+    }
+
+    /// Starts a new episode: clears hypotheses, counters and the terminal state.
+    pub fn reset(&mut self) {
+        *self = Self {
+            config: self.config.clone(),
+            store: self.store.clone(),
+            hypotheses: vec![Hypotheses::default(); self.store.len()],
+            initialised: false,
+            last_location: None,
+            lm_steps: 0,
+            mlh: None,
+            possible_matches: Vec::new(),
+            no_match: false,
+            symmetry_evidence: 0,
+            detection: None,
+        };
+    }
+
+    /// The hypotheses of the object at `object_index` (memory order).
+    pub fn hypotheses(&self, object_index: usize) -> &Hypotheses {
+        &self.hypotheses[object_index]
+    }
+
+    /// Processed steps this episode.
+    pub fn lm_steps(&self) -> usize {
+        self.lm_steps
+    }
+
+    /// The current MLH.
+    pub fn mlh(&self) -> Option<&Mlh> {
+        self.mlh.as_ref()
+    }
+
+    /// The episode's result once it has ended.
+    pub fn detection(&self) -> Option<&Detection> {
+        self.detection.as_ref()
+    }
+
+    /// True once a terminal state is set.
+    pub fn is_done(&self) -> bool {
+        self.detection.is_some()
+    }
+
+    /// One LM step for a single-LM setup: [`Self::update`] followed, on processed steps,
+    /// by the terminal checks of 4.4 ([`Self::check_terminal`]).
+    pub fn step(&mut self, state: &State) -> Result<StepResult, LmError> {
+        let mut result = self.update(state)?;
+        if result.processed && !self.is_done() {
+            result.terminal_state = self.check_terminal();
+        }
+        Ok(result)
+    }
+
+    /// ALGORITHM.md 4.2 to 4.4 without the terminal check (so that several LMs can
+    /// exchange votes in between): path integration on every delivered State; on a
+    /// processed State the evidence update, the MLH and the possible matches.
+    pub fn update(&mut self, state: &State) -> Result<StepResult, LmError> {
+        if !state.pass_message || self.is_done() {
+            return Ok(self.result(false, 0));
+        }
+        let location = state.location.ok_or_else(|| LmError::MissingLocation {
+            sender: state.sender_id.clone(),
+        })?;
+        let observation = Observation::from_state(state)?;
+        // 4.2: displace by the movement since the last received State.
+        if let Some(last) = self.last_location.replace(location) {
+            if self.initialised {
+                let d = location - last;
+                self.hypotheses.par_iter_mut().for_each(|h| h.displace(&d));
+            }
+        }
+        let Some(observation) = observation else {
+            return Ok(self.result(false, 0));
+        };
+        self.lm_steps += 1;
+        let updated = if self.initialised {
+            self.update_evidence(&observation)
+        } else {
+            self.initialise(&observation);
+            self.hypotheses.iter().map(Hypotheses::len).sum()
+        };
+        self.refresh_mlh();
+        self.refresh_possible_matches();
+        if self.possible_matches.is_empty() {
+            self.no_match = true;
+        }
+        Ok(self.result(true, updated))
+    }
+
+    fn query(&self, observation: &Observation) -> Query {
+        let c = &self.config;
+        let features = FeatureEvidence::new(
+            &QueryFeatures {
+                hsv: observation.hsv,
+                principal_curvatures_log: observation.principal_curvatures_log,
+            },
+            &c.tolerances,
+            &c.feature_weights,
+            c.feature_evidence_increment,
+        );
+        Query {
+            normal: observation.pose_vectors.normal.into(),
+            dir1: observation.pose_vectors.dir1.into(),
+            pose_fully_defined: observation.pose_fully_defined,
+            curvature: relevant_curvature(observation.principal_curvatures_log),
+            features,
+        }
+    }
+
+    /// ALGORITHM.md 4.1: hypotheses at every stored point times every candidate frame.
+    fn initialise(&mut self, observation: &Observation) {
+        let query = self.query(observation);
+        let candidates: Vec<Mat3> = candidate_frames(observation, self.config.umbilical_num_poses);
+        let store = &self.store;
+        self.hypotheses = store
+            .models()
+            .par_iter()
+            .map(|model| {
+                let f = feature_evidence_of(model, &query.features);
+                Hypotheses::initialise(model, &candidates, &f)
+            })
+            .collect();
+        self.initialised = true;
+    }
+
+    /// ALGORITHM.md 4.3 for every object; returns the number of hypotheses tested.
+    fn update_evidence(&mut self, observation: &Observation) -> usize {
+        let query = self.query(observation);
+        let config = &self.config;
+        let e_max = self.mlh.as_ref().map(|m| m.evidence);
+        self.hypotheses
+            .par_iter_mut()
+            .zip(self.store.models().par_iter())
+            .map(|(h, model)| {
+                if h.is_empty() {
+                    return 0;
+                }
+                let threshold = evidence_threshold(config, e_max, h.evidence());
+                let f = feature_evidence_of(model, &query.features);
+                h.update_evidence(model, &query, &f, threshold, config)
+            })
+            .sum()
+    }
+
+    /// ALGORITHM.md 4.4 MLH: per object the first argmax; globally the first object with
+    /// the strictly greatest value, skipping objects without hypotheses.
+    fn refresh_mlh(&mut self) {
+        let mut best: Option<(usize, usize, f64)> = None;
+        for (m, h) in self.hypotheses.iter().enumerate() {
+            if let Some((k, e)) = h.best() {
+                if best.is_none_or(|(_, _, b)| e > b) {
+                    best = Some((m, k, e));
+                }
+            }
+        }
+        self.mlh = best.map(|(m, k, e)| {
+            let h = &self.hypotheses[m];
+            Mlh {
+                object: self.store.models()[m].id().to_owned(),
+                object_index: m,
+                hypothesis: k,
+                evidence: e,
+                confidence: (e / self.lm_steps.max(1) as f64).clamp(0.0, 1.0),
+                location: h.locations()[k].into(),
+                body_from_model: body_from_model(&h.rotations()[k]),
+            }
+        });
+    }
+
+    /// ALGORITHM.md 4.4 possible matches (`_threshold_possible_matches`).
+    fn refresh_possible_matches(&mut self) {
+        let g: Vec<(usize, f64)> = self
+            .hypotheses
+            .iter()
+            .enumerate()
+            .filter_map(|(m, h)| h.best().map(|(_, e)| (m, e)))
+            .collect();
+        self.possible_matches = possible_matches(&g, self.config.x_percent_threshold);
+    }
+
+    /// The terminal checks of 4.4 and the symmetry check of 4.5, run after a processed
+    /// step (for several LMs: after votes). Returns the terminal state once set.
+    pub fn check_terminal(&mut self) -> Option<TerminalState> {
+        if self.detection.is_some() {
+            return self.detection.as_ref().map(|d| d.terminal_state);
+        }
+        let terminal = self.config.terminal.clone();
+        if self.lm_steps > terminal.min_eval_steps {
+            if self.no_match {
+                self.finish(TerminalState::NoMatch, None);
+            } else if let Some(symmetric) = self.check_match() {
+                self.finish(TerminalState::Match, Some(symmetric));
+            }
+        }
+        if self.detection.is_none() && self.lm_steps >= terminal.max_eval_steps {
+            self.finish(TerminalState::TimeOut, None);
+        }
+        self.detection.as_ref().map(|d| d.terminal_state)
+    }
+
+    /// Ends the episode as a time-out now (e.g. the env-step limit or an exhausted
+    /// stream), reporting the MLH object if its evidence is high enough.
+    pub fn time_out(&mut self) -> &Detection {
+        if self.detection.is_none() {
+            self.finish(TerminalState::TimeOut, None);
+        }
+        self.detection.as_ref().expect("finish sets the detection")
+    }
+
+    /// `Some(symmetric pose set)` when the LM matches: one possible object whose pose is
+    /// resolved (empty set) or symmetric (the possible poses, 4.5).
+    fn check_match(&mut self) -> Option<Vec<usize>> {
+        if self.possible_matches.len() != 1 {
+            self.clear_possible_flags();
+            return None;
+        }
+        let m = self.possible_matches[0];
+        let (_, g_m) = self.hypotheses[m].best()?;
+        if g_m <= self.config.object_evidence_threshold {
+            self.clear_possible_flags();
+            return None;
+        }
+        let threshold = g_m - g_m * self.config.x_percent_threshold / 100.0;
+        let h = &self.hypotheses[m];
+        let now: Vec<usize> = (0..h.len())
+            .filter(|&k| h.evidence()[k] > threshold)
+            .collect();
+        let resolved = self.pose_resolved(m, &now);
+        let symmetric = self.update_symmetry(m, &now);
+        if symmetric {
+            Some(now)
+        } else if resolved {
+            Some(Vec::new())
+        } else {
+            None
+        }
+    }
+
+    /// ALGORITHM.md 4.4 "Pose resolved": locations within `path_similarity_threshold` of
+    /// their mean (strict) and rotations within `pose_similarity_threshold` of the MLH.
+    fn pose_resolved(&self, m: usize, now: &[usize]) -> bool {
+        let Some(mlh) = self.mlh.as_ref().filter(|mlh| mlh.object_index == m) else {
+            return false;
+        };
+        if now.is_empty() {
+            return false;
+        }
+        let h = &self.hypotheses[m];
+        let mean = now
+            .iter()
+            .fold(Vec3::zeros(), |acc, &k| acc + Vec3::from(h.locations()[k]))
+            / now.len() as f64;
+        let near = now.iter().all(|&k| {
+            (Vec3::from(h.locations()[k]) - mean).norm() < self.config.path_similarity_threshold
+        });
+        let mlh_rotation = &h.rotations()[mlh.hypothesis];
+        near && now.iter().all(|&k| {
+            rotation_angle_between(mlh_rotation, &h.rotations()[k])
+                <= self.config.pose_similarity_threshold
+        })
+    }
+
+    /// ALGORITHM.md 4.5: compares this check's possible poses with the flagged ones of
+    /// the previous check, updates the counter and the flags.
+    fn update_symmetry(&mut self, m: usize, now: &[usize]) -> bool {
+        let h = &mut self.hypotheses[m];
+        let previous = h.possible().iter().filter(|p| **p).count();
+        if previous > 0 {
+            let overlap = now.iter().filter(|&&k| h.possible()[k]).count();
+            if overlap as f64 / now.len() as f64 > 0.9 {
+                self.symmetry_evidence += 1;
+            } else {
+                self.symmetry_evidence = 0;
+            }
+        }
+        let flags = h.possible_mut();
+        flags.fill(false);
+        for &k in now {
+            flags[k] = true;
+        }
+        self.symmetry_evidence >= self.config.required_symmetry_evidence
+    }
+
+    fn clear_possible_flags(&mut self) {
+        for h in &mut self.hypotheses {
+            h.possible_mut().fill(false);
+        }
+    }
+
+    fn finish(&mut self, terminal_state: TerminalState, symmetric: Option<Vec<usize>>) {
+        let detected = match terminal_state {
+            TerminalState::Match => self.mlh.as_ref(),
+            TerminalState::TimeOut => self
+                .mlh
+                .as_ref()
+                .filter(|m| m.evidence > self.config.object_evidence_threshold),
+            TerminalState::NoMatch => None,
+        };
+        let (symmetric_rotations, symmetric_locations) = match (&symmetric, detected) {
+            (Some(ids), Some(mlh)) if !ids.is_empty() => {
+                let h = &self.hypotheses[mlh.object_index];
+                (
+                    ids.iter()
+                        .map(|&k| body_from_model(&h.rotations()[k]))
+                        .collect(),
+                    ids.iter().map(|&k| Vec3::from(h.locations()[k])).collect(),
+                )
+            }
+            _ => (Vec::new(), Vec::new()),
+        };
+        self.detection = Some(Detection {
+            terminal_state,
+            object: detected.map(|m| m.object.clone()),
+            body_from_model: detected.map(|m| m.body_from_model),
+            location: detected.map(|m| m.location),
+            symmetric_rotations,
+            symmetric_locations,
+            lm_steps: self.lm_steps,
+        });
+    }
+
+    fn result(&self, processed: bool, hypotheses_updated: usize) -> StepResult {
+        StepResult {
+            processed,
+            lm_steps: self.lm_steps,
+            best_evidence: self
+                .hypotheses
+                .iter()
+                .map(|h| h.best().map(|(_, e)| e))
+                .collect(),
+            mlh: self.mlh.clone(),
+            possible_matches: self.possible_matches.clone(),
+            hypotheses_updated,
+            hypotheses_total: self.hypotheses.iter().map(Hypotheses::len).sum(),
+            terminal_state: self.detection.as_ref().map(|d| d.terminal_state),
+        }
+    }
+}
+
+/// `body_from_model = R_k^T` of a stored `model_from_body` (not re-orthonormalised,
+/// ALGORITHM.md 4.1).
+fn body_from_model(model_from_body: &RowMajor3) -> Rot3 {
+    Rot3::from_matrix_unchecked(to_matrix(model_from_body).transpose())
+}
+
+/// ALGORITHM.md 4.3 step 1: the evidence a hypothesis needs to be tested. `e_max` is the
+/// global MLH evidence of the previous step; without one, everything is tested.
+pub fn evidence_threshold(config: &LmConfig, e_max: Option<f64>, evidence: &[f64]) -> f64 {
+    let all = f64::NEG_INFINITY;
+    match config.evidence_threshold_config {
+        EvidenceThreshold::All => all,
+        EvidenceThreshold::Percent(p) => e_max.map_or(all, |e| e - e * p / 100.0),
+        EvidenceThreshold::XPercentThreshold => {
+            e_max.map_or(all, |e| e * (1.0 - config.x_percent_threshold / 100.0))
+        }
+        EvidenceThreshold::Mean => evidence.iter().sum::<f64>() / evidence.len().max(1) as f64,
+        EvidenceThreshold::Median => {
+            let mut v = evidence.to_vec();
+            v.sort_by(f64::total_cmp);
+            match v.len() {
+                0 => all,
+                n if n % 2 == 1 => v[n / 2],
+                n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+            }
+        }
+        EvidenceThreshold::Value(v) => v,
+    }
+}
+
+/// ALGORITHM.md 4.4 possible matches from each object's best evidence `g` (object index,
+/// `g_m`), in memory order.
+pub fn possible_matches(g: &[(usize, f64)], x_percent_threshold: f64) -> Vec<usize> {
+    if g.is_empty() {
+        return Vec::new();
+    }
+    let big_g = g.iter().map(|(_, e)| *e).fold(f64::NEG_INFINITY, f64::max);
+    let mean = g.iter().map(|(_, e)| e).sum::<f64>() / g.len() as f64;
+    let std = (g.iter().map(|(_, e)| (e - mean).powi(2)).sum::<f64>() / g.len() as f64).sqrt();
+    if std > 0.1 || big_g < 0.0 {
+        let th = if big_g > 0.0 {
+            big_g - big_g * x_percent_threshold / 100.0
+        } else {
+            0.0
+        };
+        g.iter().filter(|(_, e)| *e > th).map(|(m, _)| *m).collect()
+    } else if g.len() == 1 {
+        g.iter()
+            .filter(|(_, e)| *e >= 0.0)
+            .map(|(m, _)| *m)
+            .collect()
+    } else {
+        g.iter().map(|(m, _)| *m).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn eighty_percent_threshold_is_a_fifth_of_the_mlh() {
+        let config = LmConfig::default();
+        assert_eq!(evidence_threshold(&config, Some(10.0), &[]), 2.0);
+        // Negative MLH: the threshold exceeds it and nothing is tested.
+        let th = evidence_threshold(&config, Some(-5.0), &[]);
+        assert_eq!(th, -1.0);
+        assert!(-5.0 < th);
+        // No MLH yet: everything is tested.
+        assert_eq!(evidence_threshold(&config, None, &[]), f64::NEG_INFINITY);
+        let all = LmConfig {
+            evidence_threshold_config: EvidenceThreshold::All,
+            ..LmConfig::default()
+        };
+        assert_eq!(
+            evidence_threshold(&all, Some(10.0), &[1.0]),
+            f64::NEG_INFINITY
+        );
+        let median = LmConfig {
+            evidence_threshold_config: EvidenceThreshold::Median,
+            ..LmConfig::default()
+        };
+        assert_eq!(
+            evidence_threshold(&median, None, &[3.0, 1.0, 2.0, 10.0]),
+            2.5
+        );
+        let x = LmConfig {
+            evidence_threshold_config: EvidenceThreshold::XPercentThreshold,
+            ..LmConfig::default()
+        };
+        assert_eq!(evidence_threshold(&x, Some(10.0), &[]), 8.0);
+    }
+
+    #[test]
+    fn possible_matches_follow_the_three_cases() {
+        // Spread out: above 80 % of the best.
+        assert_eq!(
+            possible_matches(&[(0, 10.0), (1, 8.5), (2, 7.9)], 20.0),
+            vec![0, 1]
+        );
+        // All negative: nothing.
+        assert!(possible_matches(&[(0, -1.0), (1, -2.0)], 20.0).is_empty());
+        // Nearly equal: all.
+        assert_eq!(possible_matches(&[(0, 0.5), (1, 0.45)], 20.0), vec![0, 1]);
+        // One object: possible iff >= 0.
+        assert_eq!(possible_matches(&[(0, 0.0)], 20.0), vec![0]);
+        assert!(possible_matches(&[(0, -0.05)], 20.0).is_empty());
+    }
+}
