@@ -218,7 +218,9 @@ impl PoseVectors {
         let n = self.normal.try_normalize(1e-12)?;
         let d1 = (self.dir1 - n * n.dot(&self.dir1)).try_normalize(1e-12)?;
         let d2 = n.cross(&d1);
-        Some(Rot3::from_matrix_unchecked(Matrix3::from_columns(&[n, d1, d2])))
+        Some(Rot3::from_matrix_unchecked(Matrix3::from_columns(&[
+            n, d1, d2,
+        ])))
     }
 
     /// Every row rotated by `rotation`: `P' = P Q^T`.
@@ -232,7 +234,11 @@ impl PoseVectors {
 
     /// True when every component is finite.
     pub fn is_finite(&self) -> bool {
-        self.normal.iter().chain(self.dir1.iter()).chain(self.dir2.iter()).all(|v| v.is_finite())
+        self.normal
+            .iter()
+            .chain(self.dir1.iter())
+            .chain(self.dir2.iter())
+            .all(|v| v.is_finite())
     }
 }
 
@@ -271,11 +277,26 @@ mod tests {
         check_quat([0.0, 90.0, 0.0], [0.707107, 0.0, 0.707107, 0.0]);
         check_quat([90.0, 90.0, 0.0], [0.5, 0.5, 0.5, -0.5]);
         check_quat([30.0, 45.0, 60.0], [0.822363, 0.022260, 0.439680, 0.360423]);
-        check_quat([19.0, 339.0, 301.0], [0.858856, 0.052738, -0.236347, -0.451360]);
-        check_quat([196.0, 326.0, 225.0], [0.216555, 0.399993, -0.859341, 0.233758]);
-        check_quat([68.0, 100.0, 252.0], [0.033328, -0.725065, -0.082496, 0.682909]);
-        check_quat([256.0, 284.0, 218.0], [0.300768, 0.560554, -0.463727, 0.616665]);
-        check_quat([259.0, 193.0, 172.0], [0.769820, 0.624357, -0.131223, 0.018351]);
+        check_quat(
+            [19.0, 339.0, 301.0],
+            [0.858856, 0.052738, -0.236347, -0.451360],
+        );
+        check_quat(
+            [196.0, 326.0, 225.0],
+            [0.216555, 0.399993, -0.859341, 0.233758],
+        );
+        check_quat(
+            [68.0, 100.0, 252.0],
+            [0.033328, -0.725065, -0.082496, 0.682909],
+        );
+        check_quat(
+            [256.0, 284.0, 218.0],
+            [0.300768, 0.560554, -0.463727, 0.616665],
+        );
+        check_quat(
+            [259.0, 193.0, 172.0],
+            [0.769820, 0.624357, -0.131223, 0.018351],
+        );
     }
 
     #[test]
@@ -324,7 +345,9 @@ mod tests {
         use rand::SeedableRng;
         let mut a = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         let mut b = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        let draws: Vec<[f64; 3]> = (0..4000).map(|_| sample_uniform_euler_xyz_deg(&mut a)).collect();
+        let draws: Vec<[f64; 3]> = (0..4000)
+            .map(|_| sample_uniform_euler_xyz_deg(&mut a))
+            .collect();
         assert_eq!(draws[17], sample_uniform_euler_xyz_deg_nth(&mut b, 17));
         for axis in 0..3 {
             let mean = draws.iter().map(|d| d[axis]).sum::<f64>() / draws.len() as f64;
@@ -351,9 +374,16 @@ mod tests {
             .map(|_| sample_uniform_rotation(&mut rng).angle())
             .collect();
         let mean_cos = angles.iter().map(|t| t.cos()).sum::<f64>() / n as f64;
-        let below = angles.iter().filter(|t| **t < std::f64::consts::FRAC_PI_2).count() as f64 / n as f64;
+        let below = angles
+            .iter()
+            .filter(|t| **t < std::f64::consts::FRAC_PI_2)
+            .count() as f64
+            / n as f64;
         assert!((mean_cos + 0.5).abs() < 0.02, "mean cos {mean_cos}");
-        assert!((below - 0.1817).abs() < 0.01, "fraction below 90 deg {below}");
+        assert!(
+            (below - 0.1817).abs() < 0.01,
+            "fraction below 90 deg {below}"
+        );
     }
 
     fn arb_euler() -> impl Strategy<Value = [f64; 3]> {

@@ -158,7 +158,11 @@ impl State {
             expected,
         };
         if !(0.0..=1.0).contains(&self.confidence) {
-            return Err(out_of_range("confidence", self.confidence.to_string(), "[0, 1]"));
+            return Err(out_of_range(
+                "confidence",
+                self.confidence.to_string(),
+                "[0, 1]",
+            ));
         }
         if let Some(location) = &self.location {
             if !location.iter().all(|v| v.is_finite()) {
@@ -180,10 +184,18 @@ impl State {
             });
         }
         if !pose_vectors.is_finite() {
-            return Err(out_of_range("pose_vectors", format!("{pose_vectors:?}"), "finite"));
+            return Err(out_of_range(
+                "pose_vectors",
+                format!("{pose_vectors:?}"),
+                "finite",
+            ));
         }
         let f = &self.non_morphological_features;
-        let finite = f.hsv.iter().flatten().chain(f.principal_curvatures_log.iter().flatten());
+        let finite = f
+            .hsv
+            .iter()
+            .flatten()
+            .chain(f.principal_curvatures_log.iter().flatten());
         for v in finite {
             if !v.is_finite() {
                 return Err(out_of_range("features", v.to_string(), "finite"));
@@ -438,7 +450,13 @@ mod tests {
     fn validate_rejects_missing_pose_and_nan() {
         let mut s = sensor_state(true);
         s.morphological_features.pose_vectors = None;
-        assert!(matches!(s.validate(), Err(MessageError::MissingFeature { missing: "pose_vectors", .. })));
+        assert!(matches!(
+            s.validate(),
+            Err(MessageError::MissingFeature {
+                missing: "pose_vectors",
+                ..
+            })
+        ));
         // A location-only State needs no pose.
         s.process_features_in_lm = false;
         assert!(s.validate().is_ok());
@@ -452,9 +470,15 @@ mod tests {
 
     #[test]
     fn actions_serialise_with_a_snake_case_tag() {
-        let a = Action::TurnLeft { agent_id: "agent_0".into(), rotation_degrees: 5.0 };
+        let a = Action::TurnLeft {
+            agent_id: "agent_0".into(),
+            rotation_degrees: 5.0,
+        };
         let json = serde_json::to_string(&a).unwrap();
-        assert_eq!(json, r#"{"action":"turn_left","agent_id":"agent_0","rotation_degrees":5.0}"#);
+        assert_eq!(
+            json,
+            r#"{"action":"turn_left","agent_id":"agent_0","rotation_degrees":5.0}"#
+        );
         let back: Action = serde_json::from_str(&json).unwrap();
         assert_eq!(back, a);
         let jump = Action::jump("agent_0", Vec3::new(0.0, 1.5, 0.1), &Quat::identity());

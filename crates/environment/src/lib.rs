@@ -144,6 +144,10 @@ mod tests {
         // The outer pixel edge lies exactly on the frustum: centre + half a pixel.
         assert!((top_left.x - (-0.1 + 0.5 / 320.0)).abs() < 1e-15);
         assert!((top_left.y - (0.1 - 0.5 / 320.0)).abs() < 1e-15);
-        assert!((image.point_in_body(32, 32) - Vec3::new(0.5 / 320.0 * 0.2, -0.5 / 320.0 * 0.2, -0.2)).norm() < 1e-7);
+        assert!(
+            (image.point_in_body(32, 32) - Vec3::new(0.5 / 320.0 * 0.2, -0.5 / 320.0 * 0.2, -0.2))
+                .norm()
+                < 1e-7
+        );
     }
 }

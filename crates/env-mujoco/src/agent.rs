@@ -1,0 +1,270 @@
+//! Agent kinematics: how each action moves the agent and its sensor mount
+//! (ALGORITHM.md section 1 "Actions" and 7.2). Pure math; no MuJoCo here.
+
+use cmp_messages::geometry::{
+    quat_from_wxyz, rot_x, rot_y, to_euler_xyz_deg, transform, Transform, Vec3,
+};
+use cmp_messages::{Action, Quat};
+use environment::AgentKind;
+use nalgebra::UnitQuaternion;
+
+use crate::EnvError;
+
+/// The pose of an agent and its sensor mount in the body frame B.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AgentPose {
+    /// Agent position `t_BA`, metres.
+    pub position: Vec3,
+    /// `R_BA` as a unit quaternion.
+    pub rotation: Quat,
+    /// Sensor-mount pitch `phi` about the agent's x axis, radians.
+    pub sensor_pitch_rad: f64,
+}
+
+impl AgentPose {
+    /// An agent at `position` with identity rotation and a level mount.
+    pub fn at(position: Vec3) -> Self {
+        Self {
+            position,
+            rotation: Quat::identity(),
+            sensor_pitch_rad: 0.0,
+        }
+    }
+
+    /// `body_from_mount`: the agent pose followed by the mount pitch `Rx(phi)`. Every
+    /// camera sits on the mount at its configured offset.
+    pub fn body_from_mount(&self) -> Transform {
+        let rotation = self.rotation.to_rotation_matrix() * rot_x(self.sensor_pitch_rad);
+        transform(rotation, self.position)
+    }
+
+    /// `body_from_agent`.
+    pub fn body_from_agent(&self) -> Transform {
+        transform(self.rotation.to_rotation_matrix(), self.position)
+    }
+
+    fn axis(&self, axis: Vec3) -> Vec3 {
+        self.rotation * axis
+    }
+
+    fn rotate_local(&mut self, local: nalgebra::Rotation3<f64>) {
+        self.rotation = self.rotation * UnitQuaternion::from_rotation_matrix(&local);
+    }
+
+    /// Applies one action. Angles are degrees and distances metres, as in the action
+    /// API; an action the agent kind does not have is an error.
+    pub fn apply(&mut self, kind: AgentKind, action: &Action) -> Result<(), EnvError> {
+        let unsupported = || EnvError::UnsupportedAction {
+            agent: kind,
+            action: format!("{action:?}"),
+        };
+        let distant = kind == AgentKind::Distant;
+        match *action {
+            Action::LookUp {
+                rotation_degrees,
+                constraint_degrees,
+                ..
+            } if distant => {
+                self.pitch_by(rotation_degrees, constraint_degrees);
+            }
+            Action::LookDown {
+                rotation_degrees,
+                constraint_degrees,
+                ..
+            } if distant => {
+                self.pitch_by(-rotation_degrees, constraint_degrees);
+            }
+            Action::TurnLeft {
+                rotation_degrees, ..
+            } if distant => {
+                self.rotate_local(rot_y(rotation_degrees.to_radians()));
+            }
+            Action::TurnRight {
+                rotation_degrees, ..
+            } if distant => {
+                self.rotate_local(rot_y(-rotation_degrees.to_radians()));
+            }
+            Action::MoveForward { distance, .. } => {
+                self.position -= distance * self.axis(Vec3::z());
+            }
+            Action::MoveTangentially {
+                distance,
+                direction,
+                ..
+            } if !distant => {
+                // ALGORITHM.md 7.2: the direction is already in B; apply it once.
+                if distance != 0.0 {
+                    self.position += distance * direction;
+                }
+            }
+            Action::OrientHorizontal {
+                rotation_degrees,
+                left_distance,
+                forward_distance,
+                ..
+            } if !distant => {
+                self.position -= left_distance * self.axis(Vec3::x());
+                self.rotate_local(rot_y(-rotation_degrees.to_radians()));
+                self.position -= forward_distance * self.axis(Vec3::z());
+            }
+            Action::OrientVertical {
+                rotation_degrees,
+                down_distance,
+                forward_distance,
+                ..
+            } if !distant => {
+                self.position -= down_distance * self.axis(Vec3::y());
+                self.rotate_local(rot_x(rotation_degrees.to_radians()));
+                self.position -= forward_distance * self.axis(Vec3::z());
+            }
+            Action::SetAgentPose {
+                location,
+                rotation_quat_wxyz,
+                ..
+            } => {
+                self.position = location;
+                self.rotation = quat_from_wxyz(rotation_quat_wxyz);
+            }
+            Action::SetSensorRotation {
+                rotation_quat_wxyz, ..
+            } => {
+                // MuJoCo's agents keep only the x Euler angle (ALGORITHM.md 7.2).
+                let rotation = quat_from_wxyz(rotation_quat_wxyz).to_rotation_matrix();
+                self.sensor_pitch_rad = to_euler_xyz_deg(&rotation)[0].to_radians();
+            }
+            _ => return Err(unsupported()),
+        }
+        if !self.position.iter().all(|v| v.is_finite())
+            || !self.rotation.coords.iter().all(|v| v.is_finite())
+        {
+            return Err(EnvError::InvalidAction(format!(
+                "{action:?} produced a non-finite pose"
+            )));
+        }
+        Ok(())
+    }
+
+    fn pitch_by(&mut self, delta_deg: f64, constraint_deg: f64) {
+        let bound = constraint_deg.abs().to_radians();
+        self.sensor_pitch_rad =
+            (self.sensor_pitch_rad + delta_deg.to_radians()).clamp(-bound, bound);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+
+    fn agent() -> String {
+        "agent_0".into()
+    }
+
+    #[test]
+    fn distant_actions_follow_the_spec() {
+        let mut pose = AgentPose::at(Vec3::new(0.0, 1.5, 0.2));
+        pose.apply(
+            AgentKind::Distant,
+            &Action::MoveForward {
+                agent_id: agent(),
+                distance: 0.05,
+            },
+        )
+        .unwrap();
+        assert_relative_eq!(pose.position, Vec3::new(0.0, 1.5, 0.15), epsilon = 1e-12);
+        // turn_left swings the view towards -x.
+        pose.apply(
+            AgentKind::Distant,
+            &Action::TurnLeft {
+                agent_id: agent(),
+                rotation_degrees: 90.0,
+            },
+        )
+        .unwrap();
+        let forward = -(pose.rotation * Vec3::z());
+        assert_relative_eq!(forward, Vec3::new(-1.0, 0.0, 0.0), epsilon = 1e-12);
+        // look_up tilts towards +y and is clamped at the constraint.
+        for _ in 0..30 {
+            pose.apply(
+                AgentKind::Distant,
+                &Action::LookUp {
+                    agent_id: agent(),
+                    rotation_degrees: 5.0,
+                    constraint_degrees: 90.0,
+                },
+            )
+            .unwrap();
+        }
+        assert_relative_eq!(
+            pose.sensor_pitch_rad,
+            std::f64::consts::FRAC_PI_2,
+            epsilon = 1e-12
+        );
+        let view = -(pose.body_from_mount().rotation * Vec3::z());
+        assert_relative_eq!(view, Vec3::new(0.0, 1.0, 0.0), epsilon = 1e-12);
+        assert!(pose
+            .apply(
+                AgentKind::Distant,
+                &Action::MoveTangentially {
+                    agent_id: agent(),
+                    distance: 0.1,
+                    direction: Vec3::x()
+                }
+            )
+            .is_err());
+    }
+
+    #[test]
+    fn surface_orient_actions_orbit_the_fixated_point() {
+        // Looking at a point D ahead, orient_horizontal with l = tan(t) D and
+        // f = D (1 - cos t) / cos t keeps that point at distance D straight ahead.
+        let d = 0.025;
+        let theta: f64 = 20.0;
+        let t = theta.to_radians();
+        let mut pose = AgentPose::at(Vec3::new(0.0, 1.5, 0.1));
+        let target = pose.position - Vec3::z() * d;
+        pose.apply(
+            AgentKind::Surface,
+            &Action::OrientHorizontal {
+                agent_id: agent(),
+                rotation_degrees: theta,
+                left_distance: t.tan() * d,
+                forward_distance: d * (1.0 - t.cos()) / t.cos(),
+            },
+        )
+        .unwrap();
+        let ahead = pose.position - (pose.rotation * Vec3::z()) * d;
+        assert_relative_eq!(ahead, target, epsilon = 1e-12);
+        let mut pose = AgentPose::at(Vec3::new(0.0, 1.5, 0.1));
+        pose.apply(
+            AgentKind::Surface,
+            &Action::OrientVertical {
+                agent_id: agent(),
+                rotation_degrees: theta,
+                down_distance: t.tan() * d,
+                forward_distance: d * (1.0 - t.cos()) / t.cos(),
+            },
+        )
+        .unwrap();
+        let ahead = pose.position - (pose.rotation * Vec3::z()) * d;
+        assert_relative_eq!(ahead, target, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn set_sensor_rotation_keeps_only_the_pitch() {
+        let mut pose = AgentPose::at(Vec3::zeros());
+        let q =
+            UnitQuaternion::from_rotation_matrix(&cmp_messages::geometry::from_euler_xyz_deg([
+                30.0, 0.0, 0.0,
+            ]));
+        pose.apply(
+            AgentKind::Distant,
+            &Action::SetSensorRotation {
+                agent_id: agent(),
+                rotation_quat_wxyz: cmp_messages::geometry::quat_to_wxyz(&q),
+            },
+        )
+        .unwrap();
+        assert_relative_eq!(pose.sensor_pitch_rad, 30f64.to_radians(), epsilon = 1e-12);
+    }
+}

@@ -1,0 +1,641 @@
+//! The MuJoCo environment: one object (a YCB scan or a built-in shape) rendered
+//! off-screen through EGL, seen by RGB-D cameras on a distant or surface agent
+//! (ALGORITHM.md sections 2.1, 7.1, 7.2 and 8.4; MUJOCO.md).
+//!
+//! Invariant: this is the only crate that calls MuJoCo or GL, and all its `unsafe` is
+//! here or in `mujoco-sys`. An environment is bound to the thread that created it (its
+//! GL context is current there), so it is deliberately not `Send`; parallel runs create
+//! one environment per worker thread.
+#![allow(unsafe_code)]
+
+mod agent;
+mod gl;
+mod handlers;
+mod scene;
+
+use std::collections::{BTreeMap, VecDeque};
+use std::path::{Path, PathBuf};
+
+use cmp_messages::geometry::{quat_to_wxyz, transform, Rot3, Transform, Vec3};
+use cmp_messages::{Action, AgentState, SensorState};
+use environment::{AgentKind, CameraImage, Environment, ObjectPlacement, Observation};
+use nalgebra::{Matrix3, UnitQuaternion};
+use object_assets::{ImportOptions, ObjectAsset};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+pub use agent::AgentPose;
+
+use crate::gl::GlContext;
+use crate::scene::LoadedScene;
+
+/// Errors from the MuJoCo environment.
+#[derive(Debug, Error)]
+pub enum EnvError {
+    /// No headless OpenGL context could be created; the message names the packages.
+    #[error("{0}")]
+    Gl(String),
+    /// MuJoCo could not compile a scene file.
+    #[error("MuJoCo could not load scene {path}: {message}")]
+    Scene {
+        /// The MJCF file.
+        path: PathBuf,
+        /// MuJoCo's message.
+        message: String,
+    },
+    /// A MuJoCo runtime error caught by the error guard.
+    #[error("MuJoCo error: {0}")]
+    MuJoCo(String),
+    /// Importing or generating an object failed.
+    #[error(transparent)]
+    Asset(#[from] object_assets::AssetError),
+    /// The placement names an object this environment does not have.
+    #[error("unknown object '{name}'; known objects: {known}")]
+    UnknownObject {
+        /// The requested name.
+        name: String,
+        /// Some known names.
+        known: String,
+    },
+    /// An action this agent kind does not have.
+    #[error("the {agent:?} agent has no action {action}")]
+    UnsupportedAction {
+        /// The agent kind.
+        agent: AgentKind,
+        /// The action, formatted.
+        action: String,
+    },
+    /// An action with unusable values.
+    #[error("invalid action: {0}")]
+    InvalidAction(String),
+    /// A bad configuration value.
+    #[error("invalid environment config: {key}: {message}")]
+    Config {
+        /// The offending key.
+        key: String,
+        /// What was expected.
+        message: String,
+    },
+    /// Writing a scene file failed.
+    #[error("cannot write {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// A mesh or texture file named by an object asset cannot be read.
+    #[error("object '{object}': cannot read its {what} {path}: {source}")]
+    AssetFile {
+        /// The object.
+        object: String,
+        /// `"mesh"` or `"texture"`.
+        what: &'static str,
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// `step` was called before `reset`.
+    #[error("no episode is running: call reset first")]
+    NotReset,
+}
+
+/// One camera on the agent's sensor mount.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorSpec {
+    /// Sensor id, e.g. `"patch"` or `"view_finder"`.
+    pub id: String,
+    /// Offset on the mount in the agent frame, metres.
+    pub offset_m: [f64; 3],
+    /// Image width, pixels.
+    pub width: usize,
+    /// Image height, pixels.
+    pub height: usize,
+    /// Tangent of half the vertical field of view (patch 0.1, view finder 1.0).
+    pub tan_half_fov: f64,
+}
+
+impl SensorSpec {
+    /// The 64x64 patch camera with `tan(half-fov) = 0.1` (ALGORITHM.md 2.1).
+    pub fn patch(id: &str, offset_m: [f64; 3]) -> Self {
+        Self {
+            id: id.into(),
+            offset_m,
+            width: 64,
+            height: 64,
+            tan_half_fov: 0.1,
+        }
+    }
+
+    /// The 64x64, 90 degree view finder.
+    pub fn view_finder(offset_m: [f64; 3]) -> Self {
+        Self {
+            id: "view_finder".into(),
+            offset_m,
+            width: 64,
+            height: 64,
+            tan_half_fov: 1.0,
+        }
+    }
+
+    /// MuJoCo's `fovy` in degrees.
+    pub fn fovy_deg(&self) -> f64 {
+        2.0 * self.tan_half_fov.atan().to_degrees()
+    }
+}
+
+/// A directional light.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DirectionalLight {
+    /// Position (only its direction matters for a directional light).
+    pub position: [f64; 3],
+    /// Direction the light shines along.
+    pub direction: [f64; 3],
+    /// Diffuse intensity.
+    pub diffuse: f64,
+    /// Specular intensity.
+    pub specular: f64,
+}
+
+/// Scene lighting.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Lighting {
+    /// Headlight ambient intensity (grey).
+    pub headlight_ambient: f64,
+    /// Headlight diffuse intensity (grey).
+    pub headlight_diffuse: f64,
+    /// An optional extra directional light.
+    pub directional_light: Option<DirectionalLight>,
+}
+
+impl Default for Lighting {
+    /// A headlight only, ambient 0.5 + diffuse 0.5: a surface facing the camera renders
+    /// at its material colour, and the colour of a patch does not depend on where the
+    /// object sits in the scene.
+    fn default() -> Self {
+        Self {
+            headlight_ambient: 0.5,
+            headlight_diffuse: 0.5,
+            directional_light: None,
+        }
+    }
+}
+
+/// Where objects come from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum ObjectSource {
+    /// The project's own generated object set (no download needed).
+    Builtin,
+    /// YCB objects in the official `<id>_<name>/google_16k` layout.
+    Ycb {
+        /// The YCB directory.
+        dir: PathBuf,
+    },
+}
+
+/// Configuration of a MuJoCo environment.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvConfig {
+    /// The agent kind.
+    pub agent: AgentKind,
+    /// The agent's id in actions.
+    pub agent_id: String,
+    /// Cameras on the mount, in observation order.
+    pub sensors: Vec<SensorSpec>,
+    /// Agent start position in B at every reset.
+    pub agent_start_position_m: [f64; 3],
+    /// Near clip plane, metres.
+    pub znear_m: f64,
+    /// Far clip plane, metres; background pixels read this depth.
+    pub zfar_m: f64,
+    /// Lighting.
+    pub lighting: Lighting,
+    /// Where objects come from.
+    pub objects: ObjectSource,
+    /// Where converted meshes, textures and scene files are written.
+    pub cache_dir: PathBuf,
+    /// Side of the square PNG textures made from YCB textures.
+    pub texture_size: u32,
+    /// How many compiled scenes (one per object) to keep loaded.
+    pub scene_cache_size: usize,
+}
+
+impl EnvConfig {
+    /// The distant agent of ALGORITHM.md 7.1: at (0, 1.5, 0.2), patch and view finder
+    /// both at the mount origin.
+    pub fn distant(objects: ObjectSource, cache_dir: impl Into<PathBuf>) -> Self {
+        Self {
+            agent: AgentKind::Distant,
+            agent_id: "agent_0".into(),
+            sensors: vec![
+                SensorSpec::patch("patch", [0.0; 3]),
+                SensorSpec::view_finder([0.0; 3]),
+            ],
+            agent_start_position_m: [0.0, 1.5, 0.2],
+            znear_m: 0.005,
+            zfar_m: 100.0,
+            lighting: Lighting::default(),
+            objects,
+            cache_dir: cache_dir.into(),
+            texture_size: 1024,
+            scene_cache_size: 8,
+        }
+    }
+
+    /// The surface agent of ALGORITHM.md 7.1: at (0, 1.5, 0.1), view finder 3 cm behind
+    /// the patch.
+    pub fn surface(objects: ObjectSource, cache_dir: impl Into<PathBuf>) -> Self {
+        Self {
+            agent: AgentKind::Surface,
+            sensors: vec![
+                SensorSpec::patch("patch", [0.0; 3]),
+                SensorSpec::view_finder([0.0, 0.0, 0.03]),
+            ],
+            agent_start_position_m: [0.0, 1.5, 0.1],
+            ..Self::distant(objects, cache_dir)
+        }
+    }
+
+    /// The size of the shared offscreen buffer: the largest sensor.
+    pub fn offscreen_size(&self) -> (usize, usize) {
+        let w = self.sensors.iter().map(|s| s.width).max().unwrap_or(1);
+        let h = self.sensors.iter().map(|s| s.height).max().unwrap_or(1);
+        (w, h)
+    }
+
+    /// Checks ranges; the error names the key.
+    pub fn validate(&self) -> Result<(), EnvError> {
+        let bad = |key: &str, message: &str| {
+            Err(EnvError::Config {
+                key: key.into(),
+                message: message.into(),
+            })
+        };
+        if self.sensors.is_empty() {
+            return bad("sensors", "at least one sensor is needed");
+        }
+        for (i, s) in self.sensors.iter().enumerate() {
+            if s.width == 0 || s.height == 0 || s.width > 4096 || s.height > 4096 {
+                return bad(
+                    &format!("sensors[{i}].width/height"),
+                    "expected 1..=4096 pixels",
+                );
+            }
+            if !(s.tan_half_fov.is_finite() && s.tan_half_fov > 0.0 && s.tan_half_fov < 100.0) {
+                return bad(
+                    &format!("sensors[{i}].tan_half_fov"),
+                    "expected a value in (0, 100)",
+                );
+            }
+            if s.id.is_empty() || !s.id.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
+                return bad(
+                    &format!("sensors[{i}].id"),
+                    "expected a non-empty [A-Za-z0-9_] name",
+                );
+            }
+        }
+        if !(self.znear_m > 0.0 && self.znear_m < self.zfar_m && self.zfar_m.is_finite()) {
+            return bad("znear_m/zfar_m", "expected 0 < znear_m < zfar_m < infinity");
+        }
+        if self.zfar_m <= 1.0 {
+            return bad("zfar_m", "must exceed 1 m: depth >= 1 m means 'off object'");
+        }
+        if self.scene_cache_size == 0 {
+            return bad("scene_cache_size", "expected at least 1");
+        }
+        if self.texture_size < 16 || self.texture_size > 8192 {
+            return bad("texture_size", "expected 16..=8192");
+        }
+        Ok(())
+    }
+}
+
+/// The MuJoCo environment. Not `Send`: it owns a GL context current on its thread.
+#[derive(Debug)]
+pub struct MujocoEnv {
+    // Field order matters: scenes are dropped (in Drop) while the GL context is current.
+    scenes: VecDeque<(String, LoadedScene)>,
+    assets: BTreeMap<String, ObjectAsset>,
+    available: Vec<String>,
+    config: EnvConfig,
+    agent: AgentPose,
+    placement: Option<ObjectPlacement>,
+    gl: GlContext,
+    _not_send: std::marker::PhantomData<*const ()>,
+}
+
+impl MujocoEnv {
+    /// Creates the GL context and the object list. Objects are converted (YCB) or
+    /// generated (built-in) into the cache when first placed.
+    pub fn new(config: EnvConfig) -> Result<Self, EnvError> {
+        config.validate()?;
+        handlers::install();
+        let available = match &config.objects {
+            ObjectSource::Builtin => object_assets::builtin_object_names()
+                .iter()
+                .map(|s| s.to_string())
+                .collect(),
+            ObjectSource::Ycb { dir } => object_assets::ycb_object_names(dir)?
+                .into_iter()
+                .map(|e| e.name)
+                .collect(),
+        };
+        let gl = GlContext::new()?;
+        Ok(Self {
+            scenes: VecDeque::new(),
+            assets: BTreeMap::new(),
+            available,
+            agent: AgentPose::at(config.agent_start_position_m.into()),
+            config,
+            placement: None,
+            gl,
+            _not_send: std::marker::PhantomData,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &EnvConfig {
+        &self.config
+    }
+
+    /// Adds an object from an already prepared asset (for example a test shape);
+    /// it replaces any object of the same name.
+    pub fn add_object(&mut self, asset: ObjectAsset) {
+        let name = asset.name.clone();
+        self.scenes.retain(|(n, _)| *n != name);
+        if !self.available.contains(&name) {
+            self.available.push(name.clone());
+        }
+        self.assets.insert(name, asset);
+    }
+
+    /// The agent's pose.
+    pub fn agent_pose(&self) -> AgentPose {
+        self.agent
+    }
+
+    fn asset(&mut self, name: &str) -> Result<ObjectAsset, EnvError> {
+        if let Some(asset) = self.assets.get(name) {
+            return Ok(asset.clone());
+        }
+        if !self.available.iter().any(|n| n == name) {
+            let known: Vec<&str> = self.available.iter().take(12).map(String::as_str).collect();
+            return Err(EnvError::UnknownObject {
+                name: name.into(),
+                known: known.join(", "),
+            });
+        }
+        let asset = match &self.config.objects {
+            ObjectSource::Builtin => object_assets::builtin_objects(&self.config.cache_dir)?
+                .into_iter()
+                .find(|a| a.name == name)
+                .ok_or_else(|| EnvError::UnknownObject {
+                    name: name.into(),
+                    known: String::new(),
+                })?,
+            ObjectSource::Ycb { dir } => {
+                let options = ImportOptions {
+                    texture_size: self.config.texture_size,
+                };
+                object_assets::import_ycb(dir, name, &self.config.cache_dir, &options)?
+            }
+        };
+        self.assets.insert(name.to_owned(), asset.clone());
+        Ok(asset)
+    }
+
+    /// Makes the scene for `name` the front of the cache, compiling it if needed.
+    fn activate(&mut self, name: &str) -> Result<(), EnvError> {
+        if let Some(i) = self.scenes.iter().position(|(n, _)| n == name) {
+            let entry = self.scenes.remove(i).expect("index is in range");
+            self.scenes.push_front(entry);
+            return Ok(());
+        }
+        let asset = self.asset(name)?;
+        check_readable(&asset.name, "mesh", &asset.mesh_obj)?;
+        if let Some(png) = &asset.texture_png {
+            check_readable(&asset.name, "texture", png)?;
+        }
+        let dir = self.config.cache_dir.join("scenes");
+        std::fs::create_dir_all(&dir).map_err(|source| EnvError::Io {
+            path: dir.clone(),
+            source,
+        })?;
+        let xml = scene::scene_xml(&self.config, &asset);
+        let path = dir.join(format!(
+            "{}-{:016x}.xml",
+            sanitize(name),
+            fnv1a(xml.as_bytes())
+        ));
+        write_atomic(&path, xml.as_bytes())?;
+        self.gl.make_current()?;
+        let loaded = LoadedScene::load(&path, self.config.sensors.len())?;
+        while self.scenes.len() >= self.config.scene_cache_size {
+            self.scenes.pop_back();
+        }
+        self.scenes.push_front((name.to_owned(), loaded));
+        Ok(())
+    }
+
+    /// The current agent state (pose and sensors).
+    fn current_agent_state(&self) -> AgentState {
+        let mount_rotation = cmp_messages::geometry::rot_x(self.agent.sensor_pitch_rad);
+        AgentState {
+            agent_id: self.config.agent_id.clone(),
+            body_from_agent: self.agent.body_from_agent(),
+            sensor_pitch_rad: self.agent.sensor_pitch_rad,
+            sensors: self
+                .config
+                .sensors
+                .iter()
+                .map(|s| SensorState {
+                    sensor_id: s.id.clone(),
+                    agent_from_sensor: transform(
+                        mount_rotation,
+                        mount_rotation * Vec3::from(s.offset_m),
+                    ),
+                })
+                .collect(),
+        }
+    }
+
+    /// Writes the poses, runs kinematics and renders every sensor.
+    fn render(&mut self) -> Result<Observation, EnvError> {
+        let placement = self.placement.as_ref().ok_or(EnvError::NotReset)?;
+        let object_position: [f64; 3] = placement.body_from_model.translation.vector.into();
+        let object_quat = quat_to_wxyz(&placement.body_from_model.rotation);
+        let mount = self.agent.body_from_mount();
+        let mount_position: [f64; 3] = mount.translation.vector.into();
+        let mount_quat = quat_to_wxyz(&mount.rotation);
+        self.gl.make_current()?;
+        let agent = self.current_agent_state();
+        let (_, scene) = self.scenes.front_mut().ok_or(EnvError::NotReset)?;
+        scene.set_object_pose(object_position, object_quat);
+        scene.set_agent_mount_pose(mount_position, mount_quat);
+        scene.forward()?;
+        let (znear, zfar) = scene.clip_planes_m();
+        let mut images = Vec::with_capacity(self.config.sensors.len());
+        for (index, sensor) in self.config.sensors.iter().enumerate() {
+            let (w, h) = (sensor.width, sensor.height);
+            let mut raw_rgb = vec![0u8; 3 * w * h];
+            let mut raw_depth = vec![0f32; w * h];
+            scene.render(index, index == 0, w, h, &mut raw_rgb, &mut raw_depth)?;
+            let (position, matrix) = scene.camera_pose(index);
+            let rotation = Rot3::from_matrix_unchecked(Matrix3::from_row_slice(&matrix));
+            let body_from_camera = Transform::from_parts(
+                nalgebra::Translation3::from(Vec3::from(position)),
+                UnitQuaternion::from_rotation_matrix(&rotation),
+            );
+            images.push(flip_and_linearise(
+                sensor,
+                &raw_rgb,
+                &raw_depth,
+                znear,
+                zfar,
+                body_from_camera,
+            ));
+        }
+        Ok(Observation { images, agent })
+    }
+}
+
+/// Flips MuJoCo's bottom-first rows to top-first and turns the [0, 1] depth buffer into
+/// metric planar z: `z = n f / (f - d (f - n))` (MUJOCO.md section 5).
+fn flip_and_linearise(
+    sensor: &SensorSpec,
+    raw_rgb: &[u8],
+    raw_depth: &[f32],
+    znear: f64,
+    zfar: f64,
+    body_from_camera: Transform,
+) -> CameraImage {
+    let (w, h) = (sensor.width, sensor.height);
+    let mut rgb = vec![0u8; 3 * w * h];
+    let mut depth_m = vec![0f32; w * h];
+    for row in 0..h {
+        let src = h - 1 - row;
+        rgb[3 * w * row..3 * w * (row + 1)]
+            .copy_from_slice(&raw_rgb[3 * w * src..3 * w * (src + 1)]);
+        for col in 0..w {
+            let d = f64::from(raw_depth[w * src + col]);
+            let z = if d >= 1.0 {
+                zfar
+            } else {
+                znear * zfar / (zfar - d * (zfar - znear))
+            };
+            depth_m[w * row + col] = z as f32;
+        }
+    }
+    CameraImage {
+        sensor_id: sensor.id.clone(),
+        width: w,
+        height: h,
+        tan_half_fov: sensor.tan_half_fov,
+        rgb,
+        depth_m,
+        body_from_camera,
+    }
+}
+
+impl Environment for MujocoEnv {
+    type Error = EnvError;
+
+    fn object_names(&self) -> Vec<String> {
+        self.available.clone()
+    }
+
+    fn reset(&mut self, placement: &ObjectPlacement) -> Result<Observation, EnvError> {
+        self.activate(&placement.object)?;
+        self.placement = Some(placement.clone());
+        self.agent = AgentPose::at(self.config.agent_start_position_m.into());
+        self.render()
+    }
+
+    fn step(&mut self, actions: &[Action]) -> Result<Observation, EnvError> {
+        if self.placement.is_none() {
+            return Err(EnvError::NotReset);
+        }
+        for action in actions {
+            if action.agent_id() != self.config.agent_id {
+                return Err(EnvError::InvalidAction(format!(
+                    "action for agent '{}' but this environment's agent is '{}'",
+                    action.agent_id(),
+                    self.config.agent_id
+                )));
+            }
+            self.agent.apply(self.config.agent, action)?;
+        }
+        self.render()
+    }
+
+    fn agent_state(&self) -> AgentState {
+        self.current_agent_state()
+    }
+}
+
+impl Drop for MujocoEnv {
+    fn drop(&mut self) {
+        // Scenes free GL objects: make our context current first (MUJOCO.md section 3).
+        if self.gl.make_current().is_ok() {
+            self.scenes.clear();
+        } else {
+            // Leaking is safer than freeing GL objects in the wrong context.
+            std::mem::forget(std::mem::take(&mut self.scenes));
+        }
+    }
+}
+
+/// MuJoCo's load errors do not always name the file (a missing texture is reported by
+/// texture id only), so check the asset's files first.
+fn check_readable(object: &str, what: &'static str, path: &Path) -> Result<(), EnvError> {
+    std::fs::File::open(path)
+        .map(drop)
+        .map_err(|source| EnvError::AssetFile {
+            object: object.into(),
+            what,
+            path: path.to_owned(),
+            source,
+        })
+}
+
+fn sanitize(name: &str) -> String {
+    name.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ u64::from(*b)).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), EnvError> {
+    let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
+    let io = |source| EnvError::Io {
+        path: path.to_owned(),
+        source,
+    };
+    std::fs::write(&tmp, bytes).map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(io)
+}
+
+/// The default cache directory: `$TBS_CACHE_DIR`, else `target/tbs-assets` in the
+/// workspace this crate was built from.
+pub fn default_cache_dir() -> PathBuf {
+    std::env::var_os("TBS_CACHE_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target/tbs-assets"))
+}
