@@ -136,7 +136,7 @@ mod tests {
     #[test]
     fn normal_term_matches_the_spec_table() {
         // ALGORITHM.md 4.3 step 4 table: ev_n = 0.5 - sin(theta/2).
-        let table = [
+        let table: [(f64, f64); 7] = [
             (0.0, 0.5),
             (30.0, 0.241),
             (45.0, 0.117),

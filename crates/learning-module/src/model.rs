@@ -242,9 +242,9 @@ impl ObjectModel {
     /// The `k` nearest stored points of `query` (3.8), as (index, squared distance).
     /// Ties at equal distance come in any order.
     pub fn nearest(&self, query: &[f64; 3], k: usize) -> impl Iterator<Item = (usize, f64)> {
-        let found = match &self.tree {
-            Some(tree) => tree.nearest_n::<SquaredEuclidean>(query, k.min(self.len())),
-            None => Vec::new(),
+        let found = match (&self.tree, std::num::NonZeroUsize::new(k.min(self.len()))) {
+            (Some(tree), Some(k)) => tree.nearest_n::<SquaredEuclidean>(query, k),
+            _ => Vec::new(),
         };
         found.into_iter().map(|n| (n.item as usize, n.distance))
     }

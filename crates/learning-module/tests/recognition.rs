@@ -1,0 +1,150 @@
+//! Issue 4 "Must be true when done": recognition of three learned synthetic objects
+//! under random rotations, with and without sensor noise, and symmetry on a cylinder.
+
+mod support;
+
+use std::sync::Arc;
+
+use cmp_messages::geometry::{sample_uniform_rotation, Rot3};
+use learning_module::{
+    Detection, LearnerConfig, LearningModule, LmConfig, ModelStore, TerminalState,
+};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use support::*;
+
+fn memory(rng: &mut ChaCha8Rng) -> Arc<ModelStore> {
+    Arc::new(learn_objects(
+        &[mug(), rounded_box(), cylinder()],
+        &LearnerConfig::default(),
+        2,
+        1000,
+        rng,
+    ))
+}
+
+/// Runs one episode along `walk` and returns the detection (a time-out if the walk ends).
+fn episode(
+    lm: &mut LearningModule,
+    walk: &[SurfacePoint],
+    body_from_model: &Rot3,
+    noise: Noise,
+    rng: &mut ChaCha8Rng,
+) -> Detection {
+    lm.reset();
+    for p in walk {
+        let mut state = state_of(p, body_from_model, &object_position());
+        noise.apply(&mut state, rng);
+        if lm.step(&state).unwrap().terminal_state.is_some() {
+            break;
+        }
+    }
+    lm.time_out().clone()
+}
+
+fn recognise_all(noise: Noise, seed: u64, max_error_deg: f64) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let store = memory(&mut rng);
+    let mut lm = LearningModule::new(LmConfig::default(), store).unwrap();
+    for object in [mug(), rounded_box(), cylinder()] {
+        let cloud = object.sample(20_000, &mut rng);
+        let body_from_model = sample_uniform_rotation(&mut rng);
+        let walk = surface_walk(&cloud, 60, &mut rng);
+        let d = episode(&mut lm, &walk, &body_from_model, noise, &mut rng);
+        let error_deg = d.rotation_error(&body_from_model).map(f64::to_degrees);
+        eprintln!(
+            "{}: {:?} {:?} after {} steps, error {:?} deg, {} symmetric poses",
+            object.name,
+            d.terminal_state,
+            d.object,
+            d.lm_steps,
+            error_deg,
+            d.symmetric_rotations.len()
+        );
+        assert_eq!(d.terminal_state, TerminalState::Match, "{}", object.name);
+        assert_eq!(d.object.as_deref(), Some(object.name.as_str()));
+        assert!(d.lm_steps <= 60);
+        assert!(
+            error_deg.unwrap() < max_error_deg,
+            "{}: {error_deg:?}",
+            object.name
+        );
+    }
+}
+
+#[test]
+fn three_objects_are_recognised_under_random_rotations() {
+    recognise_all(Noise::NONE, 1, 5.0);
+}
+
+#[test]
+fn three_objects_are_recognised_with_sensor_noise() {
+    // 2 mm location and 2 degree pose noise: the issue asks for recognition only.
+    recognise_all(
+        Noise {
+            location_m: 0.002,
+            pose_deg: 2.0,
+        },
+        2,
+        180.0,
+    );
+}
+
+#[test]
+fn cylinder_matches_with_a_symmetric_pose_set() {
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let store = memory(&mut rng);
+    let mut lm = LearningModule::new(LmConfig::default(), store).unwrap();
+    let cloud = cylinder().sample(20_000, &mut rng);
+    let body_from_model = sample_uniform_rotation(&mut rng);
+    let walk = surface_walk(&cloud, 100, &mut rng);
+    let d = episode(&mut lm, &walk, &body_from_model, Noise::NONE, &mut rng);
+    assert_eq!(d.terminal_state, TerminalState::Match);
+    assert_eq!(d.object.as_deref(), Some("cylinder"));
+    assert!(
+        d.symmetric_rotations.len() > 1,
+        "{}",
+        d.symmetric_rotations.len()
+    );
+    assert_eq!(d.symmetric_locations.len(), d.symmetric_rotations.len());
+    let best = d.rotation_error(&body_from_model).unwrap().to_degrees();
+    assert!(best < 10.0, "{best}");
+    // The set really spans the symmetry: poses far apart about the axis.
+    let spread = d
+        .symmetric_rotations
+        .iter()
+        .map(|r| cmp_messages::geometry::geodesic_angle(r, &d.symmetric_rotations[0]))
+        .fold(0.0, f64::max);
+    assert!(spread.to_degrees() > 30.0, "{}", spread.to_degrees());
+}
+
+#[test]
+fn the_mug_resolves_a_unique_pose_without_the_symmetry_shortcut() {
+    // With symmetry detection disabled, a match needs every possible pose within
+    // pose_similarity_threshold of the MLH (4.4). The mug is symmetric except for its
+    // handle and lid, so the walk starts on the handle. (The box's 180-degree symmetries
+    // are broken only by one face's hue, worth 1/4 of the feature evidence, which keeps
+    // the flipped poses above 80 % of the best: it ends by symmetry, as tested above.)
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let store = memory(&mut rng);
+    let config = LmConfig {
+        required_symmetry_evidence: usize::MAX,
+        ..LmConfig::default()
+    };
+    let mut lm = LearningModule::new(config, store).unwrap();
+    let cloud = mug().sample(20_000, &mut rng);
+    let body_from_model = sample_uniform_rotation(&mut rng);
+    let walk = surface_walk_from(&cloud, 300, &mut rng, |p| p.location.x > 0.04);
+    let d = episode(&mut lm, &walk, &body_from_model, Noise::NONE, &mut rng);
+    let error_deg = d.rotation_error(&body_from_model).unwrap().to_degrees();
+    eprintln!(
+        "mug: {:?} after {} steps, MLH error {error_deg}",
+        d.terminal_state, d.lm_steps
+    );
+    assert_eq!(d.terminal_state, TerminalState::Match);
+    assert_eq!(d.object.as_deref(), Some("mug"));
+    assert!(d.symmetric_rotations.is_empty());
+    // Resolved: every possible pose lies within 0.35 rad (20 degrees) of the MLH, and
+    // the true pose is among them.
+    assert!(error_deg < 20.0, "{error_deg}");
+}
