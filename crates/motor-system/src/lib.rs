@@ -1,0 +1,138 @@
+//! The motor system: policies that turn percepts, proprioception and goal states into
+//! CMP Actions (ALGORITHM.md section 7).
+//!
+//! - [`positioning`]: the episode-start `GetGoodView` procedure of the distant agent (7.3);
+//! - [`distant`]: the informed 5-degree random walk (7.4a) and the spiral scan (7.5);
+//! - [`surface`]: the surface agent's move/orient cycle with curvature-informed headings
+//!   and revisit avoidance (7.6);
+//! - [`jump`]: executing a goal state as an absolute jump, and its undo (7.7).
+//!
+//! Invariant: pure computation over percepts and agent states; it never touches the
+//! renderer. Every random choice draws from a seeded generator owned by the policy.
+
+pub mod distant;
+pub mod jump;
+pub mod positioning;
+pub mod surface;
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Errors from the motor system.
+#[derive(Debug, Error, PartialEq)]
+pub enum MotorError {
+    /// Positioning found no on-object pixel to aim at.
+    #[error("positioning failed: {0}")]
+    Positioning(String),
+    /// A bad configuration value.
+    #[error("invalid motor config: {key}: {message}")]
+    Config {
+        /// The key.
+        key: &'static str,
+        /// What was expected.
+        message: String,
+    },
+}
+
+/// Motor-system parameters, named as in ALGORITHM.md section 7 with its values as
+/// defaults.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MotorConfig {
+    /// Step of the random walk and the spiral scan, degrees.
+    pub rotation_degrees: f64,
+    /// Pitch bound of look_up / look_down, degrees.
+    pub constraint_degrees: f64,
+    /// Surface agent tangential step, metres.
+    pub translation_distance: f64,
+    /// Distance the surface agent keeps from the surface, metres.
+    pub desired_object_distance: f64,
+    /// `GOOD_VIEW_PERCENTAGE_DEFAULT`: stop approaching once this fraction of the view
+    /// finder is on the object.
+    pub good_view_percentage: f64,
+    /// `GOOD_VIEW_DISTANCE_DEFAULT`: stop approaching once the nearest point is closer.
+    pub good_view_distance: f64,
+    /// Approach step of the positioning procedure, metres.
+    pub positioning_step: f64,
+    /// Orientation attempts of the positioning procedure on the view finder.
+    pub max_orientations_view_finder: usize,
+    /// Orientation attempts of the positioning procedure on the patch.
+    pub max_orientations_patch: usize,
+    /// Heading smoothing of the surface agent's random heading.
+    pub alpha: f64,
+    /// Smoothing of the curvature-following heading.
+    pub pc_alpha: f64,
+    /// Curvature-guided steps before switching between min and max curvature.
+    pub max_pc_bias_steps: usize,
+    /// Plain steps required after leaving curvature following.
+    pub min_general_steps: usize,
+    /// Plain steps between revisit checks.
+    pub min_heading_steps: usize,
+    /// Coverage below which the surface agent searches for the object.
+    pub min_object_coverage: f64,
+}
+
+impl Default for MotorConfig {
+    fn default() -> Self {
+        Self {
+            rotation_degrees: 5.0,
+            constraint_degrees: 90.0,
+            translation_distance: 0.004,
+            desired_object_distance: 0.025,
+            good_view_percentage: 0.5,
+            good_view_distance: 0.03,
+            positioning_step: 0.01,
+            max_orientations_view_finder: 1,
+            max_orientations_patch: 3,
+            alpha: 0.1,
+            pc_alpha: 0.5,
+            max_pc_bias_steps: 32,
+            min_general_steps: 8,
+            min_heading_steps: 12,
+            min_object_coverage: 0.1,
+        }
+    }
+}
+
+impl MotorConfig {
+    /// Checks ranges; the error names the key.
+    pub fn validate(&self) -> Result<(), MotorError> {
+        let positive = [
+            ("rotation_degrees", self.rotation_degrees),
+            ("constraint_degrees", self.constraint_degrees),
+            ("translation_distance", self.translation_distance),
+            ("desired_object_distance", self.desired_object_distance),
+            ("good_view_distance", self.good_view_distance),
+            ("positioning_step", self.positioning_step),
+        ];
+        for (key, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(MotorError::Config {
+                    key,
+                    message: format!("expected a positive number, got {value}"),
+                });
+            }
+        }
+        let unit = [
+            ("good_view_percentage", self.good_view_percentage),
+            ("alpha", self.alpha),
+            ("pc_alpha", self.pc_alpha),
+            ("min_object_coverage", self.min_object_coverage),
+        ];
+        for (key, value) in unit {
+            if !(0.0..=1.0).contains(&value) {
+                return Err(MotorError::Config {
+                    key,
+                    message: format!("expected a value in [0, 1], got {value}"),
+                });
+            }
+        }
+        if self.max_pc_bias_steps == 0 {
+            return Err(MotorError::Config {
+                key: "max_pc_bias_steps",
+                message: "expected at least 1".into(),
+            });
+        }
+        Ok(())
+    }
+}

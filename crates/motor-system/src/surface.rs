@@ -1,0 +1,521 @@
+//! The surface agent's policy (ALGORITHM.md 7.6): a cycle of move-forward, orient
+//! horizontally, orient vertically and move tangentially that keeps the patch 2.5 cm
+//! from the surface and looking along its normal; a curvature-informed tangential
+//! heading (7.6.2) that avoids revisiting recent locations (7.6.3); and an object search
+//! with the view finder when the patch loses the object.
+
+use std::f64::consts::{FRAC_PI_4, PI};
+
+use cmp_messages::geometry::{angle_between, rot_z, Vec3};
+use cmp_messages::{Action, AgentState, State};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use sensor_module::percept::Percept;
+
+use crate::MotorConfig;
+
+/// How many previous locations the revisit check looks at.
+const REVISIT_WINDOW: usize = 50;
+/// Revisit check: locations closer than this count, metres.
+const REVISIT_DISTANCE_M: f64 = 0.025;
+/// Object search: orbit radius in multiples of `desired_object_distance`.
+const SEARCH_RADIUS_FACTOR: f64 = 4.0;
+/// Object search: orbit step, degrees.
+const SEARCH_STEP_DEG: f64 = 30.0;
+
+/// The kind of the last surface action, which decides the next one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SurfaceAction {
+    /// Approach to the desired distance.
+    MoveForward,
+    /// Turn about the fixated point horizontally.
+    OrientHorizontal,
+    /// Turn about the fixated point vertically; the next observation goes to the LM.
+    OrientVertical,
+    /// Step along the surface.
+    MoveTangentially,
+}
+
+/// What the policy sees each step.
+#[derive(Debug, Clone, Copy)]
+pub struct SurfaceInput<'a> {
+    /// The patch's raw percept (coverage, depths, curvatures).
+    pub percept: &'a Percept,
+    /// The patch's State after noise (location, pose vectors).
+    pub state: &'a State,
+    /// The agent's proprioceptive state.
+    pub agent: &'a AgentState,
+    /// Depth at the view finder's centre pixel, metres.
+    pub view_finder_centre_depth_m: f64,
+    /// The view finder's offset behind the patch along the agent's z, metres.
+    pub view_finder_offset_z_m: f64,
+}
+
+/// The policy's decision: actions for one environment step, and whether the
+/// observation they lead to is motor-only (not offered to the LM).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SurfaceDecision {
+    /// Actions to execute in one step.
+    pub actions: Vec<Action>,
+    /// True when the next observation is motor-only.
+    pub motor_only: bool,
+}
+
+/// The surface agent policy with its curvature-informed heading.
+#[derive(Debug, Clone)]
+pub struct SurfacePolicy {
+    agent_id: String,
+    config: MotorConfig,
+    last: Option<SurfaceAction>,
+    attempting_to_find_object: bool,
+    touch_search_amount: f64,
+    heading: Heading,
+}
+
+impl SurfacePolicy {
+    /// A policy for `agent_id`.
+    pub fn new(agent_id: &str, config: &MotorConfig) -> Self {
+        Self {
+            agent_id: agent_id.into(),
+            config: config.clone(),
+            last: None,
+            attempting_to_find_object: false,
+            touch_search_amount: 0.0,
+            heading: Heading::new(),
+        }
+    }
+
+    /// Resets all state at an episode start.
+    pub fn reset(&mut self) {
+        *self = Self::new(&self.agent_id, &self.config);
+    }
+
+    /// After a successful jump the cycle continues as after a tangential move (7.7).
+    pub fn after_jump(&mut self) {
+        self.last = Some(SurfaceAction::MoveTangentially);
+    }
+
+    /// The last surface action issued.
+    pub fn last_action(&self) -> Option<SurfaceAction> {
+        self.last
+    }
+
+    /// The next decision (ALGORITHM.md 7.6.1).
+    pub fn next(&mut self, input: &SurfaceInput<'_>, rng: &mut ChaCha8Rng) -> SurfaceDecision {
+        if self.last == Some(SurfaceAction::OrientVertical) {
+            self.heading.record(input);
+        }
+        if input.percept.object_coverage < self.config.min_object_coverage
+            || self.attempting_to_find_object
+        {
+            return SurfaceDecision {
+                actions: vec![self.touch_object(input, rng)],
+                motor_only: true,
+            };
+        }
+        self.touch_search_amount = 0.0;
+        let last = self.last.unwrap_or(SurfaceAction::MoveForward);
+        let next = match last {
+            SurfaceAction::MoveForward => SurfaceAction::OrientHorizontal,
+            SurfaceAction::OrientHorizontal => SurfaceAction::OrientVertical,
+            SurfaceAction::OrientVertical => SurfaceAction::MoveTangentially,
+            SurfaceAction::MoveTangentially if !input.percept.on_object => {
+                SurfaceAction::OrientHorizontal
+            }
+            SurfaceAction::MoveTangentially => SurfaceAction::MoveForward,
+        };
+        self.last = Some(next);
+        let action = self.action_for(next, input, rng);
+        SurfaceDecision {
+            actions: vec![action],
+            motor_only: next != SurfaceAction::OrientVertical,
+        }
+    }
+
+    fn normal(input: &SurfaceInput<'_>) -> Option<Vec3> {
+        input
+            .state
+            .morphological_features
+            .pose_vectors
+            .map(|p| p.normal)
+            .or_else(|| input.percept.surface.map(|s| s.normal.normal))
+            .filter(|n| n.norm() > 1e-9)
+    }
+
+    fn action_for(
+        &mut self,
+        kind: SurfaceAction,
+        input: &SurfaceInput<'_>,
+        rng: &mut ChaCha8Rng,
+    ) -> Action {
+        let agent_id = self.agent_id.clone();
+        let (min_depth, mean_depth) = input.percept.min_mean_depth_m.unwrap_or((0.0, 0.0));
+        let agent_from_body = input.agent.body_from_agent.rotation.inverse();
+        match kind {
+            SurfaceAction::MoveForward => Action::MoveForward {
+                agent_id,
+                distance: min_depth - self.config.desired_object_distance,
+            },
+            SurfaceAction::OrientHorizontal | SurfaceAction::OrientVertical => {
+                let n = Self::normal(input)
+                    .map(|n| agent_from_body * n)
+                    .unwrap_or_else(Vec3::z);
+                let lateral = if kind == SurfaceAction::OrientHorizontal {
+                    n.x
+                } else {
+                    n.y
+                };
+                let angle_deg = if n.z == 0.0 {
+                    -lateral.signum() * 90.0
+                } else {
+                    -(lateral / n.z).atan().to_degrees()
+                };
+                let (side, forward) = orbit_distances(angle_deg, mean_depth);
+                if kind == SurfaceAction::OrientHorizontal {
+                    Action::OrientHorizontal {
+                        agent_id,
+                        rotation_degrees: angle_deg,
+                        left_distance: side,
+                        forward_distance: forward,
+                    }
+                } else {
+                    Action::OrientVertical {
+                        agent_id,
+                        rotation_degrees: angle_deg,
+                        down_distance: side,
+                        forward_distance: forward,
+                    }
+                }
+            }
+            SurfaceAction::MoveTangentially => {
+                let coverage = input.percept.object_coverage;
+                let step = self.config.translation_distance;
+                let distance = if coverage >= 0.75 {
+                    step
+                } else if coverage >= 0.2 {
+                    step / 4.0
+                } else {
+                    step / (4.0 / coverage)
+                };
+                let direction = self.heading.tangential_direction(input, &self.config, rng);
+                Action::MoveTangentially {
+                    agent_id,
+                    distance,
+                    direction,
+                }
+            }
+        }
+    }
+
+    /// Re-finding the object with the view finder (`_touch_object`).
+    fn touch_object(&mut self, input: &SurfaceInput<'_>, rng: &mut ChaCha8Rng) -> Action {
+        let agent_id = self.agent_id.clone();
+        let depth = input.view_finder_centre_depth_m;
+        if depth < 1.0 {
+            self.attempting_to_find_object = false;
+            return Action::MoveForward {
+                agent_id,
+                distance: depth
+                    - self.config.desired_object_distance
+                    - input.view_finder_offset_z_m,
+            };
+        }
+        self.attempting_to_find_object = true;
+        let radius = SEARCH_RADIUS_FACTOR * self.config.desired_object_distance;
+        let (vertical, angle_deg) = if self.touch_search_amount < 360.0 {
+            (false, SEARCH_STEP_DEG)
+        } else if self.touch_search_amount < 720.0 {
+            (true, SEARCH_STEP_DEG)
+        } else {
+            (rng.gen_bool(0.5), rng.gen_range(-180.0..180.0))
+        };
+        self.touch_search_amount += angle_deg;
+        let (side, forward) = orbit_distances(angle_deg, radius);
+        if vertical {
+            Action::OrientVertical {
+                agent_id,
+                rotation_degrees: angle_deg,
+                down_distance: side,
+                forward_distance: forward,
+            }
+        } else {
+            Action::OrientHorizontal {
+                agent_id,
+                rotation_degrees: angle_deg,
+                left_distance: side,
+                forward_distance: forward,
+            }
+        }
+    }
+}
+
+/// Sideways and forward distances that orbit a point `distance` ahead by `angle_deg`.
+fn orbit_distances(angle_deg: f64, distance: f64) -> (f64, f64) {
+    let a = angle_deg.to_radians();
+    (a.tan() * distance, distance * (1.0 - a.cos()) / a.cos())
+}
+
+fn wrap(angle: f64) -> f64 {
+    let mut a = (angle + PI).rem_euclid(2.0 * PI) - PI;
+    if a == -PI {
+        a = PI;
+    }
+    a
+}
+
+fn dtheta(a: f64, b: f64) -> f64 {
+    wrap(a - b)
+}
+
+/// Heading `t` in the agent's xy plane: `(sin t, cos t, 0)`, t = 0 is "up".
+fn heading_vec(angle: f64) -> Vec3 {
+    Vec3::new(angle.sin(), angle.cos(), 0.0)
+}
+
+/// The curvature-informed tangential heading state (ALGORITHM.md 7.6.2).
+#[derive(Debug, Clone)]
+struct Heading {
+    angle: Option<f64>,
+    min_dir_pref: bool,
+    using_pc: bool,
+    ignoring_pc_counter: usize,
+    heading_counter: usize,
+    pc_counter: usize,
+    continuous_pc: usize,
+    prev_angle: Option<f64>,
+    new_heading: bool,
+    locations: Vec<Vec3>,
+    normals: Vec<Option<Vec3>>,
+}
+
+impl Heading {
+    fn new() -> Self {
+        Self {
+            angle: None,
+            min_dir_pref: true,
+            using_pc: false,
+            ignoring_pc_counter: 8,
+            heading_counter: 0,
+            pc_counter: 0,
+            continuous_pc: 0,
+            prev_angle: None,
+            new_heading: false,
+            locations: Vec::new(),
+            normals: Vec::new(),
+        }
+    }
+
+    fn record(&mut self, input: &SurfaceInput<'_>) {
+        if let Some(location) = input.state.location {
+            self.locations.push(location);
+            self.normals.push(SurfacePolicy::normal(input));
+        }
+    }
+
+    fn vec(&self) -> Vec3 {
+        heading_vec(self.angle.unwrap_or(0.0))
+    }
+
+    /// Projects `v` (agent frame) onto the heading plane.
+    fn set_vec(&mut self, v: &Vec3) {
+        self.angle = Some(v.x.atan2(v.y));
+    }
+
+    fn reset_pc(&mut self) {
+        self.ignoring_pc_counter = 0;
+        self.using_pc = false;
+        self.continuous_pc = 0;
+        self.prev_angle = None;
+    }
+
+    /// The direction of the next tangential move, in the body frame.
+    fn tangential_direction(
+        &mut self,
+        input: &SurfaceInput<'_>,
+        config: &MotorConfig,
+        rng: &mut ChaCha8Rng,
+    ) -> Vec3 {
+        self.new_heading = false;
+        let pose_fully_defined = input
+            .state
+            .morphological_features
+            .pose_fully_defined
+            .unwrap_or(false);
+        let v = if pose_fully_defined && self.ignoring_pc_counter >= config.min_general_steps {
+            self.pc_step(input, config, rng)
+        } else {
+            if self.using_pc {
+                self.reset_pc();
+            }
+            self.ignoring_pc_counter += 1;
+            self.standard_step(input, config, rng)
+        };
+        input.agent.body_from_agent.rotation * v
+    }
+
+    fn pc_step(
+        &mut self,
+        input: &SurfaceInput<'_>,
+        config: &MotorConfig,
+        rng: &mut ChaCha8Rng,
+    ) -> Vec3 {
+        self.using_pc = true;
+        if self.pc_counter == config.max_pc_bias_steps {
+            self.min_dir_pref = !self.min_dir_pref;
+            self.pc_counter = 0;
+            self.continuous_pc = 0;
+            self.prev_angle = None;
+        }
+        let (Some(surface), Some(pose)) = (
+            input.percept.surface,
+            input.state.morphological_features.pose_vectors,
+        ) else {
+            return self.standard_step(input, config, rng);
+        };
+        let k = [surface.curvatures.k1.abs(), surface.curvatures.k2.abs()];
+        let use_first = if self.min_dir_pref {
+            k[0] <= k[1]
+        } else {
+            k[0] >= k[1]
+        };
+        let direction = if use_first { pose.dir1 } else { pose.dir2 };
+        let w = input.agent.body_from_agent.rotation.inverse() * direction;
+        if w.z.abs() >= w.x.abs() && w.z.abs() >= w.y.abs() {
+            // The curvature direction points along the view axis: no usable heading.
+            return self.standard_step(input, config, rng);
+        }
+        self.set_vec(&w);
+        if let (Some(prev), Some(angle)) = (self.prev_angle, self.angle) {
+            if dtheta(prev, angle + PI).abs() <= FRAC_PI_4 {
+                let flipped = -self.vec();
+                self.set_vec(&flipped);
+            }
+        }
+        self.avoid_revisits(input, rng);
+        if self.new_heading {
+            self.reset_pc();
+            self.heading_counter = 0;
+            return self.vec();
+        }
+        let angle = self.angle.unwrap_or(0.0);
+        match self.prev_angle {
+            None => self.prev_angle = Some(angle),
+            Some(prev) => {
+                let smoothed = wrap(angle + config.pc_alpha * dtheta(prev, angle));
+                self.angle = Some(smoothed);
+                self.prev_angle = Some(smoothed);
+            }
+        }
+        self.pc_counter += 1;
+        self.continuous_pc += 1;
+        self.vec()
+    }
+
+    fn standard_step(
+        &mut self,
+        input: &SurfaceInput<'_>,
+        config: &MotorConfig,
+        rng: &mut ChaCha8Rng,
+    ) -> Vec3 {
+        let r = rng.gen_range(-PI..PI);
+        // ALGORITHM.md 7.6.2: the intended old + alpha * wrap(new - old) (Monty's sign
+        // flip has the same distribution).
+        self.angle = Some(match self.angle {
+            None => r,
+            Some(a) => wrap(a + config.alpha * dtheta(r, a)),
+        });
+        if self.heading_counter >= config.min_heading_steps {
+            self.avoid_revisits(input, rng);
+            if self.new_heading {
+                self.heading_counter = 0;
+            }
+        }
+        self.heading_counter += 1;
+        self.vec()
+    }
+
+    /// ALGORITHM.md 7.6.3.
+    fn avoid_revisits(&mut self, input: &SurfaceInput<'_>, rng: &mut ChaCha8Rng) {
+        let n = self.locations.len();
+        if n == 0 {
+            return;
+        }
+        let agent_from_body = input.agent.body_from_agent.rotation.inverse();
+        let last = self.locations[n - 1];
+        let relative: Vec<Vec3> = self
+            .locations
+            .iter()
+            .map(|l| agent_from_body * (l - last))
+            .collect();
+        let last_normal = self.normals[n - 1];
+        let original = self.vec();
+        let mut divisor = 3.0;
+        let mut tries = 0usize;
+        let mut first_attempt = true;
+        self.new_heading = false;
+        loop {
+            let mut conflict = false;
+            for i in n.saturating_sub(REVISIT_WINDOW)..n.saturating_sub(1) {
+                let rel = relative[i];
+                let normals_close = match (last_normal, self.normals[i]) {
+                    (Some(a), Some(b)) => angle_between(&a, &b) <= FRAC_PI_4,
+                    _ => false,
+                };
+                if rel.norm() < 1e-12 || !normals_close || rel.norm() > REVISIT_DISTANCE_M {
+                    continue;
+                }
+                if angle_between(&self.vec(), &rel) <= PI / divisor {
+                    conflict = true;
+                    if first_attempt && self.using_pc && self.continuous_pc == 0 {
+                        self.set_vec(&-original);
+                        first_attempt = false;
+                    } else {
+                        self.new_heading = true;
+                        let limit = (0.1 + tries as f64 / 100.0).clamp(0.0, 1.0);
+                        let turn = rot_z(rng.gen_range(-limit..=limit) * PI);
+                        self.set_vec(&(turn * original));
+                    }
+                    break;
+                }
+            }
+            if !conflict {
+                return;
+            }
+            if tries >= 100 {
+                self.set_vec(&original);
+                return;
+            }
+            tries += 1;
+            if tries % 20 == 0 {
+                divisor += 1.0;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wrap_and_dtheta_stay_in_range() {
+        for a in [-7.0, -PI, -1.0, 0.0, 2.0, PI, 9.0] {
+            let w = wrap(a);
+            assert!((-PI..=PI).contains(&w));
+            assert!(
+                ((a - w) / (2.0 * PI)).fract().abs() < 1e-9
+                    || ((a - w) / (2.0 * PI)).fract().abs() > 1.0 - 1e-9
+            );
+        }
+        assert!((dtheta(0.1, -0.1) - 0.2).abs() < 1e-12);
+        assert!((dtheta(PI - 0.1, -PI + 0.1) + 0.2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn orbit_keeps_the_point_at_the_same_distance() {
+        let (side, forward) = orbit_distances(30.0, 0.025);
+        assert!((side - 0.025 * 30f64.to_radians().tan()).abs() < 1e-12);
+        assert!(forward > 0.0);
+        assert_eq!(orbit_distances(0.0, 0.025), (0.0, 0.0));
+    }
+}
