@@ -1,0 +1,113 @@
+//! The sensor module (ALGORITHM.md section 2): turns one RGB-D camera patch into a CMP
+//! [`State`]. Each step builds the on-object mask, back-projects the patch, fits the
+//! surface normal and the principal curvatures, reads the centre colour, then applies the
+//! noise model, the motor-only flag, the feature-change filter and the "new colour"
+//! override, in Monty's order (`CameraSM.step`).
+//!
+//! Invariant: sensor-module is pure computation: it never touches a renderer, file or
+//! clock. It reads [`CameraImage`]s and emits [`State`]s; all randomness comes from a
+//! generator seeded by the caller, so a run replays exactly from its seeds and images.
+
+pub mod cloud;
+pub mod colour;
+pub mod config;
+pub mod curvature;
+pub mod filter;
+pub mod mask;
+pub mod noise;
+pub mod normal;
+pub mod percept;
+
+use cmp_messages::State;
+use environment::CameraImage;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+pub use config::{ConfigError, DeltaThreshold, FeatureName, NoiseParams, SensorModuleConfig};
+pub use curvature::PrincipalCurvatures;
+pub use filter::FeatureChangeFilter;
+pub use normal::SurfaceNormal;
+pub use percept::{Percept, SurfaceFeatures};
+
+/// One sensor module: a patch sensor's feature extraction plus its per-episode state (the
+/// filter's reference percept and the noise generator).
+#[derive(Debug, Clone)]
+pub struct SensorModule {
+    sensor_id: String,
+    config: SensorModuleConfig,
+    filter: Option<FeatureChangeFilter>,
+    rng: ChaCha8Rng,
+}
+
+impl SensorModule {
+    /// A sensor module named `sensor_id` (the States' `sender_id`), its noise generator
+    /// seeded with `seed`. Fails if `config` does not validate.
+    pub fn new(
+        sensor_id: impl Into<String>,
+        config: SensorModuleConfig,
+        seed: u64,
+    ) -> Result<Self, ConfigError> {
+        config.validate()?;
+        Ok(Self {
+            sensor_id: sensor_id.into(),
+            filter: config
+                .delta_thresholds
+                .clone()
+                .map(FeatureChangeFilter::new),
+            config,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        })
+    }
+
+    /// The module's sensor id.
+    pub fn sensor_id(&self) -> &str {
+        &self.sensor_id
+    }
+
+    /// The module's configuration.
+    pub fn config(&self) -> &SensorModuleConfig {
+        &self.config
+    }
+
+    /// The feature-change filter, when configured.
+    pub fn filter(&self) -> Option<&FeatureChangeFilter> {
+        self.filter.as_ref()
+    }
+
+    /// Start of an episode: the filter forgets its reference (ALGORITHM.md 2.6) and the
+    /// noise generator is reseeded with `episode_seed`. Not to be called on jumps.
+    pub fn reset(&mut self, episode_seed: u64) {
+        if let Some(filter) = &mut self.filter {
+            filter.reset();
+        }
+        self.rng = ChaCha8Rng::seed_from_u64(episode_seed);
+    }
+
+    /// One step: the State for `image`. `motor_only` marks a step whose message is not
+    /// delivered (`pass_message = false`; ALGORITHM.md 2.5).
+    pub fn step(&mut self, image: &CameraImage, motor_only: bool) -> State {
+        self.step_with_percept(image, motor_only).0
+    }
+
+    /// One step, also returning the raw, noise-free percept (the surface policy's input).
+    ///
+    /// # Panics
+    /// If the image's buffers do not hold `width * height` pixels.
+    pub fn step_with_percept(&mut self, image: &CameraImage, motor_only: bool) -> (State, Percept) {
+        // ALGORITHM.md 2 (`CameraSM.step`): process, noise, motor-only flag, filter; then
+        // the paper's new-colour override (2.7).
+        let percept = Percept::extract(image, &self.config);
+        let mut state = percept.to_state(&self.sensor_id, &self.config);
+        noise::add_noise(&mut state, &self.config.noise_params, &mut self.rng);
+        if motor_only {
+            state.pass_message = false;
+        }
+        if let Some(filter) = &mut self.filter {
+            filter.apply(&mut state);
+        }
+        if self.config.new_colour {
+            noise::apply_new_colour(&mut state);
+        }
+        (state, percept)
+    }
+}
