@@ -1,1 +1,164 @@
-fn main() {}
+//! Issue 4 benchmark: 77 synthetic objects of 2000 points each; the wall time of one
+//! inference step after the first 5 steps, on 1 and 2 threads, and the hypotheses
+//! updated per second. Paper defaults (default updater, "80%" threshold, k = 10).
+//!
+//! Prints a summary over steps 6..=35 of one noisy episode (median step time,
+//! hypotheses tested per second), then runs criterion on step 6.
+
+#[path = "../tests/support/mod.rs"]
+mod support;
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use cmp_messages::geometry::sample_uniform_rotation;
+use cmp_messages::State;
+use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
+use learning_module::{LearningModule, LmConfig, ModelStore, ObjectModel, Observation};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use support::*;
+
+const OBJECTS: usize = 77;
+const POINTS: usize = 2000;
+const WARM_UP_STEPS: usize = 5;
+const MEASURED_STEPS: usize = 30;
+
+/// 77 objects: mugs, boxes and cylinders with random sizes (0.7 to 1.3 times the test
+/// objects) and hues, each sampled at exactly 2000 points in its model frame. Also
+/// returns a dense independent sample of object 0's surface for the walk.
+fn memory(rng: &mut ChaCha8Rng) -> (ModelStore, Vec<SurfacePoint>) {
+    let mut store = ModelStore::new();
+    let mut walk_cloud = Vec::new();
+    for i in 0..OBJECTS {
+        let base = match i % 3 {
+            0 => mug(),
+            1 => rounded_box(),
+            _ => cylinder(),
+        };
+        let scale = rng.gen_range(0.7..1.3);
+        let hue_shift = rng.gen::<f64>();
+        let scaled: Vec<SurfacePoint> = base
+            .sample(if i == 0 { POINTS + 20_000 } else { POINTS }, rng)
+            .iter()
+            .map(|p| {
+                let mut p = *p;
+                p.location *= scale;
+                p.k1 /= scale;
+                p.k2 /= scale;
+                p.hsv[0] = (p.hsv[0] + hue_shift).fract();
+                p
+            })
+            .collect();
+        if i == 0 {
+            walk_cloud = scaled[POINTS..].to_vec();
+        }
+        let points: Vec<Observation> = scaled[..POINTS]
+            .iter()
+            .map(|p| Observation {
+                location: p.location + object_position(),
+                pose_vectors: p.pose_vectors(),
+                pose_fully_defined: p.pose_fully_defined(),
+                hsv: Some(p.hsv),
+                principal_curvatures_log: Some(p.curvatures_log()),
+            })
+            .collect();
+        store.insert(ObjectModel::from_points(
+            format!("object_{i}"),
+            object_position(),
+            &points,
+        ));
+    }
+    (store, walk_cloud)
+}
+
+/// A noisy walk over object 0 at a random rotation.
+fn states(cloud: &[SurfacePoint], rng: &mut ChaCha8Rng) -> Vec<State> {
+    let body_from_model = sample_uniform_rotation(rng);
+    surface_walk(cloud, WARM_UP_STEPS + MEASURED_STEPS + 1, rng)
+        .iter()
+        .map(|p| {
+            let mut s = state_of(p, &body_from_model, &object_position());
+            Noise {
+                location_m: 0.002,
+                pose_deg: 2.0,
+            }
+            .apply(&mut s, rng);
+            s
+        })
+        .collect()
+}
+
+fn warmed_up(store: &Arc<ModelStore>, states: &[State]) -> LearningModule {
+    let mut lm = LearningModule::new(LmConfig::default(), store.clone()).unwrap();
+    for s in &states[..WARM_UP_STEPS] {
+        lm.step(s).unwrap();
+    }
+    lm
+}
+
+fn summary(store: &Arc<ModelStore>, states: &[State], threads: usize) {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let mut lm = warmed_up(store, states);
+        let mut ms = Vec::new();
+        let mut updated = 0usize;
+        let mut total = 0usize;
+        for s in &states[WARM_UP_STEPS..WARM_UP_STEPS + MEASURED_STEPS] {
+            let t = Instant::now();
+            let r = lm.step(s).unwrap();
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+            updated += r.hypotheses_updated;
+            total = r.hypotheses_total;
+        }
+        let secs: f64 = ms.iter().sum::<f64>() / 1e3;
+        ms.sort_by(f64::total_cmp);
+        println!(
+            "lm_step {threads} thread(s): median {:.2} ms, mean {:.2} ms, max {:.2} ms over steps {}..={}; \
+             {:.0} hypotheses tested/step of {total}; {:.2e} hypotheses tested/s; MLH {:?}",
+            ms[ms.len() / 2],
+            secs * 1e3 / ms.len() as f64,
+            ms[ms.len() - 1],
+            WARM_UP_STEPS + 1,
+            WARM_UP_STEPS + MEASURED_STEPS,
+            updated as f64 / ms.len() as f64,
+            updated as f64 / secs,
+            lm.mlh().map(|m| m.object.clone()),
+        );
+    });
+}
+
+fn bench(c: &mut Criterion) {
+    let mut rng = ChaCha8Rng::seed_from_u64(77);
+    let (store, walk_cloud) = memory(&mut rng);
+    let store = Arc::new(store);
+    let states = states(&walk_cloud, &mut rng);
+    for threads in [1, 2] {
+        summary(&store, &states, threads);
+    }
+    let mut group = c.benchmark_group("lm_step_after_5_steps");
+    group.sample_size(10);
+    for threads in [1, 2] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let lm = pool.install(|| warmed_up(&store, &states));
+        group.bench_function(format!("{threads}_threads"), |b| {
+            b.iter_batched(
+                || lm.clone(),
+                |mut lm| {
+                    pool.install(|| lm.step(&states[WARM_UP_STEPS]).unwrap().hypotheses_updated)
+                },
+                BatchSize::PerIteration,
+            )
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
