@@ -127,7 +127,7 @@ impl Default for GraphDeltaThresholds {
 }
 
 /// Configuration of the supervised learner (ALGORITHM.md section 3).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LearnerConfig {
     /// De-duplication thresholds (3.4).
@@ -136,15 +136,6 @@ pub struct LearnerConfig {
     /// models have no cap (issue 4 says 2000), so the default is `None`. When set, points
     /// beyond the cap are not accepted: old points are never removed (3.5).
     pub max_nodes: Option<usize>,
-}
-
-impl Default for LearnerConfig {
-    fn default() -> Self {
-        Self {
-            graph_delta_thresholds: GraphDeltaThresholds::default(),
-            max_nodes: None,
-        }
-    }
 }
 
 impl LearnerConfig {

@@ -169,8 +169,14 @@ impl Hypotheses {
         let n_k = mat_vec(r, &query.normal);
         let d1_k = mat_vec(r, &query.dir1);
         let [w_n, w_d, _] = config.feature_weights.pose_vectors;
-        let mut best = f64::NEG_INFINITY;
-        for (j, _) in model.nearest(x, config.max_nneighbors) {
+        // Only neighbours with D < max_match_distance count, and D >= the Euclidean
+        // distance, so the query can be bounded: the result is the in-radius part of
+        // the k nearest (3.8), and an empty set gives the "no neighbour" value -1. The
+        // bound is widened by a relative 1e-9 so rounding never drops a point; the exact
+        // test on D decides.
+        let bound = config.max_match_distance * (1.0 + 1e-9);
+        let mut best = -1.0_f64;
+        for (j, _) in model.nearest_within(x, config.max_nneighbors, bound) {
             let p = &model.locations()[j];
             let offset = [p[0] - x[0], p[1] - x[1], p[2] - x[2]];
             let v = if custom_distance(offset, n_k, query.curvature) < config.max_match_distance {

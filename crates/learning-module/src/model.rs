@@ -248,6 +248,27 @@ impl ObjectModel {
         };
         found.into_iter().map(|n| (n.item as usize, n.distance))
     }
+
+    /// The `k` nearest stored points of `query` among those closer than `radius`
+    /// (strict), as (index, squared distance): the in-radius part of [`Self::nearest`].
+    pub fn nearest_within(
+        &self,
+        query: &[f64; 3],
+        k: usize,
+        radius: f64,
+    ) -> impl Iterator<Item = (usize, f64)> {
+        let found = match (&self.tree, std::num::NonZeroUsize::new(k.min(self.len()))) {
+            (Some(tree), Some(k)) => tree.nearest_n_within_exclusive::<SquaredEuclidean>(
+                query,
+                radius * radius,
+                k,
+                true,
+                false,
+            ),
+            _ => Vec::new(),
+        };
+        found.into_iter().map(|n| (n.item as usize, n.distance))
+    }
 }
 
 fn distance_sq(a: &[f64; 3], b: &[f64; 3]) -> f64 {
@@ -364,6 +385,25 @@ mod tests {
                     assert_eq!(distance_sq(&model.locations()[i], &q), d);
                 }
             }
+        }
+        // The radius-bounded query is the in-radius part of the k nearest.
+        for _ in 0..200 {
+            let q = [
+                rng.gen_range(-0.06..0.06),
+                rng.gen_range(-0.06..0.06),
+                rng.gen_range(-0.06..0.06),
+            ];
+            let r = 0.01;
+            let mut got: Vec<f64> = model.nearest_within(&q, 10, r).map(|(_, d)| d).collect();
+            got.sort_by(f64::total_cmp);
+            let mut brute: Vec<f64> = model
+                .locations()
+                .iter()
+                .map(|p| distance_sq(p, &q))
+                .collect();
+            brute.sort_by(f64::total_cmp);
+            let expected: Vec<f64> = brute.into_iter().take(10).filter(|d| *d < r * r).collect();
+            assert_eq!(got, expected);
         }
         // k larger than the model returns every point.
         let small = ObjectModel::from_points("small", Vec3::zeros(), &pts[..3]);
