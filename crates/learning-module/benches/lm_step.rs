@@ -1,6 +1,7 @@
 //! Issue 4 benchmark: 77 synthetic objects of 2000 points each; the wall time of one
 //! inference step after the first 5 steps, on 1 and 2 threads, and the hypotheses
-//! updated per second. Paper defaults (default updater, "80%" threshold, k = 10).
+//! updated per second, with the paper defaults (default updater, "80%" threshold,
+//! k = 10) and with Monty HEAD's burst sampling (4.6, "all").
 //!
 //! Prints a summary over steps 6..=35 of one noisy episode (median step time,
 //! hypotheses tested per second), then runs criterion on step 6.
@@ -14,7 +15,10 @@ use std::time::Instant;
 use cmp_messages::geometry::sample_uniform_rotation;
 use cmp_messages::State;
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
-use learning_module::{LearningModule, LmConfig, ModelStore, ObjectModel, Observation};
+use learning_module::{
+    EvidenceThreshold, HypothesesUpdater, LearningModule, LmConfig, ModelStore, ObjectModel,
+    Observation,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use support::*;
@@ -89,21 +93,34 @@ fn states(cloud: &[SurfacePoint], rng: &mut ChaCha8Rng) -> Vec<State> {
         .collect()
 }
 
-fn warmed_up(store: &Arc<ModelStore>, states: &[State]) -> LearningModule {
-    let mut lm = LearningModule::new(LmConfig::default(), store.clone()).unwrap();
+/// The paper default, or Monty HEAD's burst sampling (4.6) with "all".
+fn config(burst: bool) -> LmConfig {
+    if burst {
+        LmConfig {
+            updater: HypothesesUpdater::BurstSampling,
+            evidence_threshold_config: EvidenceThreshold::All,
+            ..LmConfig::default()
+        }
+    } else {
+        LmConfig::default()
+    }
+}
+
+fn warmed_up(store: &Arc<ModelStore>, states: &[State], burst: bool) -> LearningModule {
+    let mut lm = LearningModule::new(config(burst), store.clone()).unwrap();
     for s in &states[..WARM_UP_STEPS] {
         lm.step(s).unwrap();
     }
     lm
 }
 
-fn summary(store: &Arc<ModelStore>, states: &[State], threads: usize) {
+fn summary(store: &Arc<ModelStore>, states: &[State], threads: usize, burst: bool) {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .unwrap();
     pool.install(|| {
-        let mut lm = warmed_up(store, states);
+        let mut lm = warmed_up(store, states, burst);
         let mut ms = Vec::new();
         let mut updated = 0usize;
         let mut total = 0usize;
@@ -117,8 +134,9 @@ fn summary(store: &Arc<ModelStore>, states: &[State], threads: usize) {
         let secs: f64 = ms.iter().sum::<f64>() / 1e3;
         ms.sort_by(f64::total_cmp);
         println!(
-            "lm_step {threads} thread(s): median {:.2} ms, mean {:.2} ms, max {:.2} ms over steps {}..={}; \
+            "lm_step {} {threads} thread(s): median {:.2} ms, mean {:.2} ms, max {:.2} ms over steps {}..={}; \
              {:.0} hypotheses tested/step of {total}; {:.2e} hypotheses tested/s; MLH {:?}",
+            if burst { "burst_sampling" } else { "paper default" },
             ms[ms.len() / 2],
             secs * 1e3 / ms.len() as f64,
             ms[ms.len() - 1],
@@ -136,26 +154,36 @@ fn bench(c: &mut Criterion) {
     let (store, walk_cloud) = memory(&mut rng);
     let store = Arc::new(store);
     let states = states(&walk_cloud, &mut rng);
-    for threads in [1, 2] {
-        summary(&store, &states, threads);
+    for burst in [false, true] {
+        for threads in [1, 2] {
+            summary(&store, &states, threads, burst);
+        }
     }
-    let mut group = c.benchmark_group("lm_step_after_5_steps");
+    let mut group = c.benchmark_group("lm_step_6");
     group.sample_size(10);
-    for threads in [1, 2] {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
-        let lm = pool.install(|| warmed_up(&store, &states));
-        group.bench_function(format!("{threads}_threads"), |b| {
-            b.iter_batched(
-                || lm.clone(),
-                |mut lm| {
-                    pool.install(|| lm.step(&states[WARM_UP_STEPS]).unwrap().hypotheses_updated)
-                },
-                BatchSize::PerIteration,
-            )
-        });
+    for burst in [false, true] {
+        for threads in [1, 2] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let lm = pool.install(|| warmed_up(&store, &states, burst));
+            let name = format!(
+                "{}_{threads}_threads",
+                if burst { "burst" } else { "paper" }
+            );
+            group.bench_function(name, |b| {
+                // The stepped LM is returned so that dropping it is not timed.
+                b.iter_batched(
+                    || lm.clone(),
+                    |mut lm| {
+                        pool.install(|| lm.step(&states[WARM_UP_STEPS]).unwrap());
+                        lm
+                    },
+                    BatchSize::PerIteration,
+                )
+            });
+        }
     }
     group.finish();
 }

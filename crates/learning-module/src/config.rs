@@ -255,6 +255,48 @@ impl From<EvidenceThreshold> for ThresholdRepr {
     }
 }
 
+/// Which hypotheses updater runs (ALGORITHM.md 4.1, 4.6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HypothesesUpdater {
+    /// The paper's updater: every stored point times every candidate frame, once (4.1).
+    Default,
+    /// Monty HEAD's `BurstSamplingHypothesesUpdater` (4.6): sampling bursts and
+    /// slope-based deletion. Requires `evidence_threshold_config = "all"`.
+    BurstSampling,
+}
+
+/// Parameters of burst sampling (ALGORITHM.md 4.6; Monty's class defaults).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BurstConfig {
+    /// Fraction of the stored points (times frames) sampled per burst step.
+    pub sampling_multiplier: f64,
+    /// Hypotheses whose slope falls below this (and are old enough) are deleted.
+    pub deletion_trigger_slope: f64,
+    /// Steps of one burst.
+    pub sampling_burst_duration: usize,
+    /// A burst starts when the best slope anywhere is at most this.
+    pub burst_trigger_slope: f64,
+    /// Evidence values kept per hypothesis for its slope.
+    pub window_size: usize,
+    /// Hypotheses younger than this are never deleted.
+    pub min_age: usize,
+}
+
+impl Default for BurstConfig {
+    fn default() -> Self {
+        Self {
+            sampling_multiplier: 0.4,
+            deletion_trigger_slope: 0.5,
+            sampling_burst_duration: 5,
+            burst_trigger_slope: 1.0,
+            window_size: 10,
+            min_age: 5,
+        }
+    }
+}
+
 /// Episode end conditions (ALGORITHM.md 4.4 "Episode end").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -316,6 +358,10 @@ pub struct LmConfig {
     pub vote_weight: f64,
     /// Episode end conditions.
     pub terminal: TerminalConfig,
+    /// The hypotheses updater (paper: `default`; HEAD benchmarks: `burst_sampling`).
+    pub updater: HypothesesUpdater,
+    /// Burst-sampling parameters (used with `updater = "burst_sampling"`).
+    pub burst: BurstConfig,
 }
 
 impl Default for LmConfig {
@@ -338,6 +384,8 @@ impl Default for LmConfig {
             vote_evidence_threshold: 0.8,
             vote_weight: 1.0,
             terminal: TerminalConfig::default(),
+            updater: HypothesesUpdater::Default,
+            burst: BurstConfig::default(),
         }
     }
 }
@@ -430,6 +478,40 @@ impl LmConfig {
             "a finite number",
         )?;
         non_negative("lm.vote_weight", self.vote_weight)?;
+        if self.updater == HypothesesUpdater::BurstSampling {
+            // ALGORITHM.md 4.6: burst sampling requires "all".
+            check(
+                self.evidence_threshold_config == EvidenceThreshold::All,
+                "lm.evidence_threshold_config",
+                self.evidence_threshold_config,
+                "\"all\" with updater = burst_sampling",
+            )?;
+            let b = &self.burst;
+            check(
+                b.sampling_multiplier.is_finite() && b.sampling_multiplier > 0.0,
+                "lm.burst.sampling_multiplier",
+                b.sampling_multiplier,
+                "a finite number > 0",
+            )?;
+            check(
+                b.deletion_trigger_slope.is_finite(),
+                "lm.burst.deletion_trigger_slope",
+                b.deletion_trigger_slope,
+                "a finite number",
+            )?;
+            check(
+                b.burst_trigger_slope.is_finite(),
+                "lm.burst.burst_trigger_slope",
+                b.burst_trigger_slope,
+                "a finite number",
+            )?;
+            check(
+                b.window_size >= 2,
+                "lm.burst.window_size",
+                b.window_size,
+                "an integer >= 2",
+            )?;
+        }
         let t = &self.terminal;
         check(
             t.max_eval_steps > t.min_eval_steps,

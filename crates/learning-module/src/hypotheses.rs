@@ -41,12 +41,22 @@ pub fn to_matrix(r: &RowMajor3) -> Mat3 {
 /// `e_k` and the symmetry flag `possible_k` (4.1, 4.5), each in its own array. Index `k`
 /// is the same hypothesis in every array and across steps (the default updater never
 /// adds or removes hypotheses after initialisation).
+///
+/// With burst sampling (4.6) each hypothesis also has an age and a ring buffer of its
+/// last `window` evidence values (the slope tracker); hypotheses are then deleted and
+/// appended, and every per-hypothesis array (flags included) moves with them.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Hypotheses {
     locations: Vec<[f64; 3]>,
     rotations: Vec<RowMajor3>,
     evidence: Vec<f64>,
     possible: Vec<bool>,
+    /// Slope-tracker window; 0 without burst sampling.
+    window: usize,
+    /// Evidence updates recorded per hypothesis.
+    age: Vec<usize>,
+    /// `window` values per hypothesis; the value of age `a` sits in slot `a % window`.
+    history: Vec<f64>,
 }
 
 /// The sensed quantities one evidence update compares with the stored points.
@@ -119,17 +129,41 @@ impl Hypotheses {
         candidates: &[Mat3],
         feature_evidence: &[f64],
     ) -> Self {
-        let n = model.len();
-        let total = n * candidates.len();
+        let all: Vec<usize> = (0..model.len()).collect();
+        Self::at_points(model, &all, candidates, feature_evidence, 0)
+    }
+
+    /// Hypotheses at the stored points `points` times `candidates`, candidate-major,
+    /// `R_k = N_i^T C`, `e_k = f_i` (4.1; 4.6 samples a subset of points). A non-zero
+    /// `window` starts a slope tracker (age 0, no values yet).
+    pub(crate) fn at_points(
+        model: &ObjectModel,
+        points: &[usize],
+        candidates: &[Mat3],
+        feature_evidence: &[f64],
+        window: usize,
+    ) -> Self {
+        let total = points.len() * candidates.len();
         let mut h = Hypotheses {
             locations: Vec::with_capacity(total),
             rotations: Vec::with_capacity(total),
             evidence: Vec::with_capacity(total),
             possible: vec![false; total],
+            window,
+            age: if window > 0 {
+                vec![0; total]
+            } else {
+                Vec::new()
+            },
+            history: if window > 0 {
+                vec![f64::NAN; total * window]
+            } else {
+                Vec::new()
+            },
         };
-        let stored: Vec<Mat3> = (0..n).map(|i| model.pose_matrix(i)).collect();
+        let stored: Vec<Mat3> = points.iter().map(|&i| model.pose_matrix(i)).collect();
         for c in candidates {
-            for (i, n_i) in stored.iter().enumerate() {
+            for (&i, n_i) in points.iter().zip(&stored) {
                 let model_from_body = n_i.transpose() * c;
                 h.locations.push(model.locations()[i]);
                 h.rotations.push(row_major(&model_from_body));
@@ -137,6 +171,78 @@ impl Hypotheses {
             }
         }
         h
+    }
+
+    /// ALGORITHM.md 4.6 slope of hypothesis `k`: the mean of the consecutive differences
+    /// of its recorded values in the window, i.e. `(newest - oldest) / (n - 1)`; NaN with
+    /// fewer than 2 values.
+    pub fn slope(&self, k: usize) -> f64 {
+        if self.window == 0 {
+            return f64::NAN;
+        }
+        let age = self.age[k];
+        let n = age.min(self.window);
+        if n < 2 {
+            return f64::NAN;
+        }
+        let row = &self.history[k * self.window..(k + 1) * self.window];
+        (row[(age - 1) % self.window] - row[(age - n) % self.window]) / (n - 1) as f64
+    }
+
+    /// The largest finite slope, if any (4.6 burst trigger).
+    pub(crate) fn max_slope(&self) -> Option<f64> {
+        (0..self.len())
+            .map(|k| self.slope(k))
+            .filter(|s| s.is_finite())
+            .reduce(f64::max)
+    }
+
+    /// ALGORITHM.md 4.6 deletion: keeps hypotheses with `slope >= deletion_trigger_slope`
+    /// or `age < min_age`, in order; every array moves with them.
+    pub(crate) fn retain_by_slope(&mut self, deletion_trigger_slope: f64, min_age: usize) {
+        let keep: Vec<bool> = (0..self.len())
+            .map(|k| self.age[k] < min_age || self.slope(k) >= deletion_trigger_slope)
+            .collect();
+        if keep.iter().all(|k| *k) {
+            return;
+        }
+        let w = self.window;
+        let mut next = 0;
+        for (k, _) in keep.iter().enumerate().filter(|(_, keep)| **keep) {
+            self.locations[next] = self.locations[k];
+            self.rotations[next] = self.rotations[k];
+            self.evidence[next] = self.evidence[k];
+            self.possible[next] = self.possible[k];
+            self.age[next] = self.age[k];
+            self.history.copy_within(k * w..(k + 1) * w, next * w);
+            next += 1;
+        }
+        self.locations.truncate(next);
+        self.rotations.truncate(next);
+        self.evidence.truncate(next);
+        self.possible.truncate(next);
+        self.age.truncate(next);
+        self.history.truncate(next * w);
+    }
+
+    /// Appends `other`'s hypotheses after these (4.6: new hypotheses go last).
+    pub(crate) fn append(&mut self, mut other: Hypotheses) {
+        self.window = self.window.max(other.window);
+        self.locations.append(&mut other.locations);
+        self.rotations.append(&mut other.rotations);
+        self.evidence.append(&mut other.evidence);
+        self.possible.append(&mut other.possible);
+        self.age.append(&mut other.age);
+        self.history.append(&mut other.history);
+    }
+
+    /// Records every hypothesis's current evidence in its tracker (4.6), `age += 1`.
+    pub(crate) fn record(&mut self) {
+        let w = self.window;
+        for k in 0..self.len() {
+            self.history[k * w + self.age[k] % w] = self.evidence[k];
+            self.age[k] += 1;
+        }
     }
 
     /// ALGORITHM.md 4.2: `x_k += R_k d_B` for every hypothesis.
@@ -278,6 +384,23 @@ pub(crate) fn feature_evidence_of(model: &ObjectModel, features: &FeatureEvidenc
         .collect()
 }
 
+/// ALGORITHM.md 4.6 sampling: the `count / h` stored points with the highest feature
+/// evidence (stable ascending sort, the last ones), where
+/// `count = round(N * min(multiplier, h))` rounded down to a multiple of `h`.
+pub(crate) fn burst_sample_points(
+    feature_evidence: &[f64],
+    frames: usize,
+    sampling_multiplier: f64,
+) -> Vec<usize> {
+    let n = feature_evidence.len();
+    let mut count = (n as f64 * sampling_multiplier.min(frames as f64)).round() as usize;
+    count -= count % frames;
+    let nodes = (count / frames).min(n);
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| feature_evidence[a].total_cmp(&feature_evidence[b]));
+    order.split_off(n - nodes)
+}
+
 /// Rotation angle between two row-major rotations, `arccos(clip((tr(A^T B) - 1) / 2))`
 /// (4.4 pose resolved).
 pub fn rotation_angle_between(a: &RowMajor3, b: &RowMajor3) -> f64 {
@@ -288,8 +411,56 @@ pub fn rotation_angle_between(a: &RowMajor3, b: &RowMajor3) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::observation::Observation;
     use cmp_messages::geometry::from_euler_xyz_deg;
     use cmp_messages::PoseVectors;
+
+    #[test]
+    fn slope_tracker_keeps_a_window_and_deletion_moves_every_array() {
+        let model = ObjectModel::from_points(
+            "m",
+            Vec3::zeros(),
+            &[0.0, 1.0, 2.0].map(|x| Observation {
+                location: Vec3::new(x, 0.0, 0.0),
+                pose_vectors: PoseVectors::new(Vec3::z(), Vec3::x(), Vec3::y()),
+                pose_fully_defined: true,
+                hsv: None,
+                principal_curvatures_log: None,
+            }),
+        );
+        let mut h =
+            Hypotheses::at_points(&model, &[0, 1, 2], &[Mat3::identity()], &[0.0, 0.0, 0.0], 3);
+        assert!(h.slope(0).is_nan());
+        // Hypothesis 0 gains 2 per step, 1 gains 0.25, 2 gains 1.
+        for step in 1..=6 {
+            let s = step as f64;
+            h.evidence_mut().copy_from_slice(&[2.0 * s, 0.25 * s, s]);
+            h.record();
+        }
+        assert_eq!(h.slope(0), 2.0); // window 3: (12 - 8) / 2
+        assert_eq!(h.slope(1), 0.25);
+        assert_eq!(h.max_slope(), Some(2.0));
+        h.possible_mut()[2] = true;
+        h.retain_by_slope(0.5, 5);
+        assert_eq!(h.len(), 2);
+        assert_eq!(h.locations()[1], [2.0, 0.0, 0.0]);
+        assert_eq!(h.possible(), &[false, true]);
+        assert_eq!(h.slope(1), 1.0);
+        // Young hypotheses are kept whatever their slope.
+        let young = Hypotheses::at_points(&model, &[1], &[Mat3::identity()], &[0.0, 0.0, 0.0], 3);
+        h.append(young);
+        h.retain_by_slope(0.5, 5);
+        assert_eq!(h.len(), 3);
+    }
+
+    #[test]
+    fn burst_samples_the_best_points() {
+        let f = [0.1, 0.9, 0.5, 0.9, 0.0, 0.3, 0.7, 0.2, 0.6, 0.8];
+        // N = 10, h = 2: count = 4, 2 nodes: the two 0.9s, in stable order.
+        assert_eq!(burst_sample_points(&f, 2, 0.4), vec![1, 3]);
+        // h = 8: count = round(4) - 4 % 8 = 0: nothing.
+        assert!(burst_sample_points(&f, 8, 0.4).is_empty());
+    }
 
     #[test]
     fn candidate_rotation_maps_sensed_frame_onto_stored_frame() {

@@ -11,10 +11,11 @@
 //! function of (models, config, States), so a run can be replayed exactly, and its
 //! result does not depend on the number of threads.
 //!
-//! Options implemented: the paper's default hypotheses updater (4.1, no resampling) and
-//! every `evidence_threshold_config` of 4.3 (paper default "80%"). Burst sampling (4.6)
-//! and voting (section 5) are not implemented yet; the per-hypothesis evidence is
-//! reachable through [`LearningModule::hypotheses`] for them.
+//! Options: the paper's default hypotheses updater (4.1, no resampling) with the "80%"
+//! threshold is the default; Monty HEAD's burst sampling (4.6) is
+//! `updater = "burst_sampling"` with `evidence_threshold_config = "all"`. Voting
+//! (section 5) is not implemented yet; the per-hypothesis evidence is reachable through
+//! [`LearningModule::hypotheses`] for it.
 
 pub mod config;
 pub mod evidence;
@@ -28,7 +29,8 @@ pub mod store;
 pub mod stream;
 
 pub use config::{
-    ConfigError, EvidenceThreshold, GraphDeltaThresholds, LearnerConfig, LmConfig, TerminalConfig,
+    BurstConfig, ConfigError, EvidenceThreshold, GraphDeltaThresholds, HypothesesUpdater,
+    LearnerConfig, LmConfig, TerminalConfig,
 };
 pub use hypotheses::Hypotheses;
 pub use learner::Learner;

@@ -13,11 +13,11 @@ use cmp_messages::{Rot3, State, Vec3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{EvidenceThreshold, LmConfig};
+use crate::config::{EvidenceThreshold, HypothesesUpdater, LmConfig};
 use crate::evidence::{relevant_curvature, FeatureEvidence, QueryFeatures};
 use crate::hypotheses::{
-    candidate_frames, feature_evidence_of, rotation_angle_between, to_matrix, Hypotheses, Query,
-    RowMajor3,
+    burst_sample_points, candidate_frames, feature_evidence_of, rotation_angle_between, to_matrix,
+    Hypotheses, Query, RowMajor3,
 };
 use crate::observation::Observation;
 use crate::store::ModelStore;
@@ -121,7 +121,8 @@ pub struct StepResult {
     pub terminal_state: Option<TerminalState>,
 }
 
-/// The evidence LM of ALGORITHM.md section 4 with the default hypotheses updater (4.1).
+/// The evidence LM of ALGORITHM.md section 4, with the default hypotheses updater (4.1)
+/// or burst sampling (4.6).
 #[derive(Debug, Clone)]
 pub struct LearningModule {
     config: LmConfig,
@@ -135,6 +136,8 @@ pub struct LearningModule {
     no_match: bool,
     symmetry_evidence: usize,
     detection: Option<Detection>,
+    /// Remaining steps of the current sampling burst (4.6).
+    burst_left: usize,
 }
 
 impl LearningModule {
@@ -154,6 +157,7 @@ impl LearningModule {
             no_match: false,
             symmetry_evidence: 0,
             detection: None,
+            burst_left: 0,
         })
     }
 
@@ -181,6 +185,7 @@ impl LearningModule {
             no_match: false,
             symmetry_evidence: 0,
             detection: None,
+            burst_left: 0,
         };
     }
 
@@ -241,11 +246,13 @@ impl LearningModule {
             return Ok(self.result(false, 0));
         };
         self.lm_steps += 1;
-        let updated = if self.initialised {
-            self.update_evidence(&observation)
-        } else {
-            self.initialise(&observation);
-            self.hypotheses.iter().map(Hypotheses::len).sum()
+        let updated = match self.config.updater {
+            HypothesesUpdater::BurstSampling => self.burst_step(&observation),
+            HypothesesUpdater::Default if self.initialised => self.update_evidence(&observation),
+            HypothesesUpdater::Default => {
+                self.initialise(&observation);
+                self.hypotheses.iter().map(Hypotheses::len).sum()
+            }
         };
         self.refresh_mlh();
         self.refresh_possible_matches();
@@ -289,6 +296,55 @@ impl LearningModule {
             })
             .collect();
         self.initialised = true;
+    }
+
+    /// ALGORITHM.md 4.6, one processed step of burst sampling: start a burst when the
+    /// best slope anywhere is at most `burst_trigger_slope`; per object delete
+    /// hypotheses with a low slope, test all the others (4.3 with "all"), append this
+    /// step's samples during a burst, and record the evidence in the slope trackers.
+    /// The first processed step always starts a burst (no slopes yet).
+    fn burst_step(&mut self, observation: &Observation) -> usize {
+        let b = self.config.burst.clone();
+        let best_slope = self
+            .hypotheses
+            .iter()
+            .filter_map(Hypotheses::max_slope)
+            .reduce(f64::max);
+        if best_slope.unwrap_or(f64::NEG_INFINITY) <= b.burst_trigger_slope && self.burst_left == 0
+        {
+            self.burst_left = b.sampling_burst_duration;
+        }
+        let sampling = self.burst_left > 0;
+        let query = self.query(observation);
+        let candidates = candidate_frames(observation, self.config.umbilical_num_poses);
+        let config = &self.config;
+        let tested = self
+            .hypotheses
+            .par_iter_mut()
+            .zip(self.store.models().par_iter())
+            .map(|(h, model)| {
+                // Selection uses the slopes before this step.
+                h.retain_by_slope(b.deletion_trigger_slope, b.min_age);
+                let f = feature_evidence_of(model, &query.features);
+                let new = if sampling {
+                    let points = burst_sample_points(&f, candidates.len(), b.sampling_multiplier);
+                    Hypotheses::at_points(model, &points, &candidates, &f, b.window_size)
+                } else {
+                    Hypotheses::default()
+                };
+                let tested = if h.is_empty() {
+                    0
+                } else {
+                    h.update_evidence(model, &query, &f, f64::NEG_INFINITY, config)
+                };
+                h.append(new);
+                h.record();
+                tested
+            })
+            .sum();
+        self.burst_left = self.burst_left.saturating_sub(1);
+        self.initialised = true;
+        tested
     }
 
     /// ALGORITHM.md 4.3 for every object; returns the number of hypotheses tested.

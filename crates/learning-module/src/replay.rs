@@ -351,18 +351,6 @@ fn configs(
             });
         }
     }
-    if let Some(updater) = header_config
-        .pointer("/lm/updater")
-        .and_then(|v| v.as_str())
-    {
-        if updater != "default" {
-            return Err(ReplayError::Unsupported {
-                path: path.to_path_buf(),
-                line: 1,
-                message: format!("config.lm.updater '{updater}' is not implemented (only the default updater of ALGORITHM.md 4.1)"),
-            });
-        }
-    }
     let learner = merge_config(
         &LearnerConfig::default(),
         header_config.get("learning"),
@@ -374,7 +362,7 @@ fn configs(
     let mut lm = merge_config(
         &LmConfig::default(),
         header_config.get("lm"),
-        &["updater", "burst", "vote_displacement"],
+        &["vote_displacement"],
         &overrides,
         "lm",
         path,
@@ -413,7 +401,6 @@ pub fn header_config(
     if let Some(t) = terminal.as_object_mut() {
         t.insert("match_count".into(), 1.into());
     }
-    lm_value["updater"] = "default".into();
     serde_json::json!({
         "objects": objects,
         "learning": learner,

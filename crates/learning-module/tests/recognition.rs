@@ -7,7 +7,8 @@ use std::sync::Arc;
 
 use cmp_messages::geometry::{sample_uniform_rotation, Rot3};
 use learning_module::{
-    Detection, LearnerConfig, LearningModule, LmConfig, ModelStore, TerminalState,
+    Detection, EvidenceThreshold, HypothesesUpdater, LearnerConfig, LearningModule, LmConfig,
+    ModelStore, TerminalState,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -147,4 +148,62 @@ fn the_mug_resolves_a_unique_pose_without_the_symmetry_shortcut() {
     // Resolved: every possible pose lies within 0.35 rad (20 degrees) of the MLH, and
     // the true pose is among them.
     assert!(error_deg < 20.0, "{error_deg}");
+}
+
+#[test]
+fn burst_sampling_recognises_the_three_objects() {
+    // Monty HEAD's updater (ALGORITHM.md 4.6), with the "all" threshold it requires.
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let store = memory(&mut rng);
+    let config = LmConfig {
+        updater: HypothesesUpdater::BurstSampling,
+        evidence_threshold_config: EvidenceThreshold::All,
+        ..LmConfig::default()
+    };
+    let mut lm = LearningModule::new(config, store.clone()).unwrap();
+    let full: usize = store.models().iter().map(|m| 2 * m.len()).sum();
+    for object in [mug(), rounded_box(), cylinder()] {
+        let cloud = object.sample(20_000, &mut rng);
+        let body_from_model = sample_uniform_rotation(&mut rng);
+        let walk = surface_walk(&cloud, 100, &mut rng);
+        lm.reset();
+        let first = lm
+            .step(&state_of(&walk[0], &body_from_model, &object_position()))
+            .unwrap();
+        // The first step is a burst: round(0.4 N) hypotheses per object, not 2N.
+        let expected: usize = store
+            .models()
+            .iter()
+            .map(|m| (0.4 * m.len() as f64).round() as usize / 2 * 2)
+            .sum();
+        assert_eq!(first.hypotheses_total, expected);
+        assert!(first.hypotheses_total < full);
+        let d = episode_from(&mut lm, &walk[1..], &body_from_model);
+        let error_deg = d.rotation_error(&body_from_model).map(f64::to_degrees);
+        eprintln!(
+            "burst {}: {:?} {:?} after {} steps, error {error_deg:?}",
+            object.name, d.terminal_state, d.object, d.lm_steps
+        );
+        assert_eq!(d.object.as_deref(), Some(object.name.as_str()));
+        assert!(error_deg.unwrap() < 10.0, "{}: {error_deg:?}", object.name);
+    }
+}
+
+/// Continues an episode along `walk` without resetting.
+fn episode_from(
+    lm: &mut LearningModule,
+    walk: &[SurfacePoint],
+    body_from_model: &Rot3,
+) -> Detection {
+    for p in walk {
+        if lm
+            .step(&state_of(p, body_from_model, &object_position()))
+            .unwrap()
+            .terminal_state
+            .is_some()
+        {
+            break;
+        }
+    }
+    lm.time_out().clone()
 }
