@@ -1,6 +1,8 @@
 //! `cargo xtask`: the project's task runner (benchmarks, replays, experiment runs).
 
 mod bench_env;
+mod report;
+mod run_benchmark;
 
 use std::path::PathBuf;
 
@@ -32,9 +34,35 @@ enum Command {
         #[arg(long)]
         cache_dir: Option<PathBuf>,
     },
+    /// Train and evaluate experiments (configs/NAME.toml), writing OUT/episodes.jsonl,
+    /// OUT/summary.md, OUT/summary.json and plots. A killed run resumes.
+    RunBenchmark {
+        /// Config names (`quick`) or paths; default `quick`.
+        configs: Vec<String>,
+        /// YCB directory (official google_16k layout); default ../shared/ycb if present.
+        #[arg(long)]
+        ycb_dir: Option<PathBuf>,
+        /// Results folder (default out/benchmark).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Converted-asset cache (default target/tbs-assets).
+        #[arg(long)]
+        cache_dir: Option<PathBuf>,
+        /// Trained-model cache (default models/).
+        #[arg(long)]
+        models_dir: Option<PathBuf>,
+        /// Worker threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+    },
 }
 
 fn main() -> Result<()> {
+    // Mesa's llvmpipe renders a 64x64 image fastest on the calling thread; our
+    // parallelism is one environment per worker instead.
+    if std::env::var_os("LP_NUM_THREADS").is_none() {
+        std::env::set_var("LP_NUM_THREADS", "1");
+    }
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
@@ -48,5 +76,26 @@ fn main() -> Result<()> {
             steps,
             cache_dir,
         } => bench_env::run(ycb_dir, &object, steps, cache_dir),
+        Command::RunBenchmark {
+            configs,
+            ycb_dir,
+            out,
+            cache_dir,
+            models_dir,
+            threads,
+        } => {
+            if let Some(threads) = threads {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build_global()?;
+            }
+            run_benchmark::run(run_benchmark::Options {
+                configs,
+                ycb_dir,
+                out,
+                cache_dir,
+                models_dir,
+            })
+        }
     }
 }

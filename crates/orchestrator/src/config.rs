@@ -1,0 +1,615 @@
+//! Experiment configs (`configs/*.toml`), validated on load: an unknown key, a wrong type
+//! or an out-of-range value is an error naming the file, the line and the key.
+
+use std::path::{Path, PathBuf};
+
+use cmp_messages::geometry::{
+    EVALUATION_ROTATIONS_5_EULER_XYZ_DEG, TRAINING_ROTATIONS_EULER_XYZ_DEG,
+};
+use environment::AgentKind;
+use goal_state_generator::GsgConfig;
+use learning_module::{LearnerConfig, LmConfig, TerminalConfig};
+use motor_system::MotorConfig;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// A config that cannot be used, with where the problem is.
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    /// The file cannot be read.
+    #[error("cannot read config {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// A syntax error, unknown key or wrong type.
+    #[error("{path}:{line}: key '{key}': {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line (0 when unknown).
+        line: usize,
+        /// Dotted key path.
+        key: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// A value outside its range.
+    #[error("{path}:{line}: key '{key}': {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line of the key (0 when it is a default).
+        line: usize,
+        /// Dotted key path.
+        key: String,
+        /// What was expected.
+        message: String,
+    },
+}
+
+/// Where objects come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObjectSourceKind {
+    /// The project's generated shapes.
+    Builtin,
+    /// YCB scans from `--ycb-dir`.
+    Ycb,
+}
+
+/// Which objects an experiment uses.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObjectsConfig {
+    /// `builtin` or `ycb`.
+    pub source: ObjectSourceKind,
+    /// A named list (`all`, `distinct_10`, `similar_10`, `ycb_77`) or `custom` with `names`.
+    #[serde(default = "default_list")]
+    pub list: String,
+    /// The objects when `list = "custom"`.
+    #[serde(default)]
+    pub names: Vec<String>,
+}
+
+fn default_list() -> String {
+    "all".into()
+}
+
+/// The 10 distinct objects (ALGORITHM.md 8.3).
+pub const DISTINCT_10: [&str; 10] = [
+    "mug",
+    "bowl",
+    "potted_meat_can",
+    "spoon",
+    "strawberry",
+    "mustard_bottle",
+    "dice",
+    "golf_ball",
+    "c_lego_duplo",
+    "banana",
+];
+
+/// The 10 similar objects (ALGORITHM.md 8.3).
+pub const SIMILAR_10: [&str; 10] = [
+    "mug",
+    "e_cups",
+    "knife",
+    "fork",
+    "spoon",
+    "c_cups",
+    "d_cups",
+    "cracker_box",
+    "sugar_box",
+    "pudding_box",
+];
+
+/// The 77 objects in Monty's episode order (ALGORITHM.md 8.3).
+pub const YCB_77: [&str; 77] = [
+    "mug",
+    "bowl",
+    "potted_meat_can",
+    "master_chef_can",
+    "i_cups",
+    "spoon",
+    "b_cups",
+    "pitcher_base",
+    "knife",
+    "b_marbles",
+    "h_cups",
+    "strawberry",
+    "power_drill",
+    "padlock",
+    "golf_ball",
+    "hammer",
+    "softball",
+    "orange",
+    "c_lego_duplo",
+    "c_toy_airplane",
+    "b_lego_duplo",
+    "banana",
+    "nine_hole_peg_test",
+    "tomato_soup_can",
+    "baseball",
+    "g_cups",
+    "gelatin_box",
+    "lemon",
+    "plum",
+    "racquetball",
+    "plate",
+    "pudding_box",
+    "e_cups",
+    "apple",
+    "j_cups",
+    "foam_brick",
+    "large_marker",
+    "peach",
+    "phillips_screwdriver",
+    "a_toy_airplane",
+    "e_lego_duplo",
+    "sugar_box",
+    "a_colored_wood_blocks",
+    "c_cups",
+    "pear",
+    "f_cups",
+    "wood_block",
+    "d_lego_duplo",
+    "b_toy_airplane",
+    "b_colored_wood_blocks",
+    "g_lego_duplo",
+    "a_lego_duplo",
+    "mini_soccer_ball",
+    "medium_clamp",
+    "a_marbles",
+    "extra_large_clamp",
+    "d_cups",
+    "e_toy_airplane",
+    "adjustable_wrench",
+    "rubiks_cube",
+    "f_lego_duplo",
+    "a_cups",
+    "skillet_lid",
+    "sponge",
+    "tennis_ball",
+    "spatula",
+    "d_toy_airplane",
+    "chain",
+    "scissors",
+    "mustard_bottle",
+    "bleach_cleanser",
+    "tuna_fish_can",
+    "cracker_box",
+    "fork",
+    "large_clamp",
+    "dice",
+    "flat_screwdriver",
+];
+
+/// Training settings (ALGORITHM.md 8.5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingConfig {
+    /// `distant` (spiral scan) or `surface`.
+    pub agent: AgentKind,
+    /// `training_14`, `training_first_3`, or `custom` with `rotations_euler_xyz_deg`.
+    #[serde(default = "default_training_rotations")]
+    pub rotations: String,
+    /// Explicit rotations for `rotations = "custom"`.
+    #[serde(default)]
+    pub rotations_euler_xyz_deg: Vec<[f64; 3]>,
+    /// Stop after this many processed steps (`num_exploratory_steps`).
+    #[serde(default = "default_exploratory_steps")]
+    pub num_exploratory_steps: usize,
+    /// Stop after this many environment steps.
+    #[serde(default = "default_training_total_steps")]
+    pub max_total_steps: usize,
+    /// The learner (de-duplication thresholds, point cap).
+    #[serde(default)]
+    pub learning: LearnerConfig,
+}
+
+fn default_training_rotations() -> String {
+    "training_14".into()
+}
+fn default_exploratory_steps() -> usize {
+    500
+}
+fn default_training_total_steps() -> usize {
+    6000
+}
+
+/// Sensor noise of an evaluation (ALGORITHM.md 8.7).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NoiseKind {
+    /// No noise.
+    None,
+    /// Location noise only (paper Figs. 5 and 6).
+    Location,
+    /// The full noise set of 2.7.
+    Full,
+}
+
+/// One evaluation condition: one row of the summary table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvaluationConfig {
+    /// Condition name (the summary row is `experiment/name` when there are several).
+    #[serde(default = "default_condition")]
+    pub name: String,
+    /// `distant` or `surface`.
+    pub agent: AgentKind,
+    /// `evaluation_5`, `training_14`, `training_first_3`, `random_N` or `custom`.
+    pub rotations: String,
+    /// Explicit rotations for `rotations = "custom"`.
+    #[serde(default)]
+    pub rotations_euler_xyz_deg: Vec<[f64; 3]>,
+    /// Use the goal-state generator's jumps (section 6).
+    #[serde(default = "default_true")]
+    pub hypothesis_testing: bool,
+    /// Sensor noise.
+    #[serde(default = "default_noise")]
+    pub noise: NoiseKind,
+    /// The paper's "new colour" condition.
+    #[serde(default)]
+    pub new_colour: bool,
+    /// Step limits (ALGORITHM.md 8.6).
+    #[serde(default)]
+    pub terminal: TerminalConfig,
+}
+
+fn default_condition() -> String {
+    "default".into()
+}
+fn default_true() -> bool {
+    true
+}
+fn default_noise() -> NoiseKind {
+    NoiseKind::Full
+}
+
+/// A whole experiment.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentConfig {
+    /// Experiment name (defaults to the file stem).
+    #[serde(default)]
+    pub name: String,
+    /// What the experiment reproduces.
+    #[serde(default)]
+    pub description: String,
+    /// Seed of every random choice.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// The objects.
+    pub objects: ObjectsConfig,
+    /// Training.
+    pub training: TrainingConfig,
+    /// The evaluation conditions.
+    pub evaluation: Vec<EvaluationConfig>,
+    /// Learning-module parameters (section 4).
+    #[serde(default)]
+    pub lm: LmConfig,
+    /// Motor-system parameters (section 7).
+    #[serde(default)]
+    pub motor: MotorConfig,
+    /// Goal-state-generator parameters (section 6).
+    #[serde(default)]
+    pub gsg: GsgConfig,
+    /// Evidence traces are kept for this many episodes per condition.
+    #[serde(default = "default_traced")]
+    pub traced_episodes: usize,
+}
+
+fn default_seed() -> u64 {
+    42
+}
+fn default_traced() -> usize {
+    3
+}
+
+/// Resolves a rotation-list name.
+pub fn resolve_rotations(
+    name: &str,
+    custom: &[[f64; 3]],
+    seed: u64,
+) -> Result<Vec<[f64; 3]>, String> {
+    match name {
+        "training_14" => Ok(TRAINING_ROTATIONS_EULER_XYZ_DEG.to_vec()),
+        "training_first_3" => Ok(TRAINING_ROTATIONS_EULER_XYZ_DEG[..3].to_vec()),
+        "evaluation_5" => Ok(EVALUATION_ROTATIONS_5_EULER_XYZ_DEG.to_vec()),
+        "custom" if !custom.is_empty() => Ok(custom.to_vec()),
+        "custom" => Err("`custom` needs a non-empty rotations_euler_xyz_deg".into()),
+        other => {
+            let count = other
+                .strip_prefix("random_")
+                .and_then(|n| n.parse::<usize>().ok())
+                .filter(|n| *n > 0)
+                .ok_or_else(|| {
+                    format!("unknown rotation list '{other}': expected training_14, training_first_3, evaluation_5, random_N or custom")
+                })?;
+            Ok(crate::seeds::random_rotations(seed, count))
+        }
+    }
+}
+
+/// The byte offset of `key` under `[table]` (or `[[table]]` number `index`) in `text`.
+fn locate(text: &str, table: &str, index: usize, key: &str) -> usize {
+    let mut current = String::new();
+    let mut seen = 0usize;
+    let mut found_table = table.is_empty();
+    for (i, line) in text.lines().enumerate() {
+        let t = line.trim();
+        if let Some(header) = t.strip_prefix("[[").and_then(|h| h.strip_suffix("]]")) {
+            current = header.trim().to_owned();
+            if current == table {
+                found_table = seen == index;
+                seen += 1;
+            } else {
+                found_table = false;
+            }
+            continue;
+        }
+        if let Some(header) = t.strip_prefix('[').and_then(|h| h.strip_suffix(']')) {
+            current = header.trim().to_owned();
+            found_table = current == table;
+            continue;
+        }
+        let in_scope = found_table || (table.is_empty() && current.is_empty());
+        if in_scope && t.split('=').next().map(str::trim) == Some(key) {
+            return i + 1;
+        }
+    }
+    0
+}
+
+impl ExperimentConfig {
+    /// Reads and validates `path`.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        let mut config = Self::parse(&text, path)?;
+        if config.name.is_empty() {
+            config.name = path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
+        }
+        Ok(config)
+    }
+
+    /// Parses and validates TOML `text`; `path` is only used in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let deserializer = toml::Deserializer::new(text);
+        let config: Self = serde_path_to_error::deserialize(deserializer).map_err(|e| {
+            let key = e.path().to_string();
+            let inner = e.into_inner();
+            let line = inner
+                .span()
+                .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1)
+                .unwrap_or(0);
+            ConfigError::Parse {
+                path: path.to_owned(),
+                line,
+                key,
+                message: inner.message().to_owned(),
+            }
+        })?;
+        config.validate(text, path)?;
+        Ok(config)
+    }
+
+    fn validate(&self, text: &str, path: &Path) -> Result<(), ConfigError> {
+        let invalid =
+            |table: &str, index: usize, key: &str, message: String| ConfigError::Invalid {
+                path: path.to_owned(),
+                line: locate(text, table, index, key.rsplit('.').next().unwrap_or(key)),
+                key: if table.is_empty() {
+                    key.to_owned()
+                } else {
+                    format!("{table}.{key}")
+                },
+                message,
+            };
+        match self.objects.list.as_str() {
+            "all" | "distinct_10" | "similar_10" | "ycb_77" => {}
+            "custom" if !self.objects.names.is_empty() => {}
+            "custom" => return Err(invalid("objects", 0, "names", "`custom` needs a non-empty names list".into())),
+            other => {
+                return Err(invalid(
+                    "objects",
+                    0,
+                    "list",
+                    format!("unknown list '{other}': expected all, distinct_10, similar_10, ycb_77 or custom"),
+                ))
+            }
+        }
+        if self.objects.source == ObjectSourceKind::Builtin
+            && matches!(
+                self.objects.list.as_str(),
+                "distinct_10" | "similar_10" | "ycb_77"
+            )
+        {
+            return Err(invalid(
+                "objects",
+                0,
+                "list",
+                format!(
+                    "'{}' names YCB objects; use source = \"ycb\"",
+                    self.objects.list
+                ),
+            ));
+        }
+        resolve_rotations(
+            &self.training.rotations,
+            &self.training.rotations_euler_xyz_deg,
+            self.seed,
+        )
+        .map_err(|m| invalid("training", 0, "rotations", m))?;
+        if self.training.num_exploratory_steps == 0 {
+            return Err(invalid(
+                "training",
+                0,
+                "num_exploratory_steps",
+                "expected at least 1".into(),
+            ));
+        }
+        if self.training.max_total_steps == 0 {
+            return Err(invalid(
+                "training",
+                0,
+                "max_total_steps",
+                "expected at least 1".into(),
+            ));
+        }
+        self.training
+            .learning
+            .validate()
+            .map_err(|e| invalid("training.learning", 0, &e.key, e.to_string()))?;
+        if self.evaluation.is_empty() {
+            return Err(invalid(
+                "",
+                0,
+                "evaluation",
+                "at least one [[evaluation]] table is needed".into(),
+            ));
+        }
+        for (i, eval) in self.evaluation.iter().enumerate() {
+            resolve_rotations(&eval.rotations, &eval.rotations_euler_xyz_deg, self.seed)
+                .map_err(|m| invalid("evaluation", i, "rotations", m))?;
+            if eval.terminal.max_eval_steps == 0 || eval.terminal.max_total_steps == 0 {
+                return Err(invalid(
+                    "evaluation",
+                    i,
+                    "terminal",
+                    "step limits must be at least 1".into(),
+                ));
+            }
+            if self
+                .evaluation
+                .iter()
+                .filter(|e| e.name == eval.name)
+                .count()
+                > 1
+            {
+                return Err(invalid(
+                    "evaluation",
+                    i,
+                    "name",
+                    format!("condition name '{}' is used twice", eval.name),
+                ));
+            }
+        }
+        self.lm
+            .validate()
+            .map_err(|e| invalid("lm", 0, &e.key, e.to_string()))?;
+        self.motor.validate().map_err(|e| {
+            let key = match &e {
+                motor_system::MotorError::Config { key, .. } => *key,
+                motor_system::MotorError::Positioning(_) => "",
+            };
+            invalid("motor", 0, key, e.to_string())
+        })?;
+        Ok(())
+    }
+
+    /// The object names this experiment uses, given the source's available objects.
+    pub fn object_names(&self, available: &[String]) -> Vec<String> {
+        match self.objects.list.as_str() {
+            "distinct_10" => DISTINCT_10.iter().map(|s| s.to_string()).collect(),
+            "similar_10" => SIMILAR_10.iter().map(|s| s.to_string()).collect(),
+            "ycb_77" => YCB_77.iter().map(|s| s.to_string()).collect(),
+            "custom" => self.objects.names.clone(),
+            _ => available.to_vec(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINIMAL: &str = r#"
+name = "t"
+[objects]
+source = "builtin"
+[training]
+agent = "distant"
+[[evaluation]]
+agent = "distant"
+rotations = "evaluation_5"
+"#;
+
+    fn parse(text: &str) -> Result<ExperimentConfig, ConfigError> {
+        ExperimentConfig::parse(text, Path::new("configs/t.toml"))
+    }
+
+    #[test]
+    fn a_minimal_config_gets_the_specification_defaults() {
+        let c = parse(MINIMAL).unwrap();
+        assert_eq!(c.seed, 42);
+        assert_eq!(c.training.num_exploratory_steps, 500);
+        assert_eq!(c.evaluation[0].terminal.max_eval_steps, 500);
+        assert_eq!(c.evaluation[0].noise, NoiseKind::Full);
+        assert!(c.evaluation[0].hypothesis_testing);
+    }
+
+    #[test]
+    fn an_unknown_key_names_file_line_and_key() {
+        let text = MINIMAL.replace(
+            "rotations = \"evaluation_5\"",
+            "rotations = \"evaluation_5\"\nnoize = \"full\"",
+        );
+        let err = parse(&text).unwrap_err().to_string();
+        assert!(err.starts_with("configs/t.toml:10:"), "{err}");
+        assert!(err.contains("noize"), "{err}");
+    }
+
+    #[test]
+    fn a_wrong_type_names_the_key() {
+        let text = MINIMAL.replace(
+            "[[evaluation]]",
+            "[lm]\nmax_nneighbors = \"ten\"\n[[evaluation]]",
+        );
+        let err = parse(&text).unwrap_err().to_string();
+        assert!(err.contains("lm.max_nneighbors"), "{err}");
+        assert!(err.contains(":8:"), "{err}");
+    }
+
+    #[test]
+    fn an_out_of_range_value_names_the_line() {
+        let text = MINIMAL.replace("rotations = \"evaluation_5\"", "rotations = \"sideways\"");
+        let err = parse(&text).unwrap_err().to_string();
+        assert!(
+            err.contains("configs/t.toml:9: key 'evaluation.rotations'"),
+            "{err}"
+        );
+        let text = MINIMAL.replace(
+            "agent = \"distant\"\n[[",
+            "agent = \"distant\"\nnum_exploratory_steps = 0\n[[",
+        );
+        let err = parse(&text).unwrap_err().to_string();
+        assert!(
+            err.contains(":7: key 'training.num_exploratory_steps'"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn every_shipped_config_loads() {
+        let dir = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs"));
+        let mut count = 0;
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                ExperimentConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
+                count += 1;
+            }
+        }
+        assert!(count >= 1);
+    }
+}

@@ -1,0 +1,410 @@
+//! One training or evaluation episode on an environment: the loop MuJoCo patch ->
+//! sensor module -> learning module -> policy -> next patch (ALGORITHM.md 7.8, 8.5, 8.6).
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use cmp_messages::geometry::{from_euler_xyz_deg, quat_to_wxyz, transform, Rot3, Vec3};
+use cmp_messages::Action;
+use environment::{AgentKind, CameraImage, Environment, ObjectPlacement, Observation};
+use goal_state_generator::GoalStateGenerator;
+use learning_module::{Learner, LearningModule, ModelStore, TerminalState};
+use motor_system::distant::{RandomWalk, SpiralScan};
+use motor_system::jump::{jump_actions, jump_succeeded, undo_actions};
+use motor_system::positioning::{GetGoodView, Positioning};
+use motor_system::surface::{SurfaceInput, SurfacePolicy};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use sensor_module::{SensorModule, SensorModuleConfig};
+use thiserror::Error;
+
+use crate::config::{EvaluationConfig, ExperimentConfig, NoiseKind};
+use crate::results::{mean, median, EpisodeResult, Performance, TraceStep};
+
+/// The object's position in B for every episode (ALGORITHM.md 8.4).
+pub const OBJECT_POSITION: [f64; 3] = [0.0, 1.5, 0.0];
+/// The patch sensor's id.
+pub const PATCH: &str = "patch";
+/// The view finder's id.
+pub const VIEW_FINDER: &str = "view_finder";
+/// Positioning gives up after this many environment steps.
+const MAX_POSITIONING_STEPS: usize = 100;
+
+/// Errors of an episode.
+#[derive(Debug, Error)]
+pub enum EpisodeError {
+    /// The environment failed.
+    #[error("environment: {0}")]
+    Env(String),
+    /// The learning module rejected a State.
+    #[error(transparent)]
+    Lm(#[from] learning_module::LmError),
+    /// A sensor-module config was rejected.
+    #[error(transparent)]
+    SensorConfig(#[from] sensor_module::config::ConfigError),
+    /// The observation lacks a sensor.
+    #[error("the observation has no '{0}' image")]
+    MissingSensor(&'static str),
+}
+
+fn env_err<E: std::fmt::Display>(e: E) -> EpisodeError {
+    EpisodeError::Env(e.to_string())
+}
+
+fn image<'a>(obs: &'a Observation, id: &'static str) -> Result<&'a CameraImage, EpisodeError> {
+    obs.image(id).ok_or(EpisodeError::MissingSensor(id))
+}
+
+/// The placement of `object` at Euler "xyz" `rotation_deg`.
+pub fn placement(object: &str, rotation_deg: [f64; 3]) -> ObjectPlacement {
+    ObjectPlacement {
+        object: object.into(),
+        body_from_model: transform(from_euler_xyz_deg(rotation_deg), OBJECT_POSITION.into()),
+    }
+}
+
+/// Runs `GetGoodView` (distant agent); its steps reach no module. A failure is logged
+/// and the episode goes on from where positioning stopped.
+fn position<E: Environment>(
+    env: &mut E,
+    obs: &mut Observation,
+    config: &ExperimentConfig,
+    agent_id: &str,
+) -> Result<(), EpisodeError> {
+    let mut procedure = GetGoodView::new(agent_id, PATCH, VIEW_FINDER, &config.motor);
+    for _ in 0..MAX_POSITIONING_STEPS {
+        match procedure.next(obs) {
+            Ok(Positioning::Done) => return Ok(()),
+            Ok(Positioning::Act(actions)) => *obs = env.step(&actions).map_err(env_err)?,
+            Err(e) => {
+                tracing::debug!("positioning: {e}");
+                return Ok(());
+            }
+        }
+    }
+    tracing::debug!("positioning did not finish in {MAX_POSITIONING_STEPS} steps");
+    Ok(())
+}
+
+/// The sensor-module config of an evaluation condition.
+pub fn eval_sm_config(eval: &EvaluationConfig) -> SensorModuleConfig {
+    let base = match eval.agent {
+        AgentKind::Distant => SensorModuleConfig::paper_eval_distant(),
+        AgentKind::Surface => SensorModuleConfig::paper_eval_surface(),
+    };
+    let mut config = match eval.noise {
+        NoiseKind::Full => base,
+        NoiseKind::None => base.without_noise(),
+        NoiseKind::Location => {
+            let mut c = base.without_noise();
+            c.noise_params.location_sigma_m = Some(0.002);
+            c
+        }
+    };
+    config.new_colour = eval.new_colour;
+    config
+}
+
+/// The sensor-module config of training (no noise, no filter).
+pub fn training_sm_config(agent: AgentKind) -> SensorModuleConfig {
+    match agent {
+        AgentKind::Distant => SensorModuleConfig::training_distant(),
+        AgentKind::Surface => SensorModuleConfig::training_surface(),
+    }
+}
+
+/// Learns `object` at every training rotation into a fresh store holding only it.
+pub fn train_object<E: Environment>(
+    env: &mut E,
+    config: &ExperimentConfig,
+    object: &str,
+    object_index: usize,
+    rotations: &[[f64; 3]],
+) -> Result<ModelStore, EpisodeError> {
+    let agent_id = "agent_0";
+    let training = &config.training;
+    let mut store = ModelStore::new();
+    let mut learner = Learner::new(training.learning.clone())?;
+    let mut sm = SensorModule::new(PATCH, training_sm_config(training.agent), 0)?;
+    for (epoch, rotation) in rotations.iter().enumerate() {
+        let seed = crate::seeds::training_seed(config.seed, object_index, epoch);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        sm.reset(seed);
+        let placement = placement(object, *rotation);
+        let mut obs = env.reset(&placement).map_err(env_err)?;
+        let mut env_steps = 0usize;
+        let mut processed = 0usize;
+        match training.agent {
+            AgentKind::Distant => {
+                position(env, &mut obs, config, agent_id)?;
+                let mut scan = SpiralScan::new(agent_id, &config.motor);
+                loop {
+                    let state = sm.step(image(&obs, PATCH)?, false);
+                    if learner.observe(&state)? {
+                        processed += 1;
+                    }
+                    if processed >= training.num_exploratory_steps
+                        || env_steps >= training.max_total_steps
+                    {
+                        break;
+                    }
+                    let Some(action) = scan.next_action() else {
+                        break;
+                    };
+                    obs = env.step(&[action]).map_err(env_err)?;
+                    env_steps += 1;
+                }
+            }
+            AgentKind::Surface => {
+                let mut policy = SurfacePolicy::new(agent_id, &config.motor);
+                let mut motor_only = true;
+                loop {
+                    let (state, percept) = sm.step_with_percept(image(&obs, PATCH)?, motor_only);
+                    if learner.observe(&state)? {
+                        processed += 1;
+                    }
+                    if processed >= training.num_exploratory_steps
+                        || env_steps >= training.max_total_steps
+                    {
+                        break;
+                    }
+                    let decision =
+                        policy.next(&surface_input(&obs, &state, &percept, env)?, &mut rng);
+                    motor_only = decision.motor_only;
+                    obs = env.step(&decision.actions).map_err(env_err)?;
+                    env_steps += 1;
+                }
+            }
+        }
+        let body_from_model = from_euler_xyz_deg(*rotation);
+        let added = learner.finish_episode(
+            &mut store,
+            object,
+            &body_from_model,
+            &Vec3::from(OBJECT_POSITION),
+        );
+        tracing::debug!(
+            object,
+            epoch,
+            processed,
+            env_steps,
+            added,
+            "training episode"
+        );
+    }
+    Ok(store)
+}
+
+fn surface_input<'a, E: Environment>(
+    obs: &'a Observation,
+    state: &'a cmp_messages::State,
+    percept: &'a sensor_module::Percept,
+    _env: &E,
+) -> Result<SurfaceInput<'a>, EpisodeError> {
+    let finder = image(obs, VIEW_FINDER)?;
+    let patch = image(obs, PATCH)?;
+    let offset = (patch.body_from_camera.inverse() * finder.body_from_camera)
+        .translation
+        .vector
+        .z;
+    Ok(SurfaceInput {
+        percept,
+        state,
+        agent: &obs.agent,
+        view_finder_centre_depth_m: f64::from(
+            finder.depth_m[finder.index(finder.height / 2, finder.width / 2)],
+        ),
+        view_finder_offset_z_m: offset,
+    })
+}
+
+/// What identifies one evaluation episode.
+#[derive(Debug, Clone)]
+pub struct EpisodeSpec {
+    /// The condition.
+    pub condition: usize,
+    /// Episode index within the condition.
+    pub episode: usize,
+    /// Epoch (rotation index).
+    pub epoch: usize,
+    /// The object.
+    pub object: String,
+    /// Its rotation, Euler "xyz" degrees.
+    pub rotation_deg: [f64; 3],
+    /// Monty's episode seed.
+    pub seed: u64,
+    /// Keep the evidence trace.
+    pub traced: bool,
+}
+
+/// Runs one evaluation episode.
+pub fn evaluate_episode<E: Environment>(
+    env: &mut E,
+    config: &ExperimentConfig,
+    store: &Arc<ModelStore>,
+    spec: &EpisodeSpec,
+) -> Result<EpisodeResult, EpisodeError> {
+    let eval = &config.evaluation[spec.condition];
+    let agent_id = "agent_0";
+    let started = Instant::now();
+    let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
+    let mut sm = SensorModule::new(PATCH, eval_sm_config(eval), spec.seed)?;
+    let mut lm_config = config.lm.clone();
+    lm_config.terminal = eval.terminal.clone();
+    let mut lm = LearningModule::new(lm_config, store.clone())?;
+    let mut gsg_config = config.gsg.clone();
+    if eval.agent == AgentKind::Surface {
+        gsg_config.desired_object_distance = config.motor.desired_object_distance;
+    }
+    let mut gsg = GoalStateGenerator::new(gsg_config, config.lm.x_percent_threshold);
+    let mut walk = RandomWalk::new(agent_id, &config.motor);
+    let mut surface = SurfacePolicy::new(agent_id, &config.motor);
+
+    let placement = placement(&spec.object, spec.rotation_deg);
+    let t_render = Instant::now();
+    let mut obs = env.reset(&placement).map_err(env_err)?;
+    let mut render_ms = vec![t_render.elapsed().as_secs_f64() * 1e3];
+    if eval.agent == AgentKind::Distant {
+        position(env, &mut obs, config, agent_id)?;
+    }
+    let object_ids: Vec<String> = store.object_ids().map(str::to_owned).collect();
+    let (mut lm_ms, mut sm_ms, mut hypotheses) = (Vec::new(), Vec::new(), Vec::new());
+    let mut trace = Vec::new();
+    let (mut env_steps, mut jumps, mut jumps_succeeded) = (0usize, 0usize, 0usize);
+    let mut seen_object = false;
+    // The surface agent's first observation is motor-only (ALGORITHM.md 7.6.1).
+    let mut motor_only = eval.agent == AgentKind::Surface;
+    loop {
+        let t = Instant::now();
+        let (state, percept) = sm.step_with_percept(image(&obs, PATCH)?, motor_only);
+        sm_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        let mut processed = false;
+        if state.pass_message {
+            seen_object |= state.on_object();
+            let t = Instant::now();
+            let result = lm.step(&state)?;
+            if result.processed {
+                lm_ms.push(t.elapsed().as_secs_f64() * 1e3);
+                hypotheses.push(result.hypotheses_updated as f64);
+                processed = true;
+                if spec.traced {
+                    trace.push(TraceStep {
+                        lm_step: result.lm_steps,
+                        best_evidence: result.best_evidence.clone(),
+                        location: state.location.map(Into::into).unwrap_or([0.0; 3]),
+                    });
+                }
+            }
+        }
+        if lm.is_done() {
+            break;
+        }
+        if env_steps >= eval.terminal.max_total_steps {
+            lm.time_out();
+            break;
+        }
+        // Next action: a goal-state jump when the GSG proposes one, else the policy.
+        let goal = match (eval.hypothesis_testing && processed, state.location) {
+            (true, Some(location)) => gsg.step(&lm, &location, &mut rng),
+            _ => None,
+        };
+        let t = Instant::now();
+        if let Some(jump) = goal.as_ref().and_then(|p| jump_actions(agent_id, &p.goal)) {
+            // ALGORITHM.md 7.7 (paper): the whole attempt is one motor-only step.
+            let previous = env.agent_state();
+            obs = env.step(&jump).map_err(env_err)?;
+            jumps += 1;
+            if jump_succeeded(image(&obs, VIEW_FINDER)?) {
+                jumps_succeeded += 1;
+                walk.reset();
+                surface.after_jump();
+                if eval.agent == AgentKind::Distant {
+                    position(env, &mut obs, config, agent_id)?;
+                }
+            } else {
+                obs = env.step(&undo_actions(&previous)).map_err(env_err)?;
+            }
+            motor_only = true;
+        } else {
+            let actions: Vec<Action> = match eval.agent {
+                AgentKind::Distant => {
+                    motor_only = false;
+                    walk.next(percept.on_object, &mut rng)
+                }
+                AgentKind::Surface => {
+                    let decision =
+                        surface.next(&surface_input(&obs, &state, &percept, env)?, &mut rng);
+                    motor_only = decision.motor_only;
+                    decision.actions
+                }
+            };
+            obs = env.step(&actions).map_err(env_err)?;
+        }
+        render_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        env_steps += 1;
+    }
+    let detection = lm
+        .detection()
+        .cloned()
+        .expect("the loop ends with a detection");
+    let true_rotation: Rot3 = from_euler_xyz_deg(spec.rotation_deg);
+    let mlh = lm.mlh().cloned();
+    let (performance, detected, rotation_error) = match detection.terminal_state {
+        _ if !seen_object => (Performance::PatchOffObject, None, None),
+        TerminalState::Match => {
+            let detected = detection.object.clone();
+            if detected.as_deref() == Some(spec.object.as_str()) {
+                (
+                    Performance::Correct,
+                    detected,
+                    detection.rotation_error(&true_rotation),
+                )
+            } else {
+                (Performance::Confused, detected, None)
+            }
+        }
+        TerminalState::NoMatch => (Performance::NoMatch, None, None),
+        TerminalState::TimeOut => match &mlh {
+            Some(m) if m.object == spec.object => (
+                Performance::CorrectMlh,
+                Some(m.object.clone()),
+                Some(cmp_messages::geometry::geodesic_angle(
+                    &m.body_from_model,
+                    &true_rotation,
+                )),
+            ),
+            Some(m) => (Performance::ConfusedMlh, Some(m.object.clone()), None),
+            None => (Performance::ConfusedMlh, None, None),
+        },
+    };
+    let detected_rotation = detection
+        .body_from_model
+        .or(mlh.as_ref().map(|m| m.body_from_model));
+    Ok(EpisodeResult {
+        experiment: config.name.clone(),
+        condition: eval.name.clone(),
+        episode: spec.episode,
+        epoch: spec.epoch,
+        object: spec.object.clone(),
+        rotation_euler_xyz_deg: spec.rotation_deg,
+        terminal_state: detection.terminal_state.as_str().to_owned(),
+        performance,
+        detected_object: detected,
+        detected_rotation_quat_wxyz: detected_rotation
+            .map(|r| quat_to_wxyz(&nalgebra::UnitQuaternion::from_rotation_matrix(&r))),
+        symmetric_poses: detection.symmetric_rotations.len(),
+        rotation_error_deg: rotation_error.map(f64::to_degrees),
+        matching_steps: lm.lm_steps(),
+        env_steps,
+        jumps,
+        jumps_succeeded,
+        hypotheses_per_step: mean(&hypotheses).unwrap_or(0.0),
+        episode_secs: started.elapsed().as_secs_f64(),
+        lm_step_ms_median: median(&lm_ms).unwrap_or(0.0),
+        lm_step_ms_mean: mean(&lm_ms).unwrap_or(0.0),
+        render_step_ms_median: median(&render_ms).unwrap_or(0.0),
+        sm_step_ms_median: median(&sm_ms).unwrap_or(0.0),
+        trace_objects: if spec.traced { object_ids } else { Vec::new() },
+        trace,
+    })
+}

@@ -1,0 +1,14 @@
+//! The orchestrator: experiment configs, training and evaluation episodes on the real
+//! environment, per-episode results, summaries and reports (ALGORITHM.md sections 8, 9).
+//!
+//! Invariant: the only library crate that wires modules together and touches files and
+//! clocks (results, model cache, timings). Episodes run in parallel with one environment
+//! per worker thread; results are identical to a serial run with the same seed, because
+//! every random choice is seeded from the episode's index, never from the worker.
+
+pub mod config;
+pub mod episode;
+pub mod report;
+pub mod results;
+pub mod run;
+pub mod seeds;

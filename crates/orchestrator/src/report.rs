@@ -1,0 +1,382 @@
+//! Reports of an evaluation: the benchmark table in Monty's style (ALGORITHM.md 9.1),
+//! `summary.json`, and PNG plots of accuracy, evidence traces and confusions.
+//!
+//! Every file is written atomically (a temporary file in the target's folder, then a
+//! rename), so a killed run leaves the previous report or none, never half a file. Plots
+//! are drawn with an embedded DejaVu Sans font, so they need no system fonts; a drawing
+//! failure is returned as [`ReportError::Plot`], never a panic.
+
+mod confusion;
+mod plot;
+
+use std::fmt::Write as _;
+use std::fs;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+
+use thiserror::Error;
+
+use crate::results::ExperimentSummary;
+
+pub use confusion::{confusion_counts, plot_confusion, NO_DETECTION_LABEL};
+pub use plot::{plot_accuracy, plot_evidence};
+
+/// Why a report file could not be written.
+#[derive(Debug, Error)]
+pub enum ReportError {
+    /// The file system failed.
+    #[error("report file {path}: {source}")]
+    Io {
+        /// The file (or folder) involved.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The summaries could not be serialised.
+    #[error("report file {path}: cannot serialise the summaries: {source}")]
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// The serialiser's error.
+        source: serde_json::Error,
+    },
+    /// The input holds nothing to plot, or is inconsistent.
+    #[error("plot {path}: {message}")]
+    Input {
+        /// The plot file that was not written.
+        path: PathBuf,
+        /// What is missing or wrong in the input.
+        message: String,
+    },
+    /// Drawing failed (font, backend).
+    #[error("plot {path}: drawing failed: {message}")]
+    Plot {
+        /// The plot file that was not written.
+        path: PathBuf,
+        /// The drawing library's error.
+        message: String,
+    },
+    /// The drawn picture could not be encoded as PNG.
+    #[error("plot {path}: PNG encoding failed: {source}")]
+    Encode {
+        /// The plot file that was not written.
+        path: PathBuf,
+        /// The encoder's error.
+        source: image::ImageError,
+    },
+}
+
+/// The columns of [`markdown_table`], in order.
+const TABLE_COLUMNS: [&str; 11] = [
+    "Experiment",
+    "% Correct",
+    "% Used MLH",
+    "Match Steps (median)",
+    "Rot. Err median (deg)",
+    "Rot. Err mean (deg)",
+    "Run Time (min)",
+    "Ep. Time (s)",
+    "Episodes",
+    "LM step (ms)",
+    "Render step (ms)",
+];
+
+/// A Markdown benchmark table in the style of Monty's `benchmarks/*.csv` tables
+/// (ALGORITHM.md 9.1), one row per summary, followed by one line per experiment listing
+/// its options.
+///
+/// Percentages and rotation errors have 2 decimals, match steps are rounded to an
+/// integer, run time is in minutes with 1 decimal; a rotation error is `n/a` when no
+/// episode was scored correct.
+pub fn markdown_table(summaries: &[ExperimentSummary]) -> String {
+    // Writing to a String cannot fail, so the `fmt::Result`s below are ignored.
+    let mut text = String::new();
+    let _ = writeln!(text, "| {} |", TABLE_COLUMNS.join(" | "));
+    let _ = writeln!(text, "|{}", "---|".repeat(TABLE_COLUMNS.len()));
+    for summary in summaries {
+        let _ = writeln!(text, "| {} |", table_row(summary).join(" | "));
+    }
+    if !summaries.is_empty() {
+        let _ = write!(text, "\nOptions:\n\n");
+    }
+    for summary in summaries {
+        let options = match summary.options.trim() {
+            "" => "(none recorded)",
+            options => options,
+        };
+        let _ = writeln!(text, "- `{}`: {options}", summary.experiment);
+    }
+    text
+}
+
+/// The cells of one table row, in [`TABLE_COLUMNS`] order.
+fn table_row(summary: &ExperimentSummary) -> [String; 11] {
+    let rotation = |deg: Option<f64>| deg.map_or_else(|| "n/a".to_owned(), |d| format!("{d:.2}"));
+    [
+        summary.experiment.replace('|', "\\|"),
+        format!("{:.2}", summary.accuracy_pct),
+        format!("{:.2}", summary.used_mlh_pct),
+        format!("{:.0}", summary.median_match_steps.round()),
+        rotation(summary.rotation_error_median_deg),
+        rotation(summary.rotation_error_mean_deg),
+        format!("{:.1}", summary.wall_secs / 60.0),
+        format!("{:.2}", summary.episode_secs_mean),
+        summary.episodes.to_string(),
+        format!("{:.2}", summary.lm_step_ms_median),
+        format!("{:.2}", summary.render_step_ms_median),
+    ]
+}
+
+/// Writes `summaries` to `path` as a pretty-printed JSON array of [`ExperimentSummary`]
+/// objects (`summary.json`), atomically.
+pub fn write_summary_json(path: &Path, summaries: &[ExperimentSummary]) -> Result<(), ReportError> {
+    let mut bytes = serde_json::to_vec_pretty(summaries).map_err(|source| ReportError::Json {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    bytes.push(b'\n');
+    write_atomic(path, &bytes)
+}
+
+/// Writes `text` (a Markdown report) to `path` atomically.
+pub fn write_markdown(path: &Path, text: &str) -> Result<(), ReportError> {
+    write_atomic(path, text.as_bytes())
+}
+
+/// Writes `bytes` to `path` atomically: a uniquely named temporary file in the same
+/// folder (created if missing), synced, then renamed over `path`.
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ReportError> {
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| ReportError::Io { path, source }
+    };
+    let dir = match path.parent() {
+        Some(dir) if !dir.as_os_str().is_empty() => dir,
+        _ => Path::new("."),
+    };
+    fs::create_dir_all(dir).map_err(io(dir))?;
+    let file_name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let prefix = format!(".{file_name}.");
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(&prefix).suffix(".tmp");
+    // A report is an ordinary readable file (rw-r--r-- less the umask), not a private
+    // temporary one.
+    #[cfg(unix)]
+    builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o644));
+    let mut tmp = builder.tempfile_in(dir).map_err(io(dir))?;
+    tmp.write_all(bytes)
+        .and_then(|()| tmp.as_file().sync_all())
+        .map_err(io(tmp.path()))?;
+    tmp.persist(path).map_err(|e| io(path)(e.error))?;
+    Ok(())
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::results::{EpisodeResult, Performance, TraceStep};
+
+    /// An episode of `object` detected as `detected`, with plausible timings.
+    pub(crate) fn episode(
+        object: &str,
+        detected: Option<&str>,
+        performance: Performance,
+    ) -> EpisodeResult {
+        EpisodeResult {
+            experiment: "synthetic".to_owned(),
+            condition: "base".to_owned(),
+            episode: 0,
+            epoch: 0,
+            object: object.to_owned(),
+            rotation_euler_xyz_deg: [0.0, 90.0, 0.0],
+            terminal_state: "match".to_owned(),
+            performance,
+            detected_object: detected.map(str::to_owned),
+            detected_rotation_quat_wxyz: Some([1.0, 0.0, 0.0, 0.0]),
+            symmetric_poses: 0,
+            rotation_error_deg: performance.is_correct().then_some(4.0),
+            matching_steps: 30,
+            env_steps: 40,
+            jumps: 1,
+            jumps_succeeded: 1,
+            hypotheses_per_step: 1000.0,
+            episode_secs: 2.5,
+            lm_step_ms_median: 12.0,
+            lm_step_ms_mean: 13.0,
+            render_step_ms_median: 3.0,
+            sm_step_ms_median: 0.5,
+            trace_objects: Vec::new(),
+            trace: Vec::new(),
+        }
+    }
+
+    /// An episode of `mug` (detected as `mug`) with an evidence trace of `steps` steps over
+    /// `objects` objects: object `j` has evidence `t * (1 - 0.1 j)`; `mug` is object 2, and
+    /// object 4 is eliminated (`None`) after step 10.
+    pub(crate) fn traced_episode(objects: usize, steps: usize) -> EpisodeResult {
+        let mut result = episode("mug", Some("mug"), Performance::Correct);
+        let names = ["bowl", "cup", "mug", "plate", "spoon", "fork", "knife"];
+        result.trace_objects = (0..objects)
+            .map(|j| names[j % names.len()].to_owned())
+            .collect();
+        result.trace = (0..steps)
+            .map(|t| TraceStep {
+                lm_step: t + 1,
+                best_evidence: (0..objects)
+                    .map(|j| match j {
+                        2 => Some(1.2 * t as f64),
+                        4 if t > 10 => None,
+                        _ => Some(t as f64 * (1.0 - 0.1 * j as f64)),
+                    })
+                    .collect(),
+                location: [0.0, 0.0, 0.0],
+            })
+            .collect();
+        result
+    }
+
+    fn summary(experiment: &str, accuracy_pct: f64, rotation: Option<f64>) -> ExperimentSummary {
+        ExperimentSummary {
+            experiment: experiment.to_owned(),
+            episodes: 140,
+            accuracy_pct,
+            used_mlh_pct: 2.142857,
+            median_match_steps: 28.5,
+            mean_match_steps: 31.25,
+            rotation_error_median_deg: rotation,
+            rotation_error_mean_deg: rotation.map(|r| r + 1.0),
+            wall_secs: 754.0,
+            train_secs: 100.0,
+            episode_secs_mean: 5.126,
+            lm_step_ms_median: 12.3456,
+            render_step_ms_median: 2.5,
+            options: "agent=dist, noise=none".to_owned(),
+        }
+    }
+
+    pub(crate) fn summaries() -> Vec<ExperimentSummary> {
+        vec![
+            summary(
+                "base_config_10distinctobj_dist_agent",
+                98.5714,
+                Some(10.294),
+            ),
+            summary("randrot_noise_10simobj_surf_agent", 100.0, None),
+        ]
+    }
+
+    #[test]
+    fn markdown_table_has_header_and_one_row_per_summary() {
+        let text = markdown_table(&summaries());
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(
+            lines[0],
+            "| Experiment | % Correct | % Used MLH | Match Steps (median) | Rot. Err median (deg) \
+             | Rot. Err mean (deg) | Run Time (min) | Ep. Time (s) | Episodes | LM step (ms) \
+             | Render step (ms) |"
+        );
+        assert_eq!(lines[1], format!("|{}", "---|".repeat(11)));
+        assert_eq!(
+            lines[2],
+            "| base_config_10distinctobj_dist_agent | 98.57 | 2.14 | 29 | 10.29 | 11.29 | 12.6 \
+             | 5.13 | 140 | 12.35 | 2.50 |"
+        );
+        assert_eq!(
+            lines[3],
+            "| randrot_noise_10simobj_surf_agent | 100.00 | 2.14 | 29 | n/a | n/a | 12.6 | 5.13 \
+             | 140 | 12.35 | 2.50 |"
+        );
+        let table_rows = lines.iter().filter(|l| l.starts_with('|')).count();
+        assert_eq!(table_rows, 2 + 2);
+        assert!(text.contains("- `base_config_10distinctobj_dist_agent`: agent=dist, noise=none\n"));
+        assert!(text.contains("- `randrot_noise_10simobj_surf_agent`: agent=dist, noise=none\n"));
+    }
+
+    #[test]
+    fn markdown_table_escapes_pipes_and_handles_no_summaries() {
+        let mut odd = summaries().remove(0);
+        odd.experiment = "a|b".to_owned();
+        odd.options = "  ".to_owned();
+        let text = markdown_table(&[odd]);
+        assert!(text
+            .lines()
+            .nth(2)
+            .is_some_and(|row| row.starts_with("| a\\|b | 98.57 |")));
+        assert!(text.contains("- `a|b`: (none recorded)"));
+        assert_eq!(markdown_table(&[]).lines().count(), 2);
+    }
+
+    #[test]
+    fn summary_json_round_trips_with_the_required_keys() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("out/summary.json");
+        let written = summaries();
+        write_summary_json(&path, &written).unwrap();
+        let text = fs::read_to_string(&path).unwrap();
+        let read: Vec<ExperimentSummary> = serde_json::from_str(&text).unwrap();
+        assert_eq!(read, written);
+        let value: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let objects = value.as_array().unwrap();
+        assert_eq!(objects.len(), 2);
+        for key in [
+            "experiment",
+            "episodes",
+            "accuracy_pct",
+            "used_mlh_pct",
+            "median_match_steps",
+            "rotation_error_median_deg",
+            "rotation_error_mean_deg",
+            "wall_secs",
+            "episode_secs_mean",
+            "lm_step_ms_median",
+            "render_step_ms_median",
+        ] {
+            assert!(
+                objects.iter().all(|o| o.get(key).is_some()),
+                "missing key {key}"
+            );
+        }
+        assert_eq!(
+            objects[1]["rotation_error_median_deg"],
+            serde_json::Value::Null
+        );
+    }
+
+    #[test]
+    fn writes_replace_atomically_and_leave_no_temporary_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("report.md");
+        write_markdown(&path, "first").unwrap();
+        write_markdown(&path, "second").unwrap();
+        assert_eq!(fs::read_to_string(&path).unwrap(), "second");
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            // A plain `fs::write` creates 0o666 less the umask; a report is 0o644 less it.
+            let reference = dir.path().join("reference");
+            fs::write(&reference, "x").unwrap();
+            let mode_of = |p: &Path| fs::metadata(p).unwrap().permissions().mode() & 0o777;
+            assert_eq!(mode_of(&path), mode_of(&reference) & 0o644);
+            fs::remove_file(&reference).unwrap();
+        }
+        let entries: Vec<_> = fs::read_dir(dir.path()).unwrap().collect();
+        assert_eq!(entries.len(), 1);
+    }
+
+    #[test]
+    fn write_errors_name_the_path() {
+        let dir = tempfile::tempdir().unwrap();
+        let blocker = dir.path().join("file");
+        fs::write(&blocker, "x").unwrap();
+        let path = blocker.join("summary.json");
+        let err = write_summary_json(&path, &summaries()).unwrap_err();
+        assert!(matches!(err, ReportError::Io { .. }));
+        assert!(
+            err.to_string().contains(&blocker.display().to_string()),
+            "{err}"
+        );
+    }
+}

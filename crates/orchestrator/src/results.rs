@@ -1,0 +1,226 @@
+//! Per-episode results and per-experiment summaries (ALGORITHM.md 8.9), as written to
+//! `OUT/episodes.jsonl` and `OUT/summary.json`.
+
+use serde::{Deserialize, Serialize};
+
+/// Outcome class of an episode (ALGORITHM.md 8.9).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Performance {
+    /// `match` on the right object.
+    Correct,
+    /// `match` on a wrong object.
+    Confused,
+    /// Time-out; the MLH object is the right one.
+    CorrectMlh,
+    /// Time-out; the MLH object is wrong (or there is none).
+    ConfusedMlh,
+    /// No object was possible.
+    NoMatch,
+    /// The patch never saw the object.
+    PatchOffObject,
+}
+
+impl Performance {
+    /// Counts towards "% Correct" (correct + correct_mlh).
+    pub fn is_correct(self) -> bool {
+        matches!(self, Performance::Correct | Performance::CorrectMlh)
+    }
+
+    /// Counts towards "% Used MLH".
+    pub fn used_mlh(self) -> bool {
+        matches!(self, Performance::CorrectMlh | Performance::ConfusedMlh)
+    }
+
+    /// The report name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Performance::Correct => "correct",
+            Performance::Confused => "confused",
+            Performance::CorrectMlh => "correct_mlh",
+            Performance::ConfusedMlh => "confused_mlh",
+            Performance::NoMatch => "no_match",
+            Performance::PatchOffObject => "patch_off_object",
+        }
+    }
+}
+
+/// One step of an episode's evidence trace (for the evidence plots).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TraceStep {
+    /// LM processed steps so far.
+    pub lm_step: usize,
+    /// Best evidence per object, in `EpisodeResult::trace_objects` order.
+    pub best_evidence: Vec<Option<f64>>,
+    /// The agent's patch location in B.
+    pub location: [f64; 3],
+}
+
+/// The result of one evaluation episode: one line of `episodes.jsonl`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeResult {
+    /// Experiment name (the config's `name`).
+    pub experiment: String,
+    /// Evaluation condition name (one summary row each).
+    pub condition: String,
+    /// Episode index within the condition (`epoch * n_objects + object_index`).
+    pub episode: usize,
+    /// Evaluation epoch (rotation index).
+    pub epoch: usize,
+    /// The object placed.
+    pub object: String,
+    /// Its `body_from_model` as Euler "xyz" degrees.
+    pub rotation_euler_xyz_deg: [f64; 3],
+    /// `match`, `no_match` or `time_out`.
+    pub terminal_state: String,
+    /// The outcome class.
+    pub performance: Performance,
+    /// The detected (or MLH) object.
+    pub detected_object: Option<String>,
+    /// Detected `body_from_model` as a quaternion `[w, x, y, z]`.
+    pub detected_rotation_quat_wxyz: Option<[f64; 4]>,
+    /// Number of symmetric poses reported (0 without symmetry).
+    pub symmetric_poses: usize,
+    /// Geodesic rotation error in degrees, for correct and correct_mlh episodes.
+    pub rotation_error_deg: Option<f64>,
+    /// LM processed (feature) steps: Monty's `matching_steps`.
+    pub matching_steps: usize,
+    /// All environment steps after positioning: Monty's `monty_steps`.
+    pub env_steps: usize,
+    /// Jumps proposed by the goal-state generator and executed.
+    pub jumps: usize,
+    /// Jumps that landed on the object.
+    pub jumps_succeeded: usize,
+    /// Mean number of hypotheses tested per processed step.
+    pub hypotheses_per_step: f64,
+    /// Wall time of the episode, seconds.
+    pub episode_secs: f64,
+    /// Median learning-module time per processed step, milliseconds.
+    pub lm_step_ms_median: f64,
+    /// Mean learning-module time per processed step, milliseconds.
+    pub lm_step_ms_mean: f64,
+    /// Median render (environment step) time, milliseconds.
+    pub render_step_ms_median: f64,
+    /// Median sensor-module time per step, milliseconds.
+    pub sm_step_ms_median: f64,
+    /// Object names of the evidence trace columns (empty when no trace was kept).
+    #[serde(default)]
+    pub trace_objects: Vec<String>,
+    /// Evidence per processed step, kept for the first episodes of each condition.
+    #[serde(default)]
+    pub trace: Vec<TraceStep>,
+}
+
+/// One row of the summary table and of `summary.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExperimentSummary {
+    /// `experiment` or `experiment/condition` when a config has several conditions.
+    pub experiment: String,
+    /// Evaluation episodes.
+    pub episodes: usize,
+    /// (correct + correct_mlh) / episodes x 100.
+    pub accuracy_pct: f64,
+    /// (correct_mlh + confused_mlh) / episodes x 100.
+    pub used_mlh_pct: f64,
+    /// Median matching steps over all episodes.
+    pub median_match_steps: f64,
+    /// Mean matching steps over all episodes (Monty's "Match Steps").
+    pub mean_match_steps: f64,
+    /// Median rotation error over correct episodes, degrees.
+    pub rotation_error_median_deg: Option<f64>,
+    /// Mean rotation error over correct episodes, degrees (Monty's CSV column).
+    pub rotation_error_mean_deg: Option<f64>,
+    /// Wall time of the whole experiment including training and set-up, seconds.
+    pub wall_secs: f64,
+    /// Training wall time (0 when the models came from the cache), seconds.
+    pub train_secs: f64,
+    /// Mean episode wall time, seconds.
+    pub episode_secs_mean: f64,
+    /// Median LM time per processed step over all episodes, milliseconds.
+    pub lm_step_ms_median: f64,
+    /// Median environment step time, milliseconds.
+    pub render_step_ms_median: f64,
+    /// Options the run used (agent, policy, noise, hypothesis testing, ...).
+    pub options: String,
+}
+
+/// The median of `values` (mean of the middle two for an even count); `None` if empty.
+pub fn median(values: &[f64]) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    let mut sorted = values.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let n = sorted.len();
+    Some(if n % 2 == 1 {
+        sorted[n / 2]
+    } else {
+        0.5 * (sorted[n / 2 - 1] + sorted[n / 2])
+    })
+}
+
+/// The mean of `values`; `None` if empty.
+pub fn mean(values: &[f64]) -> Option<f64> {
+    (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64)
+}
+
+impl ExperimentSummary {
+    /// Summarises the episodes of one condition.
+    pub fn from_episodes(
+        experiment: &str,
+        episodes: &[EpisodeResult],
+        wall_secs: f64,
+        train_secs: f64,
+        options: &str,
+    ) -> Self {
+        let n = episodes.len();
+        let pct = |count: usize| {
+            if n == 0 {
+                0.0
+            } else {
+                100.0 * count as f64 / n as f64
+            }
+        };
+        let steps: Vec<f64> = episodes.iter().map(|e| e.matching_steps as f64).collect();
+        let errors: Vec<f64> = episodes
+            .iter()
+            .filter(|e| e.performance.is_correct())
+            .filter_map(|e| e.rotation_error_deg)
+            .collect();
+        let secs: Vec<f64> = episodes.iter().map(|e| e.episode_secs).collect();
+        let lm: Vec<f64> = episodes.iter().map(|e| e.lm_step_ms_median).collect();
+        let render: Vec<f64> = episodes.iter().map(|e| e.render_step_ms_median).collect();
+        Self {
+            experiment: experiment.to_owned(),
+            episodes: n,
+            accuracy_pct: pct(episodes
+                .iter()
+                .filter(|e| e.performance.is_correct())
+                .count()),
+            used_mlh_pct: pct(episodes.iter().filter(|e| e.performance.used_mlh()).count()),
+            median_match_steps: median(&steps).unwrap_or(0.0),
+            mean_match_steps: mean(&steps).unwrap_or(0.0),
+            rotation_error_median_deg: median(&errors),
+            rotation_error_mean_deg: mean(&errors),
+            wall_secs,
+            train_secs,
+            episode_secs_mean: mean(&secs).unwrap_or(0.0),
+            lm_step_ms_median: median(&lm).unwrap_or(0.0),
+            render_step_ms_median: median(&render).unwrap_or(0.0),
+            options: options.to_owned(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_and_mean() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), Some(2.5));
+        assert_eq!(median(&[]), None);
+        assert_eq!(mean(&[1.0, 2.0, 6.0]), Some(3.0));
+    }
+}

@@ -1,0 +1,477 @@
+//! Running a whole experiment: training (with a model cache keyed by the training
+//! setup), parallel evaluation episodes (one environment per worker thread), results
+//! appended to JSONL as they finish, and resumption of a killed run.
+
+use std::cell::RefCell;
+use std::collections::BTreeSet;
+use std::fs::OpenOptions;
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use env_mujoco::{EnvConfig, MujocoEnv, ObjectSource};
+use environment::{AgentKind, Environment};
+use learning_module::ModelStore;
+use rayon::prelude::*;
+use serde::Serialize;
+use sha2::{Digest, Sha256};
+use thiserror::Error;
+
+use crate::config::{resolve_rotations, ExperimentConfig, ObjectSourceKind};
+use crate::episode::{
+    evaluate_episode, train_object, training_sm_config, EpisodeError, EpisodeSpec,
+};
+use crate::results::{EpisodeResult, ExperimentSummary};
+use crate::seeds::{episode_seed, monty_random_rotation};
+
+/// Errors of a run.
+#[derive(Debug, Error)]
+pub enum RunError {
+    /// An episode failed.
+    #[error("{context}: {source}")]
+    Episode {
+        /// Which episode.
+        context: String,
+        /// The cause.
+        source: EpisodeError,
+    },
+    /// The environment could not be created.
+    #[error("environment: {0}")]
+    Env(#[from] env_mujoco::EnvError),
+    /// Reading or writing models failed.
+    #[error(transparent)]
+    Store(#[from] learning_module::StoreError),
+    /// A file could not be read or written.
+    #[error("{path}: {message}")]
+    File {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
+    /// The config names objects the source does not have.
+    #[error("objects not available from {source_name}: {missing}")]
+    MissingObjects {
+        /// The source.
+        source_name: String,
+        /// The missing names.
+        missing: String,
+    },
+    /// A YCB experiment without a YCB directory.
+    #[error("experiment '{0}' uses YCB objects: pass --ycb-dir DIR")]
+    NoYcbDir(String),
+}
+
+/// Where a run reads and writes.
+#[derive(Debug, Clone)]
+pub struct RunPaths {
+    /// YCB directory (for `source = "ycb"`).
+    pub ycb_dir: Option<PathBuf>,
+    /// Converted assets.
+    pub cache_dir: PathBuf,
+    /// Trained model files.
+    pub models_dir: PathBuf,
+    /// Results of this run.
+    pub out_dir: PathBuf,
+}
+
+/// Progress events for a front end.
+#[derive(Debug, Clone)]
+pub enum Progress {
+    /// Training starts: objects to train.
+    TrainingStarted {
+        /// Objects.
+        objects: usize,
+    },
+    /// One object's model is finished.
+    ObjectTrained,
+    /// Models were loaded from the cache.
+    ModelsCached {
+        /// The model file.
+        path: PathBuf,
+    },
+    /// A condition starts: episodes to run, already finished.
+    ConditionStarted {
+        /// Condition name.
+        name: String,
+        /// Episodes in total.
+        episodes: usize,
+        /// Episodes already in the results file.
+        done: usize,
+    },
+    /// One episode finished.
+    EpisodeFinished(Box<EpisodeResult>),
+}
+
+/// A finished experiment.
+#[derive(Debug, Clone)]
+pub struct ExperimentOutcome {
+    /// One summary per condition.
+    pub summaries: Vec<ExperimentSummary>,
+    /// All episodes, sorted by condition and episode.
+    pub episodes: Vec<EpisodeResult>,
+}
+
+fn file_err(path: &Path, e: impl std::fmt::Display) -> RunError {
+    RunError::File {
+        path: path.to_owned(),
+        message: e.to_string(),
+    }
+}
+
+fn env_config(
+    config: &ExperimentConfig,
+    agent: AgentKind,
+    paths: &RunPaths,
+) -> Result<EnvConfig, RunError> {
+    let source = match config.objects.source {
+        ObjectSourceKind::Builtin => ObjectSource::Builtin,
+        ObjectSourceKind::Ycb => ObjectSource::Ycb {
+            dir: paths
+                .ycb_dir
+                .clone()
+                .ok_or_else(|| RunError::NoYcbDir(config.name.clone()))?,
+        },
+    };
+    Ok(match agent {
+        AgentKind::Distant => EnvConfig::distant(source, &paths.cache_dir),
+        AgentKind::Surface => EnvConfig::surface(source, &paths.cache_dir),
+    })
+}
+
+thread_local! {
+    static WORKER_ENV: RefCell<Option<(EnvConfig, MujocoEnv)>> = const { RefCell::new(None) };
+}
+
+/// Runs `f` with this thread's environment for `config`, creating it on first use.
+fn with_env<T>(
+    config: &EnvConfig,
+    f: impl FnOnce(&mut MujocoEnv) -> Result<T, RunError>,
+) -> Result<T, RunError> {
+    WORKER_ENV.with(|slot| {
+        let mut slot = slot.borrow_mut();
+        if slot.as_ref().is_none_or(|(c, _)| c != config) {
+            *slot = None;
+            *slot = Some((config.clone(), MujocoEnv::new(config.clone())?));
+        }
+        let (_, env) = slot.as_mut().expect("just created");
+        f(env)
+    })
+}
+
+/// The experiment's object names, checked against the environment's.
+fn objects(config: &ExperimentConfig, env_config: &EnvConfig) -> Result<Vec<String>, RunError> {
+    let available = with_env(env_config, |env| Ok(env.object_names()))?;
+    let names = config.object_names(&available);
+    let missing: Vec<&str> = names
+        .iter()
+        .filter(|n| !available.contains(n))
+        .map(String::as_str)
+        .collect();
+    if !missing.is_empty() {
+        return Err(RunError::MissingObjects {
+            source_name: format!("{:?}", config.objects.source),
+            missing: missing.join(", "),
+        });
+    }
+    Ok(names)
+}
+
+#[derive(Serialize)]
+struct TrainingKey<'a> {
+    format: u32,
+    source: ObjectSourceKind,
+    objects: &'a [String],
+    training: &'a crate::config::TrainingConfig,
+    motor: &'a motor_system::MotorConfig,
+    sm: sensor_module::SensorModuleConfig,
+    sensors: &'a [env_mujoco::SensorSpec],
+}
+
+/// The model file for the experiment's training setup: the same setup in any config
+/// maps to the same file.
+pub fn model_path(
+    config: &ExperimentConfig,
+    objects: &[String],
+    env_config: &EnvConfig,
+    models_dir: &Path,
+) -> PathBuf {
+    let key = TrainingKey {
+        format: 1,
+        source: config.objects.source,
+        objects,
+        training: &config.training,
+        motor: &config.motor,
+        sm: training_sm_config(config.training.agent),
+        sensors: &env_config.sensors,
+    };
+    let json = serde_json::to_vec(&key).expect("training keys serialise");
+    let digest = Sha256::digest(&json);
+    let hex: String = digest[..8].iter().map(|b| format!("{b:02x}")).collect();
+    models_dir.join(
+        format!(
+            "{:?}-{:?}-{}obj-{hex}.tbsm",
+            config.objects.source,
+            config.training.agent,
+            objects.len()
+        )
+        .to_lowercase(),
+    )
+}
+
+/// Trains (or loads from the cache) the models of `config`. Returns the store and the
+/// training wall time (0 for a cache hit).
+pub fn train(
+    config: &ExperimentConfig,
+    paths: &RunPaths,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<(Arc<ModelStore>, f64), RunError> {
+    let env_config = env_config(config, config.training.agent, paths)?;
+    let objects = objects(config, &env_config)?;
+    let path = model_path(config, &objects, &env_config, &paths.models_dir);
+    if path.is_file() {
+        let store = ModelStore::load(&path)?;
+        progress(Progress::ModelsCached { path });
+        return Ok((Arc::new(store), 0.0));
+    }
+    let rotations = resolve_rotations(
+        &config.training.rotations,
+        &config.training.rotations_euler_xyz_deg,
+        config.seed,
+    )
+    .map_err(|m| file_err(&path, m))?;
+    progress(Progress::TrainingStarted {
+        objects: objects.len(),
+    });
+    let started = Instant::now();
+    let stores: Vec<ModelStore> = objects
+        .par_iter()
+        .enumerate()
+        .map(|(i, object)| {
+            let store = with_env(&env_config, |env| {
+                train_object(env, config, object, i, &rotations).map_err(|source| {
+                    RunError::Episode {
+                        context: format!("training '{object}'"),
+                        source,
+                    }
+                })
+            })?;
+            progress(Progress::ObjectTrained);
+            Ok(store)
+        })
+        .collect::<Result<_, RunError>>()?;
+    let mut store = ModelStore::new();
+    for single in stores {
+        for model in single.models() {
+            store.insert(model.clone());
+        }
+    }
+    std::fs::create_dir_all(&paths.models_dir).map_err(|e| file_err(&paths.models_dir, e))?;
+    store.save(&path)?;
+    Ok((Arc::new(store), started.elapsed().as_secs_f64()))
+}
+
+/// The episodes of condition `index`, in Monty's order (epoch-major).
+pub fn episode_specs(
+    config: &ExperimentConfig,
+    index: usize,
+    objects: &[String],
+) -> Vec<EpisodeSpec> {
+    let eval = &config.evaluation[index];
+    let random_epochs = eval
+        .rotations
+        .strip_prefix("random_")
+        .and_then(|n| n.parse::<usize>().ok());
+    let fixed = resolve_rotations(&eval.rotations, &eval.rotations_euler_xyz_deg, config.seed)
+        .unwrap_or_default();
+    let epochs = random_epochs.unwrap_or(fixed.len());
+    let mut specs = Vec::new();
+    for epoch in 0..epochs {
+        for (i, object) in objects.iter().enumerate() {
+            let k = epoch * objects.len() + i;
+            let rotation_deg = match random_epochs {
+                // ALGORITHM.md 8.2: every episode draws its own rotation.
+                Some(_) => monty_random_rotation(config.seed, k),
+                None => fixed[epoch],
+            };
+            specs.push(EpisodeSpec {
+                condition: index,
+                episode: k,
+                epoch,
+                object: object.clone(),
+                rotation_deg,
+                seed: u64::from(episode_seed(config.seed, k)),
+                traced: k < config.traced_episodes,
+            });
+        }
+    }
+    specs
+}
+
+/// The condition's row label.
+pub fn condition_label(config: &ExperimentConfig, index: usize) -> String {
+    if config.evaluation.len() == 1 {
+        config.name.clone()
+    } else {
+        format!("{}/{}", config.name, config.evaluation[index].name)
+    }
+}
+
+/// The options a condition ran with, for the report.
+pub fn condition_options(config: &ExperimentConfig, index: usize) -> String {
+    let eval = &config.evaluation[index];
+    format!(
+        "objects {:?}/{}; training {:?} agent, {} rotations; eval {:?} agent, rotations {}, hypothesis testing {}, noise {:?}{}; evidence threshold {:?}, paper defaults (no burst sampling, no salience)",
+        config.objects.source,
+        config.objects.list,
+        config.training.agent,
+        config.training.rotations,
+        eval.agent,
+        eval.rotations,
+        if eval.hypothesis_testing { "on" } else { "off" },
+        eval.noise,
+        if eval.new_colour { ", new colour" } else { "" },
+        config.lm.evidence_threshold_config,
+    )
+}
+
+/// Episodes of `experiment` already in `results_path`.
+fn finished_episodes(
+    results_path: &Path,
+    experiment: &str,
+) -> Result<Vec<EpisodeResult>, RunError> {
+    let Ok(file) = std::fs::File::open(results_path) else {
+        return Ok(Vec::new());
+    };
+    let mut done = Vec::new();
+    for (i, line) in BufReader::new(file).lines().enumerate() {
+        let line = line.map_err(|e| file_err(results_path, e))?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        match serde_json::from_str::<EpisodeResult>(&line) {
+            Ok(r) if r.experiment == experiment => done.push(r),
+            Ok(_) => {}
+            // A line cut off by a kill is dropped; its episode runs again.
+            Err(e) => tracing::warn!(
+                "{}:{}: skipping an unreadable result line: {e}",
+                results_path.display(),
+                i + 1
+            ),
+        }
+    }
+    Ok(done)
+}
+
+/// Runs every condition of `config`, resuming from `OUT/episodes.jsonl`.
+pub fn run_experiment(
+    config: &ExperimentConfig,
+    paths: &RunPaths,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<ExperimentOutcome, RunError> {
+    let started = Instant::now();
+    std::fs::create_dir_all(&paths.out_dir).map_err(|e| file_err(&paths.out_dir, e))?;
+    check_config_unchanged(config, &paths.out_dir)?;
+    let (store, train_secs) = train(config, paths, progress)?;
+    let results_path = paths.out_dir.join("episodes.jsonl");
+    let previous = finished_episodes(&results_path, &config.name)?;
+    let writer = Mutex::new(
+        OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&results_path)
+            .map_err(|e| file_err(&results_path, e))?,
+    );
+    let mut summaries = Vec::new();
+    let mut all = Vec::new();
+    for index in 0..config.evaluation.len() {
+        let condition_started = Instant::now();
+        let eval = &config.evaluation[index];
+        let env_config = env_config(config, eval.agent, paths)?;
+        let objects = objects(config, &env_config)?;
+        let specs = episode_specs(config, index, &objects);
+        let done: BTreeSet<usize> = previous
+            .iter()
+            .filter(|r| r.condition == eval.name)
+            .map(|r| r.episode)
+            .collect();
+        progress(Progress::ConditionStarted {
+            name: condition_label(config, index),
+            episodes: specs.len(),
+            done: done.len(),
+        });
+        let todo: Vec<&EpisodeSpec> = specs
+            .iter()
+            .filter(|s| !done.contains(&s.episode))
+            .collect();
+        let fresh: Vec<EpisodeResult> = todo
+            .par_iter()
+            .map(|spec| {
+                let result = with_env(&env_config, |env| {
+                    evaluate_episode(env, config, &store, spec).map_err(|source| {
+                        RunError::Episode {
+                            context: format!(
+                                "episode {} ({} at {:?})",
+                                spec.episode, spec.object, spec.rotation_deg
+                            ),
+                            source,
+                        }
+                    })
+                })?;
+                let line = serde_json::to_string(&result).expect("results serialise");
+                {
+                    let mut file = writer
+                        .lock()
+                        .expect("the results file lock is never poisoned");
+                    writeln!(file, "{line}")
+                        .and_then(|_| file.flush())
+                        .map_err(|e| file_err(&results_path, e))?;
+                }
+                progress(Progress::EpisodeFinished(Box::new(result.clone())));
+                Ok(result)
+            })
+            .collect::<Result<_, RunError>>()?;
+        let mut episodes: Vec<EpisodeResult> = previous
+            .iter()
+            .filter(|r| r.condition == eval.name)
+            .cloned()
+            .chain(fresh)
+            .collect();
+        episodes.sort_by_key(|r| r.episode);
+        episodes.dedup_by_key(|r| r.episode);
+        let wall =
+            condition_started.elapsed().as_secs_f64() + if index == 0 { train_secs } else { 0.0 };
+        summaries.push(ExperimentSummary::from_episodes(
+            &condition_label(config, index),
+            &episodes,
+            wall,
+            if index == 0 { train_secs } else { 0.0 },
+            &condition_options(config, index),
+        ));
+        all.extend(episodes);
+    }
+    tracing::info!(experiment = %config.name, secs = started.elapsed().as_secs_f64(), "experiment finished");
+    Ok(ExperimentOutcome {
+        summaries,
+        episodes: all,
+    })
+}
+
+/// A results folder belongs to one version of each experiment's config: resuming with a
+/// changed config would mix incomparable episodes.
+fn check_config_unchanged(config: &ExperimentConfig, out_dir: &Path) -> Result<(), RunError> {
+    let path = out_dir.join(format!("{}.config.json", config.name));
+    let json = serde_json::to_string_pretty(config).expect("configs serialise");
+    match std::fs::read_to_string(&path) {
+        Ok(previous) if previous == json => Ok(()),
+        Ok(_) => Err(file_err(
+            &path,
+            "the config changed since this results folder was written; use another --out or delete the folder",
+        )),
+        Err(_) => {
+            let tmp = path.with_extension("tmp");
+            std::fs::write(&tmp, &json).and_then(|_| std::fs::rename(&tmp, &path)).map_err(|e| file_err(&path, e))
+        }
+    }
+}

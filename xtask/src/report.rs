@@ -1,0 +1,58 @@
+//! Writes the end-of-run report: the summary table (stdout and `summary.md`),
+//! `summary.json`, and the PNG plots.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use orchestrator::report::{
+    markdown_table, plot_accuracy, plot_confusion, plot_evidence, write_markdown,
+    write_summary_json,
+};
+use orchestrator::results::{EpisodeResult, ExperimentSummary};
+
+/// Evidence plots are drawn for this many traced episodes per condition.
+const EVIDENCE_PLOTS: usize = 3;
+/// Objects drawn in an evidence plot.
+const EVIDENCE_TOP_K: usize = 5;
+
+pub fn write_all(
+    out: &Path,
+    summaries: &[ExperimentSummary],
+    episodes: &[EpisodeResult],
+) -> Result<()> {
+    let table = markdown_table(summaries);
+    println!("{table}");
+    write_markdown(&out.join("summary.md"), &table)?;
+    write_summary_json(&out.join("summary.json"), summaries)?;
+    plot_accuracy(&out.join("accuracy.png"), summaries)?;
+    let mut conditions: Vec<(&str, &str)> = episodes
+        .iter()
+        .map(|e| (e.experiment.as_str(), e.condition.as_str()))
+        .collect();
+    conditions.dedup();
+    for (experiment, condition) in conditions {
+        let stem = if condition == "default" {
+            experiment.to_owned()
+        } else {
+            format!("{experiment}-{condition}")
+        };
+        let these: Vec<EpisodeResult> = episodes
+            .iter()
+            .filter(|e| e.experiment == experiment && e.condition == condition)
+            .cloned()
+            .collect();
+        plot_confusion(&out.join(format!("confusion-{stem}.png")), &these)
+            .context("confusion matrix")?;
+        for episode in these
+            .iter()
+            .filter(|e| !e.trace.is_empty())
+            .take(EVIDENCE_PLOTS)
+        {
+            let path = out.join(format!("evidence-{stem}-episode{}.png", episode.episode));
+            plot_evidence(&path, episode, EVIDENCE_TOP_K)
+                .with_context(|| format!("evidence plot {}", path.display()))?;
+        }
+    }
+    eprintln!("results, plots and summaries in {}", out.display());
+    Ok(())
+}

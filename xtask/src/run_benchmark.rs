@@ -1,0 +1,139 @@
+//! `cargo xtask run-benchmark [CONFIG...]`: trains and evaluates each experiment,
+//! appending per-episode results to `OUT/episodes.jsonl` (a killed run resumes), then
+//! writes `OUT/summary.md`, `OUT/summary.json` and PNG plots.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use anyhow::{bail, Context, Result};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use orchestrator::config::ExperimentConfig;
+use orchestrator::run::{run_experiment, Progress, RunPaths};
+
+/// The workspace root (xtask lives one level below it).
+pub fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("xtask is inside the workspace")
+        .to_owned()
+}
+
+/// A config name (`quick`) or path (`configs/quick.toml`).
+fn config_path(name: &str) -> PathBuf {
+    let as_path = PathBuf::from(name);
+    if as_path.extension().is_some_and(|e| e == "toml") || as_path.components().count() > 1 {
+        return as_path;
+    }
+    workspace_root()
+        .join("configs")
+        .join(format!("{name}.toml"))
+}
+
+fn bar_style() -> ProgressStyle {
+    ProgressStyle::with_template("{prefix:>28} [{bar:30}] {pos}/{len} {msg} ({elapsed})")
+        .expect("valid template")
+        .progress_chars("=> ")
+}
+
+pub struct Options {
+    pub configs: Vec<String>,
+    pub ycb_dir: Option<PathBuf>,
+    pub out: Option<PathBuf>,
+    pub cache_dir: Option<PathBuf>,
+    pub models_dir: Option<PathBuf>,
+}
+
+pub fn run(options: Options) -> Result<()> {
+    let configs = if options.configs.is_empty() {
+        vec!["quick".to_string()]
+    } else {
+        options.configs
+    };
+    let loaded: Vec<ExperimentConfig> = configs
+        .iter()
+        .map(|name| {
+            let path = config_path(name);
+            ExperimentConfig::load(&path).with_context(|| format!("loading config '{name}'"))
+        })
+        .collect::<Result<_>>()?;
+    let root = workspace_root();
+    let default_ycb = root.join("../shared/ycb");
+    let paths = RunPaths {
+        ycb_dir: options
+            .ycb_dir
+            .or_else(|| default_ycb.is_dir().then_some(default_ycb)),
+        cache_dir: options
+            .cache_dir
+            .unwrap_or_else(env_mujoco::default_cache_dir),
+        models_dir: options.models_dir.unwrap_or_else(|| root.join("models")),
+        out_dir: options
+            .out
+            .unwrap_or_else(|| root.join("out").join("benchmark")),
+    };
+    if let Some(dir) = &paths.ycb_dir {
+        if !dir.is_dir() {
+            bail!("--ycb-dir {} is not a directory", dir.display());
+        }
+    }
+    let multi = MultiProgress::new();
+    let mut summaries = Vec::new();
+    let mut episodes = Vec::new();
+    for config in &loaded {
+        let train_bar = Mutex::new(None::<ProgressBar>);
+        let eval_bar = Mutex::new(None::<ProgressBar>);
+        let name = config.name.clone();
+        let progress = |event: Progress| match event {
+            Progress::TrainingStarted { objects } => {
+                let bar = multi.add(ProgressBar::new(objects as u64));
+                bar.set_style(bar_style());
+                bar.set_prefix(format!("{name}: training"));
+                bar.set_message("objects");
+                *train_bar.lock().expect("progress lock") = Some(bar);
+            }
+            Progress::ObjectTrained => {
+                if let Some(bar) = &*train_bar.lock().expect("progress lock") {
+                    bar.inc(1);
+                }
+            }
+            Progress::ModelsCached { path } => {
+                let _ = multi.println(format!("{name}: models from {}", path.display()));
+            }
+            Progress::ConditionStarted {
+                name: condition,
+                episodes,
+                done,
+            } => {
+                if let Some(bar) = train_bar.lock().expect("progress lock").take() {
+                    bar.finish();
+                }
+                let bar = multi.add(ProgressBar::new(episodes as u64));
+                bar.set_style(bar_style());
+                bar.set_prefix(condition);
+                bar.set_position(done as u64);
+                bar.set_message("episodes");
+                *eval_bar.lock().expect("progress lock") = Some(bar);
+            }
+            Progress::EpisodeFinished(result) => {
+                if let Some(bar) = &*eval_bar.lock().expect("progress lock") {
+                    bar.inc(1);
+                    bar.set_message(format!(
+                        "{} -> {} ({}, {} steps)",
+                        result.object,
+                        result.detected_object.as_deref().unwrap_or("-"),
+                        result.performance.as_str(),
+                        result.matching_steps
+                    ));
+                }
+            }
+        };
+        let outcome = run_experiment(config, &paths, &progress)
+            .with_context(|| format!("running experiment '{}'", config.name))?;
+        if let Some(bar) = eval_bar.lock().expect("progress lock").take() {
+            bar.finish();
+        }
+        summaries.extend(outcome.summaries);
+        episodes.extend(outcome.episodes);
+    }
+    crate::report::write_all(&paths.out_dir, &summaries, &episodes)?;
+    Ok(())
+}
