@@ -34,6 +34,18 @@ enum Command {
         #[arg(long)]
         cache_dir: Option<PathBuf>,
     },
+    /// Replay a recorded observation stream (STREAM.md) through the learning module
+    /// alone: train on its training lines, evaluate its episodes, print the report.
+    Replay {
+        /// The stream (.jsonl).
+        stream: PathBuf,
+        /// Also write the report as JSON.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Override a header config value, e.g. `--set lm.max_nneighbors=5`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+    },
     /// Train and evaluate experiments (configs/NAME.toml), writing OUT/episodes.jsonl,
     /// OUT/summary.md, OUT/summary.json and plots. A killed run resumes.
     RunBenchmark {
@@ -76,6 +88,11 @@ fn main() -> Result<()> {
             steps,
             cache_dir,
         } => bench_env::run(ycb_dir, &object, steps, cache_dir),
+        Command::Replay {
+            stream,
+            json,
+            overrides,
+        } => replay(&stream, json.as_deref(), &overrides),
         Command::RunBenchmark {
             configs,
             ycb_dir,
@@ -98,4 +115,26 @@ fn main() -> Result<()> {
             })
         }
     }
+}
+
+fn replay(
+    stream: &std::path::Path,
+    json: Option<&std::path::Path>,
+    overrides: &[String],
+) -> Result<()> {
+    use anyhow::Context;
+    let mut options = learning_module::replay::ReplayOptions::default();
+    for assignment in overrides {
+        options.set(assignment).map_err(anyhow::Error::msg)?;
+    }
+    let report = learning_module::replay::run(stream, &options)
+        .with_context(|| format!("replaying {}", stream.display()))?;
+    report.print_table(&mut std::io::stdout().lock())?;
+    if let Some(path) = json {
+        let bytes = serde_json::to_vec_pretty(&report).context("serialising the replay report")?;
+        let tmp = path.with_extension("tmp");
+        std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+        std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
 }

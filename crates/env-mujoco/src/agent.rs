@@ -48,7 +48,7 @@ impl AgentPose {
     }
 
     fn rotate_local(&mut self, local: nalgebra::Rotation3<f64>) {
-        self.rotation = self.rotation * UnitQuaternion::from_rotation_matrix(&local);
+        self.rotation *= UnitQuaternion::from_rotation_matrix(&local);
     }
 
     /// Applies one action. Angles are degrees and distances metres, as in the action

@@ -181,7 +181,7 @@ impl GoalStateGenerator {
                 }
             }
         }
-        if elapsed % (self.wait_factor * self.config.elapsed_steps_factor) == 0 {
+        if elapsed.is_multiple_of(self.wait_factor * self.config.elapsed_steps_factor) {
             self.wait_factor *= self.config.wait_growth_multiplier;
             return Some(TestMode::Object);
         }

@@ -455,9 +455,10 @@ impl Heading {
         self.new_heading = false;
         loop {
             let mut conflict = false;
-            for i in n.saturating_sub(REVISIT_WINDOW)..n.saturating_sub(1) {
-                let rel = relative[i];
-                let normals_close = match (last_normal, self.normals[i]) {
+            let window = n.saturating_sub(REVISIT_WINDOW)..n.saturating_sub(1);
+            for (rel, normal) in relative[window.clone()].iter().zip(&self.normals[window]) {
+                let rel = *rel;
+                let normals_close = match (last_normal, *normal) {
                     (Some(a), Some(b)) => angle_between(&a, &b) <= FRAC_PI_4,
                     _ => false,
                 };
@@ -486,7 +487,7 @@ impl Heading {
                 return;
             }
             tries += 1;
-            if tries % 20 == 0 {
+            if tries.is_multiple_of(20) {
                 divisor += 1.0;
             }
         }

@@ -290,11 +290,8 @@ pub fn episode_specs(
     for epoch in 0..epochs {
         for (i, object) in objects.iter().enumerate() {
             let k = epoch * objects.len() + i;
-            let rotation_deg = match random_epochs {
-                // ALGORITHM.md 8.2: every episode draws its own rotation.
-                Some(_) => monty_random_rotation(config.seed, k),
-                None => fixed[epoch],
-            };
+            // ALGORITHM.md 8.2: with random rotations every episode draws its own.
+            let rotation_deg = fixed.get(epoch).copied().unwrap_or_else(|| monty_random_rotation(config.seed, k));
             specs.push(EpisodeSpec {
                 condition: index,
                 episode: k,
