@@ -12,14 +12,10 @@ mod support;
 use std::sync::Arc;
 use std::time::Instant;
 
-use cmp_messages::geometry::sample_uniform_rotation;
 use cmp_messages::State;
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
-use learning_module::{
-    EvidenceThreshold, HypothesesUpdater, LearningModule, LmConfig, ModelStore, ObjectModel,
-    Observation,
-};
-use rand::{Rng, SeedableRng};
+use learning_module::{EvidenceThreshold, HypothesesUpdater, LearningModule, LmConfig, ModelStore};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use support::*;
 
@@ -28,69 +24,12 @@ const POINTS: usize = 2000;
 const WARM_UP_STEPS: usize = 5;
 const MEASURED_STEPS: usize = 30;
 
-/// 77 objects: mugs, boxes and cylinders with random sizes (0.7 to 1.3 times the test
-/// objects) and hues, each sampled at exactly 2000 points in its model frame. Also
-/// returns a dense independent sample of object 0's surface for the walk.
 fn memory(rng: &mut ChaCha8Rng) -> (ModelStore, Vec<SurfacePoint>) {
-    let mut store = ModelStore::new();
-    let mut walk_cloud = Vec::new();
-    for i in 0..OBJECTS {
-        let base = match i % 3 {
-            0 => mug(),
-            1 => rounded_box(),
-            _ => cylinder(),
-        };
-        let scale = rng.gen_range(0.7..1.3);
-        let hue_shift = rng.gen::<f64>();
-        let scaled: Vec<SurfacePoint> = base
-            .sample(if i == 0 { POINTS + 20_000 } else { POINTS }, rng)
-            .iter()
-            .map(|p| {
-                let mut p = *p;
-                p.location *= scale;
-                p.k1 /= scale;
-                p.k2 /= scale;
-                p.hsv[0] = (p.hsv[0] + hue_shift).fract();
-                p
-            })
-            .collect();
-        if i == 0 {
-            walk_cloud = scaled[POINTS..].to_vec();
-        }
-        let points: Vec<Observation> = scaled[..POINTS]
-            .iter()
-            .map(|p| Observation {
-                location: p.location + object_position(),
-                pose_vectors: p.pose_vectors(),
-                pose_fully_defined: p.pose_fully_defined(),
-                hsv: Some(p.hsv),
-                principal_curvatures_log: Some(p.curvatures_log()),
-            })
-            .collect();
-        store.insert(ObjectModel::from_points(
-            format!("object_{i}"),
-            object_position(),
-            &points,
-        ));
-    }
-    (store, walk_cloud)
+    bench_memory::memory(OBJECTS, POINTS, rng)
 }
 
-/// A noisy walk over object 0 at a random rotation.
 fn states(cloud: &[SurfacePoint], rng: &mut ChaCha8Rng) -> Vec<State> {
-    let body_from_model = sample_uniform_rotation(rng);
-    surface_walk(cloud, WARM_UP_STEPS + MEASURED_STEPS + 1, rng)
-        .iter()
-        .map(|p| {
-            let mut s = state_of(p, &body_from_model, &object_position());
-            Noise {
-                location_m: 0.002,
-                pose_deg: 2.0,
-            }
-            .apply(&mut s, rng);
-            s
-        })
-        .collect()
+    bench_memory::noisy_walk(cloud, WARM_UP_STEPS + MEASURED_STEPS + 1, rng)
 }
 
 /// The paper default, or Monty HEAD's burst sampling (4.6) with "all".

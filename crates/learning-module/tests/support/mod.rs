@@ -13,6 +13,8 @@ use learning_module::{Learner, LearnerConfig, ModelStore};
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
 
+pub mod bench_memory;
+
 /// A point of an analytic surface in the model frame.
 #[derive(Debug, Clone, Copy)]
 pub struct SurfacePoint {

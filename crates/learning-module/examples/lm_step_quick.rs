@@ -1,0 +1,117 @@
+//! A quick version of `benches/lm_step.rs` for measuring and for checking that an
+//! optimisation leaves results unchanged: runs one noisy episode over the synthetic
+//! benchmark memory with both updaters on the given thread counts, prints the median
+//! step time after the warm-up and a fingerprint (FNV-1a over every step's result and
+//! every hypothesis's final location, rotation and evidence bits).
+//!
+//! `cargo run --release -p learning-module --example lm_step_quick -- [objects] [points] [threads,..] [steps]`
+//! (defaults: 77 2000 1,2 36, the benchmark episode).
+
+#[path = "../tests/support/mod.rs"]
+mod support;
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use learning_module::{
+    EvidenceThreshold, HypothesesUpdater, LearningModule, LmConfig, ModelStore, StepResult,
+};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use support::*;
+
+const WARM_UP_STEPS: usize = 5;
+
+struct Fnv(u64);
+
+impl Fnv {
+    fn bytes(&mut self, b: &[u8]) {
+        for x in b {
+            self.0 ^= u64::from(*x);
+            self.0 = self.0.wrapping_mul(0x100_0000_01b3);
+        }
+    }
+    fn f64s(&mut self, v: &[f64]) {
+        for x in v {
+            self.bytes(&x.to_bits().to_le_bytes());
+        }
+    }
+}
+
+fn config(burst: bool) -> LmConfig {
+    if burst {
+        LmConfig {
+            updater: HypothesesUpdater::BurstSampling,
+            evidence_threshold_config: EvidenceThreshold::All,
+            ..LmConfig::default()
+        }
+    } else {
+        LmConfig::default()
+    }
+}
+
+fn run(store: &Arc<ModelStore>, states: &[cmp_messages::State], burst: bool, threads: usize) {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let mut lm = LearningModule::new(config(burst), store.clone()).unwrap();
+        let mut fnv = Fnv(0xcbf2_9ce4_8422_2325);
+        let mut ms = Vec::new();
+        let mut tested = 0usize;
+        for (i, s) in states.iter().enumerate() {
+            let t = Instant::now();
+            let r: StepResult = lm.step(s).unwrap();
+            let elapsed = t.elapsed().as_secs_f64() * 1e3;
+            if i >= WARM_UP_STEPS {
+                ms.push(elapsed);
+                tested += r.hypotheses_updated;
+            }
+            fnv.bytes(serde_json::to_string(&r).unwrap().as_bytes());
+        }
+        for m in 0..store.len() {
+            let h = lm.hypotheses(m);
+            fnv.f64s(h.evidence());
+            for x in h.locations() {
+                fnv.f64s(x);
+            }
+            for r in h.rotations() {
+                fnv.f64s(r);
+            }
+        }
+        let secs = ms.iter().sum::<f64>() / 1e3;
+        let mut sorted = ms.clone();
+        sorted.sort_by(f64::total_cmp);
+        println!(
+            "{:>5} {threads}t: median {:7.2} ms  mean {:7.2} ms  max {:7.2} ms  {:.2e} tested/s  \
+             {:.0} tested/step  fingerprint {:016x}",
+            if burst { "burst" } else { "paper" },
+            sorted[sorted.len() / 2],
+            secs * 1e3 / sorted.len() as f64,
+            sorted[sorted.len() - 1],
+            tested as f64 / secs,
+            tested as f64 / sorted.len() as f64,
+            fnv.0
+        );
+    });
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let objects: usize = args.first().map_or(77, |a| a.parse().unwrap());
+    let points: usize = args.get(1).map_or(2000, |a| a.parse().unwrap());
+    let threads: Vec<usize> = args.get(2).map_or(vec![1, 2], |a| {
+        a.split(',').map(|t| t.parse().unwrap()).collect()
+    });
+    let steps: usize = args.get(3).map_or(36, |a| a.parse().unwrap());
+    let mut rng = ChaCha8Rng::seed_from_u64(77);
+    let (store, cloud) = bench_memory::memory(objects, points, &mut rng);
+    let store = Arc::new(store);
+    let states = bench_memory::noisy_walk(&cloud, steps, &mut rng);
+    for burst in [false, true] {
+        for &t in &threads {
+            run(&store, &states, burst, t);
+        }
+    }
+}
