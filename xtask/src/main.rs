@@ -63,6 +63,9 @@ enum Command {
         /// Trained-model cache (default models/).
         #[arg(long)]
         models_dir: Option<PathBuf>,
+        /// Also write the run's observations as a stream (STREAM.md) for `replay`.
+        #[arg(long, value_name = "STREAM.jsonl")]
+        record: Option<PathBuf>,
         /// Worker threads (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
@@ -99,6 +102,7 @@ fn main() -> Result<()> {
             out,
             cache_dir,
             models_dir,
+            record,
             threads,
         } => {
             if let Some(threads) = threads {
@@ -112,6 +116,7 @@ fn main() -> Result<()> {
                 out,
                 cache_dir,
                 models_dir,
+                record,
             })
         }
     }

@@ -41,6 +41,7 @@ pub struct Options {
     pub out: Option<PathBuf>,
     pub cache_dir: Option<PathBuf>,
     pub models_dir: Option<PathBuf>,
+    pub record: Option<PathBuf>,
 }
 
 pub fn run(options: Options) -> Result<()> {
@@ -69,6 +70,14 @@ pub fn run(options: Options) -> Result<()> {
         out_dir: options
             .out
             .unwrap_or_else(|| root.join("out").join("benchmark")),
+        record: None,
+    };
+    if options.record.is_some() && loaded.len() != 1 {
+        bail!("--record writes one stream: give exactly one config");
+    }
+    let paths = RunPaths {
+        record: options.record,
+        ..paths
     };
     if let Some(dir) = &paths.ycb_dir {
         if !dir.is_dir() {

@@ -113,14 +113,32 @@ pub fn training_sm_config(agent: AgentKind) -> SensorModuleConfig {
     }
 }
 
-/// Learns `object` at every training rotation into a fresh store holding only it.
+/// The States one LM received in an episode, for `--record` (STREAM.md).
+#[derive(Debug, Clone)]
+pub struct RecordedEpisode {
+    /// The object shown.
+    pub object: String,
+    /// Its rotation, Euler "xyz" degrees.
+    pub rotation_deg: [f64; 3],
+    /// `(env_step, State)` for every delivered State.
+    pub states: Vec<(usize, cmp_messages::State)>,
+    /// The LM's result (evaluation only).
+    pub detection: Option<learning_module::Detection>,
+    /// Environment steps of the episode.
+    pub env_steps: usize,
+}
+
+/// Learns `object` at every training rotation into a fresh store holding only it. With
+/// `record`, also returns every episode's delivered States.
 pub fn train_object<E: Environment>(
     env: &mut E,
     config: &ExperimentConfig,
     object: &str,
     object_index: usize,
     rotations: &[[f64; 3]],
-) -> Result<ModelStore, EpisodeError> {
+    record: bool,
+) -> Result<(ModelStore, Vec<RecordedEpisode>), EpisodeError> {
+    let mut recorded = Vec::new();
     let agent_id = "agent_0";
     let training = &config.training;
     let mut store = ModelStore::new();
@@ -134,6 +152,7 @@ pub fn train_object<E: Environment>(
         let mut obs = env.reset(&placement).map_err(env_err)?;
         let mut env_steps = 0usize;
         let mut processed = 0usize;
+        let mut states = Vec::new();
         match training.agent {
             AgentKind::Distant => {
                 position(env, &mut obs, config, agent_id)?;
@@ -142,6 +161,9 @@ pub fn train_object<E: Environment>(
                     let state = sm.step(image(&obs, PATCH)?, false);
                     if learner.observe(&state)? {
                         processed += 1;
+                    }
+                    if record && state.pass_message {
+                        states.push((env_steps, state));
                     }
                     if processed >= training.num_exploratory_steps
                         || env_steps >= training.max_total_steps
@@ -162,6 +184,9 @@ pub fn train_object<E: Environment>(
                     let (state, percept) = sm.step_with_percept(image(&obs, PATCH)?, motor_only);
                     if learner.observe(&state)? {
                         processed += 1;
+                    }
+                    if record && state.pass_message {
+                        states.push((env_steps, state.clone()));
                     }
                     if processed >= training.num_exploratory_steps
                         || env_steps >= training.max_total_steps
@@ -191,8 +216,17 @@ pub fn train_object<E: Environment>(
             added,
             "training episode"
         );
+        if record {
+            recorded.push(RecordedEpisode {
+                object: object.into(),
+                rotation_deg: *rotation,
+                states,
+                detection: None,
+                env_steps,
+            });
+        }
     }
-    Ok(store)
+    Ok((store, recorded))
 }
 
 fn surface_input<'a, E: Environment>(
@@ -243,7 +277,9 @@ pub fn evaluate_episode<E: Environment>(
     config: &ExperimentConfig,
     store: &Arc<ModelStore>,
     spec: &EpisodeSpec,
-) -> Result<EpisodeResult, EpisodeError> {
+    record: bool,
+) -> Result<(EpisodeResult, Option<RecordedEpisode>), EpisodeError> {
+    let mut states = Vec::new();
     let eval = &config.evaluation[spec.condition];
     let agent_id = "agent_0";
     let started = Instant::now();
@@ -279,6 +315,9 @@ pub fn evaluate_episode<E: Environment>(
         let (state, percept) = sm.step_with_percept(image(&obs, PATCH)?, motor_only);
         sm_ms.push(t.elapsed().as_secs_f64() * 1e3);
         let mut processed = false;
+        if record && state.pass_message && !lm.is_done() {
+            states.push((env_steps, state.clone()));
+        }
         if state.pass_message {
             seen_object |= state.on_object();
             let t = Instant::now();
@@ -380,7 +419,14 @@ pub fn evaluate_episode<E: Environment>(
     let detected_rotation = detection
         .body_from_model
         .or(mlh.as_ref().map(|m| m.body_from_model));
-    Ok(EpisodeResult {
+    let recorded = record.then(|| RecordedEpisode {
+        object: spec.object.clone(),
+        rotation_deg: spec.rotation_deg,
+        states,
+        detection: Some(detection.clone()),
+        env_steps,
+    });
+    let result = EpisodeResult {
         experiment: config.name.clone(),
         condition: eval.name.clone(),
         episode: spec.episode,
@@ -406,5 +452,6 @@ pub fn evaluate_episode<E: Environment>(
         sm_step_ms_median: median(&sm_ms).unwrap_or(0.0),
         trace_objects: if spec.traced { object_ids } else { Vec::new() },
         trace,
-    })
+    };
+    Ok((result, recorded))
 }

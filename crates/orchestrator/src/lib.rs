@@ -7,6 +7,7 @@
 //! every random choice is seeded from the episode's index, never from the worker.
 
 pub mod config;
+pub mod record;
 pub mod episode;
 pub mod report;
 pub mod results;

@@ -21,6 +21,7 @@ use thiserror::Error;
 use crate::config::{resolve_rotations, ExperimentConfig, ObjectSourceKind};
 use crate::episode::{
     evaluate_episode, train_object, training_sm_config, EpisodeError, EpisodeSpec,
+    RecordedEpisode,
 };
 use crate::results::{EpisodeResult, ExperimentSummary};
 use crate::seeds::{episode_seed, monty_random_rotation};
@@ -74,6 +75,9 @@ pub struct RunPaths {
     pub models_dir: PathBuf,
     /// Results of this run.
     pub out_dir: PathBuf,
+    /// Write the run's observations as a stream (STREAM.md) to this file; training is
+    /// then re-run even if cached models exist, so that its States can be recorded.
+    pub record: Option<PathBuf>,
 }
 
 /// Progress events for a front end.
@@ -220,20 +224,31 @@ pub fn model_path(
     )
 }
 
-/// Trains (or loads from the cache) the models of `config`. Returns the store and the
-/// training wall time (0 for a cache hit).
+/// Trained models, with the training episodes' States when recording.
+#[derive(Debug)]
+pub struct Trained {
+    /// The models.
+    pub store: Arc<ModelStore>,
+    /// Training wall time, seconds (0 for a cache hit).
+    pub secs: f64,
+    /// Per object (in order), its recorded training episodes.
+    pub recorded: Vec<Vec<RecordedEpisode>>,
+}
+
+/// Trains (or loads from the cache) the models of `config`.
 pub fn train(
     config: &ExperimentConfig,
     paths: &RunPaths,
     progress: &(dyn Fn(Progress) + Sync),
-) -> Result<(Arc<ModelStore>, f64), RunError> {
+) -> Result<Trained, RunError> {
     let env_config = env_config(config, config.training.agent, paths)?;
     let objects = objects(config, &env_config)?;
     let path = model_path(config, &objects, &env_config, &paths.models_dir);
-    if path.is_file() {
+    let record = paths.record.is_some();
+    if path.is_file() && !record {
         let store = ModelStore::load(&path)?;
         progress(Progress::ModelsCached { path });
-        return Ok((Arc::new(store), 0.0));
+        return Ok(Trained { store: Arc::new(store), secs: 0.0, recorded: Vec::new() });
     }
     let rotations = resolve_rotations(
         &config.training.rotations,
@@ -245,12 +260,12 @@ pub fn train(
         objects: objects.len(),
     });
     let started = Instant::now();
-    let stores: Vec<ModelStore> = objects
+    let stores: Vec<(ModelStore, Vec<RecordedEpisode>)> = objects
         .par_iter()
         .enumerate()
         .map(|(i, object)| {
             let store = with_env(&env_config, |env| {
-                train_object(env, config, object, i, &rotations).map_err(|source| {
+                train_object(env, config, object, i, &rotations, record).map_err(|source| {
                     RunError::Episode {
                         context: format!("training '{object}'"),
                         source,
@@ -262,14 +277,20 @@ pub fn train(
         })
         .collect::<Result<_, RunError>>()?;
     let mut store = ModelStore::new();
-    for single in stores {
+    let mut recorded = Vec::new();
+    for (single, episodes) in stores {
         for model in single.models() {
             store.insert(model.clone());
         }
+        recorded.push(episodes);
     }
     std::fs::create_dir_all(&paths.models_dir).map_err(|e| file_err(&paths.models_dir, e))?;
     store.save(&path)?;
-    Ok((Arc::new(store), started.elapsed().as_secs_f64()))
+    Ok(Trained {
+        store: Arc::new(store),
+        secs: started.elapsed().as_secs_f64(),
+        recorded,
+    })
 }
 
 /// The episodes of condition `index`, in Monty's order (epoch-major).
@@ -283,8 +304,11 @@ pub fn episode_specs(
         .rotations
         .strip_prefix("random_")
         .and_then(|n| n.parse::<usize>().ok());
-    let fixed = resolve_rotations(&eval.rotations, &eval.rotations_euler_xyz_deg, config.seed)
-        .unwrap_or_default();
+    let fixed = match random_epochs {
+        Some(_) => Vec::new(),
+        None => resolve_rotations(&eval.rotations, &eval.rotations_euler_xyz_deg, config.seed)
+            .unwrap_or_default(),
+    };
     let epochs = random_epochs.unwrap_or(fixed.len());
     let mut specs = Vec::new();
     for epoch in 0..epochs {
@@ -370,9 +394,14 @@ pub fn run_experiment(
     let started = Instant::now();
     std::fs::create_dir_all(&paths.out_dir).map_err(|e| file_err(&paths.out_dir, e))?;
     check_config_unchanged(config, &paths.out_dir)?;
-    let (store, train_secs) = train(config, paths, progress)?;
+    let trained = train(config, paths, progress)?;
+    let (store, train_secs) = (trained.store.clone(), trained.secs);
     let results_path = paths.out_dir.join("episodes.jsonl");
     let previous = finished_episodes(&results_path, &config.name)?;
+    if paths.record.is_some() && !previous.is_empty() {
+        return Err(file_err(&results_path, "--record needs a results folder without earlier episodes of this experiment"));
+    }
+    let recorded_eval = Mutex::new(Vec::new());
     let writer = Mutex::new(
         OpenOptions::new()
             .create(true)
@@ -405,8 +434,8 @@ pub fn run_experiment(
         let fresh: Vec<EpisodeResult> = todo
             .par_iter()
             .map(|spec| {
-                let result = with_env(&env_config, |env| {
-                    evaluate_episode(env, config, &store, spec).map_err(|source| {
+                let (result, recorded) = with_env(&env_config, |env| {
+                    evaluate_episode(env, config, &store, spec, paths.record.is_some()).map_err(|source| {
                         RunError::Episode {
                             context: format!(
                                 "episode {} ({} at {:?})",
@@ -416,6 +445,12 @@ pub fn run_experiment(
                         }
                     })
                 })?;
+                if let Some(recorded) = recorded {
+                    recorded_eval
+                        .lock()
+                        .expect("the record lock is never poisoned")
+                        .push((index, spec.episode, recorded));
+                }
                 let line = serde_json::to_string(&result).expect("results serialise");
                 {
                     let mut file = writer
@@ -447,6 +482,13 @@ pub fn run_experiment(
             &condition_options(config, index),
         ));
         all.extend(episodes);
+    }
+    if let Some(path) = &paths.record {
+        let mut eval = recorded_eval.into_inner().expect("the record lock is never poisoned");
+        eval.sort_by_key(|(condition, episode, _)| (*condition, *episode));
+        let eval: Vec<RecordedEpisode> = eval.into_iter().map(|(_, _, r)| r).collect();
+        let objects: Vec<String> = store.object_ids().map(str::to_owned).collect();
+        crate::record::write_stream(path, config, &objects, &trained.recorded, &eval)?;
     }
     tracing::info!(experiment = %config.name, secs = started.elapsed().as_secs_f64(), "experiment finished");
     Ok(ExperimentOutcome {
