@@ -622,8 +622,12 @@ fn fnv1a(bytes: &[u8]) -> u64 {
     })
 }
 
+/// Writes `path` through a temporary file unique to this process and call, so that
+/// environments on several threads (or processes) writing the same scene never collide.
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), EnvError> {
-    let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
+    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let unique = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let tmp = path.with_extension(format!("tmp-{}-{unique}", std::process::id()));
     let io = |source| EnvError::Io {
         path: path.to_owned(),
         source,
