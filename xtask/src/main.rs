@@ -3,6 +3,7 @@
 mod bench_env;
 mod report;
 mod run_benchmark;
+mod run_episode;
 
 use std::path::PathBuf;
 
@@ -45,6 +46,28 @@ enum Command {
         /// Override a header config value, e.g. `--set lm.max_nneighbors=5`.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         overrides: Vec<String>,
+    },
+    /// Run one evaluation episode (training first if the models are not cached) and
+    /// plot its evidence and sensor path.
+    RunEpisode {
+        /// Config name or path (default `quick`).
+        #[arg(long, default_value = "quick")]
+        config: String,
+        /// Evaluation condition name (default: the first).
+        #[arg(long)]
+        condition: Option<String>,
+        /// Object to evaluate.
+        #[arg(long)]
+        object: String,
+        /// Rotation as Euler "xyz" degrees, e.g. `--rotation 19,339,301`.
+        #[arg(long, value_delimiter = ',', num_args = 3, allow_hyphen_values = true, default_values_t = [0.0, 0.0, 0.0])]
+        rotation: Vec<f64>,
+        /// YCB directory; default ../shared/ycb if present.
+        #[arg(long)]
+        ycb_dir: Option<PathBuf>,
+        /// Output folder (default out/episodes).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Train and evaluate experiments (configs/NAME.toml), writing OUT/episodes.jsonl,
     /// OUT/summary.md, OUT/summary.json and plots. A killed run resumes.
@@ -91,6 +114,21 @@ fn main() -> Result<()> {
             steps,
             cache_dir,
         } => bench_env::run(ycb_dir, &object, steps, cache_dir),
+        Command::RunEpisode {
+            config,
+            condition,
+            object,
+            rotation,
+            ycb_dir,
+            out,
+        } => run_episode::run(run_episode::Options {
+            config,
+            condition,
+            object,
+            rotation,
+            ycb_dir,
+            out,
+        }),
         Command::Replay {
             stream,
             json,

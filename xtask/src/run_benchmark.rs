@@ -19,7 +19,7 @@ pub fn workspace_root() -> PathBuf {
 }
 
 /// A config name (`quick`) or path (`configs/quick.toml`).
-fn config_path(name: &str) -> PathBuf {
+pub fn config_path(name: &str) -> PathBuf {
     let as_path = PathBuf::from(name);
     if as_path.extension().is_some_and(|e| e == "toml") || as_path.components().count() > 1 {
         return as_path;
@@ -44,6 +44,20 @@ pub struct Options {
     pub record: Option<PathBuf>,
 }
 
+/// The default paths: YCB from `--ycb-dir` or `../shared/ycb`, assets in
+/// `target/tbs-assets`, models in `models/`, results in `out/benchmark`.
+pub fn default_paths(ycb_dir: Option<PathBuf>) -> RunPaths {
+    let root = workspace_root();
+    let default_ycb = root.join("../shared/ycb");
+    RunPaths {
+        ycb_dir: ycb_dir.or_else(|| default_ycb.is_dir().then_some(default_ycb)),
+        cache_dir: env_mujoco::default_cache_dir(),
+        models_dir: root.join("models"),
+        out_dir: root.join("out").join("benchmark"),
+        record: None,
+    }
+}
+
 pub fn run(options: Options) -> Result<()> {
     let configs = if options.configs.is_empty() {
         vec!["quick".to_string()]
@@ -58,26 +72,18 @@ pub fn run(options: Options) -> Result<()> {
         })
         .collect::<Result<_>>()?;
     let root = workspace_root();
-    let default_ycb = root.join("../shared/ycb");
-    let paths = RunPaths {
-        ycb_dir: options
-            .ycb_dir
-            .or_else(|| default_ycb.is_dir().then_some(default_ycb)),
-        cache_dir: options
-            .cache_dir
-            .unwrap_or_else(env_mujoco::default_cache_dir),
-        models_dir: options.models_dir.unwrap_or_else(|| root.join("models")),
-        out_dir: options
-            .out
-            .unwrap_or_else(|| root.join("out").join("benchmark")),
-        record: None,
-    };
     if options.record.is_some() && loaded.len() != 1 {
         bail!("--record writes one stream: give exactly one config");
     }
+    let defaults = default_paths(options.ycb_dir);
     let paths = RunPaths {
+        cache_dir: options.cache_dir.unwrap_or(defaults.cache_dir.clone()),
+        models_dir: options.models_dir.unwrap_or(defaults.models_dir.clone()),
+        out_dir: options
+            .out
+            .unwrap_or_else(|| root.join("out").join("benchmark")),
         record: options.record,
-        ..paths
+        ..defaults
     };
     if let Some(dir) = &paths.ycb_dir {
         if !dir.is_dir() {

@@ -7,8 +7,8 @@
 //! every random choice is seeded from the episode's index, never from the worker.
 
 pub mod config;
-pub mod record;
 pub mod episode;
+pub mod record;
 pub mod report;
 pub mod results;
 pub mod run;

@@ -8,7 +8,8 @@ use std::path::Path;
 use cmp_messages::geometry::{from_euler_xyz_deg, quat_to_wxyz};
 use learning_module::replay::header_config;
 use learning_module::stream::{
-    EpisodeEnd, EpisodeStart, GroundTruth, Header, Line, LmEntry, Mode, Outcome, Producer, StateLine, StreamWriter,
+    EpisodeEnd, EpisodeStart, GroundTruth, Header, Line, LmEntry, Mode, Outcome, Producer,
+    StateLine, StreamWriter,
 };
 use nalgebra::UnitQuaternion;
 
@@ -19,7 +20,9 @@ use crate::run::RunError;
 const LM_ID: &str = "LM_0";
 
 fn quat(rotation_deg: [f64; 3]) -> [f64; 4] {
-    quat_to_wxyz(&UnitQuaternion::from_rotation_matrix(&from_euler_xyz_deg(rotation_deg)))
+    quat_to_wxyz(&UnitQuaternion::from_rotation_matrix(&from_euler_xyz_deg(
+        rotation_deg,
+    )))
 }
 
 /// Writes the stream atomically: train episodes (object by object) first, then the
@@ -31,17 +34,24 @@ pub fn write_stream(
     train: &[Vec<RecordedEpisode>],
     eval: &[RecordedEpisode],
 ) -> Result<(), RunError> {
-    let err = |e: &dyn std::fmt::Display| RunError::File { path: path.to_owned(), message: e.to_string() };
+    let err = |e: &dyn std::fmt::Display| RunError::File {
+        path: path.to_owned(),
+        message: e.to_string(),
+    };
     let tmp = path.with_extension("jsonl.tmp");
     let file = std::fs::File::create(&tmp).map_err(|e| err(&e))?;
     let mut writer = StreamWriter::new(BufWriter::new(file));
     let mut header_json = header_config(&config.training.learning, &config.lm, objects);
     if let Some(map) = header_json.as_object_mut() {
         map.insert("experiment".into(), config.name.clone().into());
-        map.insert("agent".into(), serde_json::to_value(config.evaluation[0].agent).unwrap_or_default());
+        map.insert(
+            "agent".into(),
+            serde_json::to_value(config.evaluation[0].agent).unwrap_or_default(),
+        );
         map.insert(
             "sm".into(),
-            serde_json::to_value(crate::episode::eval_sm_config(&config.evaluation[0])).unwrap_or_default(),
+            serde_json::to_value(crate::episode::eval_sm_config(&config.evaluation[0]))
+                .unwrap_or_default(),
         );
         if let Some(terminal) = map.get_mut("terminal").and_then(|t| t.as_object_mut()) {
             let t = &config.evaluation[0].terminal;
@@ -51,55 +61,71 @@ pub fn write_stream(
         }
     }
     let mut header = Header::new(
-        Producer { name: "tbs".into(), version: env!("CARGO_PKG_VERSION").into(), git: None },
-        vec![LmEntry { id: LM_ID.into(), sender: PATCH.into() }],
+        Producer {
+            name: "tbs".into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            git: None,
+        },
+        vec![LmEntry {
+            id: LM_ID.into(),
+            sender: PATCH.into(),
+        }],
         header_json,
     );
     header.seed = Some(config.seed);
     header.body_frame = Some("mujoco: y up, -z forward".into());
     writer.write(&Line::Header(header)).map_err(|e| err(&e))?;
     let mut number = 0usize;
-    let mut write_episode = |writer: &mut StreamWriter<_>, mode: Mode, epoch: usize, episode: &RecordedEpisode| {
-        let q = quat(episode.rotation_deg);
-        writer.write(&Line::EpisodeStart(EpisodeStart {
-            episode: number,
-            mode,
-            epoch,
-            object: episode.object.clone(),
-            rotation_quat_wxyz: Some(q),
-            rotation_euler_xyz_deg: Some(episode.rotation_deg),
-            position: OBJECT_POSITION,
-            scale: Some(1.0),
-        }))?;
-        for (env_step, state) in &episode.states {
-            let gt = (mode == Mode::Train).then(|| GroundTruth {
+    let mut write_episode =
+        |writer: &mut StreamWriter<_>, mode: Mode, epoch: usize, episode: &RecordedEpisode| {
+            let q = quat(episode.rotation_deg);
+            writer.write(&Line::EpisodeStart(EpisodeStart {
+                episode: number,
+                mode,
+                epoch,
                 object: episode.object.clone(),
-                rotation_quat_wxyz: q,
+                rotation_quat_wxyz: Some(q),
+                rotation_euler_xyz_deg: Some(episode.rotation_deg),
                 position: OBJECT_POSITION,
+                scale: Some(1.0),
+            }))?;
+            for (env_step, state) in &episode.states {
+                let gt = (mode == Mode::Train).then(|| GroundTruth {
+                    object: episode.object.clone(),
+                    rotation_quat_wxyz: q,
+                    position: OBJECT_POSITION,
+                });
+                writer.write(&Line::State(StateLine::from_state(
+                    number, *env_step, LM_ID, state, gt,
+                )))?;
+            }
+            let outcome = episode.detection.as_ref().map(|d| {
+                Outcome::from_detection(
+                    d,
+                    &episode.object,
+                    Some(&from_euler_xyz_deg(episode.rotation_deg)),
+                    episode.env_steps,
+                )
             });
-            writer.write(&Line::State(StateLine::from_state(number, *env_step, LM_ID, state, gt)))?;
-        }
-        let outcome = episode.detection.as_ref().map(|d| {
-            Outcome::from_detection(d, &episode.object, Some(&from_euler_xyz_deg(episode.rotation_deg)), episode.env_steps)
-        });
-        writer.write(&Line::EpisodeEnd(EpisodeEnd {
-            episode: number,
-            mode,
-            object: episode.object.clone(),
-            outcome,
-            per_lm: None,
-            timing: serde_json::Value::Null,
-        }))?;
-        number += 1;
-        Ok::<(), learning_module::stream::StreamError>(())
-    };
+            writer.write(&Line::EpisodeEnd(EpisodeEnd {
+                episode: number,
+                mode,
+                object: episode.object.clone(),
+                outcome,
+                per_lm: None,
+                timing: serde_json::Value::Null,
+            }))?;
+            number += 1;
+            Ok::<(), learning_module::stream::StreamError>(())
+        };
     let mut train_epoch = 0usize;
     let rounds = train.iter().map(Vec::len).max().unwrap_or(0);
     // Monty's order: epoch e shows every object at rotation e.
     for round in 0..rounds {
         for per_object in train {
             if let Some(episode) = per_object.get(round) {
-                write_episode(&mut writer, Mode::Train, train_epoch, episode).map_err(|e| err(&e))?;
+                write_episode(&mut writer, Mode::Train, train_epoch, episode)
+                    .map_err(|e| err(&e))?;
                 train_epoch += 1;
             }
         }
@@ -108,6 +134,10 @@ pub fn write_stream(
         write_episode(&mut writer, Mode::Eval, epoch, episode).map_err(|e| err(&e))?;
     }
     let inner = writer.finish().map_err(|e| err(&e))?;
-    inner.into_inner().map_err(|e| err(&e.to_string()))?.sync_all().map_err(|e| err(&e))?;
+    inner
+        .into_inner()
+        .map_err(|e| err(&e.to_string()))?
+        .sync_all()
+        .map_err(|e| err(&e))?;
     std::fs::rename(&tmp, path).map_err(|e| err(&e))
 }

@@ -20,8 +20,7 @@ use thiserror::Error;
 
 use crate::config::{resolve_rotations, ExperimentConfig, ObjectSourceKind};
 use crate::episode::{
-    evaluate_episode, train_object, training_sm_config, EpisodeError, EpisodeSpec,
-    RecordedEpisode,
+    evaluate_episode, train_object, training_sm_config, EpisodeError, EpisodeSpec, RecordedEpisode,
 };
 use crate::results::{EpisodeResult, ExperimentSummary};
 use crate::seeds::{episode_seed, monty_random_rotation};
@@ -248,7 +247,11 @@ pub fn train(
     if path.is_file() && !record {
         let store = ModelStore::load(&path)?;
         progress(Progress::ModelsCached { path });
-        return Ok(Trained { store: Arc::new(store), secs: 0.0, recorded: Vec::new() });
+        return Ok(Trained {
+            store: Arc::new(store),
+            secs: 0.0,
+            recorded: Vec::new(),
+        });
     }
     let rotations = resolve_rotations(
         &config.training.rotations,
@@ -315,7 +318,10 @@ pub fn episode_specs(
         for (i, object) in objects.iter().enumerate() {
             let k = epoch * objects.len() + i;
             // ALGORITHM.md 8.2: with random rotations every episode draws its own.
-            let rotation_deg = fixed.get(epoch).copied().unwrap_or_else(|| monty_random_rotation(config.seed, k));
+            let rotation_deg = fixed
+                .get(epoch)
+                .copied()
+                .unwrap_or_else(|| monty_random_rotation(config.seed, k));
             specs.push(EpisodeSpec {
                 condition: index,
                 episode: k,
@@ -399,7 +405,10 @@ pub fn run_experiment(
     let results_path = paths.out_dir.join("episodes.jsonl");
     let previous = finished_episodes(&results_path, &config.name)?;
     if paths.record.is_some() && !previous.is_empty() {
-        return Err(file_err(&results_path, "--record needs a results folder without earlier episodes of this experiment"));
+        return Err(file_err(
+            &results_path,
+            "--record needs a results folder without earlier episodes of this experiment",
+        ));
     }
     let recorded_eval = Mutex::new(Vec::new());
     let writer = Mutex::new(
@@ -435,15 +444,15 @@ pub fn run_experiment(
             .par_iter()
             .map(|spec| {
                 let (result, recorded) = with_env(&env_config, |env| {
-                    evaluate_episode(env, config, &store, spec, paths.record.is_some()).map_err(|source| {
-                        RunError::Episode {
+                    evaluate_episode(env, config, &store, spec, paths.record.is_some()).map_err(
+                        |source| RunError::Episode {
                             context: format!(
                                 "episode {} ({} at {:?})",
                                 spec.episode, spec.object, spec.rotation_deg
                             ),
                             source,
-                        }
-                    })
+                        },
+                    )
                 })?;
                 if let Some(recorded) = recorded {
                     recorded_eval
@@ -484,7 +493,9 @@ pub fn run_experiment(
         all.extend(episodes);
     }
     if let Some(path) = &paths.record {
-        let mut eval = recorded_eval.into_inner().expect("the record lock is never poisoned");
+        let mut eval = recorded_eval
+            .into_inner()
+            .expect("the record lock is never poisoned");
         eval.sort_by_key(|(condition, episode, _)| (*condition, *episode));
         let eval: Vec<RecordedEpisode> = eval.into_iter().map(|(_, _, r)| r).collect();
         let objects: Vec<String> = store.object_ids().map(str::to_owned).collect();
@@ -513,4 +524,43 @@ fn check_config_unchanged(config: &ExperimentConfig, out_dir: &Path) -> Result<(
             std::fs::write(&tmp, &json).and_then(|_| std::fs::rename(&tmp, &path)).map_err(|e| file_err(&path, e))
         }
     }
+}
+
+/// Trains (or loads) `config`'s models and runs one evaluation episode of condition
+/// `condition` on `object` at `rotation_deg`, with its evidence trace kept.
+pub fn run_single_episode(
+    config: &ExperimentConfig,
+    paths: &RunPaths,
+    condition: usize,
+    object: &str,
+    rotation_deg: [f64; 3],
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<EpisodeResult, RunError> {
+    let trained = train(config, paths, progress)?;
+    let eval = &config.evaluation[condition];
+    let env_config = env_config(config, eval.agent, paths)?;
+    let available = objects(config, &env_config)?;
+    if !available.iter().any(|o| o == object) {
+        return Err(RunError::MissingObjects {
+            source_name: format!("the experiment's object list ({})", available.join(", ")),
+            missing: object.to_owned(),
+        });
+    }
+    let spec = EpisodeSpec {
+        condition,
+        episode: 0,
+        epoch: 0,
+        object: object.to_owned(),
+        rotation_deg,
+        seed: u64::from(episode_seed(config.seed, 0)),
+        traced: true,
+    };
+    with_env(&env_config, |env| {
+        evaluate_episode(env, config, &trained.store, &spec, false)
+            .map(|(result, _)| result)
+            .map_err(|source| RunError::Episode {
+                context: format!("{object} at {rotation_deg:?}"),
+                source,
+            })
+    })
 }

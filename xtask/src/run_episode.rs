@@ -1,0 +1,85 @@
+//! `cargo xtask run-episode`: one evaluation episode of a config's condition on one
+//! object at one rotation, with its evidence and path plots.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use orchestrator::report::{plot_evidence, plot_path};
+use orchestrator::run::{run_single_episode, Progress, RunPaths};
+
+use crate::run_benchmark::{config_path, default_paths};
+
+pub struct Options {
+    pub config: String,
+    pub condition: Option<String>,
+    pub object: String,
+    pub rotation: Vec<f64>,
+    pub ycb_dir: Option<PathBuf>,
+    pub out: Option<PathBuf>,
+}
+
+pub fn run(options: Options) -> Result<()> {
+    let path = config_path(&options.config);
+    let config = orchestrator::config::ExperimentConfig::load(&path)
+        .with_context(|| format!("loading config '{}'", options.config))?;
+    let condition = match &options.condition {
+        None => 0,
+        Some(name) => config
+            .evaluation
+            .iter()
+            .position(|e| &e.name == name)
+            .with_context(|| {
+                let names: Vec<&str> = config.evaluation.iter().map(|e| e.name.as_str()).collect();
+                format!(
+                    "no condition '{name}' in {}; it has {}",
+                    path.display(),
+                    names.join(", ")
+                )
+            })?,
+    };
+    let rotation: [f64; 3] = match options.rotation.as_slice() {
+        [x, y, z] => [*x, *y, *z],
+        other => bail!("--rotation takes three Euler xyz angles in degrees, got {other:?}"),
+    };
+    let root = crate::run_benchmark::workspace_root();
+    let out = options
+        .out
+        .unwrap_or_else(|| root.join("out").join("episodes"));
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let paths = RunPaths {
+        out_dir: out.clone(),
+        ..default_paths(options.ycb_dir)
+    };
+    let progress = |event: Progress| {
+        if let Progress::TrainingStarted { objects } = event {
+            eprintln!("training {objects} objects (cached for later runs)...");
+        }
+    };
+    let result = run_single_episode(
+        &config,
+        &paths,
+        condition,
+        &options.object,
+        rotation,
+        &progress,
+    )?;
+    println!(
+        "{} at {:?}: {} ({}), detected {}, {} matching steps, {} env steps, rotation error {}, {:.2} s",
+        result.object,
+        rotation,
+        result.performance.as_str(),
+        result.terminal_state,
+        result.detected_object.as_deref().unwrap_or("nothing"),
+        result.matching_steps,
+        result.env_steps,
+        result.rotation_error_deg.map_or("n/a".into(), |e| format!("{e:.2} deg")),
+        result.episode_secs
+    );
+    let stem = format!("{}-{}", config.name, options.object);
+    plot_evidence(&out.join(format!("{stem}-evidence.png")), &result, 5)?;
+    plot_path(&out.join(format!("{stem}-path.png")), &result)?;
+    let json = serde_json::to_vec_pretty(&result)?;
+    std::fs::write(out.join(format!("{stem}.json")), json)?;
+    eprintln!("plots and result in {}", out.display());
+    Ok(())
+}
