@@ -60,8 +60,17 @@ enum Command {
         #[arg(long)]
         object: String,
         /// Rotation as Euler "xyz" degrees, e.g. `--rotation 19,339,301`.
-        #[arg(long, value_delimiter = ',', num_args = 3, allow_hyphen_values = true, default_values_t = [0.0, 0.0, 0.0])]
+        #[arg(
+            long,
+            value_delimiter = ',',
+            allow_hyphen_values = true,
+            default_value = "0,0,0"
+        )]
         rotation: Vec<f64>,
+        /// Use the seed of this global episode index (reproduces that episode of a
+        /// run-benchmark run with the same object and rotation).
+        #[arg(long, default_value_t = 0)]
+        episode: usize,
         /// YCB directory; default ../shared/ycb if present.
         #[arg(long)]
         ycb_dir: Option<PathBuf>,
@@ -119,6 +128,7 @@ fn main() -> Result<()> {
             condition,
             object,
             rotation,
+            episode,
             ycb_dir,
             out,
         } => run_episode::run(run_episode::Options {
@@ -126,6 +136,7 @@ fn main() -> Result<()> {
             condition,
             object,
             rotation,
+            episode,
             ycb_dir,
             out,
         }),

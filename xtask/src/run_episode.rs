@@ -14,6 +14,7 @@ pub struct Options {
     pub condition: Option<String>,
     pub object: String,
     pub rotation: Vec<f64>,
+    pub episode: usize,
     pub ycb_dir: Option<PathBuf>,
     pub out: Option<PathBuf>,
 }
@@ -61,6 +62,7 @@ pub fn run(options: Options) -> Result<()> {
         condition,
         &options.object,
         rotation,
+        options.episode,
         &progress,
     )?;
     println!(

@@ -411,13 +411,20 @@ pub fn run_experiment(
         ));
     }
     let recorded_eval = Mutex::new(Vec::new());
-    let writer = Mutex::new(
-        OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&results_path)
-            .map_err(|e| file_err(&results_path, e))?,
-    );
+    let mut file = OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&results_path)
+        .map_err(|e| file_err(&results_path, e))?;
+    // A run killed mid-write leaves a cut-off last line: start on a fresh line, so the
+    // next result stays readable (the cut-off one is skipped and its episode re-run).
+    let ends_cut = std::fs::read(&results_path)
+        .map(|bytes| bytes.last().is_some_and(|b| *b != b'\n'))
+        .unwrap_or(false);
+    if ends_cut {
+        writeln!(file).map_err(|e| file_err(&results_path, e))?;
+    }
+    let writer = Mutex::new(file);
     let mut summaries = Vec::new();
     let mut all = Vec::new();
     for index in 0..config.evaluation.len() {
@@ -527,13 +534,15 @@ fn check_config_unchanged(config: &ExperimentConfig, out_dir: &Path) -> Result<(
 }
 
 /// Trains (or loads) `config`'s models and runs one evaluation episode of condition
-/// `condition` on `object` at `rotation_deg`, with its evidence trace kept.
+/// `condition` on `object` at `rotation_deg` with the seed of global episode `episode`,
+/// keeping its evidence trace.
 pub fn run_single_episode(
     config: &ExperimentConfig,
     paths: &RunPaths,
     condition: usize,
     object: &str,
     rotation_deg: [f64; 3],
+    episode: usize,
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<EpisodeResult, RunError> {
     let trained = train(config, paths, progress)?;
@@ -548,11 +557,11 @@ pub fn run_single_episode(
     }
     let spec = EpisodeSpec {
         condition,
-        episode: 0,
+        episode,
         epoch: 0,
         object: object.to_owned(),
         rotation_deg,
-        seed: u64::from(episode_seed(config.seed, 0)),
+        seed: u64::from(episode_seed(config.seed, episode)),
         traced: true,
     };
     with_env(&env_config, |env| {

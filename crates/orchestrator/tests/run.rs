@@ -1,0 +1,113 @@
+//! Whole-experiment behaviour on the real environment with two built-in objects:
+//! parallel results equal serial ones, and a finished run resumes without re-running.
+
+use std::path::Path;
+
+use orchestrator::config::ExperimentConfig;
+use orchestrator::results::EpisodeResult;
+use orchestrator::run::{run_experiment, RunPaths};
+
+const CONFIG: &str = r#"
+name = "tiny"
+seed = 7
+traced_episodes = 0
+[objects]
+source = "builtin"
+list = "custom"
+names = ["mug", "banana"]
+[training]
+agent = "distant"
+rotations = "custom"
+rotations_euler_xyz_deg = [[0.0, 0.0, 0.0], [0.0, 90.0, 0.0]]
+[[evaluation]]
+agent = "distant"
+rotations = "custom"
+rotations_euler_xyz_deg = [[10.0, 20.0, 30.0]]
+noise = "full"
+hypothesis_testing = true
+terminal = { min_eval_steps = 20, max_eval_steps = 40, max_total_steps = 300 }
+"#;
+
+fn paths(root: &Path, out: &str) -> RunPaths {
+    RunPaths {
+        ycb_dir: None,
+        cache_dir: root.join("cache"),
+        models_dir: root.join("models"),
+        out_dir: root.join(out),
+        record: None,
+    }
+}
+
+/// The parts of a result that do not depend on timing.
+fn outcome(r: &EpisodeResult) -> String {
+    format!(
+        "{} {} {} {:?} {:?} {} {} {} {} {:?}",
+        r.episode,
+        r.object,
+        r.terminal_state,
+        r.performance,
+        r.detected_object,
+        r.matching_steps,
+        r.env_steps,
+        r.jumps,
+        r.jumps_succeeded,
+        r.rotation_error_deg.map(|e| (e * 1e6).round())
+    )
+}
+
+#[test]
+fn parallel_equals_serial_and_a_finished_run_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = ExperimentConfig::parse(CONFIG, Path::new("tiny.toml")).unwrap();
+    let serial_paths = paths(dir.path(), "serial");
+    let serial = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap()
+        .install(|| run_experiment(&config, &serial_paths, &|_| {}))
+        .unwrap();
+    let parallel = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap()
+        .install(|| run_experiment(&config, &paths(dir.path(), "parallel"), &|_| {}))
+        .unwrap();
+    assert_eq!(serial.episodes.len(), 2);
+    let a: Vec<String> = serial.episodes.iter().map(outcome).collect();
+    let b: Vec<String> = parallel.episodes.iter().map(outcome).collect();
+    assert_eq!(a, b);
+    // The models were trained once and reused by the second run (same training setup).
+    assert_eq!(
+        std::fs::read_dir(dir.path().join("models"))
+            .unwrap()
+            .count(),
+        1
+    );
+    assert_eq!(parallel.summaries[0].train_secs, 0.0);
+
+    // Resuming a finished run re-runs nothing and reports the same episodes.
+    let lines_before =
+        std::fs::read_to_string(serial_paths.out_dir.join("episodes.jsonl")).unwrap();
+    let resumed = run_experiment(&config, &serial_paths, &|_| {}).unwrap();
+    let lines_after = std::fs::read_to_string(serial_paths.out_dir.join("episodes.jsonl")).unwrap();
+    assert_eq!(lines_before, lines_after);
+    let c: Vec<String> = resumed.episodes.iter().map(outcome).collect();
+    assert_eq!(a, c);
+
+    // A killed run leaves a cut-off last line: that episode runs again, the rest is kept.
+    let mut lines: Vec<&str> = lines_before.lines().collect();
+    let last = lines.pop().unwrap();
+    let cut = format!("{}\n{}", lines.join("\n"), &last[..last.len() / 2]);
+    std::fs::write(serial_paths.out_dir.join("episodes.jsonl"), cut).unwrap();
+    let repaired = run_experiment(&config, &serial_paths, &|_| {}).unwrap();
+    let d: Vec<String> = repaired.episodes.iter().map(outcome).collect();
+    assert_eq!(a, d);
+
+    // A changed config is refused in the same results folder.
+    let mut changed = config.clone();
+    changed.seed = 8;
+    let err = run_experiment(&changed, &serial_paths, &|_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("config changed"), "{err}");
+}
