@@ -124,7 +124,7 @@ impl GoalStateGenerator {
     ) -> Option<Proposal> {
         // n: feature steps before this one.
         let n = lm.lm_steps().saturating_sub(1);
-        let elapsed = self.last_goal_step.map_or(n, |last| n - last);
+        let elapsed = self.last_goal_step.map_or(n, |last| n.saturating_sub(last));
         let moved = self.previous_location.map(|p| (sensed_location - p).norm());
         self.previous_location = Some(*sensed_location);
         if std::mem::take(&mut self.pending_goal) {
@@ -281,7 +281,7 @@ fn best_hypothesis(lm: &LearningModule, object: usize, rank: usize) -> Option<Hy
 
 /// 6.5: the index of the top model's point whose image in the second model (through the
 /// body frame, both hypotheses aligned at the current location) is farthest from the
-/// second model's nearest point, with that distance.
+/// second model's nearest point, with that distance in metres (first index on ties).
 fn most_distinguishing_point(
     top_model: &ObjectModel,
     top: &HypothesisRef,
@@ -293,13 +293,71 @@ fn most_distinguishing_point(
     for (i, p) in top_model.locations().iter().enumerate() {
         let q = second.model_from_body * (body_from_top * (Vec3::from(*p) - top.location))
             + second.location;
+        // The k-d tree answers squared distances.
         let d = second_model
             .nearest(&[q.x, q.y, q.z], 1)
             .next()
-            .map(|(_, d)| d)?;
+            .map(|(_, d_squared)| d_squared.sqrt())?;
         if best.is_none_or(|(_, b)| d > b) {
             best = Some((i, d));
         }
     }
     best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cmp_messages::PoseVectors;
+    use learning_module::Observation;
+
+    fn model(id: &str, points: &[[f64; 3]]) -> ObjectModel {
+        let observations: Vec<Observation> = points
+            .iter()
+            .map(|p| Observation {
+                location: Vec3::from(*p),
+                pose_vectors: PoseVectors::new(Vec3::z(), Vec3::x(), Vec3::y()),
+                pose_fully_defined: true,
+                hsv: None,
+                principal_curvatures_log: None,
+            })
+            .collect();
+        ObjectModel::from_points(id, Vec3::zeros(), &observations)
+    }
+
+    fn hypothesis(object: usize, model_from_body: Mat3, location: [f64; 3]) -> HypothesisRef {
+        HypothesisRef {
+            object,
+            model_from_body,
+            location: Vec3::from(location),
+        }
+    }
+
+    /// A "mug" (a ring of body points plus a handle point) against a "cup" (the ring
+    /// only): the handle is the point the cup cannot explain, 3 cm from its ring.
+    #[test]
+    fn the_most_distinguishing_point_is_the_one_the_second_model_lacks() {
+        let ring: Vec<[f64; 3]> = (0..16)
+            .map(|i| {
+                let a = f64::from(i) * std::f64::consts::TAU / 16.0;
+                [0.04 * a.cos(), 0.0, 0.04 * a.sin()]
+            })
+            .collect();
+        let mut with_handle = ring.clone();
+        with_handle.insert(5, [0.07, 0.0, 0.0]);
+        let (mug, cup) = (model("mug", &with_handle), model("cup", &ring));
+        let identity = Mat3::identity();
+        let top = hypothesis(0, identity, ring[0]);
+        let second = hypothesis(1, identity, ring[0]);
+        let (index, distance) = most_distinguishing_point(&mug, &top, &cup, &second).unwrap();
+        assert_eq!(index, 5);
+        assert!((distance - 0.03).abs() < 1e-12, "distance {distance}");
+        // The alignment goes through the body frame: a second hypothesis rotated by 90
+        // degrees about y at the same sensed location maps the ring onto itself only if
+        // its location is rotated too.
+        let quarter = *cmp_messages::geometry::rot_y(std::f64::consts::FRAC_PI_2).matrix();
+        let rotated = hypothesis(1, quarter, (quarter * Vec3::from(ring[0])).into());
+        let (index, _) = most_distinguishing_point(&mug, &top, &cup, &rotated).unwrap();
+        assert_eq!(index, 5);
+    }
 }

@@ -166,7 +166,7 @@ impl SurfacePolicy {
                     n.y
                 };
                 let angle_deg = if n.z == 0.0 {
-                    -lateral.signum() * 90.0
+                    -numpy_sign(lateral) * 90.0
                 } else {
                     -(lateral / n.z).atan().to_degrees()
                 };
@@ -246,6 +246,17 @@ impl SurfacePolicy {
                 forward_distance: forward,
             }
         }
+    }
+}
+
+/// NumPy's `sign`: -1, 0 or 1 (`f64::signum` gives 1 for +0.0).
+fn numpy_sign(x: f64) -> f64 {
+    if x > 0.0 {
+        1.0
+    } else if x < 0.0 {
+        -1.0
+    } else {
+        0.0
     }
 }
 
@@ -366,13 +377,24 @@ impl Heading {
             self.continuous_pc = 0;
             self.prev_angle = None;
         }
-        let (Some(surface), Some(pose)) = (
-            input.percept.surface,
-            input.state.morphological_features.pose_vectors,
-        ) else {
+        // ALGORITHM.md 7.6: the percept's features after SM noise, i.e. the State's
+        // `principal_curvatures` when it carries them, else the raw fit.
+        let curvatures = input
+            .state
+            .non_morphological_features
+            .principal_curvatures
+            .or_else(|| {
+                input
+                    .percept
+                    .surface
+                    .map(|s| [s.curvatures.k1, s.curvatures.k2])
+            });
+        let (Some(curvatures), Some(pose)) =
+            (curvatures, input.state.morphological_features.pose_vectors)
+        else {
             return self.standard_step(input, config, rng);
         };
-        let k = [surface.curvatures.k1.abs(), surface.curvatures.k2.abs()];
+        let k = curvatures.map(f64::abs);
         let use_first = if self.min_dir_pref {
             k[0] <= k[1]
         } else {
@@ -442,12 +464,21 @@ impl Heading {
         }
         let agent_from_body = input.agent.body_from_agent.rotation.inverse();
         let last = self.locations[n - 1];
-        let relative: Vec<Vec3> = self
-            .locations
-            .iter()
-            .map(|l| agent_from_body * (l - last))
-            .collect();
         let last_normal = self.normals[n - 1];
+        // The previous (up to 49) locations that can conflict at all: within 2.5 cm, on a
+        // surface whose normal is within 45 degrees, not the current location itself
+        // (`angle` of a zero vector is infinite).
+        let window = n.saturating_sub(REVISIT_WINDOW)..n - 1;
+        let nearby: Vec<Vec3> = self.locations[window.clone()]
+            .iter()
+            .zip(&self.normals[window])
+            .filter(|(_, normal)| match (last_normal, **normal) {
+                (Some(a), Some(b)) => angle_between(&a, &b) <= FRAC_PI_4,
+                _ => false,
+            })
+            .map(|(location, _)| agent_from_body * (location - last))
+            .filter(|rel| rel.norm() >= 1e-12 && rel.norm() <= REVISIT_DISTANCE_M)
+            .collect();
         let original = self.vec();
         let mut divisor = 3.0;
         let mut tries = 0usize;
@@ -455,17 +486,10 @@ impl Heading {
         self.new_heading = false;
         loop {
             let mut conflict = false;
-            let window = n.saturating_sub(REVISIT_WINDOW)..n.saturating_sub(1);
-            for (rel, normal) in relative[window.clone()].iter().zip(&self.normals[window]) {
-                let rel = *rel;
-                let normals_close = match (last_normal, *normal) {
-                    (Some(a), Some(b)) => angle_between(&a, &b) <= FRAC_PI_4,
-                    _ => false,
-                };
-                if rel.norm() < 1e-12 || !normals_close || rel.norm() > REVISIT_DISTANCE_M {
-                    continue;
-                }
-                if angle_between(&self.vec(), &rel) <= PI / divisor {
+            // ALGORITHM.md 7.6.3 (Monty's `avoid_revisiting_locations`): every conflict
+            // changes the heading, and the pass goes on with the new one.
+            for rel in &nearby {
+                if angle_between(&self.vec(), rel) <= PI / divisor {
                     conflict = true;
                     if first_attempt && self.using_pc && self.continuous_pc == 0 {
                         self.set_vec(&-original);
@@ -476,7 +500,6 @@ impl Heading {
                         let turn = rot_z(rng.gen_range(-limit..=limit) * PI);
                         self.set_vec(&(turn * original));
                     }
-                    break;
                 }
             }
             if !conflict {
@@ -518,5 +541,87 @@ mod tests {
         assert!((side - 0.025 * 30f64.to_radians().tan()).abs() < 1e-12);
         assert!(forward > 0.0);
         assert_eq!(orbit_distances(0.0, 0.025), (0.0, 0.0));
+    }
+
+    #[test]
+    fn numpy_sign_is_zero_at_zero() {
+        assert_eq!(numpy_sign(0.0), 0.0);
+        assert_eq!(numpy_sign(-0.0), 0.0);
+        assert_eq!(numpy_sign(2.0), 1.0);
+        assert_eq!(numpy_sign(-1e-300), -1.0);
+    }
+
+    /// `count` decisions of a policy seeded with `seed` that sees, every step, a flat
+    /// surface filling the patch 2.5 cm ahead (no curvature: every heading is a
+    /// random-walk step of 7.6.2).
+    fn decisions_on_a_flat_wall(seed: u64, count: usize) -> Vec<SurfaceDecision> {
+        use environment::CameraImage;
+        use rand::SeedableRng;
+        use sensor_module::SensorModuleConfig;
+
+        let body_from_camera = cmp_messages::geometry::transform(
+            cmp_messages::Rot3::identity(),
+            Vec3::new(0.0, 1.5, 0.1),
+        );
+        let image = CameraImage {
+            sensor_id: "patch".into(),
+            width: 64,
+            height: 64,
+            tan_half_fov: 0.1,
+            rgb: vec![128; 3 * 64 * 64],
+            depth_m: vec![0.025; 64 * 64],
+            body_from_camera,
+        };
+        let config = SensorModuleConfig::training_surface();
+        let percept = Percept::extract(&image, &config);
+        let state = percept.to_state("patch", &config);
+        let agent = AgentState {
+            agent_id: "agent_0".into(),
+            body_from_agent: body_from_camera,
+            sensor_pitch_rad: 0.0,
+            sensors: Vec::new(),
+        };
+        let input = SurfaceInput {
+            percept: &percept,
+            state: &state,
+            agent: &agent,
+            view_finder_centre_depth_m: 0.055,
+            view_finder_offset_z_m: 0.03,
+        };
+        let mut policy = SurfacePolicy::new("agent_0", &MotorConfig::default());
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        (0..count).map(|_| policy.next(&input, &mut rng)).collect()
+    }
+
+    fn headings(decisions: &[SurfaceDecision]) -> Vec<Vec3> {
+        decisions
+            .iter()
+            .filter_map(|d| match d.actions[0] {
+                Action::MoveTangentially { direction, .. } => Some(direction),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_same_seed_gives_the_same_actions() {
+        let a = decisions_on_a_flat_wall(1, 80);
+        assert_eq!(a, decisions_on_a_flat_wall(1, 80));
+        assert_ne!(headings(&a), headings(&decisions_on_a_flat_wall(2, 80)));
+        // The cycle of 7.6.1 on an object, seeded as after a MoveForward: horizontal,
+        // vertical, tangential, forward;
+        // only the observation after OrientVertical goes to the LM.
+        for (i, d) in a.iter().enumerate() {
+            let expected_offered = i % 4 == 1;
+            assert_eq!(!d.motor_only, expected_offered, "step {i}: {d:?}");
+        }
+        // 7.6.2 standard step: the heading turns by alpha * wrap(r - old), so by at most
+        // 0.1 * 180 = 18 degrees per step (no revisits: every location is the same).
+        let h = headings(&a);
+        assert_eq!(h.len(), 20);
+        for pair in h.windows(2) {
+            let turn = angle_between(&pair[0], &pair[1]);
+            assert!(turn <= 18f64.to_radians() + 1e-9, "turned {turn} rad");
+        }
     }
 }
