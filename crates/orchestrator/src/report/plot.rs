@@ -519,6 +519,68 @@ fn draw_evidence_lines(
     Ok(())
 }
 
+/// PNG of the sensed locations of an episode's processed steps, seen from the agent's
+/// start position (body-frame x right, y up), from the evidence trace.
+pub fn plot_path(path: &Path, episode: &EpisodeResult) -> Result<(), ReportError> {
+    if episode.trace.is_empty() {
+        return Err(input_error(
+            path,
+            format!(
+                "episode {} has no trace to draw a path from",
+                episode.episode
+            ),
+        ));
+    }
+    let points: Vec<(f64, f64)> = episode
+        .trace
+        .iter()
+        .map(|s| (s.location[0] * 100.0, s.location[1] * 100.0))
+        .collect();
+    let ranges = padded_range(points.iter().map(|p| p.0))
+        .zip(padded_range(points.iter().map(|p| p.1)))
+        .ok_or_else(|| input_error(path, "the path's coordinates are not finite"))?;
+    let title = format!("Sensor path on '{}'", episode.object);
+    let subtitle = format!(
+        "{}/{} episode {}: {} processed steps, {} jumps ({} landed)",
+        episode.experiment,
+        episode.condition,
+        episode.episode,
+        points.len(),
+        episode.jumps,
+        episode.jumps_succeeded
+    );
+    render_png(path, (800, 800), |root| {
+        let (header, body) = root.split_vertically(HEADER_PX);
+        draw_header(&header, &title, &subtitle)?;
+        let mut chart = ChartBuilder::on(&body)
+            .margin(20)
+            .x_label_area_size(50)
+            .y_label_area_size(60)
+            .build_cartesian_2d(ranges.0, ranges.1)?;
+        chart
+            .configure_mesh()
+            .x_desc("body x (cm)")
+            .y_desc("body y (cm)")
+            .label_style(font(14))
+            .axis_desc_style(font(16))
+            .draw()?;
+        chart.draw_series(LineSeries::new(
+            points.iter().copied(),
+            PALETTE[0].stroke_width(2),
+        ))?;
+        chart.draw_series(
+            points
+                .iter()
+                .map(|p| Circle::new(*p, 3, PALETTE[0].filled())),
+        )?;
+        if let (Some(first), Some(last)) = (points.first(), points.last()) {
+            chart.draw_series([Circle::new(*first, 7, PALETTE[2].filled())])?;
+            chart.draw_series([Circle::new(*last, 7, TARGET_RED.filled())])?;
+        }
+        Ok(())
+    })
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
@@ -688,66 +750,4 @@ pub(crate) mod tests {
         let err = render_png(&path, (MAX_SIDE_PX + 1, 10), |_| Ok(())).unwrap_err();
         assert!(matches!(err, ReportError::Input { .. }), "{err}");
     }
-}
-
-/// PNG of the sensed locations of an episode's processed steps, seen from the agent's
-/// start position (body-frame x right, y up), from the evidence trace.
-pub fn plot_path(path: &Path, episode: &EpisodeResult) -> Result<(), ReportError> {
-    if episode.trace.is_empty() {
-        return Err(input_error(
-            path,
-            format!(
-                "episode {} has no trace to draw a path from",
-                episode.episode
-            ),
-        ));
-    }
-    let points: Vec<(f64, f64)> = episode
-        .trace
-        .iter()
-        .map(|s| (s.location[0] * 100.0, s.location[1] * 100.0))
-        .collect();
-    let ranges = padded_range(points.iter().map(|p| p.0))
-        .zip(padded_range(points.iter().map(|p| p.1)))
-        .ok_or_else(|| input_error(path, "the path's coordinates are not finite"))?;
-    let title = format!("Sensor path on '{}'", episode.object);
-    let subtitle = format!(
-        "{}/{} episode {}: {} processed steps, {} jumps ({} landed)",
-        episode.experiment,
-        episode.condition,
-        episode.episode,
-        points.len(),
-        episode.jumps,
-        episode.jumps_succeeded
-    );
-    render_png(path, (800, 800), |root| {
-        let (header, body) = root.split_vertically(HEADER_PX);
-        draw_header(&header, &title, &subtitle)?;
-        let mut chart = ChartBuilder::on(&body)
-            .margin(20)
-            .x_label_area_size(50)
-            .y_label_area_size(60)
-            .build_cartesian_2d(ranges.0, ranges.1)?;
-        chart
-            .configure_mesh()
-            .x_desc("body x (cm)")
-            .y_desc("body y (cm)")
-            .label_style(font(14))
-            .axis_desc_style(font(16))
-            .draw()?;
-        chart.draw_series(LineSeries::new(
-            points.iter().copied(),
-            PALETTE[0].stroke_width(2),
-        ))?;
-        chart.draw_series(
-            points
-                .iter()
-                .map(|p| Circle::new(*p, 3, PALETTE[0].filled())),
-        )?;
-        if let (Some(first), Some(last)) = (points.first(), points.last()) {
-            chart.draw_series([Circle::new(*first, 7, PALETTE[2].filled())])?;
-            chart.draw_series([Circle::new(*last, 7, TARGET_RED.filled())])?;
-        }
-        Ok(())
-    })
 }
