@@ -5,7 +5,8 @@
 //! every hypothesis's final location, rotation and evidence bits).
 //!
 //! `cargo run --release -p learning-module --example lm_step_quick -- [objects] [points] [threads,..] [steps]`
-//! (defaults: 77 2000 1,2 36, the benchmark episode).
+//! (defaults: 77 2000 1,2 36, the benchmark episode). `LM_UPDATERS=paper|burst` runs one
+//! updater, `LM_VERBOSE=1` prints every step.
 
 #[path = "../tests/support/mod.rs"]
 mod support;
@@ -21,6 +22,13 @@ use rand_chacha::ChaCha8Rng;
 use support::*;
 
 const WARM_UP_STEPS: usize = 5;
+
+/// Nanoseconds this thread has spent on a CPU (Linux `schedstat`), so that one-thread
+/// timings can be read on a machine shared with other work; `None` elsewhere.
+fn thread_cpu_ns() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    s.split_whitespace().next()?.parse().ok()
+}
 
 struct Fnv(u64);
 
@@ -59,13 +67,25 @@ fn run(store: &Arc<ModelStore>, states: &[cmp_messages::State], burst: bool, thr
         let mut lm = LearningModule::new(config(burst), store.clone()).unwrap();
         let mut fnv = Fnv(0xcbf2_9ce4_8422_2325);
         let mut ms = Vec::new();
+        let mut cpu_ms = Vec::new();
         let mut tested = 0usize;
         for (i, s) in states.iter().enumerate() {
+            let cpu = thread_cpu_ns();
             let t = Instant::now();
             let r: StepResult = lm.step(s).unwrap();
             let elapsed = t.elapsed().as_secs_f64() * 1e3;
+            let cpu = thread_cpu_ns().zip(cpu).map(|(b, a)| (b - a) as f64 / 1e6);
+            if std::env::var_os("LM_VERBOSE").is_some() {
+                println!(
+                    "  step {i}: {elapsed:.2} ms (cpu {:.2} ms), {} tested of {}",
+                    cpu.unwrap_or(f64::NAN),
+                    r.hypotheses_updated,
+                    r.hypotheses_total
+                );
+            }
             if i >= WARM_UP_STEPS {
                 ms.push(elapsed);
+                cpu_ms.extend(cpu);
                 tested += r.hypotheses_updated;
             }
             fnv.bytes(serde_json::to_string(&r).unwrap().as_bytes());
@@ -83,8 +103,15 @@ fn run(store: &Arc<ModelStore>, states: &[cmp_messages::State], burst: bool, thr
         let secs = ms.iter().sum::<f64>() / 1e3;
         let mut sorted = ms.clone();
         sorted.sort_by(f64::total_cmp);
+        cpu_ms.sort_by(f64::total_cmp);
+        // With one thread all the work runs on this (pool) thread.
+        let cpu = if threads == 1 && cpu_ms.len() == sorted.len() {
+            format!(" (cpu {:7.2})", cpu_ms[cpu_ms.len() / 2])
+        } else {
+            String::new()
+        };
         println!(
-            "{:>5} {threads}t: median {:7.2} ms  mean {:7.2} ms  max {:7.2} ms  {:.2e} tested/s  \
+            "{:>5} {threads}t: median {:7.2} ms{cpu}  mean {:7.2} ms  max {:7.2} ms  {:.2e} tested/s  \
              {:.0} tested/step  fingerprint {:016x}",
             if burst { "burst" } else { "paper" },
             sorted[sorted.len() / 2],
@@ -109,7 +136,12 @@ fn main() {
     let (store, cloud) = bench_memory::memory(objects, points, &mut rng);
     let store = Arc::new(store);
     let states = bench_memory::noisy_walk(&cloud, steps, &mut rng);
+    // LM_UPDATERS=paper or burst selects one updater.
+    let only = std::env::var("LM_UPDATERS").unwrap_or_default();
     for burst in [false, true] {
+        if (only == "paper" && burst) || (only == "burst" && !burst) {
+            continue;
+        }
         for &t in &threads {
             run(&store, &states, burst, t);
         }

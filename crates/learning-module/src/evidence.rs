@@ -45,8 +45,14 @@ pub fn relevant_curvature(principal_curvatures_log: Option<[f64; 2]>) -> f64 {
 /// rotated sensed normal `n_k` count more on flat surfaces.
 pub fn custom_distance(offset: [f64; 3], normal_k: [f64; 3], curvature: f64) -> f64 {
     let along = offset[0] * normal_k[0] + offset[1] * normal_k[1] + offset[2] * normal_k[2];
-    let dist = (offset[0] * offset[0] + offset[1] * offset[1] + offset[2] * offset[2]).sqrt();
-    dist + along.abs() / (curvature.abs() + 0.5)
+    let dist_sq = offset[0] * offset[0] + offset[1] * offset[1] + offset[2] * offset[2];
+    custom_distance_parts(dist_sq, along, curvature)
+}
+
+/// [`custom_distance`] from `|offset|^2` and `offset . n_k`.
+#[inline]
+pub(crate) fn custom_distance_parts(dist_sq: f64, along: f64, curvature: f64) -> f64 {
+    dist_sq.sqrt() + along.abs() / (curvature.abs() + 0.5)
 }
 
 /// The sensed features one step compares against every stored point (4.3 step 5).

@@ -8,9 +8,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::LmConfig;
 use crate::evidence::{
-    curvature_direction_evidence, custom_distance, normal_evidence, FeatureEvidence,
+    curvature_direction_evidence, custom_distance_parts, normal_evidence, FeatureEvidence,
 };
 use crate::model::ObjectModel;
+use crate::neighbours::{NeighbourIndex, Neighbours};
 use crate::observation::Observation;
 
 /// Below this many hypotheses an object is processed on one thread; above it, in chunks
@@ -260,47 +261,10 @@ impl Hypotheses {
             });
     }
 
-    /// ALGORITHM.md 4.3 steps 2 to 6 for hypothesis `k`: the best neighbour value
-    /// `delta_k` in [-1, 2].
-    fn delta(
-        &self,
-        k: usize,
-        model: &ObjectModel,
-        query: &Query,
-        feature_evidence: &[f64],
-        config: &LmConfig,
-    ) -> f64 {
-        let r = &self.rotations[k];
-        let x = &self.locations[k];
-        let n_k = mat_vec(r, &query.normal);
-        let d1_k = mat_vec(r, &query.dir1);
-        let [w_n, w_d, _] = config.feature_weights.pose_vectors;
-        // Only neighbours with D < max_match_distance count, and D >= the Euclidean
-        // distance, so the query can be bounded: the result is the in-radius part of
-        // the k nearest (3.8), and an empty set gives the "no neighbour" value -1. The
-        // bound is widened by a relative 1e-9 so rounding never drops a point; the exact
-        // test on D decides.
-        let bound = config.max_match_distance * (1.0 + 1e-9);
-        let mut best = -1.0_f64;
-        for (j, _) in model.nearest_within(x, config.max_nneighbors, bound) {
-            let p = &model.locations()[j];
-            let offset = [p[0] - x[0], p[1] - x[1], p[2] - x[2]];
-            let v = if custom_distance(offset, n_k, query.curvature) < config.max_match_distance {
-                let mut pose = w_n * normal_evidence(dot(&model.normals()[j], &n_k));
-                if query.pose_fully_defined && model.pose_fully_defined()[j] {
-                    pose += w_d * curvature_direction_evidence(dot(&model.dir1()[j], &d1_k));
-                }
-                pose + feature_evidence[j]
-            } else {
-                -1.0
-            };
-            best = best.max(v);
-        }
-        best
-    }
-
     /// ALGORITHM.md 4.3: tests the hypotheses with `e_k >= threshold`, gives the others
     /// `max(0, min tested delta)`, and accumulates `e <- past e + present delta`.
+    /// With `displacement`, first applies 4.2 (`x_k += R_k d`) to every hypothesis in
+    /// the same pass (the same arithmetic as [`Self::displace`]).
     /// Returns the number of hypotheses tested.
     pub(crate) fn update_evidence(
         &mut self,
@@ -309,30 +273,136 @@ impl Hypotheses {
         feature_evidence: &[f64],
         threshold: f64,
         config: &LmConfig,
+        displacement: Option<&Vec3>,
     ) -> usize {
-        let this = &*self;
-        let deltas: Vec<Option<f64>> = (0..self.len())
-            .into_par_iter()
-            .with_min_len(PARALLEL_CHUNK)
-            .map(|k| {
-                (this.evidence[k] >= threshold)
-                    .then(|| this.delta(k, model, query, feature_evidence, config))
-            })
+        let n = self.len();
+        let d: Option<[f64; 3]> = displacement.map(|d| (*d).into());
+        let index = model.neighbour_index();
+        // f in slot order, so the inner loop reads neighbours' data contiguously.
+        let f_slots: Vec<f64> = index
+            .slot_index()
+            .iter()
+            .map(|&i| feature_evidence[i as usize])
             .collect();
-        let tested = deltas.iter().filter(|d| d.is_some()).count();
+        let step = StepConstants::new(query, config);
+        let mut deltas = vec![0.0; n];
+        let evidence = &self.evidence;
+        let (tested, min_tested) = self
+            .locations
+            .par_chunks_mut(PARALLEL_CHUNK)
+            .zip(self.rotations.par_chunks(PARALLEL_CHUNK))
+            .zip(evidence.par_chunks(PARALLEL_CHUNK))
+            .zip(deltas.par_chunks_mut(PARALLEL_CHUNK))
+            .map(|(((xs, rs), es), ds)| {
+                let mut buf = Neighbours::default();
+                let mut tested = 0usize;
+                let mut min = f64::INFINITY;
+                for (((x, r), e), out) in xs.iter_mut().zip(rs).zip(es).zip(ds.iter_mut()) {
+                    if let Some(d) = &d {
+                        let m = mat_vec(r, d);
+                        x[0] += m[0];
+                        x[1] += m[1];
+                        x[2] += m[2];
+                    }
+                    if *e >= threshold {
+                        let v = step.delta(x, r, index, &f_slots, &mut buf);
+                        *out = v;
+                        tested += 1;
+                        min = min.min(v);
+                    }
+                }
+                (tested, min)
+            })
+            .reduce(|| (0, f64::INFINITY), |a, b| (a.0 + b.0, a.1.min(b.1)));
         if tested == 0 {
             return 0;
         }
-        let min_tested = deltas
-            .iter()
-            .flatten()
-            .copied()
-            .fold(f64::INFINITY, f64::min);
         let untested = min_tested.max(0.0);
-        for (e, d) in self.evidence.iter_mut().zip(&deltas) {
-            *e = config.past_weight * *e + config.present_weight * d.unwrap_or(untested);
-        }
+        let (past, present) = (config.past_weight, config.present_weight);
+        self.evidence
+            .par_iter_mut()
+            .zip(deltas.par_iter())
+            .with_min_len(PARALLEL_CHUNK)
+            .for_each(|(e, d)| {
+                let delta = if *e >= threshold { *d } else { untested };
+                *e = past * *e + present * delta;
+            });
         tested
+    }
+}
+
+/// The per-step constants of 4.3 steps 2 to 6.
+struct StepConstants {
+    normal: [f64; 3],
+    dir1: [f64; 3],
+    pose_fully_defined: bool,
+    curvature: f64,
+    w_n: f64,
+    w_d: f64,
+    k: usize,
+    max_match_distance: f64,
+    bound: f64,
+}
+
+impl StepConstants {
+    fn new(query: &Query, config: &LmConfig) -> Self {
+        let [w_n, w_d, _] = config.feature_weights.pose_vectors;
+        Self {
+            normal: query.normal,
+            dir1: query.dir1,
+            pose_fully_defined: query.pose_fully_defined,
+            curvature: query.curvature,
+            w_n,
+            w_d,
+            k: config.max_nneighbors,
+            max_match_distance: config.max_match_distance,
+            // Only neighbours with D < max_match_distance count, and D >= the Euclidean
+            // distance, so the query can be bounded: the result is the in-radius part of
+            // the k nearest (3.8), and an empty set gives the "no neighbour" value -1.
+            // The bound is widened by a relative 1e-9 so rounding never drops a point;
+            // the exact test on D decides.
+            bound: config.max_match_distance * (1.0 + 1e-9),
+        }
+    }
+
+    /// ALGORITHM.md 4.3 steps 2 to 6 for one hypothesis at `x` with rotation `r`: the
+    /// best neighbour value `delta_k` in [-1, 2]. `buf` is scratch space.
+    #[inline]
+    fn delta(
+        &self,
+        x: &[f64; 3],
+        r: &RowMajor3,
+        index: &NeighbourIndex,
+        f_slots: &[f64],
+        buf: &mut Neighbours,
+    ) -> f64 {
+        index.nearest_within(x, self.k, self.bound, buf);
+        if buf.is_empty() {
+            return -1.0;
+        }
+        let n_k = mat_vec(r, &self.normal);
+        let d1_k = mat_vec(r, &self.dir1);
+        let mut best = -1.0_f64;
+        for nb in buf.iter() {
+            let p = index.location(nb.slot);
+            let offset = [p[0] - x[0], p[1] - x[1], p[2] - x[2]];
+            // `distance_sq` is `|offset|^2` computed the same way as in
+            // `custom_distance`, so this equals `custom_distance(offset, n_k, c)`.
+            let along = dot(&offset, &n_k);
+            let distance = custom_distance_parts(nb.distance_sq, along, self.curvature);
+            let v = if distance < self.max_match_distance {
+                let mut pose = self.w_n * normal_evidence(dot(index.normal(nb.slot), &n_k));
+                if self.pose_fully_defined && index.pose_fully_defined(nb.slot) {
+                    pose +=
+                        self.w_d * curvature_direction_evidence(dot(index.dir1(nb.slot), &d1_k));
+                }
+                pose + f_slots[nb.slot as usize]
+            } else {
+                -1.0
+            };
+            best = best.max(v);
+        }
+        best
     }
 }
 

@@ -23,6 +23,7 @@ pub mod hypotheses;
 pub mod learner;
 pub mod lm;
 pub mod model;
+mod neighbours;
 pub mod observation;
 pub mod replay;
 pub mod store;

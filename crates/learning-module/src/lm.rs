@@ -235,20 +235,27 @@ impl LearningModule {
             sender: state.sender_id.clone(),
         })?;
         let observation = Observation::from_state(state)?;
-        // 4.2: displace by the movement since the last received State.
-        if let Some(last) = self.last_location.replace(location) {
-            if self.initialised {
-                let d = location - last;
+        // 4.2: displace by the movement since the last received State. On a processed
+        // step the displacement is fused into the evidence pass (same arithmetic).
+        let displacement = self
+            .last_location
+            .replace(location)
+            .filter(|_| self.initialised)
+            .map(|last| location - last);
+        let Some(observation) = observation else {
+            if let Some(d) = displacement {
                 self.hypotheses.par_iter_mut().for_each(|h| h.displace(&d));
             }
-        }
-        let Some(observation) = observation else {
             return Ok(self.result(false, 0));
         };
         self.lm_steps += 1;
         let updated = match self.config.updater {
-            HypothesesUpdater::BurstSampling => self.burst_step(&observation),
-            HypothesesUpdater::Default if self.initialised => self.update_evidence(&observation),
+            HypothesesUpdater::BurstSampling => {
+                self.burst_step(&observation, displacement.as_ref())
+            }
+            HypothesesUpdater::Default if self.initialised => {
+                self.update_evidence(&observation, displacement.as_ref())
+            }
             HypothesesUpdater::Default => {
                 self.initialise(&observation);
                 self.hypotheses.iter().map(Hypotheses::len).sum()
@@ -303,7 +310,7 @@ impl LearningModule {
     /// hypotheses with a low slope, test all the others (4.3 with "all"), append this
     /// step's samples during a burst, and record the evidence in the slope trackers.
     /// The first processed step always starts a burst (no slopes yet).
-    fn burst_step(&mut self, observation: &Observation) -> usize {
+    fn burst_step(&mut self, observation: &Observation, displacement: Option<&Vec3>) -> usize {
         let b = self.config.burst.clone();
         let best_slope = self
             .hypotheses
@@ -323,7 +330,8 @@ impl LearningModule {
             .par_iter_mut()
             .zip(self.store.models().par_iter())
             .map(|(h, model)| {
-                // Selection uses the slopes before this step.
+                // Selection uses the slopes before this step. Deleting before the
+                // displacement (fused into the evidence pass) gives the same result.
                 h.retain_by_slope(b.deletion_trigger_slope, b.min_age);
                 let f = feature_evidence_of(model, &query.features);
                 let new = if sampling {
@@ -335,7 +343,7 @@ impl LearningModule {
                 let tested = if h.is_empty() {
                     0
                 } else {
-                    h.update_evidence(model, &query, &f, f64::NEG_INFINITY, config)
+                    h.update_evidence(model, &query, &f, f64::NEG_INFINITY, config, displacement)
                 };
                 h.append(new);
                 h.record();
@@ -348,7 +356,7 @@ impl LearningModule {
     }
 
     /// ALGORITHM.md 4.3 for every object; returns the number of hypotheses tested.
-    fn update_evidence(&mut self, observation: &Observation) -> usize {
+    fn update_evidence(&mut self, observation: &Observation, displacement: Option<&Vec3>) -> usize {
         let query = self.query(observation);
         let config = &self.config;
         let e_max = self.mlh.as_ref().map(|m| m.evidence);
@@ -361,7 +369,7 @@ impl LearningModule {
                 }
                 let threshold = evidence_threshold(config, e_max, h.evidence());
                 let f = feature_evidence_of(model, &query.features);
-                h.update_evidence(model, &query, &f, threshold, config)
+                h.update_evidence(model, &query, &f, threshold, config, displacement)
             })
             .sum()
     }

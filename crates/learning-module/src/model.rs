@@ -6,6 +6,7 @@ use kiddo::SquaredEuclidean;
 
 use crate::config::{GraphDeltaThresholds, LearnerConfig};
 use crate::evidence::hue_difference;
+use crate::neighbours::{NeighbourIndex, Neighbours, DEFAULT_CELL};
 use crate::observation::Observation;
 
 type Tree = kiddo::ImmutableKdTree<f64, 3>;
@@ -26,6 +27,8 @@ pub struct ObjectModel {
     first_position: Vec3,
     /// `None` while the model is empty.
     tree: Option<Tree>,
+    /// The radius-bounded neighbour index of the evidence update (4.3 step 3).
+    neighbours: NeighbourIndex,
 }
 
 impl PartialEq for ObjectModel {
@@ -73,6 +76,7 @@ impl ObjectModel {
             principal_curvatures_log: Vec::new(),
             first_position,
             tree: None,
+            neighbours: NeighbourIndex::default(),
         }
     }
 
@@ -179,6 +183,18 @@ impl ObjectModel {
 
     fn rebuild_tree(&mut self) {
         self.tree = (!self.locations.is_empty()).then(|| Tree::new_from_slice(&self.locations));
+        self.neighbours = NeighbourIndex::new(
+            &self.locations,
+            &self.normals,
+            &self.dir1,
+            &self.pose_fully_defined,
+            DEFAULT_CELL,
+        );
+    }
+
+    /// The neighbour index of the evidence update.
+    pub(crate) fn neighbour_index(&self) -> &NeighbourIndex {
+        &self.neighbours
     }
 
     /// ALGORITHM.md 3.4/3.5: appends the model-frame `points` that are not redundant
@@ -250,8 +266,33 @@ impl ObjectModel {
     }
 
     /// The `k` nearest stored points of `query` among those closer than `radius`
-    /// (strict), as (index, squared distance): the in-radius part of [`Self::nearest`].
+    /// (strict), as (index, squared distance), by ascending distance: the in-radius part
+    /// of [`Self::nearest`]. Answered by the model's grid index (exactly the k-d tree's
+    /// set; at equal distance the lower index comes first).
     pub fn nearest_within(
+        &self,
+        query: &[f64; 3],
+        k: usize,
+        radius: f64,
+    ) -> impl Iterator<Item = (usize, f64)> {
+        let mut found = Neighbours::default();
+        self.neighbours
+            .nearest_within(query, k.min(self.len()), radius, &mut found);
+        let mut found: Vec<(usize, f64)> = found
+            .iter()
+            .map(|n| {
+                (
+                    self.neighbours.slot_index()[n.slot as usize] as usize,
+                    n.distance_sq,
+                )
+            })
+            .collect();
+        found.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+        found.into_iter()
+    }
+
+    /// [`Self::nearest_within`] answered by the k-d tree (the reference for the grid).
+    pub fn nearest_within_kdtree(
         &self,
         query: &[f64; 3],
         k: usize,
@@ -408,6 +449,114 @@ mod tests {
         // k larger than the model returns every point.
         let small = ObjectModel::from_points("small", Vec3::zeros(), &pts[..3]);
         assert_eq!(small.nearest(&[0.0; 3], 10).count(), 3);
+    }
+
+    /// The grid index gives exactly the k-d tree's radius-bounded k-NN: the same
+    /// squared distances bit for bit, and the same points whenever the k-th distance is
+    /// not tied; random clouds, a plane with a shared coordinate, duplicated points
+    /// (ties), a sparse huge cloud (coarse cells) and queries outside the model.
+    #[test]
+    fn grid_neighbours_equal_the_kdtree() {
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        let mut clouds: Vec<Vec<[f64; 3]>> = Vec::new();
+        let cube = |rng: &mut ChaCha8Rng, n: usize, half: f64, c: [f64; 3]| -> Vec<[f64; 3]> {
+            (0..n)
+                .map(|_| c.map(|v| v + rng.gen_range(-half..half)))
+                .collect()
+        };
+        clouds.push(cube(&mut rng, 2000, 0.05, [0.0, 1.5, 0.0]));
+        let mut plane = cube(&mut rng, 800, 0.04, [0.0, 0.0, 0.0]);
+        for p in plane.iter_mut().take(500) {
+            p[2] = 0.02;
+        }
+        clouds.push(plane);
+        let mut dup = cube(&mut rng, 300, 0.01, [0.1, -0.2, 0.3]);
+        let copies: Vec<[f64; 3]> = dup.iter().take(150).copied().collect();
+        dup.extend(copies);
+        // A lattice: many exact ties.
+        for i in 0..6 {
+            for j in 0..6 {
+                for k in 0..6 {
+                    dup.push([
+                        0.1 + i as f64 * 0.004,
+                        -0.2 + j as f64 * 0.004,
+                        0.3 + k as f64 * 0.004,
+                    ]);
+                }
+            }
+        }
+        clouds.push(dup);
+        clouds.push(cube(&mut rng, 500, 50.0, [0.0, 0.0, 0.0]));
+        clouds.push(vec![[0.0, 0.0, 0.0]]);
+        for cloud in &clouds {
+            let pts: Vec<Observation> = cloud
+                .iter()
+                .map(|p| point(*p, [0.0, 0.0, 1.0], 0.1))
+                .collect();
+            let model = ObjectModel::from_points("cloud", Vec3::zeros(), &pts);
+            let lo = cloud
+                .iter()
+                .fold([f64::INFINITY; 3], |a, p| [0, 1, 2].map(|i| a[i].min(p[i])));
+            let hi = cloud.iter().fold([f64::NEG_INFINITY; 3], |a, p| {
+                [0, 1, 2].map(|i| a[i].max(p[i]))
+            });
+            for q in 0..3000 {
+                let query: [f64; 3] = if q % 3 == 0 {
+                    // Near a stored point.
+                    let p = cloud[rng.gen_range(0..cloud.len())];
+                    p.map(|v| v + rng.gen_range(-0.008..0.008))
+                } else if q % 7 == 0 {
+                    // Exactly a stored point.
+                    cloud[rng.gen_range(0..cloud.len())]
+                } else {
+                    [0, 1, 2].map(|i| rng.gen_range(lo[i] - 0.02..hi[i] + 0.02))
+                };
+                for (k, r) in [(10, 0.01 * (1.0 + 1e-9)), (1, 0.01), (3, 0.004), (25, 0.03)] {
+                    let grid: Vec<(usize, f64)> = model.nearest_within(&query, k, r).collect();
+                    let mut tree: Vec<(usize, f64)> =
+                        model.nearest_within_kdtree(&query, k, r).collect();
+                    let d = |v: &[(usize, f64)]| v.iter().map(|(_, d)| *d).collect::<Vec<_>>();
+                    tree.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+                    assert_eq!(d(&grid), d(&tree), "query {query:?} k {k} r {r}");
+                    // Sorted by (distance, index), and the same points unless the last
+                    // distance is tied.
+                    assert!(grid.windows(2).all(|w| (w[0].1, w[0].0) < (w[1].1, w[1].0)));
+                    let tied = grid.len() == k
+                        && model
+                            .locations()
+                            .iter()
+                            .filter(|p| distance_sq(p, &query) == grid[k - 1].1)
+                            .count()
+                            > 1;
+                    if !tied {
+                        let ids = |v: &[(usize, f64)]| {
+                            let mut i: Vec<usize> = v.iter().map(|(i, _)| *i).collect();
+                            i.sort_unstable();
+                            i
+                        };
+                        assert_eq!(ids(&grid), ids(&tree));
+                    }
+                    for (i, d2) in &grid {
+                        assert_eq!(distance_sq(&model.locations()[*i], &query), *d2);
+                    }
+                }
+            }
+        }
+        // Empty models and non-finite queries give nothing.
+        let empty = ObjectModel::new("empty", Vec3::zeros());
+        assert_eq!(empty.nearest_within(&[0.0; 3], 10, 0.01).count(), 0);
+        let model = ObjectModel::from_points(
+            "one",
+            Vec3::zeros(),
+            &[point([0.0; 3], [0.0, 0.0, 1.0], 0.1)],
+        );
+        assert_eq!(
+            model
+                .nearest_within(&[f64::NAN, 0.0, 0.0], 10, 0.01)
+                .count(),
+            0
+        );
+        assert_eq!(model.nearest_within(&[0.0; 3], 10, 0.01).count(), 1);
     }
 
     #[test]

@@ -1,0 +1,498 @@
+//! The radius-bounded k-nearest-neighbour query of the evidence update (ALGORITHM.md 3.8,
+//! 4.3 step 3) on a uniform voxel grid, built once per model.
+//!
+//! Why not the k-d tree: 4.3 only uses neighbours closer than `max_match_distance`, so
+//! the query is "the `k` nearest stored points among those with `|x_j - x_k|^2 < r^2`"
+//! (the in-radius part of the unbounded k nearest of 3.8; see
+//! [`crate::ObjectModel::nearest_within`]). A grid answers that with a few contiguous
+//! scans and no allocation: points are stored sorted by voxel (x-major, z fastest), so
+//! the candidates of a query are, per `(x, y)` column of voxels near the query, one run
+//! of consecutive slots.
+//!
+//! Exactness: the grid only chooses which points are *looked at*, always a superset of
+//! the points within the radius (the voxel ranges are widened by a relative 1e-6, far
+//! above rounding). Each candidate's squared distance is computed exactly as kiddo
+//! computes it (`(dx^2 + dy^2) + dz^2`, `d = p - q`) and tested with the same strict
+//! `<`, and the `k` smallest are kept. So the result is the same set as the k-d tree's,
+//! except for points at exactly equal distance at the `k`-th place, where kiddo keeps
+//! whichever its tree visits first and this index keeps the lowest point index
+//! (ALGORITHM.md 3.8: ties may come in any order). That order is a total order, so
+//! results never depend on threads or on how the index was built.
+
+/// Voxel edge used for models (m): the benchmark `max_match_distance` (0.01 m,
+/// ALGORITHM.md 4), so a query scans 3 x 3 runs of 3 voxels. Any positive value gives
+/// the same results.
+pub(crate) const DEFAULT_CELL: f64 = 0.01;
+
+/// Widening of the scanned ranges, relative to the radius.
+const MARGIN: f64 = 1e-6;
+
+/// Buckets of the distance histogram that selects the `k` nearest.
+const BUCKETS: usize = 32;
+
+/// The index over one model's points; the per-point data the evidence update reads is
+/// copied in slot order (grid order), so neighbours are close in memory.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct NeighbourIndex {
+    cell: f64,
+    origin: [f64; 3],
+    /// Voxels along x, y and z.
+    dims: [usize; 3],
+    /// Voxel `(ix * dims[1] + iy) * dims[2] + iz` holds slots `starts[v]..starts[v + 1]`.
+    starts: Vec<u32>,
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+    zs: Vec<f64>,
+    /// The model's point index of each slot.
+    index: Vec<u32>,
+    normals: Vec<[f64; 3]>,
+    dir1: Vec<[f64; 3]>,
+    pose_fully_defined: Vec<bool>,
+}
+
+/// Reusable buffers of [`NeighbourIndex::nearest_within`]: after a query, the found
+/// neighbours, in no particular order.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Neighbours {
+    /// `(squared distance, slot)`; the first `len` are valid.
+    found: Vec<(f64, u32)>,
+    len: usize,
+    /// Sort keys of the boundary bucket in [`Self::select`].
+    boundary: Vec<u128>,
+}
+
+/// One found neighbour.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Neighbour {
+    /// Squared Euclidean distance to the query.
+    pub distance_sq: f64,
+    /// Position in the index (for [`NeighbourIndex::location`] and friends).
+    pub slot: u32,
+}
+
+/// The sort key of a candidate: by squared distance, then point index. Squared
+/// distances are finite and `>= +0` here, so their bit patterns order like the values.
+#[inline]
+fn key(distance_sq: f64, index: u32, slot: u32) -> u128 {
+    (u128::from(distance_sq.to_bits()) << 64) | (u128::from(index) << 32) | u128::from(slot)
+}
+
+impl Neighbours {
+    /// The neighbours found by the last query.
+    #[inline]
+    pub(crate) fn iter(&self) -> impl Iterator<Item = Neighbour> + '_ {
+        self.found[..self.len]
+            .iter()
+            .map(|&(distance_sq, slot)| Neighbour { distance_sq, slot })
+    }
+
+    /// Number found by the last query.
+    #[cfg(test)]
+    pub(crate) fn len(&self) -> usize {
+        self.len
+    }
+
+    /// True when the last query found nothing.
+    pub(crate) fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Keeps the `k` smallest of the `len > k` found by (distance, point index), by a
+    /// histogram of the squared distances over `[0, r2)`: every neighbour in a bucket
+    /// below the one that holds the k-th smallest is kept, and that bucket is
+    /// selected exactly. Exact because the bucket is monotone in the distance.
+    fn select(&mut self, k: usize, r2: f64, index: &[u32]) {
+        let found = &mut self.found[..self.len];
+        let scale = BUCKETS as f64 / r2;
+        // `d2 * scale` is in [0, BUCKETS]; adding 2^52 rounds it to an integer held in
+        // the low mantissa bits. Both steps are monotone, which is all a bucket needs.
+        const TWO_52: f64 = 4_503_599_627_370_496.0;
+        let bucket = |d2: f64| {
+            (((d2 * scale + TWO_52).to_bits() - TWO_52.to_bits()) as usize).min(BUCKETS - 1)
+        };
+        let mut counts = [0usize; BUCKETS];
+        for &(d2, _) in found.iter() {
+            counts[bucket(d2)] += 1;
+        }
+        let mut below = 0;
+        let mut boundary = 0;
+        while below + counts[boundary] < k {
+            below += counts[boundary];
+            boundary += 1;
+        }
+        self.boundary.clear();
+        let mut kept = 0;
+        for i in 0..found.len() {
+            let (d2, slot) = found[i];
+            let b = bucket(d2);
+            if b < boundary {
+                found[kept] = (d2, slot);
+                kept += 1;
+            } else if b == boundary {
+                self.boundary.push(key(d2, index[slot as usize], slot));
+            }
+        }
+        let need = k - kept;
+        if need < self.boundary.len() {
+            self.boundary.select_nth_unstable(need - 1);
+        }
+        for (dst, &key) in found[kept..k].iter_mut().zip(&self.boundary) {
+            *dst = (f64::from_bits((key >> 64) as u64), key as u32);
+        }
+        self.len = k;
+    }
+}
+
+impl NeighbourIndex {
+    /// An index over `locations` (with the evidence-update data of each point) with
+    /// voxels of about `cell` m; the voxel grows when the model's extent would need
+    /// more than `max(32768, 16 N)` voxels.
+    pub(crate) fn new(
+        locations: &[[f64; 3]],
+        normals: &[[f64; 3]],
+        dir1: &[[f64; 3]],
+        pose_fully_defined: &[bool],
+        cell: f64,
+    ) -> Self {
+        let n = locations.len();
+        assert!(
+            n < u32::MAX as usize,
+            "too many points for the neighbour index"
+        );
+        let mut cell = if cell > 0.0 && cell.is_finite() {
+            cell
+        } else {
+            1.0
+        };
+        if n == 0 {
+            return Self {
+                cell,
+                starts: vec![0],
+                ..Self::default()
+            };
+        }
+        let finite = |v: f64| if v.is_finite() { v } else { 0.0 };
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in locations {
+            for a in 0..3 {
+                lo[a] = lo[a].min(finite(p[a]));
+                hi[a] = hi[a].max(finite(p[a]));
+            }
+        }
+        let max_voxels = (16 * n).max(1 << 15);
+        let dims = loop {
+            let d = [0, 1, 2].map(|a| ((hi[a] - lo[a]) / cell) as usize + 1);
+            if d[0].saturating_mul(d[1]).saturating_mul(d[2]) <= max_voxels {
+                break d;
+            }
+            cell *= 2.0;
+        };
+        let mut grid = Self {
+            cell,
+            origin: lo,
+            dims,
+            ..Self::default()
+        };
+        let voxel = |p: &[f64; 3]| {
+            let [ix, iy, iz] = [0, 1, 2].map(|a| grid.axis_cell(a, finite(p[a])).min(dims[a] - 1));
+            (ix * dims[1] + iy) * dims[2] + iz
+        };
+        let voxels: Vec<usize> = locations.iter().map(voxel).collect();
+        let mut order: Vec<u32> = (0..n as u32).collect();
+        order.sort_by_key(|&i| (voxels[i as usize], i));
+        let total = dims[0] * dims[1] * dims[2];
+        let mut starts = vec![0u32; total + 1];
+        for &v in &voxels {
+            starts[v + 1] += 1;
+        }
+        for v in 0..total {
+            starts[v + 1] += starts[v];
+        }
+        grid.starts = starts;
+        for &i in &order {
+            let i = i as usize;
+            grid.xs.push(locations[i][0]);
+            grid.ys.push(locations[i][1]);
+            grid.zs.push(locations[i][2]);
+            grid.normals.push(normals[i]);
+            grid.dir1.push(dir1[i]);
+            grid.pose_fully_defined.push(pose_fully_defined[i]);
+        }
+        grid.index = order;
+        grid
+    }
+
+    /// The voxel coordinate of `v` along `axis`, truncated toward zero (so at least 0
+    /// for points of the model, and for queries never above the exact floor, which
+    /// keeps the scanned ranges conservative after clamping).
+    #[inline]
+    fn axis_cell(&self, axis: usize, v: f64) -> usize {
+        ((v - self.origin[axis]) / self.cell) as usize
+    }
+
+    /// Location of `slot`.
+    #[inline]
+    pub(crate) fn location(&self, slot: u32) -> [f64; 3] {
+        let s = slot as usize;
+        [self.xs[s], self.ys[s], self.zs[s]]
+    }
+
+    /// Normal of `slot`.
+    #[inline]
+    pub(crate) fn normal(&self, slot: u32) -> &[f64; 3] {
+        &self.normals[slot as usize]
+    }
+
+    /// First curvature direction of `slot`.
+    #[inline]
+    pub(crate) fn dir1(&self, slot: u32) -> &[f64; 3] {
+        &self.dir1[slot as usize]
+    }
+
+    /// `pose_fully_defined` of `slot`.
+    #[inline]
+    pub(crate) fn pose_fully_defined(&self, slot: u32) -> bool {
+        self.pose_fully_defined[slot as usize]
+    }
+
+    /// The model's point index of each slot.
+    pub(crate) fn slot_index(&self) -> &[u32] {
+        &self.index
+    }
+
+    /// The voxel range along `axis` that holds every point within `m` of `q`
+    /// (inclusive), or `None` when it misses the grid.
+    #[inline]
+    fn range(&self, axis: usize, q: f64, m: f64) -> Option<(usize, usize)> {
+        let last = self.dims[axis] - 1;
+        // Casts saturate: below the grid gives 0, so only an upper end below the
+        // origin (or NaN) misses; the lower end is clamped by the cast itself.
+        let hi_raw = (q + m - self.origin[axis]) / self.cell;
+        if hi_raw.is_nan() || hi_raw < 0.0 {
+            return None;
+        }
+        let lo = self.axis_cell(axis, q - m);
+        let hi = (hi_raw as usize).min(last);
+        (lo <= hi).then_some((lo, hi))
+    }
+
+    /// The `k` nearest points with `|p - query|^2 < radius^2` (strict) under the order
+    /// (squared distance, point index), into `out` in no particular order.
+    pub(crate) fn nearest_within(
+        &self,
+        query: &[f64; 3],
+        k: usize,
+        radius: f64,
+        out: &mut Neighbours,
+    ) {
+        out.len = 0;
+        if k == 0 || self.index.is_empty() {
+            return;
+        }
+        let r2 = radius * radius;
+        // Conservative ranges: every point within `radius` lies in them.
+        let m = radius.abs() * (1.0 + MARGIN);
+        let [qx, qy, qz] = *query;
+        let (Some((x0, x1)), Some((y0, y1)), Some((z0, z1))) = (
+            self.range(0, qx, m),
+            self.range(1, qy, m),
+            self.range(2, qz, m),
+        ) else {
+            return;
+        };
+        // Squared distance from q to voxel i's interval along an axis.
+        let gap = |axis: usize, i: usize, q: f64| {
+            let lo = self.origin[axis] + i as f64 * self.cell;
+            let g = (lo - q).max(q - (lo + self.cell)).max(0.0);
+            g * g
+        };
+        let m2 = m * m;
+        let mut found = 0usize;
+        for ix in x0..=x1 {
+            let gx = gap(0, ix, qx);
+            for iy in y0..=y1 {
+                // Columns whose xy distance alone exceeds the radius hold nothing.
+                if gx + gap(1, iy, qy) > m2 {
+                    continue;
+                }
+                let column = (ix * self.dims[1] + iy) * self.dims[2];
+                let a = self.starts[column + z0] as usize;
+                let b = self.starts[column + z1 + 1] as usize;
+                if out.found.len() < found + (b - a) {
+                    out.found.resize(found + (b - a) + 64, (0.0, 0));
+                }
+                // Branch-free append: every candidate is written, the count advances
+                // only for those in radius.
+                let dst = &mut out.found[found..found + (b - a)];
+                let mut n = 0;
+                for (((&x, &y), &z), s) in self.xs[a..b]
+                    .iter()
+                    .zip(&self.ys[a..b])
+                    .zip(&self.zs[a..b])
+                    .zip(a as u32..)
+                {
+                    let dx = x - qx;
+                    let dy = y - qy;
+                    let dz = z - qz;
+                    let d2 = dx * dx + dy * dy + dz * dz;
+                    dst[n] = (d2, s);
+                    n += usize::from(d2 < r2);
+                }
+                found += n;
+            }
+        }
+        out.len = found;
+        if found > k {
+            out.select(k, r2, &self.index);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// A mug-like cloud: cylinder side (radius 3.5 cm, height 9 cm) and two discs.
+    fn cloud(rng: &mut ChaCha8Rng, n: usize) -> Vec<[f64; 3]> {
+        let (r, h) = (0.035, 0.09);
+        let tau = std::f64::consts::TAU;
+        let side = tau * r * h;
+        let disc = std::f64::consts::PI * r * r;
+        (0..n)
+            .map(|_| {
+                let pick = rng.gen::<f64>() * (side + 2.0 * disc);
+                if pick < side {
+                    let t = rng.gen::<f64>() * tau;
+                    [
+                        r * t.cos(),
+                        1.5 + rng.gen_range(-h / 2.0..h / 2.0),
+                        r * t.sin(),
+                    ]
+                } else {
+                    let (rr, t) = (r * rng.gen::<f64>().sqrt(), rng.gen::<f64>() * tau);
+                    let y = if pick < side + disc {
+                        -h / 2.0
+                    } else {
+                        h / 2.0
+                    };
+                    [rr * t.cos(), 1.5 + y, rr * t.sin()]
+                }
+            })
+            .collect()
+    }
+
+    fn brute(points: &[[f64; 3]], q: &[f64; 3], k: usize, radius: f64) -> Vec<u128> {
+        let mut keys: Vec<u128> = points
+            .iter()
+            .enumerate()
+            .filter_map(|(i, p)| {
+                let d = [p[0] - q[0], p[1] - q[1], p[2] - q[2]];
+                let d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+                (d2 < radius * radius).then_some((d2, i as u32))
+            })
+            .map(|(d2, i)| key(d2, i, 0))
+            .collect();
+        keys.sort_unstable();
+        keys.truncate(k);
+        keys
+    }
+
+    /// The grid query equals a brute-force search under the (distance, index) order,
+    /// for every voxel size (including coarse and degenerate ones), with ties.
+    #[test]
+    fn grid_query_equals_brute_force() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut points = cloud(&mut rng, 1500);
+        // Exact duplicates and a lattice: ties at the k-th place.
+        let copies: Vec<[f64; 3]> = points.iter().take(100).copied().collect();
+        points.extend(copies);
+        for i in 0..5 {
+            for j in 0..5 {
+                points.push([0.002 * i as f64, 1.5 + 0.002 * j as f64, 0.035]);
+            }
+        }
+        let normals = vec![[0.0, 0.0, 1.0]; points.len()];
+        let flags = vec![true; points.len()];
+        let mut out = Neighbours::default();
+        for cell in [0.01, 0.004, 0.037, 1e-9, 5.0] {
+            let index = NeighbourIndex::new(&points, &normals, &normals, &flags, cell);
+            for q in 0..2000 {
+                let query = if q % 4 == 0 {
+                    points[rng.gen_range(0..points.len())]
+                } else {
+                    let p = points[rng.gen_range(0..points.len())];
+                    p.map(|v| v + rng.gen_range(-0.015..0.015))
+                };
+                for (k, r) in [(10, 0.01), (1, 0.004), (40, 0.02), (3, 0.0)] {
+                    index.nearest_within(&query, k, r, &mut out);
+                    let mut got: Vec<u128> = out
+                        .iter()
+                        .map(|n| {
+                            let p = index.location(n.slot);
+                            let d = [p[0] - query[0], p[1] - query[1], p[2] - query[2]];
+                            assert_eq!(n.distance_sq, d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+                            key(n.distance_sq, index.slot_index()[n.slot as usize], 0)
+                        })
+                        .collect();
+                    got.sort_unstable();
+                    assert_eq!(got, brute(&points, &query, k, r), "cell {cell} k {k} r {r}");
+                }
+            }
+        }
+    }
+
+    /// Nanoseconds this thread has been on a CPU (Linux), 0 elsewhere.
+    fn thread_cpu_ns() -> u64 {
+        std::fs::read_to_string("/proc/thread-self/schedstat")
+            .ok()
+            .and_then(|s| s.split_whitespace().next()?.parse().ok())
+            .unwrap_or(0)
+    }
+
+    /// Not a test: `cargo test --release -p learning-module --lib neighbour_query_speed
+    /// -- --ignored --nocapture` prints the cost of one query (k = 10, r = 1 cm) on a
+    /// 2000-point mug near its surface.
+    #[test]
+    #[ignore]
+    fn neighbour_query_speed() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let points = cloud(&mut rng, 2000);
+        let normals = vec![[0.0, 0.0, 1.0]; points.len()];
+        let flags = vec![true; points.len()];
+        let count: usize = std::env::var("LM_QUERIES")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(400_000);
+        let queries: Vec<[f64; 3]> = (0..count)
+            .map(|_| {
+                let p = points[rng.gen_range(0..points.len())];
+                p.map(|v| v + rng.gen_range(-0.006..0.006))
+            })
+            .collect();
+        let cells: Vec<f64> = std::env::var("LM_CELLS")
+            .map_or(vec![0.005, 0.0067, 0.01, 0.02], |v| {
+                v.split(',').map(|c| c.parse().unwrap()).collect()
+            });
+        for cell in cells {
+            let index = NeighbourIndex::new(&points, &normals, &normals, &flags, cell);
+            let mut out = Neighbours::default();
+            let t = std::time::Instant::now();
+            let cpu = thread_cpu_ns();
+            let mut found = 0usize;
+            for q in &queries {
+                index.nearest_within(q, 10, 0.01, &mut out);
+                found += out.len();
+            }
+            let per = |ns: f64| ns / queries.len() as f64;
+            println!(
+                "cell {cell}: {:.0} ns/query wall, {:.0} on cpu, {:.2} found",
+                per(t.elapsed().as_secs_f64() * 1e9),
+                per((thread_cpu_ns() - cpu) as f64),
+                found as f64 / queries.len() as f64
+            );
+        }
+    }
+}
