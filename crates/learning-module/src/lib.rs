@@ -14,8 +14,7 @@
 //! Options: the paper's default hypotheses updater (4.1, no resampling) with the "80%"
 //! threshold is the default; Monty HEAD's burst sampling (4.6) is
 //! `updater = "burst_sampling"` with `evidence_threshold_config = "all"`. Voting
-//! (section 5) is not implemented yet; the per-hypothesis evidence is reachable through
-//! [`LearningModule::hypotheses`] for it.
+//! between several LMs (section 5) is in [`voting`].
 
 pub mod config;
 pub mod evidence;
@@ -28,6 +27,7 @@ pub mod observation;
 pub mod replay;
 pub mod store;
 pub mod stream;
+pub mod voting;
 
 pub use config::{
     BurstConfig, ConfigError, EvidenceThreshold, GraphDeltaThresholds, HypothesesUpdater,

@@ -567,6 +567,21 @@ impl LearningModule {
             terminal_state: self.detection.as_ref().map(|d| d.terminal_state),
         }
     }
+
+    // Voting hooks (ALGORITHM.md 5.3), used by `crate::voting`.
+
+    /// Mutable hypotheses of one object, for votes (5.3 adds to `e_k`).
+    pub fn hypotheses_mut(&mut self, object_index: usize) -> &mut Hypotheses {
+        &mut self.hypotheses[object_index]
+    }
+
+    /// ALGORITHM.md 5.3 after votes: recompute the MLH and the possible matches; the LM
+    /// is `no_match` exactly when nothing is possible (votes can clear it).
+    pub fn refresh_after_votes(&mut self) {
+        self.refresh_mlh();
+        self.refresh_possible_matches();
+        self.no_match = self.possible_matches.is_empty();
+    }
 }
 
 /// `body_from_model = R_k^T` of a stored `model_from_body` (not re-orthonormalised,

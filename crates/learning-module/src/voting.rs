@@ -1,0 +1,559 @@
+//! Voting between learning modules (ALGORITHM.md section 5): votes built from an LM's
+//! post-update evidence (5.1), moved into each receiver's frame by the displacement
+//! between the two sensors (5.2), added to the receiver's evidence where a vote lies
+//! within `max_match_distance` of a hypothesis (5.3), and the multi-LM terminal rule
+//! with the episode outcome of 5.4.
+//!
+//! One step of [`VotingLms::step`] runs, in this order: every LM's evidence update
+//! (in parallel, rayon), then every vote is built, then all are delivered, then the
+//! terminal checks. Each phase reads only the results of the previous one, so the
+//! parallel and serial paths give bit-identical evidence.
+//!
+//! Differences from Monty, by construction of [`LearningModule`]: an LM that has reached
+//! a terminal state freezes its detection and neither votes nor receives votes any
+//! more, and `no_match` set by [`LearningModule::check_terminal`] is final (Monty lets
+//! later votes clear it, 5.3).
+
+use std::collections::BTreeMap;
+use std::num::NonZeroUsize;
+
+use cmp_messages::{Rot3, State, Vec3, Vote, VoteHypothesis};
+use kiddo::SquaredEuclidean;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::config::ConfigError;
+use crate::hypotheses::to_matrix;
+use crate::lm::{Detection, LearningModule, StepResult, TerminalState};
+use crate::LmError;
+
+/// How a vote's location is moved by the displacement `d_B` between the receiver's and
+/// the sender's sensed locations (ALGORITHM.md 5.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VoteDisplacement {
+    /// `x_k + R_k d_B` with `R_k = model_from_body`: the same rotation path
+    /// integration applies (4.2), so a correct hypothesis of the sender lands on the
+    /// receiver's correct hypothesis.
+    #[default]
+    Consistent,
+    /// Monty HEAD's `x_k + R_k^T d_B` (`_combine_votes`), for parity with its numbers.
+    MontyTranspose,
+}
+
+/// The multi-LM parameters of section 5 (the per-LM `vote_evidence_threshold`,
+/// `vote_weight` and `max_match_distance` are in each LM's [`crate::LmConfig`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct VotingConfig {
+    /// The displacement transform of 5.2.
+    pub vote_displacement: VoteDisplacement,
+    /// Row `r` lists the LMs whose votes LM `r` receives (Monty's
+    /// `lm_to_lm_vote_matrix`). `None`: all-to-all (every other LM).
+    pub lm_to_lm_vote_matrix: Option<Vec<Vec<usize>>>,
+    /// The episode ends once this many LMs have matched (paper 2, Monty HEAD 5-LM
+    /// benchmarks 3); capped at the number of LMs (one LM: 1).
+    pub min_lms_match: usize,
+}
+
+impl Default for VotingConfig {
+    fn default() -> Self {
+        Self {
+            vote_displacement: VoteDisplacement::Consistent,
+            lm_to_lm_vote_matrix: None,
+            min_lms_match: 2,
+        }
+    }
+}
+
+impl VotingConfig {
+    /// No votes at all (each LM infers alone; the terminal rule still applies).
+    pub fn no_votes(n_lms: usize) -> Self {
+        Self {
+            lm_to_lm_vote_matrix: Some(vec![Vec::new(); n_lms]),
+            ..Self::default()
+        }
+    }
+
+    /// Range checks that do not depend on the number of LMs.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.min_lms_match == 0 {
+            return Err(ConfigError {
+                key: "voting.min_lms_match".into(),
+                value: "0".into(),
+                expected: "an integer >= 1",
+            });
+        }
+        Ok(())
+    }
+
+    /// [`Self::validate`] plus the shape of the vote matrix for `n_lms` LMs: one row per
+    /// LM, indices below `n_lms`, no self-votes, no repeats.
+    pub fn validate_for(&self, n_lms: usize) -> Result<(), ConfigError> {
+        self.validate()?;
+        let Some(matrix) = &self.lm_to_lm_vote_matrix else {
+            return Ok(());
+        };
+        let key = "voting.lm_to_lm_vote_matrix";
+        if matrix.len() != n_lms {
+            return Err(ConfigError {
+                key: key.into(),
+                value: format!("{} rows", matrix.len()),
+                expected: "one row per learning module",
+            });
+        }
+        for (r, row) in matrix.iter().enumerate() {
+            for (i, &s) in row.iter().enumerate() {
+                if s >= n_lms || s == r || row[..i].contains(&s) {
+                    return Err(ConfigError {
+                        key: format!("{key}[{r}][{i}]"),
+                        value: s.to_string(),
+                        expected: "the index of another learning module, listed once",
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The senders of receiver `r` among `n_lms` LMs, in index order for all-to-all.
+    pub fn senders(&self, r: usize, n_lms: usize) -> Vec<usize> {
+        match &self.lm_to_lm_vote_matrix {
+            Some(matrix) => matrix[r].clone(),
+            None => (0..n_lms).filter(|&s| s != r).collect(),
+        }
+    }
+}
+
+/// ALGORITHM.md 5.1 `get_scaled_evidences` (`per_object=False`): evidence `e` scaled
+/// with the global minimum `lo` and maximum `hi` of all objects. When all evidence is
+/// equal and `hi >= 1` Monty divides 0 by 0 and sends nothing; this returns 0 then.
+pub fn scaled_evidence(e: f64, lo: f64, hi: f64) -> f64 {
+    if hi >= 1.0 {
+        if hi > lo {
+            2.0 * (e - lo) / (hi - lo) - 1.0
+        } else {
+            0.0
+        }
+    } else {
+        e.clamp(-1.0, 1.0)
+    }
+}
+
+/// ALGORITHM.md 5.1: the vote of `lm` after its evidence update on `state`, or `None`
+/// when it did not process features this step (`step.processed`) or has no on-object
+/// observation yet. Hypotheses with scaled evidence strictly above the LM's
+/// `vote_evidence_threshold` are sent, per object; objects without any are left out.
+pub fn build_vote(
+    lm: &LearningModule,
+    sender_id: &str,
+    state: &State,
+    step: &StepResult,
+) -> Option<Vote> {
+    if !step.processed || lm.lm_steps() == 0 {
+        return None;
+    }
+    let sensed_location = state.location?;
+    let sensed_pose_vectors = state.morphological_features.pose_vectors?;
+    let n = lm.store().len();
+    let (lo, hi) = (0..n)
+        .flat_map(|m| lm.hypotheses(m).evidence().iter().copied())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), e| {
+            (lo.min(e), hi.max(e))
+        });
+    let threshold = lm.config().vote_evidence_threshold;
+    let mut possible_states = BTreeMap::new();
+    for (m, model) in lm.store().models().iter().enumerate() {
+        let h = lm.hypotheses(m);
+        let votes: Vec<VoteHypothesis> = (0..h.len())
+            .filter_map(|k| {
+                let confidence = scaled_evidence(h.evidence()[k], lo, hi);
+                (confidence > threshold).then(|| VoteHypothesis {
+                    location: h.locations()[k].into(),
+                    body_from_model: Rot3::from_matrix_unchecked(
+                        to_matrix(&h.rotations()[k]).transpose(),
+                    ),
+                    confidence,
+                })
+            })
+            .collect();
+        if !votes.is_empty() {
+            possible_states.insert(model.id().to_owned(), votes);
+        }
+    }
+    Some(Vote {
+        sender_id: sender_id.to_owned(),
+        possible_states,
+        sensed_location,
+        sensed_pose_vectors,
+    })
+}
+
+/// ALGORITHM.md 5.2: where a vote hypothesis of a sender at `sender_location` says the
+/// receiver at `receiver_location` is, in the model frame.
+pub fn displaced_vote_location(
+    vote: &VoteHypothesis,
+    sender_location: &Vec3,
+    receiver_location: &Vec3,
+    mode: VoteDisplacement,
+) -> Vec3 {
+    let d_body = receiver_location - sender_location;
+    match mode {
+        // R_k = model_from_body = body_from_model^T.
+        VoteDisplacement::Consistent => vote.location + vote.body_from_model.inverse() * d_body,
+        VoteDisplacement::MontyTranspose => vote.location + vote.body_from_model * d_body,
+    }
+}
+
+/// What applying votes changed in a receiver.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct VoteGain {
+    /// Hypotheses whose evidence increased.
+    pub hypotheses: usize,
+    /// Per object in memory order, the evidence added to each hypothesis (empty
+    /// without votes for the object).
+    pub added: Vec<Vec<f64>>,
+}
+
+/// ALGORITHM.md 5.3: adds to every hypothesis of `receiver` (sensed at
+/// `receiver_location`) `vote_weight` times the highest confidence among the
+/// `min(3, votes)` nearest pooled votes of its object that lie closer than
+/// `max_match_distance`, then refreshes the MLH and the possible matches. Rotations are
+/// not compared (Monty).
+pub fn apply_votes(
+    receiver: &mut LearningModule,
+    receiver_location: &Vec3,
+    votes: &[&Vote],
+    mode: VoteDisplacement,
+) -> VoteGain {
+    let max_match_distance = receiver.config().max_match_distance;
+    let vote_weight = receiver.config().vote_weight;
+    let ids: Vec<String> = receiver.store().object_ids().map(str::to_owned).collect();
+    let mut gain = VoteGain {
+        hypotheses: 0,
+        added: vec![Vec::new(); ids.len()],
+    };
+    for (m, id) in ids.iter().enumerate() {
+        // Pool this object's votes of all senders, in sender order.
+        let (locations, confidences): (Vec<[f64; 3]>, Vec<f64>) = votes
+            .iter()
+            .flat_map(|vote| {
+                vote.possible_states
+                    .get(id)
+                    .into_iter()
+                    .flatten()
+                    .map(move |v| (vote, v))
+            })
+            .map(|(vote, v)| {
+                let x = displaced_vote_location(v, &vote.sensed_location, receiver_location, mode);
+                ([x.x, x.y, x.z], v.confidence)
+            })
+            .unzip();
+        let Some(k_v) = NonZeroUsize::new(locations.len().min(3)) else {
+            continue;
+        };
+        let tree = kiddo::ImmutableKdTree::<f64, 3>::new_from_slice(&locations);
+        let radius_sq = max_match_distance * max_match_distance;
+        let hypotheses = receiver.hypotheses_mut(m);
+        let added: Vec<f64> = hypotheses
+            .locations()
+            .par_iter()
+            .map(|x| {
+                tree.nearest_n::<SquaredEuclidean>(x, k_v)
+                    .into_iter()
+                    .filter(|n| n.distance < radius_sq)
+                    .map(|n| confidences[n.item as usize])
+                    .reduce(f64::max)
+                    .map_or(0.0, |c| vote_weight * c)
+            })
+            .collect();
+        for (e, a) in hypotheses.evidence_mut().iter_mut().zip(&added) {
+            *e += a;
+        }
+        gain.hypotheses += added.iter().filter(|a| **a > 0.0).count();
+        gain.added[m] = added;
+    }
+    receiver.refresh_after_votes();
+    gain
+}
+
+/// The outcome class of one LM's detection, strongest first (ALGORITHM.md 5.4,
+/// `performance_options`); the derived order is the strength order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Outcome {
+    /// `match` on the target.
+    Correct,
+    /// `match` on another object.
+    Confused,
+    /// No object possible.
+    NoMatch,
+    /// Time-out, the MLH object is the target.
+    CorrectMlh,
+    /// Time-out, the MLH object is another one.
+    ConfusedMlh,
+    /// Time-out without an MLH object.
+    TimeOut,
+}
+
+impl Outcome {
+    /// The class of `detection` for the true object `target`.
+    pub fn of(detection: &Detection, target: &str) -> Self {
+        let right = detection.object.as_deref() == Some(target);
+        match (detection.terminal_state, &detection.object) {
+            (TerminalState::Match, _) if right => Outcome::Correct,
+            (TerminalState::Match, _) => Outcome::Confused,
+            (TerminalState::NoMatch, _) => Outcome::NoMatch,
+            (TerminalState::TimeOut, Some(_)) if right => Outcome::CorrectMlh,
+            (TerminalState::TimeOut, Some(_)) => Outcome::ConfusedMlh,
+            (TerminalState::TimeOut, None) => Outcome::TimeOut,
+        }
+    }
+}
+
+/// ALGORITHM.md 5.4: the episode's label is the strongest LM label; returns it with the
+/// first LM that has it (whose object and pose the episode reports). `None` without
+/// detections.
+pub fn episode_outcome(detections: &[&Detection], target: &str) -> Option<(usize, Outcome)> {
+    detections
+        .iter()
+        .enumerate()
+        .map(|(i, d)| (i, Outcome::of(d, target)))
+        .min_by_key(|&(i, o)| (o, i))
+}
+
+/// The episode's rotation error for several LMs (ALGORITHM.md 4.5): the mean over the
+/// LMs whose label is `correct`, radians.
+pub fn mean_rotation_error(
+    detections: &[&Detection],
+    target: &str,
+    true_body_from_model: &Rot3,
+) -> Option<f64> {
+    let errors: Vec<f64> = detections
+        .iter()
+        .filter(|d| Outcome::of(d, target) == Outcome::Correct)
+        .filter_map(|d| d.rotation_error(true_body_from_model))
+        .collect();
+    (!errors.is_empty()).then(|| errors.iter().sum::<f64>() / errors.len() as f64)
+}
+
+/// What one multi-LM step did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VotingStep {
+    /// Each LM's update result (before votes), with its terminal state after the step.
+    pub results: Vec<StepResult>,
+    /// Hypotheses sent per LM (0 when it sent no vote).
+    pub votes_sent: Vec<usize>,
+    /// What votes added to each LM (default when it received none).
+    pub gains: Vec<VoteGain>,
+    /// True once the episode has ended (all LMs then have a detection).
+    pub done: bool,
+}
+
+/// Several LMs that vote (ALGORITHM.md section 5); LM `i` is fed by State `i`.
+#[derive(Debug, Clone)]
+pub struct VotingLms {
+    lms: Vec<LearningModule>,
+    config: VotingConfig,
+    parallel: bool,
+}
+
+impl VotingLms {
+    /// The LMs with a config checked against their number; parallel updates.
+    pub fn new(lms: Vec<LearningModule>, config: VotingConfig) -> Result<Self, ConfigError> {
+        config.validate_for(lms.len())?;
+        Ok(Self {
+            lms,
+            config,
+            parallel: true,
+        })
+    }
+
+    /// Parallel (rayon) or serial LM updates; the results are identical.
+    pub fn set_parallel(&mut self, parallel: bool) {
+        self.parallel = parallel;
+    }
+
+    /// The LMs.
+    pub fn lms(&self) -> &[LearningModule] {
+        &self.lms
+    }
+
+    /// Starts a new episode in every LM.
+    pub fn reset(&mut self) {
+        self.lms.iter_mut().for_each(LearningModule::reset);
+    }
+
+    /// True once every LM has a detection.
+    pub fn is_done(&self) -> bool {
+        self.lms.iter().all(LearningModule::is_done)
+    }
+
+    /// Ends the episode now: every LM without a detection times out.
+    pub fn time_out(&mut self) -> Vec<Detection> {
+        self.lms
+            .iter_mut()
+            .map(|lm| lm.time_out().clone())
+            .collect()
+    }
+
+    /// The detections (after the episode ended).
+    pub fn detections(&self) -> Vec<&Detection> {
+        self.lms
+            .iter()
+            .filter_map(LearningModule::detection)
+            .collect()
+    }
+
+    /// One step: `states[i]` goes to LM `i`. Order of ALGORITHM.md section 5: all
+    /// evidence updates, then all votes built, then delivered, then the terminal checks
+    /// and the multi-LM rule of 5.4.
+    pub fn step(&mut self, states: &[State]) -> Result<VotingStep, LmError> {
+        assert_eq!(states.len(), self.lms.len(), "one State per LM");
+        let n = self.lms.len();
+        let update = |(lm, state): (&mut LearningModule, &State)| lm.update(state);
+        let updated: Vec<Result<StepResult, LmError>> = if self.parallel {
+            self.lms.par_iter_mut().zip(states).map(update).collect()
+        } else {
+            self.lms.iter_mut().zip(states).map(update).collect()
+        };
+        let mut results = updated.into_iter().collect::<Result<Vec<_>, _>>()?;
+        let votes: Vec<Option<Vote>> = (0..n)
+            .map(|i| build_vote(&self.lms[i], &format!("LM_{i}"), &states[i], &results[i]))
+            .collect();
+        let votes_sent = votes
+            .iter()
+            .map(|v| {
+                v.as_ref()
+                    .map_or(0, |v| v.possible_states.values().map(Vec::len).sum())
+            })
+            .collect();
+        let mut gains = vec![VoteGain::default(); n];
+        for (r, gain) in gains.iter_mut().enumerate() {
+            // A receiver that did not process features this step ignores votes (Monty
+            // `receive_votes`: last observation processed, one on object).
+            let Some(location) = states[r].location.filter(|_| results[r].processed) else {
+                continue;
+            };
+            let received: Vec<&Vote> = self
+                .config
+                .senders(r, n)
+                .into_iter()
+                .filter_map(|s| votes[s].as_ref())
+                .collect();
+            if !received.is_empty() {
+                *gain = apply_votes(
+                    &mut self.lms[r],
+                    &location,
+                    &received,
+                    self.config.vote_displacement,
+                );
+            }
+        }
+        for (lm, result) in self.lms.iter_mut().zip(&mut results) {
+            if result.processed && !lm.is_done() {
+                lm.check_terminal();
+            }
+        }
+        let matched = self
+            .lms
+            .iter()
+            .filter(|lm| lm.detection().map(|d| d.terminal_state) == Some(TerminalState::Match))
+            .count();
+        if matched >= self.config.min_lms_match.min(n) {
+            self.lms.iter_mut().for_each(|lm| {
+                lm.time_out();
+            });
+        }
+        for (lm, result) in self.lms.iter().zip(&mut results) {
+            result.terminal_state = lm.detection().map(|d| d.terminal_state);
+        }
+        Ok(VotingStep {
+            results,
+            votes_sent,
+            gains,
+            done: self.is_done(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cmp_messages::geometry::{from_euler_xyz_deg, rot_y};
+
+    #[test]
+    fn scaled_evidence_follows_monty() {
+        // (e, lo, hi, expected): hi >= 1 rescales to [-1, 1]; hi < 1 clamps.
+        let cases = [
+            (5.0, 1.0, 5.0, 1.0),
+            (1.0, 1.0, 5.0, -1.0),
+            (3.0, 1.0, 5.0, 0.0),
+            (4.6, 1.0, 5.0, 0.8),
+            (-2.0, -2.0, 2.0, -1.0),
+            (0.5, -3.0, 0.9, 0.5),
+            (-3.0, -3.0, 0.9, -1.0),
+            (2.0, 2.0, 2.0, 0.0),
+        ];
+        for (e, lo, hi, expected) in cases {
+            let s = scaled_evidence(e, lo, hi);
+            assert!((s - expected).abs() < 1e-12, "{e} {lo} {hi}: {s}");
+        }
+    }
+
+    fn vote_at(location: Vec3, body_from_model: Rot3) -> VoteHypothesis {
+        VoteHypothesis {
+            location,
+            body_from_model,
+            confidence: 1.0,
+        }
+    }
+
+    #[test]
+    fn consistent_displacement_lands_on_the_receivers_point() {
+        // An object at pose R_BM, position p: sender sees model point a, receiver
+        // model point b. The sender's correct hypothesis, displaced, must give b.
+        let body_from_model = from_euler_xyz_deg([30.0, 45.0, 60.0]);
+        let p = Vec3::new(0.0, 1.5, 0.0);
+        let (a, b) = (Vec3::new(0.01, 0.02, -0.03), Vec3::new(-0.02, 0.01, 0.04));
+        let (xa, xb) = (body_from_model * a + p, body_from_model * b + p);
+        let vote = vote_at(a, body_from_model);
+        let got = displaced_vote_location(&vote, &xa, &xb, VoteDisplacement::Consistent);
+        assert!((got - b).norm() < 1e-12, "{got:?}");
+        // Monty's transpose agrees only for symmetric rotations (5.2): not this one ...
+        let monty = displaced_vote_location(&vote, &xa, &xb, VoteDisplacement::MontyTranspose);
+        assert!((monty - b).norm() > 0.01, "{monty:?}");
+        // ... but a 180-degree rotation is symmetric, and there both agree.
+        let half_turn = rot_y(std::f64::consts::PI);
+        let (xa, xb) = (half_turn * a + p, half_turn * b + p);
+        let vote = vote_at(a, half_turn);
+        let monty = displaced_vote_location(&vote, &xa, &xb, VoteDisplacement::MontyTranspose);
+        assert!((monty - b).norm() < 1e-12);
+    }
+
+    #[test]
+    fn config_errors_name_the_key() {
+        let mut c = VotingConfig {
+            min_lms_match: 0,
+            ..VotingConfig::default()
+        };
+        assert_eq!(c.validate().unwrap_err().key, "voting.min_lms_match");
+        c.min_lms_match = 2;
+        c.lm_to_lm_vote_matrix = Some(vec![vec![1], vec![1]]);
+        assert_eq!(
+            c.validate_for(2).unwrap_err().key,
+            "voting.lm_to_lm_vote_matrix[1][0]"
+        );
+        assert_eq!(
+            c.validate_for(3).unwrap_err().key,
+            "voting.lm_to_lm_vote_matrix"
+        );
+        c.lm_to_lm_vote_matrix = Some(vec![vec![1], vec![0]]);
+        assert!(c.validate_for(2).is_ok());
+        assert_eq!(VotingConfig::default().senders(1, 3), vec![0, 2]);
+        let parsed: VotingConfig =
+            serde_json::from_str(r#"{"vote_displacement": "monty_transpose"}"#).unwrap();
+        assert_eq!(parsed.vote_displacement, VoteDisplacement::MontyTranspose);
+        assert_eq!(parsed.min_lms_match, 2);
+    }
+}
