@@ -531,6 +531,32 @@ mod tests {
         assert!((monty - b).norm() < 1e-12);
     }
 
+    proptest::proptest! {
+        /// Rotating the whole scene (object pose, both sensed locations) by any rotation
+        /// leaves the consistent vote location in the model frame unchanged, so the set
+        /// of vote-matched hypotheses is unchanged too.
+        #[test]
+        fn consistent_votes_are_invariant_to_rotating_the_scene(
+            scene in proptest::array::uniform3(-180.0f64..180.0),
+            pose in proptest::array::uniform3(-180.0f64..180.0),
+            a in proptest::array::uniform3(-0.05f64..0.05),
+            b in proptest::array::uniform3(-0.05f64..0.05),
+        ) {
+            let (q, r) = (from_euler_xyz_deg(scene), from_euler_xyz_deg(pose));
+            let p = Vec3::new(0.0, 1.5, 0.0);
+            let (a, b) = (Vec3::from(a), Vec3::from(b));
+            let place = |body_from_model: &Rot3, x: &Vec3| body_from_model * x + p;
+            let before = displaced_vote_location(
+                &vote_at(a, r), &place(&r, &a), &place(&r, &b), VoteDisplacement::Consistent);
+            let qr = q * r;
+            let (xa, xb) = (q * place(&r, &a), q * place(&r, &b));
+            let after = displaced_vote_location(
+                &vote_at(a, qr), &xa, &xb, VoteDisplacement::Consistent);
+            proptest::prop_assert!((before - after).norm() < 1e-12);
+            proptest::prop_assert!((after - b).norm() < 1e-12);
+        }
+    }
+
     #[test]
     fn config_errors_name_the_key() {
         let mut c = VotingConfig {
