@@ -298,6 +298,12 @@ pub struct ExperimentConfig {
     /// Goal-state-generator parameters (section 6).
     #[serde(default)]
     pub gsg: GsgConfig,
+    /// The patches (several patches = several voting LMs; ALGORITHM.md 5, 7.1).
+    #[serde(default)]
+    pub patches: crate::multi::PatchesConfig,
+    /// Voting between the LMs (ALGORITHM.md 5).
+    #[serde(default)]
+    pub voting: learning_module::voting::VotingConfig,
     /// Evidence traces are kept for this many episodes per condition.
     #[serde(default = "default_traced")]
     pub traced_episodes: usize,
@@ -504,6 +510,25 @@ impl ExperimentConfig {
                 ));
             }
         }
+        self.patches
+            .offsets_m()
+            .map_err(|m| invalid("patches", 0, "count", m))?;
+        if self.patches.count > 1
+            && self
+                .evaluation
+                .iter()
+                .any(|e| e.agent != AgentKind::Distant)
+        {
+            return Err(invalid(
+                "patches",
+                0,
+                "count",
+                "several patches need the distant agent".into(),
+            ));
+        }
+        self.voting
+            .validate_for(self.patches.count)
+            .map_err(|e| invalid("voting", 0, &e.key, e.to_string()))?;
         self.lm
             .validate()
             .map_err(|e| invalid("lm", 0, &e.key, e.to_string()))?;

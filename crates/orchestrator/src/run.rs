@@ -143,6 +143,35 @@ fn env_config(
     })
 }
 
+/// The evaluation environment: the training one plus, with several patches, one patch
+/// camera per LM at the layout's offsets (the view finder last).
+fn eval_env_config(
+    config: &ExperimentConfig,
+    agent: AgentKind,
+    paths: &RunPaths,
+) -> Result<EnvConfig, RunError> {
+    let mut env = env_config(config, agent, paths)?;
+    if config.patches.count > 1 {
+        let offsets = config.patches.offsets_m().map_err(|m| RunError::File {
+            path: PathBuf::from(format!("{}.toml", config.name)),
+            message: m,
+        })?;
+        let finder = env
+            .sensors
+            .pop()
+            .expect("the default sensors end with the view finder");
+        env.sensors = config
+            .patches
+            .ids()
+            .iter()
+            .zip(offsets)
+            .map(|(id, offset)| env_mujoco::SensorSpec::patch(id, offset))
+            .collect();
+        env.sensors.push(finder);
+    }
+    Ok(env)
+}
+
 thread_local! {
     static WORKER_ENV: RefCell<Option<(EnvConfig, MujocoEnv)>> = const { RefCell::new(None) };
 }
@@ -404,6 +433,12 @@ pub fn run_experiment(
     let (store, train_secs) = (trained.store.clone(), trained.secs);
     let results_path = paths.out_dir.join("episodes.jsonl");
     let previous = finished_episodes(&results_path, &config.name)?;
+    if paths.record.is_some() && config.patches.count > 1 {
+        return Err(file_err(
+            &results_path,
+            "--record of multi-LM runs is not implemented yet",
+        ));
+    }
     if paths.record.is_some() && !previous.is_empty() {
         return Err(file_err(
             &results_path,
@@ -430,7 +465,7 @@ pub fn run_experiment(
     for index in 0..config.evaluation.len() {
         let condition_started = Instant::now();
         let eval = &config.evaluation[index];
-        let env_config = env_config(config, eval.agent, paths)?;
+        let env_config = eval_env_config(config, eval.agent, paths)?;
         let objects = objects(config, &env_config)?;
         let specs = episode_specs(config, index, &objects);
         let done: BTreeSet<usize> = previous
@@ -451,15 +486,19 @@ pub fn run_experiment(
             .par_iter()
             .map(|spec| {
                 let (result, recorded) = with_env(&env_config, |env| {
-                    evaluate_episode(env, config, &store, spec, paths.record.is_some()).map_err(
-                        |source| RunError::Episode {
-                            context: format!(
-                                "episode {} ({} at {:?})",
-                                spec.episode, spec.object, spec.rotation_deg
-                            ),
-                            source,
-                        },
-                    )
+                    let run = if config.patches.count > 1 {
+                        crate::multi::evaluate_multi_episode(env, config, &store, spec)
+                            .map(|r| (r, None))
+                    } else {
+                        evaluate_episode(env, config, &store, spec, paths.record.is_some())
+                    };
+                    run.map_err(|source| RunError::Episode {
+                        context: format!(
+                            "episode {} ({} at {:?})",
+                            spec.episode, spec.object, spec.rotation_deg
+                        ),
+                        source,
+                    })
                 })?;
                 if let Some(recorded) = recorded {
                     recorded_eval
@@ -547,7 +586,7 @@ pub fn run_single_episode(
 ) -> Result<EpisodeResult, RunError> {
     let trained = train(config, paths, progress)?;
     let eval = &config.evaluation[condition];
-    let env_config = env_config(config, eval.agent, paths)?;
+    let env_config = eval_env_config(config, eval.agent, paths)?;
     let available = objects(config, &env_config)?;
     if !available.iter().any(|o| o == object) {
         return Err(RunError::MissingObjects {

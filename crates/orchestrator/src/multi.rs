@@ -1,0 +1,294 @@
+//! Several patches, each with its own sensor module and learning module, voting
+//! (ALGORITHM.md 5, 7.1, 8.8): the multi-LM evaluation episode.
+//!
+//! All LMs share one model store learned from the central patch (the models of one
+//! object frame are the same whichever patch learns them; ALGORITHM.md 3.2 has every LM
+//! learn from its own patch into that shared frame, which gives denser models: not done
+//! yet). Goals: every LM's goal-state generator may propose; the most confident wins
+//! (6.7, ties to the first LM).
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use cmp_messages::geometry::{from_euler_xyz_deg, geodesic_angle, quat_to_wxyz};
+use environment::{AgentKind, Environment};
+use goal_state_generator::GoalStateGenerator;
+use learning_module::voting::{episode_outcome, mean_rotation_error, Outcome, VotingLms};
+use learning_module::{LearningModule, ModelStore};
+use motor_system::distant::RandomWalk;
+use motor_system::jump::{jump_actions, jump_succeeded, undo_actions};
+use motor_system::positioning::{GetGoodView, Positioning};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use sensor_module::SensorModule;
+use serde::{Deserialize, Serialize};
+
+use crate::config::ExperimentConfig;
+use crate::episode::{eval_sm_config, placement, EpisodeError, EpisodeSpec, VIEW_FINDER};
+use crate::results::{mean, median, EpisodeResult, Performance};
+
+/// Where the patches sit on the mount (ALGORITHM.md 7.1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PatchLayout {
+    /// The paper's square grid ordered by distance from the centre, 1 cm apart.
+    PaperGrid,
+    /// Monty HEAD's 5-patch cross (centre, up, down, right, left; 1 cm).
+    MontyCross,
+}
+
+/// The multi-patch agent.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PatchesConfig {
+    /// Number of patches (= learning modules); 1 is the single-LM system.
+    pub count: usize,
+    /// Their layout.
+    pub layout: PatchLayout,
+}
+
+impl Default for PatchesConfig {
+    fn default() -> Self {
+        Self {
+            count: 1,
+            layout: PatchLayout::PaperGrid,
+        }
+    }
+}
+
+/// Paper grid offsets in cm, in order (ALGORITHM.md 7.1).
+const PAPER_GRID_CM: [[f64; 2]; 16] = [
+    [0.0, 0.0],
+    [1.0, 0.0],
+    [0.0, -1.0],
+    [-1.0, 0.0],
+    [0.0, 1.0],
+    [1.0, 1.0],
+    [1.0, -1.0],
+    [-1.0, -1.0],
+    [-1.0, 1.0],
+    [2.0, 0.0],
+    [0.0, -2.0],
+    [-2.0, 0.0],
+    [0.0, 2.0],
+    [1.0, 2.0],
+    [2.0, 1.0],
+    [2.0, -1.0],
+];
+/// HEAD's 5-patch cross in cm: (0,0), (0,1), (0,-1), (1,0), (-1,0).
+const MONTY_CROSS_CM: [[f64; 2]; 5] =
+    [[0.0, 0.0], [0.0, 1.0], [0.0, -1.0], [1.0, 0.0], [-1.0, 0.0]];
+
+impl PatchesConfig {
+    /// The patches' mount offsets in metres, or an error naming the limit.
+    pub fn offsets_m(&self) -> Result<Vec<[f64; 3]>, String> {
+        let table: &[[f64; 2]] = match self.layout {
+            PatchLayout::PaperGrid => &PAPER_GRID_CM,
+            PatchLayout::MontyCross => &MONTY_CROSS_CM,
+        };
+        if self.count == 0 || self.count > table.len() {
+            return Err(format!(
+                "{:?} has 1 to {} patches, not {}",
+                self.layout,
+                table.len(),
+                self.count
+            ));
+        }
+        Ok(table[..self.count]
+            .iter()
+            .map(|[x, y]| [x / 100.0, y / 100.0, 0.0])
+            .collect())
+    }
+
+    /// The patch sensor ids: `patch` for one patch, else `patch_0` ...
+    pub fn ids(&self) -> Vec<String> {
+        if self.count == 1 {
+            vec![crate::episode::PATCH.to_owned()]
+        } else {
+            (0..self.count).map(|i| format!("patch_{i}")).collect()
+        }
+    }
+}
+
+fn env_err<E: std::fmt::Display>(e: E) -> EpisodeError {
+    EpisodeError::Env(e.to_string())
+}
+
+/// One multi-LM evaluation episode (distant agent).
+pub fn evaluate_multi_episode<E: Environment>(
+    env: &mut E,
+    config: &ExperimentConfig,
+    store: &Arc<ModelStore>,
+    spec: &EpisodeSpec,
+) -> Result<EpisodeResult, EpisodeError> {
+    let eval = &config.evaluation[spec.condition];
+    let agent_id = "agent_0";
+    let ids = config.patches.ids();
+    let started = Instant::now();
+    let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
+    let mut lm_config = config.lm.clone();
+    lm_config.terminal = eval.terminal.clone();
+    let mut sms = Vec::new();
+    let mut lms = Vec::new();
+    let mut gsgs = Vec::new();
+    for (i, id) in ids.iter().enumerate() {
+        sms.push(SensorModule::new(
+            id.clone(),
+            eval_sm_config(eval),
+            spec.seed.wrapping_add(i as u64),
+        )?);
+        lms.push(LearningModule::new(lm_config.clone(), store.clone())?);
+        gsgs.push(GoalStateGenerator::new(
+            config.gsg.clone(),
+            config.lm.x_percent_threshold,
+        ));
+    }
+    let mut voting = VotingLms::new(lms, config.voting.clone())
+        .map_err(|e| EpisodeError::Env(format!("voting config: {e}")))?;
+    let mut walk = RandomWalk::new(agent_id, &config.motor);
+    let placement = placement(&spec.object, spec.rotation_deg);
+    let mut obs = env.reset(&placement).map_err(env_err)?;
+    let position = |env: &mut E, obs: &mut environment::Observation| -> Result<(), EpisodeError> {
+        let mut procedure = GetGoodView::new(agent_id, &ids[0], VIEW_FINDER, &config.motor);
+        for _ in 0..100 {
+            match procedure.next(obs) {
+                Ok(Positioning::Done) | Err(_) => return Ok(()),
+                Ok(Positioning::Act(actions)) => *obs = env.step(&actions).map_err(env_err)?,
+            }
+        }
+        Ok(())
+    };
+    position(env, &mut obs)?;
+    let (mut lm_ms, mut render_ms, mut hypotheses) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut env_steps, mut matching_steps, mut jumps, mut landed) =
+        (0usize, 0usize, 0usize, 0usize);
+    let mut motor_only = false;
+    loop {
+        let mut states = Vec::with_capacity(ids.len());
+        let mut centre_on_object = false;
+        for (i, (sm, id)) in sms.iter_mut().zip(&ids).enumerate() {
+            let image = obs
+                .image(id)
+                .ok_or(EpisodeError::MissingSensor("patch_i"))?;
+            let (state, percept) = sm.step_with_percept(image, motor_only);
+            if i == 0 {
+                centre_on_object = percept.on_object;
+            }
+            states.push(state);
+        }
+        let t = Instant::now();
+        let step = voting.step(&states)?;
+        let processed: Vec<usize> = (0..ids.len())
+            .filter(|&i| step.results[i].processed)
+            .collect();
+        if !processed.is_empty() {
+            lm_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            matching_steps += 1;
+            hypotheses.push(
+                processed
+                    .iter()
+                    .map(|&i| step.results[i].hypotheses_updated as f64)
+                    .sum(),
+            );
+        }
+        if voting.is_done() {
+            break;
+        }
+        if env_steps >= eval.terminal.max_total_steps
+            || matching_steps >= eval.terminal.max_eval_steps
+        {
+            voting.time_out();
+            break;
+        }
+        // 6.7: the most confident goal among the LMs that processed features.
+        let mut best: Option<goal_state_generator::Proposal> = None;
+        if eval.hypothesis_testing {
+            for &i in &processed {
+                let (Some(location), lm) = (states[i].location, &voting.lms()[i]) else {
+                    continue;
+                };
+                if let Some(p) = gsgs[i].step(lm, &location, &mut rng) {
+                    if best
+                        .as_ref()
+                        .is_none_or(|b| p.goal.confidence > b.goal.confidence)
+                    {
+                        best = Some(p);
+                    }
+                }
+            }
+        }
+        let t = Instant::now();
+        if let Some(jump) = best.as_ref().and_then(|p| jump_actions(agent_id, &p.goal)) {
+            let previous = env.agent_state();
+            obs = env.step(&jump).map_err(env_err)?;
+            jumps += 1;
+            let finder = obs
+                .image(VIEW_FINDER)
+                .ok_or(EpisodeError::MissingSensor(VIEW_FINDER))?;
+            if jump_succeeded(finder) {
+                landed += 1;
+                walk.reset();
+                position(env, &mut obs)?;
+            } else {
+                obs = env.step(&undo_actions(&previous)).map_err(env_err)?;
+            }
+            motor_only = true;
+        } else {
+            motor_only = false;
+            let actions = walk.next(centre_on_object, &mut rng);
+            obs = env.step(&actions).map_err(env_err)?;
+        }
+        render_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        env_steps += 1;
+    }
+    let detections = voting.detections();
+    let truth = from_euler_xyz_deg(spec.rotation_deg);
+    let (index, outcome) =
+        episode_outcome(&detections, &spec.object).unwrap_or((0, Outcome::TimeOut));
+    let chosen = detections.get(index).copied();
+    let performance = match outcome {
+        Outcome::Correct => Performance::Correct,
+        Outcome::Confused => Performance::Confused,
+        Outcome::NoMatch => Performance::NoMatch,
+        Outcome::CorrectMlh => Performance::CorrectMlh,
+        Outcome::ConfusedMlh | Outcome::TimeOut => Performance::ConfusedMlh,
+    };
+    let rotation_error = match performance {
+        Performance::Correct => mean_rotation_error(&detections, &spec.object, &truth),
+        Performance::CorrectMlh => chosen
+            .and_then(|d| d.body_from_model)
+            .map(|r| geodesic_angle(&r, &truth)),
+        _ => None,
+    };
+    let _ = AgentKind::Distant;
+    Ok(EpisodeResult {
+        experiment: config.name.clone(),
+        condition: eval.name.clone(),
+        episode: spec.episode,
+        epoch: spec.epoch,
+        object: spec.object.clone(),
+        rotation_euler_xyz_deg: spec.rotation_deg,
+        terminal_state: chosen
+            .map_or("time_out", |d| d.terminal_state.as_str())
+            .to_owned(),
+        performance,
+        detected_object: chosen.and_then(|d| d.object.clone()),
+        detected_rotation_quat_wxyz: chosen
+            .and_then(|d| d.body_from_model)
+            .map(|r| quat_to_wxyz(&nalgebra::UnitQuaternion::from_rotation_matrix(&r))),
+        symmetric_poses: chosen.map_or(0, |d| d.symmetric_rotations.len()),
+        rotation_error_deg: rotation_error.map(f64::to_degrees),
+        matching_steps,
+        env_steps,
+        jumps,
+        jumps_succeeded: landed,
+        hypotheses_per_step: mean(&hypotheses).unwrap_or(0.0),
+        episode_secs: started.elapsed().as_secs_f64(),
+        lm_step_ms_median: median(&lm_ms).unwrap_or(0.0),
+        lm_step_ms_mean: mean(&lm_ms).unwrap_or(0.0),
+        render_step_ms_median: median(&render_ms).unwrap_or(0.0),
+        sm_step_ms_median: 0.0,
+        trace_objects: Vec::new(),
+        trace: Vec::new(),
+    })
+}
