@@ -258,6 +258,10 @@ pub struct EvaluationConfig {
     /// Step limits (ALGORITHM.md 8.6).
     #[serde(default)]
     pub terminal: TerminalConfig,
+    /// Number of patches (voting LMs) for this condition, overriding `[patches] count`
+    /// (the paper's Fig. 6 sweeps it).
+    #[serde(default)]
+    pub patches: Option<usize>,
 }
 
 fn default_condition() -> String {
@@ -510,6 +514,15 @@ impl ExperimentConfig {
                 ));
             }
         }
+        for (i, eval) in self.evaluation.iter().enumerate() {
+            let patches = crate::multi::PatchesConfig {
+                count: eval.patches.unwrap_or(self.patches.count),
+                ..self.patches.clone()
+            };
+            patches
+                .offsets_m()
+                .map_err(|m| invalid("evaluation", i, "patches", m))?;
+        }
         self.patches
             .offsets_m()
             .map_err(|m| invalid("patches", 0, "count", m))?;
@@ -540,6 +553,15 @@ impl ExperimentConfig {
             invalid("motor", 0, key, e.to_string())
         })?;
         Ok(())
+    }
+
+    /// The config as condition `index` runs it: its `patches` override applied.
+    pub fn for_condition(&self, index: usize) -> Self {
+        let mut config = self.clone();
+        if let Some(count) = self.evaluation[index].patches {
+            config.patches.count = count;
+        }
+        config
     }
 
     /// The object names this experiment uses, given the source's available objects.

@@ -462,8 +462,11 @@ pub fn run_experiment(
     let writer = Mutex::new(file);
     let mut summaries = Vec::new();
     let mut all = Vec::new();
-    for index in 0..config.evaluation.len() {
+    let base_config = config;
+    for index in 0..base_config.evaluation.len() {
         let condition_started = Instant::now();
+        let condition_config = base_config.for_condition(index);
+        let config = &condition_config;
         let eval = &config.evaluation[index];
         let env_config = eval_env_config(config, eval.agent, paths)?;
         let objects = objects(config, &env_config)?;
