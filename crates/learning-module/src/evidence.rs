@@ -130,6 +130,95 @@ impl FeatureEvidence {
     }
 }
 
+/// Stored features as flat columns (one entry per point, 0 where a point lacks the
+/// feature), for [`FeatureEvidence::of_columns`].
+#[derive(Debug, Clone, Default, PartialEq)]
+pub(crate) struct FeatureColumns {
+    /// hsv columns.
+    pub hsv: [Vec<f64>; 3],
+    /// log-curvature columns.
+    pub pcl: [Vec<f64>; 2],
+    /// Whether each point has hsv.
+    pub has_hsv: Vec<bool>,
+    /// Whether each point has log curvatures.
+    pub has_pcl: Vec<bool>,
+}
+
+impl FeatureColumns {
+    /// Columns of the given per-point features, in the given order.
+    pub(crate) fn new<'a>(
+        points: impl Iterator<Item = (Option<&'a [f64; 3]>, Option<&'a [f64; 2]>)>,
+    ) -> Self {
+        let mut c = Self::default();
+        for (hsv, pcl) in points {
+            let h = hsv.copied().unwrap_or([0.0; 3]);
+            let p = pcl.copied().unwrap_or([0.0; 2]);
+            for (column, v) in c.hsv.iter_mut().zip(h) {
+                column.push(v);
+            }
+            for (column, v) in c.pcl.iter_mut().zip(p) {
+                column.push(v);
+            }
+            c.has_hsv.push(hsv.is_some());
+            c.has_pcl.push(pcl.is_some());
+        }
+        c
+    }
+
+    /// Number of points.
+    pub(crate) fn len(&self) -> usize {
+        self.has_hsv.len()
+    }
+}
+
+impl FeatureEvidence {
+    /// [`Self::of_point`] for the points `start..start + out.len()` of `columns`, into
+    /// `out`: the same operations in the same order per point, so the values are
+    /// bit-identical.
+    pub(crate) fn of_columns(&self, columns: &FeatureColumns, start: usize, out: &mut [f64]) {
+        if self.increment == 0.0 {
+            out.fill(0.0);
+            return;
+        }
+        let (a, b) = (start, start + out.len());
+        out.fill(0.0);
+        let sums = out;
+        // The running sum starts at +0 and only ever adds, so it is never -0: skipping
+        // a missing feature and adding +0 for it give the same bits. Adding in the
+        // column order of `of_point` keeps the rounding.
+        if let Some((q, t, w)) = &self.hsv {
+            let (h, s, v) = (
+                &columns.hsv[0][a..b],
+                &columns.hsv[1][a..b],
+                &columns.hsv[2][a..b],
+            );
+            let has = &columns.has_hsv[a..b];
+            for (j, sum) in sums.iter_mut().enumerate() {
+                let e0 = w[0] * tolerance_ramp(hue_difference(h[j], q[0]), t[0]);
+                let e1 = w[1] * tolerance_ramp((s[j] - q[1]).abs(), t[1]);
+                let e2 = w[2] * tolerance_ramp((v[j] - q[2]).abs(), t[2]);
+                if has[j] {
+                    *sum = ((*sum + e0) + e1) + e2;
+                }
+            }
+        }
+        if let Some((q, t, w)) = &self.pcl {
+            let (c0, c1) = (&columns.pcl[0][a..b], &columns.pcl[1][a..b]);
+            let has = &columns.has_pcl[a..b];
+            for (j, sum) in sums.iter_mut().enumerate() {
+                let e0 = w[0] * tolerance_ramp((c0[j] - q[0]).abs(), t[0]);
+                let e1 = w[1] * tolerance_ramp((c1[j] - q[1]).abs(), t[1]);
+                if has[j] {
+                    *sum = (*sum + e0) + e1;
+                }
+            }
+        }
+        for sum in sums.iter_mut() {
+            *sum = self.increment * *sum / self.weight_sum;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -225,6 +314,47 @@ mod tests {
         ];
         for (a, b, expected) in cases {
             assert_abs_diff_eq!(hue_difference(a, b), expected, epsilon = 1e-12);
+        }
+    }
+
+    /// The column evaluator gives exactly `of_point`'s bits, with missing features,
+    /// hue wrap-around and every combination of used columns.
+    #[test]
+    fn feature_columns_equal_of_point() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        type Point = (Option<[f64; 3]>, Option<[f64; 2]>);
+        let points: Vec<Point> = (0..500)
+            .map(|i| {
+                let hsv = (i % 7 != 0).then(|| [rng.gen(), rng.gen(), rng.gen()]);
+                let pcl =
+                    (i % 5 != 0).then(|| [rng.gen_range(-6.0..6.0), rng.gen_range(-6.0..6.0)]);
+                (hsv, pcl)
+            })
+            .collect();
+        let columns = FeatureColumns::new(points.iter().map(|(h, p)| (h.as_ref(), p.as_ref())));
+        for case in 0..40 {
+            let q = QueryFeatures {
+                hsv: (case % 3 != 0).then(|| [rng.gen(), rng.gen(), rng.gen()]),
+                principal_curvatures_log: (case % 4 != 1)
+                    .then(|| [rng.gen_range(-6.0..6.0), rng.gen_range(-6.0..6.0)]),
+            };
+            let mut w = FeatureWeights::default();
+            if case % 5 == 2 {
+                w.hsv = [0.0; 3];
+            }
+            let tol = Tolerances::default();
+            let f = FeatureEvidence::new(&q, &tol, &w, [1.0, 0.5, 0.0][case % 3]);
+            let mut got = vec![7.0; columns.len() - 10];
+            f.of_columns(&columns, 10, &mut got);
+            for (j, (h, p)) in points.iter().enumerate().skip(10) {
+                let want = f.of_point(h.as_ref(), p.as_ref());
+                assert_eq!(
+                    got[j - 10].to_bits(),
+                    want.to_bits(),
+                    "case {case} point {j}"
+                );
+            }
         }
     }
 

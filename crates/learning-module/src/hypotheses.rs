@@ -263,14 +263,15 @@ impl Hypotheses {
 
     /// ALGORITHM.md 4.3: tests the hypotheses with `e_k >= threshold`, gives the others
     /// `max(0, min tested delta)`, and accumulates `e <- past e + present delta`.
-    /// With `displacement`, first applies 4.2 (`x_k += R_k d`) to every hypothesis in
+    /// `f_slots` is the feature evidence in the model's slot order
+    /// ([`feature_evidence_in_slots`]). With `displacement`, first applies 4.2 (`x_k += R_k d`) to every hypothesis in
     /// the same pass (the same arithmetic as [`Self::displace`]).
     /// Returns the number of hypotheses tested.
     pub(crate) fn update_evidence(
         &mut self,
         model: &ObjectModel,
         query: &Query,
-        feature_evidence: &[f64],
+        f_slots: &[f64],
         threshold: f64,
         config: &LmConfig,
         displacement: Option<&Vec3>,
@@ -278,12 +279,6 @@ impl Hypotheses {
         let n = self.len();
         let d: Option<[f64; 3]> = displacement.map(|d| (*d).into());
         let index = model.neighbour_index();
-        // f in slot order, so the inner loop reads neighbours' data contiguously.
-        let f_slots: Vec<f64> = index
-            .slot_index()
-            .iter()
-            .map(|&i| feature_evidence[i as usize])
-            .collect();
         let step = StepConstants::new(query, config);
         let mut deltas = vec![0.0; n];
         let evidence = &self.evidence;
@@ -305,7 +300,7 @@ impl Hypotheses {
                         x[2] += m[2];
                     }
                     if *e >= threshold {
-                        let v = step.delta(x, r, index, &f_slots, &mut buf);
+                        let v = step.delta(x, r, index, f_slots, &mut buf);
                         *out = v;
                         tested += 1;
                         min = min.min(v);
@@ -443,15 +438,31 @@ pub fn candidate_frames(observation: &Observation, umbilical_num_poses: usize) -
 }
 
 /// The feature evidence `f_j` of every stored point against this step's query
-/// (4.3 step 5), computed once per object and step.
+/// (4.3 step 5), computed once per object and step, in point order.
 pub(crate) fn feature_evidence_of(model: &ObjectModel, features: &FeatureEvidence) -> Vec<f64> {
-    model
-        .hsv()
-        .par_iter()
-        .zip(model.principal_curvatures_log().par_iter())
-        .with_min_len(PARALLEL_CHUNK)
-        .map(|(h, c)| features.of_point(h.as_ref(), c.as_ref()))
-        .collect()
+    point_order(model, &feature_evidence_in_slots(model, features))
+}
+
+/// [`feature_evidence_of`] in the slot order of the model's neighbour index.
+pub(crate) fn feature_evidence_in_slots(
+    model: &ObjectModel,
+    features: &FeatureEvidence,
+) -> Vec<f64> {
+    let columns = model.neighbour_index().features();
+    let mut f = vec![0.0; columns.len()];
+    f.par_chunks_mut(PARALLEL_CHUNK)
+        .enumerate()
+        .for_each(|(c, out)| features.of_columns(columns, c * PARALLEL_CHUNK, out));
+    f
+}
+
+/// Slot-order values in point order.
+pub(crate) fn point_order(model: &ObjectModel, in_slots: &[f64]) -> Vec<f64> {
+    let mut f = vec![0.0; in_slots.len()];
+    for (&i, &v) in model.neighbour_index().slot_index().iter().zip(in_slots) {
+        f[i as usize] = v;
+    }
+    f
 }
 
 /// ALGORITHM.md 4.6 sampling: the `count / h` stored points with the highest feature

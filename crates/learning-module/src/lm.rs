@@ -16,8 +16,8 @@ use serde::{Deserialize, Serialize};
 use crate::config::{EvidenceThreshold, HypothesesUpdater, LmConfig};
 use crate::evidence::{relevant_curvature, FeatureEvidence, QueryFeatures};
 use crate::hypotheses::{
-    burst_sample_points, candidate_frames, feature_evidence_of, rotation_angle_between, to_matrix,
-    Hypotheses, Query, RowMajor3,
+    burst_sample_points, candidate_frames, feature_evidence_in_slots, feature_evidence_of,
+    point_order, rotation_angle_between, to_matrix, Hypotheses, Query, RowMajor3,
 };
 use crate::observation::Observation;
 use crate::store::ModelStore;
@@ -138,6 +138,8 @@ pub struct LearningModule {
     detection: Option<Detection>,
     /// Remaining steps of the current sampling burst (4.6).
     burst_left: usize,
+    /// `Hypotheses::best` of every object, refreshed whenever evidence changes.
+    best: Vec<Option<(usize, f64)>>,
 }
 
 impl LearningModule {
@@ -158,6 +160,7 @@ impl LearningModule {
             symmetry_evidence: 0,
             detection: None,
             burst_left: 0,
+            best: vec![None; n],
         })
     }
 
@@ -186,6 +189,7 @@ impl LearningModule {
             symmetry_evidence: 0,
             detection: None,
             burst_left: 0,
+            best: vec![None; self.store.len()],
         };
     }
 
@@ -261,6 +265,7 @@ impl LearningModule {
                 self.hypotheses.iter().map(Hypotheses::len).sum()
             }
         };
+        self.best = self.hypotheses.par_iter().map(Hypotheses::best).collect();
         self.refresh_mlh();
         self.refresh_possible_matches();
         if self.possible_matches.is_empty() {
@@ -333,8 +338,9 @@ impl LearningModule {
                 // Selection uses the slopes before this step. Deleting before the
                 // displacement (fused into the evidence pass) gives the same result.
                 h.retain_by_slope(b.deletion_trigger_slope, b.min_age);
-                let f = feature_evidence_of(model, &query.features);
+                let f_slots = feature_evidence_in_slots(model, &query.features);
                 let new = if sampling {
+                    let f = point_order(model, &f_slots);
                     let points = burst_sample_points(&f, candidates.len(), b.sampling_multiplier);
                     Hypotheses::at_points(model, &points, &candidates, &f, b.window_size)
                 } else {
@@ -343,7 +349,14 @@ impl LearningModule {
                 let tested = if h.is_empty() {
                     0
                 } else {
-                    h.update_evidence(model, &query, &f, f64::NEG_INFINITY, config, displacement)
+                    h.update_evidence(
+                        model,
+                        &query,
+                        &f_slots,
+                        f64::NEG_INFINITY,
+                        config,
+                        displacement,
+                    )
                 };
                 h.append(new);
                 h.record();
@@ -368,8 +381,8 @@ impl LearningModule {
                     return 0;
                 }
                 let threshold = evidence_threshold(config, e_max, h.evidence());
-                let f = feature_evidence_of(model, &query.features);
-                h.update_evidence(model, &query, &f, threshold, config, displacement)
+                let f_slots = feature_evidence_in_slots(model, &query.features);
+                h.update_evidence(model, &query, &f_slots, threshold, config, displacement)
             })
             .sum()
     }
@@ -378,8 +391,8 @@ impl LearningModule {
     /// the strictly greatest value, skipping objects without hypotheses.
     fn refresh_mlh(&mut self) {
         let mut best: Option<(usize, usize, f64)> = None;
-        for (m, h) in self.hypotheses.iter().enumerate() {
-            if let Some((k, e)) = h.best() {
+        for (m, b) in self.best.iter().enumerate() {
+            if let Some((k, e)) = *b {
                 if best.is_none_or(|(_, _, b)| e > b) {
                     best = Some((m, k, e));
                 }
@@ -402,10 +415,10 @@ impl LearningModule {
     /// ALGORITHM.md 4.4 possible matches (`_threshold_possible_matches`).
     fn refresh_possible_matches(&mut self) {
         let g: Vec<(usize, f64)> = self
-            .hypotheses
+            .best
             .iter()
             .enumerate()
-            .filter_map(|(m, h)| h.best().map(|(_, e)| (m, e)))
+            .filter_map(|(m, b)| b.map(|(_, e)| (m, e)))
             .collect();
         self.possible_matches = possible_matches(&g, self.config.x_percent_threshold);
     }
@@ -447,7 +460,7 @@ impl LearningModule {
             return None;
         }
         let m = self.possible_matches[0];
-        let (_, g_m) = self.hypotheses[m].best()?;
+        let (_, g_m) = self.best[m]?;
         if g_m <= self.config.object_evidence_threshold {
             self.clear_possible_flags();
             return None;
@@ -555,11 +568,7 @@ impl LearningModule {
         StepResult {
             processed,
             lm_steps: self.lm_steps,
-            best_evidence: self
-                .hypotheses
-                .iter()
-                .map(|h| h.best().map(|(_, e)| e))
-                .collect(),
+            best_evidence: self.best.iter().map(|b| b.map(|(_, e)| e)).collect(),
             mlh: self.mlh.clone(),
             possible_matches: self.possible_matches.clone(),
             hypotheses_updated,
@@ -578,6 +587,7 @@ impl LearningModule {
     /// ALGORITHM.md 5.3 after votes: recompute the MLH and the possible matches; the LM
     /// is `no_match` exactly when nothing is possible (votes can clear it).
     pub fn refresh_after_votes(&mut self) {
+        self.best = self.hypotheses.par_iter().map(Hypotheses::best).collect();
         self.refresh_mlh();
         self.refresh_possible_matches();
         self.no_match = self.possible_matches.is_empty();

@@ -6,7 +6,7 @@ use kiddo::SquaredEuclidean;
 
 use crate::config::{GraphDeltaThresholds, LearnerConfig};
 use crate::evidence::hue_difference;
-use crate::neighbours::{NeighbourIndex, Neighbours, DEFAULT_CELL};
+use crate::neighbours::{NeighbourIndex, Neighbours, PointColumns, DEFAULT_CELL};
 use crate::observation::Observation;
 
 type Tree = kiddo::ImmutableKdTree<f64, 3>;
@@ -184,10 +184,14 @@ impl ObjectModel {
     fn rebuild_tree(&mut self) {
         self.tree = (!self.locations.is_empty()).then(|| Tree::new_from_slice(&self.locations));
         self.neighbours = NeighbourIndex::new(
-            &self.locations,
-            &self.normals,
-            &self.dir1,
-            &self.pose_fully_defined,
+            PointColumns {
+                locations: &self.locations,
+                normals: &self.normals,
+                dir1: &self.dir1,
+                pose_fully_defined: &self.pose_fully_defined,
+                hsv: &self.hsv,
+                principal_curvatures_log: &self.principal_curvatures_log,
+            },
             DEFAULT_CELL,
         );
     }

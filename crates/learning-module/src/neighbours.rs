@@ -19,6 +19,8 @@
 //! (ALGORITHM.md 3.8: ties may come in any order). That order is a total order, so
 //! results never depend on threads or on how the index was built.
 
+use crate::evidence::FeatureColumns;
+
 /// Voxel edge used for models (m): the benchmark `max_match_distance` (0.01 m,
 /// ALGORITHM.md 4), so a query scans 3 x 3 runs of 3 voxels. Any positive value gives
 /// the same results.
@@ -48,6 +50,19 @@ pub(crate) struct NeighbourIndex {
     normals: Vec<[f64; 3]>,
     dir1: Vec<[f64; 3]>,
     pose_fully_defined: Vec<bool>,
+    /// Non-pose features, for the per-step feature evidence in slot order.
+    features: FeatureColumns,
+}
+
+/// A model's per-point data, in point order, to build a [`NeighbourIndex`] from.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PointColumns<'a> {
+    pub locations: &'a [[f64; 3]],
+    pub normals: &'a [[f64; 3]],
+    pub dir1: &'a [[f64; 3]],
+    pub pose_fully_defined: &'a [bool],
+    pub hsv: &'a [Option<[f64; 3]>],
+    pub principal_curvatures_log: &'a [Option<[f64; 2]>],
 }
 
 /// Reusable buffers of [`NeighbourIndex::nearest_within`]: after a query, the found
@@ -147,13 +162,15 @@ impl NeighbourIndex {
     /// An index over `locations` (with the evidence-update data of each point) with
     /// voxels of about `cell` m; the voxel grows when the model's extent would need
     /// more than `max(32768, 16 N)` voxels.
-    pub(crate) fn new(
-        locations: &[[f64; 3]],
-        normals: &[[f64; 3]],
-        dir1: &[[f64; 3]],
-        pose_fully_defined: &[bool],
-        cell: f64,
-    ) -> Self {
+    pub(crate) fn new(points: PointColumns<'_>, cell: f64) -> Self {
+        let PointColumns {
+            locations,
+            normals,
+            dir1,
+            pose_fully_defined,
+            hsv,
+            principal_curvatures_log,
+        } = points;
         let n = locations.len();
         assert!(
             n < u32::MAX as usize,
@@ -219,6 +236,12 @@ impl NeighbourIndex {
             grid.dir1.push(dir1[i]);
             grid.pose_fully_defined.push(pose_fully_defined[i]);
         }
+        grid.features = FeatureColumns::new(order.iter().map(|&i| {
+            (
+                hsv[i as usize].as_ref(),
+                principal_curvatures_log[i as usize].as_ref(),
+            )
+        }));
         grid.index = order;
         grid
     }
@@ -259,6 +282,11 @@ impl NeighbourIndex {
     /// The model's point index of each slot.
     pub(crate) fn slot_index(&self) -> &[u32] {
         &self.index
+    }
+
+    /// The stored non-pose features in slot order.
+    pub(crate) fn features(&self) -> &FeatureColumns {
+        &self.features
     }
 
     /// The voxel range along `axis` that holds every point within `m` of `q`
@@ -384,6 +412,21 @@ mod tests {
             .collect()
     }
 
+    fn test_index(points: &[[f64; 3]], cell: f64) -> NeighbourIndex {
+        let n = points.len();
+        NeighbourIndex::new(
+            PointColumns {
+                locations: points,
+                normals: &vec![[0.0, 0.0, 1.0]; n],
+                dir1: &vec![[1.0, 0.0, 0.0]; n],
+                pose_fully_defined: &vec![true; n],
+                hsv: &vec![None; n],
+                principal_curvatures_log: &vec![None; n],
+            },
+            cell,
+        )
+    }
+
     fn brute(points: &[[f64; 3]], q: &[f64; 3], k: usize, radius: f64) -> Vec<u128> {
         let mut keys: Vec<u128> = points
             .iter()
@@ -414,11 +457,9 @@ mod tests {
                 points.push([0.002 * i as f64, 1.5 + 0.002 * j as f64, 0.035]);
             }
         }
-        let normals = vec![[0.0, 0.0, 1.0]; points.len()];
-        let flags = vec![true; points.len()];
         let mut out = Neighbours::default();
         for cell in [0.01, 0.004, 0.037, 1e-9, 5.0] {
-            let index = NeighbourIndex::new(&points, &normals, &normals, &flags, cell);
+            let index = test_index(&points, cell);
             for q in 0..2000 {
                 let query = if q % 4 == 0 {
                     points[rng.gen_range(0..points.len())]
@@ -460,8 +501,6 @@ mod tests {
     fn neighbour_query_speed() {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let points = cloud(&mut rng, 2000);
-        let normals = vec![[0.0, 0.0, 1.0]; points.len()];
-        let flags = vec![true; points.len()];
         let count: usize = std::env::var("LM_QUERIES")
             .ok()
             .and_then(|v| v.parse().ok())
@@ -477,7 +516,7 @@ mod tests {
                 v.split(',').map(|c| c.parse().unwrap()).collect()
             });
         for cell in cells {
-            let index = NeighbourIndex::new(&points, &normals, &normals, &flags, cell);
+            let index = test_index(&points, cell);
             let mut out = Neighbours::default();
             let t = std::time::Instant::now();
             let cpu = thread_cpu_ns();
