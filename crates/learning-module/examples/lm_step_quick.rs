@@ -24,7 +24,8 @@ use support::*;
 const WARM_UP_STEPS: usize = 5;
 
 /// Nanoseconds this thread has spent on a CPU (Linux `schedstat`), so that one-thread
-/// timings can be read on a machine shared with other work; `None` elsewhere.
+/// timings can be read on a machine shared with other work; `None` elsewhere. Only
+/// differences over long intervals are accurate (the counter of a running thread lags).
 fn thread_cpu_ns() -> Option<u64> {
     let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
     s.split_whitespace().next()?.parse().ok()
@@ -67,25 +68,23 @@ fn run(store: &Arc<ModelStore>, states: &[cmp_messages::State], burst: bool, thr
         let mut lm = LearningModule::new(config(burst), store.clone()).unwrap();
         let mut fnv = Fnv(0xcbf2_9ce4_8422_2325);
         let mut ms = Vec::new();
-        let mut cpu_ms = Vec::new();
+        let mut cpu_start = None;
         let mut tested = 0usize;
         for (i, s) in states.iter().enumerate() {
-            let cpu = thread_cpu_ns();
+            if i == WARM_UP_STEPS {
+                cpu_start = thread_cpu_ns();
+            }
             let t = Instant::now();
             let r: StepResult = lm.step(s).unwrap();
             let elapsed = t.elapsed().as_secs_f64() * 1e3;
-            let cpu = thread_cpu_ns().zip(cpu).map(|(b, a)| (b - a) as f64 / 1e6);
             if std::env::var_os("LM_VERBOSE").is_some() {
                 println!(
-                    "  step {i}: {elapsed:.2} ms (cpu {:.2} ms), {} tested of {}",
-                    cpu.unwrap_or(f64::NAN),
-                    r.hypotheses_updated,
-                    r.hypotheses_total
+                    "  step {i}: {elapsed:.2} ms, {} tested of {}",
+                    r.hypotheses_updated, r.hypotheses_total
                 );
             }
             if i >= WARM_UP_STEPS {
                 ms.push(elapsed);
-                cpu_ms.extend(cpu);
                 tested += r.hypotheses_updated;
             }
             fnv.bytes(serde_json::to_string(&r).unwrap().as_bytes());
@@ -101,17 +100,18 @@ fn run(store: &Arc<ModelStore>, states: &[cmp_messages::State], burst: bool, thr
             }
         }
         let secs = ms.iter().sum::<f64>() / 1e3;
+        let cpu_ms = thread_cpu_ns()
+            .zip(cpu_start)
+            .map(|(b, a)| (b - a) as f64 / 1e6 / ms.len() as f64);
         let mut sorted = ms.clone();
         sorted.sort_by(f64::total_cmp);
-        cpu_ms.sort_by(f64::total_cmp);
         // With one thread all the work runs on this (pool) thread.
-        let cpu = if threads == 1 && cpu_ms.len() == sorted.len() {
-            format!(" (cpu {:7.2})", cpu_ms[cpu_ms.len() / 2])
-        } else {
-            String::new()
+        let cpu = match cpu_ms {
+            Some(c) if threads == 1 => format!(" (cpu mean {c:7.2})"),
+            _ => String::new(),
         };
         println!(
-            "{:>5} {threads}t: median {:7.2} ms{cpu}  mean {:7.2} ms  max {:7.2} ms  {:.2e} tested/s  \
+            "{:>5} {threads}t: median {:7.2} ms  mean {:7.2} ms{cpu}  max {:7.2} ms  {:.2e} tested/s  \
              {:.0} tested/step  fingerprint {:016x}",
             if burst { "burst" } else { "paper" },
             sorted[sorted.len() / 2],

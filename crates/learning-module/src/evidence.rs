@@ -172,6 +172,31 @@ impl FeatureColumns {
 }
 
 impl FeatureEvidence {
+    /// [`Self::of_point`] for point `j` of `columns` (the same operations, so the
+    /// same bits).
+    #[inline]
+    pub(crate) fn of_column_point(&self, columns: &FeatureColumns, j: usize) -> f64 {
+        if self.increment == 0.0 {
+            return 0.0;
+        }
+        let mut sum = 0.0;
+        if let Some((q, t, w)) = &self.hsv {
+            if columns.has_hsv[j] {
+                let [h, s, v] = [0, 1, 2].map(|i| columns.hsv[i][j]);
+                sum += w[0] * tolerance_ramp(hue_difference(h, q[0]), t[0]);
+                sum += w[1] * tolerance_ramp((s - q[1]).abs(), t[1]);
+                sum += w[2] * tolerance_ramp((v - q[2]).abs(), t[2]);
+            }
+        }
+        if let Some((q, t, w)) = &self.pcl {
+            if columns.has_pcl[j] {
+                sum += w[0] * tolerance_ramp((columns.pcl[0][j] - q[0]).abs(), t[0]);
+                sum += w[1] * tolerance_ramp((columns.pcl[1][j] - q[1]).abs(), t[1]);
+            }
+        }
+        self.increment * sum / self.weight_sum
+    }
+
     /// [`Self::of_point`] for the points `start..start + out.len()` of `columns`, into
     /// `out`: the same operations in the same order per point, so the values are
     /// bit-identical.
@@ -354,6 +379,8 @@ mod tests {
                     want.to_bits(),
                     "case {case} point {j}"
                 );
+                let single = f.of_column_point(&columns, j);
+                assert_eq!(single.to_bits(), want.to_bits(), "case {case} point {j}");
             }
         }
     }

@@ -264,14 +264,65 @@ impl Hypotheses {
     /// ALGORITHM.md 4.3: tests the hypotheses with `e_k >= threshold`, gives the others
     /// `max(0, min tested delta)`, and accumulates `e <- past e + present delta`.
     /// `f_slots` is the feature evidence in the model's slot order
-    /// ([`feature_evidence_in_slots`]). With `displacement`, first applies 4.2 (`x_k += R_k d`) to every hypothesis in
+    /// ([`feature_evidence_in_slots`]) if the caller has it. With `displacement`, first applies 4.2 (`x_k += R_k d`) to every hypothesis in
     /// the same pass (the same arithmetic as [`Self::displace`]).
     /// Returns the number of hypotheses tested.
     pub(crate) fn update_evidence(
         &mut self,
         model: &ObjectModel,
         query: &Query,
-        f_slots: &[f64],
+        f_slots: Option<&[f64]>,
+        threshold: f64,
+        config: &LmConfig,
+        displacement: Option<&Vec3>,
+    ) -> usize {
+        let index = model.neighbour_index();
+        let step = StepConstants::new(query, config);
+        // Feature evidence of every stored point, unless so few hypotheses are tested
+        // that evaluating it per neighbour is cheaper (same values either way).
+        let computed;
+        let f_slots = match f_slots {
+            Some(f) => Some(f),
+            None => {
+                let tested = self.evidence.iter().filter(|e| **e >= threshold).count();
+                if tested.saturating_mul(step.k) < index.slot_index().len() {
+                    None
+                } else {
+                    computed = feature_evidence_in_slots(model, &query.features);
+                    Some(&computed[..])
+                }
+            }
+        };
+        match f_slots {
+            Some(f) => self.update_evidence_with(
+                model,
+                &step,
+                |s| f[s as usize],
+                threshold,
+                config,
+                displacement,
+            ),
+            None => {
+                let columns = index.features();
+                let features = &query.features;
+                self.update_evidence_with(
+                    model,
+                    &step,
+                    |s| features.of_column_point(columns, s as usize),
+                    threshold,
+                    config,
+                    displacement,
+                )
+            }
+        }
+    }
+
+    /// [`Self::update_evidence`] with the feature evidence of slot `s` given by `f(s)`.
+    fn update_evidence_with(
+        &mut self,
+        model: &ObjectModel,
+        step: &StepConstants,
+        f: impl Fn(u32) -> f64 + Sync,
         threshold: f64,
         config: &LmConfig,
         displacement: Option<&Vec3>,
@@ -279,7 +330,6 @@ impl Hypotheses {
         let n = self.len();
         let d: Option<[f64; 3]> = displacement.map(|d| (*d).into());
         let index = model.neighbour_index();
-        let step = StepConstants::new(query, config);
         let mut deltas = vec![0.0; n];
         let evidence = &self.evidence;
         let (tested, min_tested) = self
@@ -300,7 +350,7 @@ impl Hypotheses {
                         x[2] += m[2];
                     }
                     if *e >= threshold {
-                        let v = step.delta(x, r, index, f_slots, &mut buf);
+                        let v = step.delta(x, r, index, &f, &mut buf);
                         *out = v;
                         tested += 1;
                         min = min.min(v);
@@ -368,7 +418,7 @@ impl StepConstants {
         x: &[f64; 3],
         r: &RowMajor3,
         index: &NeighbourIndex,
-        f_slots: &[f64],
+        f: &impl Fn(u32) -> f64,
         buf: &mut Neighbours,
     ) -> f64 {
         index.nearest_within(x, self.k, self.bound, buf);
@@ -391,7 +441,7 @@ impl StepConstants {
                     pose +=
                         self.w_d * curvature_direction_evidence(dot(index.dir1(nb.slot), &d1_k));
                 }
-                pose + f_slots[nb.slot as usize]
+                pose + f(nb.slot)
             } else {
                 -1.0
             };

@@ -338,13 +338,15 @@ impl LearningModule {
                 // Selection uses the slopes before this step. Deleting before the
                 // displacement (fused into the evidence pass) gives the same result.
                 h.retain_by_slope(b.deletion_trigger_slope, b.min_age);
-                let f_slots = feature_evidence_in_slots(model, &query.features);
-                let new = if sampling {
-                    let f = point_order(model, &f_slots);
-                    let points = burst_sample_points(&f, candidates.len(), b.sampling_multiplier);
-                    Hypotheses::at_points(model, &points, &candidates, &f, b.window_size)
-                } else {
-                    Hypotheses::default()
+                let f_slots = sampling.then(|| feature_evidence_in_slots(model, &query.features));
+                let new = match &f_slots {
+                    Some(f_slots) => {
+                        let f = point_order(model, f_slots);
+                        let points =
+                            burst_sample_points(&f, candidates.len(), b.sampling_multiplier);
+                        Hypotheses::at_points(model, &points, &candidates, &f, b.window_size)
+                    }
+                    None => Hypotheses::default(),
                 };
                 let tested = if h.is_empty() {
                     0
@@ -352,7 +354,7 @@ impl LearningModule {
                     h.update_evidence(
                         model,
                         &query,
-                        &f_slots,
+                        f_slots.as_deref(),
                         f64::NEG_INFINITY,
                         config,
                         displacement,
@@ -381,8 +383,7 @@ impl LearningModule {
                     return 0;
                 }
                 let threshold = evidence_threshold(config, e_max, h.evidence());
-                let f_slots = feature_evidence_in_slots(model, &query.features);
-                h.update_evidence(model, &query, &f_slots, threshold, config, displacement)
+                h.update_evidence(model, &query, None, threshold, config, displacement)
             })
             .sum()
     }

@@ -135,23 +135,26 @@ impl Neighbours {
             below += counts[boundary];
             boundary += 1;
         }
+        // Branch-free partition: every entry is written to both outputs, and the counts
+        // advance only where it belongs.
+        let in_boundary = counts[boundary];
         self.boundary.clear();
-        let mut kept = 0;
+        self.boundary.resize(in_boundary + 1, 0);
+        let (mut kept, mut at) = (0, 0);
         for i in 0..found.len() {
             let (d2, slot) = found[i];
             let b = bucket(d2);
-            if b < boundary {
-                found[kept] = (d2, slot);
-                kept += 1;
-            } else if b == boundary {
-                self.boundary.push(key(d2, index[slot as usize], slot));
-            }
+            found[kept] = (d2, slot);
+            kept += usize::from(b < boundary);
+            self.boundary[at.min(in_boundary)] = key(d2, index[slot as usize], slot);
+            at += usize::from(b == boundary);
         }
         let need = k - kept;
-        if need < self.boundary.len() {
-            self.boundary.select_nth_unstable(need - 1);
+        let boundary = &mut self.boundary[..in_boundary];
+        if need < boundary.len() {
+            boundary.select_nth_unstable(need - 1);
         }
-        for (dst, &key) in found[kept..k].iter_mut().zip(&self.boundary) {
+        for (dst, &key) in found[kept..k].iter_mut().zip(boundary.iter()) {
             *dst = (f64::from_bits((key >> 64) as u64), key as u32);
         }
         self.len = k;
