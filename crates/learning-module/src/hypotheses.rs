@@ -4,6 +4,8 @@
 use cmp_messages::geometry::Mat3;
 use cmp_messages::Vec3;
 use rayon::prelude::*;
+use std::sync::OnceLock;
+
 use serde::{Deserialize, Serialize};
 
 use crate::config::LmConfig;
@@ -46,9 +48,19 @@ pub fn to_matrix(r: &RowMajor3) -> Mat3 {
 /// With burst sampling (4.6) each hypothesis also has an age and a ring buffer of its
 /// last `window` evidence values (the slope tracker); hypotheses are then deleted and
 /// appended, and every per-hypothesis array (flags included) moves with them.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+///
+/// Displacements of location-only steps (4.2) are queued and applied, in order and with
+/// the same arithmetic, in the next evidence pass; [`Self::locations`] applies them on
+/// demand, so callers always see the displaced locations.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(into = "HypothesesData", from = "HypothesesData")]
 pub struct Hypotheses {
+    /// Locations before the `pending` displacements.
     locations: Vec<[f64; 3]>,
+    /// Displacements `d_B` not yet applied to `locations`, oldest first.
+    pending: Vec<[f64; 3]>,
+    /// `locations` with `pending` applied, computed when asked for.
+    displaced: OnceLock<Vec<[f64; 3]>>,
     rotations: Vec<RowMajor3>,
     evidence: Vec<f64>,
     possible: Vec<bool>,
@@ -58,6 +70,72 @@ pub struct Hypotheses {
     age: Vec<usize>,
     /// `window` values per hypothesis; the value of age `a` sits in slot `a % window`.
     history: Vec<f64>,
+}
+
+/// The serialised form of [`Hypotheses`] (no queued displacements).
+#[derive(Serialize, Deserialize)]
+struct HypothesesData {
+    locations: Vec<[f64; 3]>,
+    rotations: Vec<RowMajor3>,
+    evidence: Vec<f64>,
+    possible: Vec<bool>,
+    window: usize,
+    age: Vec<usize>,
+    history: Vec<f64>,
+}
+
+impl From<Hypotheses> for HypothesesData {
+    fn from(h: Hypotheses) -> Self {
+        Self {
+            locations: h.locations().to_vec(),
+            rotations: h.rotations,
+            evidence: h.evidence,
+            possible: h.possible,
+            window: h.window,
+            age: h.age,
+            history: h.history,
+        }
+    }
+}
+
+impl From<HypothesesData> for Hypotheses {
+    fn from(d: HypothesesData) -> Self {
+        Self {
+            locations: d.locations,
+            pending: Vec::new(),
+            displaced: OnceLock::new(),
+            rotations: d.rotations,
+            evidence: d.evidence,
+            possible: d.possible,
+            window: d.window,
+            age: d.age,
+            history: d.history,
+        }
+    }
+}
+
+impl PartialEq for Hypotheses {
+    fn eq(&self, other: &Self) -> bool {
+        self.locations() == other.locations()
+            && self.rotations == other.rotations
+            && self.evidence == other.evidence
+            && self.possible == other.possible
+            && self.window == other.window
+            && self.age == other.age
+            && self.history == other.history
+    }
+}
+
+/// `x += R d` for each displacement in order (ALGORITHM.md 4.2), the one arithmetic
+/// used for every displacement.
+#[inline]
+fn displace_one(x: &mut [f64; 3], r: &RowMajor3, displacements: &[[f64; 3]]) {
+    for d in displacements {
+        let m = mat_vec(r, d);
+        x[0] += m[0];
+        x[1] += m[1];
+        x[2] += m[2];
+    }
 }
 
 /// The sensed quantities one evidence update compares with the stored points.
@@ -84,7 +162,31 @@ impl Hypotheses {
 
     /// Locations in the model frame.
     pub fn locations(&self) -> &[[f64; 3]] {
-        &self.locations
+        if self.pending.is_empty() {
+            return &self.locations;
+        }
+        self.displaced.get_or_init(|| {
+            let mut x = self.locations.clone();
+            x.par_iter_mut()
+                .zip(self.rotations.par_iter())
+                .with_min_len(PARALLEL_CHUNK)
+                .for_each(|(x, r)| displace_one(x, r, &self.pending));
+            x
+        })
+    }
+
+    /// Applies the queued displacements to the stored locations.
+    fn flush_displacements(&mut self) {
+        if self.pending.is_empty() {
+            return;
+        }
+        let pending = std::mem::take(&mut self.pending);
+        self.displaced = OnceLock::new();
+        self.locations
+            .par_iter_mut()
+            .zip(self.rotations.par_iter())
+            .with_min_len(PARALLEL_CHUNK)
+            .for_each(|(x, r)| displace_one(x, r, &pending));
     }
 
     /// `model_from_body` rotations, row-major.
@@ -147,6 +249,8 @@ impl Hypotheses {
         let total = points.len() * candidates.len();
         let mut h = Hypotheses {
             locations: Vec::with_capacity(total),
+            pending: Vec::new(),
+            displaced: OnceLock::new(),
             rotations: Vec::with_capacity(total),
             evidence: Vec::with_capacity(total),
             possible: vec![false; total],
@@ -208,6 +312,8 @@ impl Hypotheses {
             return;
         }
         let w = self.window;
+        // Deletion does not depend on locations, so queued displacements stay queued.
+        self.displaced = OnceLock::new();
         let mut next = 0;
         for (k, _) in keep.iter().enumerate().filter(|(_, keep)| **keep) {
             self.locations[next] = self.locations[k];
@@ -228,6 +334,9 @@ impl Hypotheses {
 
     /// Appends `other`'s hypotheses after these (4.6: new hypotheses go last).
     pub(crate) fn append(&mut self, mut other: Hypotheses) {
+        // Earlier displacements belong to the old hypotheses only.
+        self.flush_displacements();
+        other.flush_displacements();
         self.window = self.window.max(other.window);
         self.locations.append(&mut other.locations);
         self.rotations.append(&mut other.rotations);
@@ -246,19 +355,14 @@ impl Hypotheses {
         }
     }
 
-    /// ALGORITHM.md 4.2: `x_k += R_k d_B` for every hypothesis.
+    /// ALGORITHM.md 4.2: `x_k += R_k d_B` for every hypothesis, queued until the next
+    /// evidence pass (or a call of [`Self::locations`]).
     pub(crate) fn displace(&mut self, displacement: &Vec3) {
-        let d: [f64; 3] = (*displacement).into();
-        self.locations
-            .par_iter_mut()
-            .zip(self.rotations.par_iter())
-            .with_min_len(PARALLEL_CHUNK)
-            .for_each(|(x, r)| {
-                let m = mat_vec(r, &d);
-                x[0] += m[0];
-                x[1] += m[1];
-                x[2] += m[2];
-            });
+        if self.is_empty() {
+            return;
+        }
+        self.pending.push((*displacement).into());
+        self.displaced = OnceLock::new();
     }
 
     /// ALGORITHM.md 4.3: tests the hypotheses with `e_k >= threshold`, gives the others
@@ -328,7 +432,11 @@ impl Hypotheses {
         displacement: Option<&Vec3>,
     ) -> usize {
         let n = self.len();
-        let d: Option<[f64; 3]> = displacement.map(|d| (*d).into());
+        // The queued displacements and this step's, in order (4.2 before 4.3).
+        let mut displacements = std::mem::take(&mut self.pending);
+        displacements.extend(displacement.map(|d| <[f64; 3]>::from(*d)));
+        self.displaced = OnceLock::new();
+        let displacements = &displacements[..];
         let index = model.neighbour_index();
         let mut deltas = vec![0.0; n];
         let evidence = &self.evidence;
@@ -343,12 +451,7 @@ impl Hypotheses {
                 let mut tested = 0usize;
                 let mut min = f64::INFINITY;
                 for (((x, r), e), out) in xs.iter_mut().zip(rs).zip(es).zip(ds.iter_mut()) {
-                    if let Some(d) = &d {
-                        let m = mat_vec(r, d);
-                        x[0] += m[0];
-                        x[1] += m[1];
-                        x[2] += m[2];
-                    }
+                    displace_one(x, r, displacements);
                     if *e >= threshold {
                         let v = step.delta(x, r, index, &f, &mut buf);
                         *out = v;

@@ -248,7 +248,7 @@ impl LearningModule {
             .map(|last| location - last);
         let Some(observation) = observation else {
             if let Some(d) = displacement {
-                self.hypotheses.par_iter_mut().for_each(|h| h.displace(&d));
+                self.hypotheses.iter_mut().for_each(|h| h.displace(&d));
             }
             return Ok(self.result(false, 0));
         };
