@@ -29,6 +29,9 @@ pub(crate) const DEFAULT_CELL: f64 = 0.01;
 /// Widening of the scanned ranges, relative to the radius.
 const MARGIN: f64 = 1e-6;
 
+/// Candidates scanned per block of the branch-free append.
+const CHUNK: usize = 64;
+
 /// Buckets of the distance histogram that selects the `k` nearest.
 const BUCKETS: usize = 32;
 
@@ -42,9 +45,8 @@ pub(crate) struct NeighbourIndex {
     dims: [usize; 3],
     /// Voxel `(ix * dims[1] + iy) * dims[2] + iz` holds slots `starts[v]..starts[v + 1]`.
     starts: Vec<u32>,
-    xs: Vec<f64>,
-    ys: Vec<f64>,
-    zs: Vec<f64>,
+    /// Locations in slot order.
+    positions: Vec<[f64; 3]>,
     /// The model's point index of each slot.
     index: Vec<u32>,
     normals: Vec<[f64; 3]>,
@@ -72,8 +74,8 @@ pub(crate) struct Neighbours {
     /// `(squared distance, slot)`; the first `len` are valid.
     found: Vec<(f64, u32)>,
     len: usize,
-    /// Sort keys of the boundary bucket in [`Self::select`].
-    boundary: Vec<u128>,
+    /// The boundary bucket in [`Self::select`].
+    boundary: Vec<(f64, u32)>,
 }
 
 /// One found neighbour.
@@ -83,13 +85,6 @@ pub(crate) struct Neighbour {
     pub distance_sq: f64,
     /// Position in the index (for [`NeighbourIndex::location`] and friends).
     pub slot: u32,
-}
-
-/// The sort key of a candidate: by squared distance, then point index. Squared
-/// distances are finite and `>= +0` here, so their bit patterns order like the values.
-#[inline]
-fn key(distance_sq: f64, index: u32, slot: u32) -> u128 {
-    (u128::from(distance_sq.to_bits()) << 64) | (u128::from(index) << 32) | u128::from(slot)
 }
 
 impl Neighbours {
@@ -135,28 +130,29 @@ impl Neighbours {
             below += counts[boundary];
             boundary += 1;
         }
-        // Branch-free partition: every entry is written to both outputs, and the counts
-        // advance only where it belongs.
-        let in_boundary = counts[boundary];
+        // Partition: entries below the boundary bucket are kept in place (branch-free);
+        // the few in the boundary bucket are collected and ordered by (distance,
+        // point index).
         self.boundary.clear();
-        self.boundary.resize(in_boundary + 1, 0);
-        let (mut kept, mut at) = (0, 0);
+        let mut kept = 0;
         for i in 0..found.len() {
             let (d2, slot) = found[i];
             let b = bucket(d2);
             found[kept] = (d2, slot);
             kept += usize::from(b < boundary);
-            self.boundary[at.min(in_boundary)] = key(d2, index[slot as usize], slot);
-            at += usize::from(b == boundary);
+            if b == boundary {
+                self.boundary.push((d2, slot));
+            }
         }
         let need = k - kept;
-        let boundary = &mut self.boundary[..in_boundary];
-        if need < boundary.len() {
-            boundary.select_nth_unstable(need - 1);
+        let order = |a: &(f64, u32), b: &(f64, u32)| {
+            a.0.total_cmp(&b.0)
+                .then(index[a.1 as usize].cmp(&index[b.1 as usize]))
+        };
+        if need < self.boundary.len() {
+            self.boundary.select_nth_unstable_by(need - 1, order);
         }
-        for (dst, &key) in found[kept..k].iter_mut().zip(boundary.iter()) {
-            *dst = (f64::from_bits((key >> 64) as u64), key as u32);
-        }
+        found[kept..k].copy_from_slice(&self.boundary[..need]);
         self.len = k;
     }
 }
@@ -232,9 +228,7 @@ impl NeighbourIndex {
         grid.starts = starts;
         for &i in &order {
             let i = i as usize;
-            grid.xs.push(locations[i][0]);
-            grid.ys.push(locations[i][1]);
-            grid.zs.push(locations[i][2]);
+            grid.positions.push(locations[i]);
             grid.normals.push(normals[i]);
             grid.dir1.push(dir1[i]);
             grid.pose_fully_defined.push(pose_fully_defined[i]);
@@ -261,7 +255,7 @@ impl NeighbourIndex {
     #[inline]
     pub(crate) fn location(&self, slot: u32) -> [f64; 3] {
         let s = slot as usize;
-        [self.xs[s], self.ys[s], self.zs[s]]
+        self.positions[s]
     }
 
     /// Normal of `slot`.
@@ -350,27 +344,27 @@ impl NeighbourIndex {
                 let column = (ix * self.dims[1] + iy) * self.dims[2];
                 let a = self.starts[column + z0] as usize;
                 let b = self.starts[column + z1 + 1] as usize;
-                if out.found.len() < found + (b - a) {
-                    out.found.resize(found + (b - a) + 64, (0.0, 0));
+                for (c, chunk) in self.positions[a..b].chunks(CHUNK).enumerate() {
+                    if out.found.len() < found + CHUNK {
+                        out.found.resize(found + 2 * CHUNK, (0.0, 0));
+                    }
+                    let dst: &mut [(f64, u32); CHUNK] = (&mut out.found[found..found + CHUNK])
+                        .try_into()
+                        .expect("CHUNK entries");
+                    let first = (a + c * CHUNK) as u32;
+                    // Branch-free append: every candidate is written, the count advances
+                    // only for those in radius (n <= j < CHUNK).
+                    let mut n = 0;
+                    for (j, p) in chunk.iter().enumerate() {
+                        let dx = p[0] - qx;
+                        let dy = p[1] - qy;
+                        let dz = p[2] - qz;
+                        let d2 = dx * dx + dy * dy + dz * dz;
+                        dst[n % CHUNK] = (d2, first + j as u32);
+                        n += usize::from(d2 < r2);
+                    }
+                    found += n;
                 }
-                // Branch-free append: every candidate is written, the count advances
-                // only for those in radius.
-                let dst = &mut out.found[found..found + (b - a)];
-                let mut n = 0;
-                for (((&x, &y), &z), s) in self.xs[a..b]
-                    .iter()
-                    .zip(&self.ys[a..b])
-                    .zip(&self.zs[a..b])
-                    .zip(a as u32..)
-                {
-                    let dx = x - qx;
-                    let dy = y - qy;
-                    let dz = z - qz;
-                    let d2 = dx * dx + dy * dy + dz * dz;
-                    dst[n] = (d2, s);
-                    n += usize::from(d2 < r2);
-                }
-                found += n;
             }
         }
         out.len = found;
@@ -413,6 +407,12 @@ mod tests {
                 }
             })
             .collect()
+    }
+
+    /// The sort key of a candidate: by squared distance, then point index. Squared
+    /// distances are finite and `>= +0` here, so their bit patterns order like the values.
+    fn key(distance_sq: f64, index: u32, slot: u32) -> u128 {
+        (u128::from(distance_sq.to_bits()) << 64) | (u128::from(index) << 32) | u128::from(slot)
     }
 
     fn test_index(points: &[[f64; 3]], cell: f64) -> NeighbourIndex {
