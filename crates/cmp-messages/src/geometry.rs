@@ -254,6 +254,9 @@ impl From<PoseVectors> for [[f64; 3]; 3] {
     }
 }
 
+// The test vectors are SciPy's printed values (6 decimals), not approximations of
+// constants.
+#[allow(clippy::approx_constant)]
 #[cfg(test)]
 mod tests {
     use super::*;
