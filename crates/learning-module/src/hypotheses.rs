@@ -630,9 +630,23 @@ pub(crate) fn burst_sample_points(
     let mut count = (n as f64 * sampling_multiplier.min(frames as f64)).round() as usize;
     count -= count % frames;
     let nodes = (count / frames).min(n);
+    if nodes == 0 {
+        return Vec::new();
+    }
+    // The stable ascending sort orders by (f, index); selecting the last `nodes` under
+    // that total order and sorting only them gives the same list.
+    let key = |&a: &usize, &b: &usize| {
+        feature_evidence[a]
+            .total_cmp(&feature_evidence[b])
+            .then(a.cmp(&b))
+    };
     let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by(|&a, &b| feature_evidence[a].total_cmp(&feature_evidence[b]));
-    order.split_off(n - nodes)
+    if nodes < n {
+        order.select_nth_unstable_by(n - nodes, key);
+    }
+    let mut top = order.split_off(n - nodes);
+    top.sort_unstable_by(key);
+    top
 }
 
 /// Rotation angle between two row-major rotations, `arccos(clip((tr(A^T B) - 1) / 2))`
@@ -685,6 +699,32 @@ mod tests {
         h.append(young);
         h.retain_by_slope(0.5, 5);
         assert_eq!(h.len(), 3);
+    }
+
+    /// The selection equals the stable ascending sort's last `count / h` points, with
+    /// many ties (quantised values, zeros) as in real feature evidence.
+    #[test]
+    fn burst_sampling_equals_the_stable_sort() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        for n in [0, 1, 2, 7, 100, 2001] {
+            let f: Vec<f64> = (0..n)
+                .map(|_| match rng.gen_range(0..3) {
+                    0 => 0.0,
+                    1 => (rng.gen_range(0..8) as f64) / 8.0,
+                    _ => rng.gen(),
+                })
+                .collect();
+            for (frames, multiplier) in [(2, 0.4), (8, 0.4), (2, 1.0), (1, 2.0), (8, 0.01)] {
+                let mut count = (n as f64 * f64::min(multiplier, frames as f64)).round() as usize;
+                count -= count % frames;
+                let nodes = (count / frames).min(n);
+                let mut order: Vec<usize> = (0..n).collect();
+                order.sort_by(|&a, &b| f[a].total_cmp(&f[b]));
+                let expected = order.split_off(n - nodes);
+                assert_eq!(burst_sample_points(&f, frames, multiplier), expected);
+            }
+        }
     }
 
     #[test]
