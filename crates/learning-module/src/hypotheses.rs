@@ -524,7 +524,7 @@ impl StepConstants {
         f: &impl Fn(u32) -> f64,
         buf: &mut Neighbours,
     ) -> f64 {
-        index.nearest_within(x, self.k, self.bound, buf);
+        index.nearest_within_cached(x, self.k, self.bound, buf);
         if buf.is_empty() {
             return -1.0;
         }

@@ -19,6 +19,8 @@
 //! (ALGORITHM.md 3.8: ties may come in any order). That order is a total order, so
 //! results never depend on threads or on how the index was built.
 
+use std::sync::OnceLock;
+
 use crate::evidence::FeatureColumns;
 
 /// Voxel edge used for models (m): the benchmark `max_match_distance` (0.01 m,
@@ -54,7 +56,30 @@ pub(crate) struct NeighbourIndex {
     pose_fully_defined: Vec<bool>,
     /// Non-pose features, for the per-step feature evidence in slot order.
     features: FeatureColumns,
+    /// The halo lists of the evidence update's radius, built on first use.
+    halo: OnceLock<Option<Halo>>,
 }
+
+/// Per voxel of a finer grid (edge `radius / 2`), every slot within `radius` plus the
+/// voxel's half diagonal of the voxel centre, in ascending slot order: all points that
+/// can be within `radius` of a query inside the voxel, in one list (a ball of about
+/// 1.43 `radius` instead of the 3 x 3 x 3 voxels of the main grid).
+#[derive(Debug, Clone)]
+struct Halo {
+    /// The radius the lists are complete for.
+    radius: f64,
+    cell: f64,
+    origin: [f64; 3],
+    dims: [usize; 3],
+    /// Voxel `(ix * dims[1] + iy) * dims[2] + iz` lists `slots[starts[v]..starts[v + 1]]`.
+    starts: Vec<u32>,
+    slots: Vec<u16>,
+}
+
+/// Halo lists are built only for models of at most this many points (slots are `u16`)
+/// and grids of at most this many voxels per point.
+const HALO_MAX_POINTS: usize = u16::MAX as usize;
+const HALO_MAX_VOXELS_PER_POINT: usize = 128;
 
 /// A model's per-point data, in point order, to build a [`NeighbourIndex`] from.
 #[derive(Debug, Clone, Copy)]
@@ -302,6 +327,22 @@ impl NeighbourIndex {
         (lo <= hi).then_some((lo, hi))
     }
 
+    /// [`Self::nearest_within`] through the halo lists of `radius` (built on the first
+    /// call; a model too large for them, or another radius, uses the main grid). The
+    /// same neighbours either way.
+    pub(crate) fn nearest_within_cached(
+        &self,
+        query: &[f64; 3],
+        k: usize,
+        radius: f64,
+        out: &mut Neighbours,
+    ) {
+        match self.halo.get_or_init(|| Halo::new(self, radius)) {
+            Some(halo) if halo.radius == radius => halo.nearest_within(self, query, k, out),
+            _ => self.nearest_within(query, k, radius, out),
+        }
+    }
+
     /// The `k` nearest points with `|p - query|^2 < radius^2` (strict) under the order
     /// (squared distance, point index), into `out` in no particular order.
     pub(crate) fn nearest_within(
@@ -370,6 +411,128 @@ impl NeighbourIndex {
         out.len = found;
         if found > k {
             out.select(k, r2, &self.index);
+        }
+    }
+}
+
+impl Halo {
+    /// The lists for `radius`, or `None` when the model is too large for them.
+    fn new(index: &NeighbourIndex, radius: f64) -> Option<Self> {
+        let n = index.positions.len();
+        if n == 0 || n > HALO_MAX_POINTS || !(radius > 0.0 && radius.is_finite()) {
+            return None;
+        }
+        let cell = radius / 2.0;
+        // Every query with a point within `radius` lies within `radius` of the points'
+        // bounding box; the grid covers that box (queries outside find nothing).
+        let margin = radius * 1.01;
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in &index.positions {
+            if !p.iter().all(|v| v.is_finite()) {
+                return None;
+            }
+            for a in 0..3 {
+                lo[a] = lo[a].min(p[a] - margin);
+                hi[a] = hi[a].max(p[a] + margin);
+            }
+        }
+        let dims = [0, 1, 2].map(|a| ((hi[a] - lo[a]) / cell) as usize + 1);
+        let total = dims[0].saturating_mul(dims[1]).saturating_mul(dims[2]);
+        if total > n.saturating_mul(HALO_MAX_VOXELS_PER_POINT).max(1 << 16) {
+            return None;
+        }
+        // A query in voxel v is within the half diagonal of its centre (up to rounding,
+        // covered by the relative margins), so a point within `radius` of the query is
+        // within `reach` of the centre.
+        let reach = radius * (1.0 + MARGIN) + cell * 3f64.sqrt() / 2.0 * (1.0 + 1e-9);
+        let reach2 = reach * reach;
+        let span = (reach / cell).ceil() as i64 + 1;
+        let voxel_of = |p: &[f64; 3]| [0, 1, 2].map(|a| ((p[a] - lo[a]) / cell) as i64);
+        let each = |visit: &mut dyn FnMut(usize, usize)| {
+            for (slot, p) in index.positions.iter().enumerate() {
+                let c = voxel_of(p);
+                for x in (c[0] - span).max(0)..=(c[0] + span).min(dims[0] as i64 - 1) {
+                    let cx = lo[0] + (x as f64 + 0.5) * cell - p[0];
+                    for y in (c[1] - span).max(0)..=(c[1] + span).min(dims[1] as i64 - 1) {
+                        let cy = lo[1] + (y as f64 + 0.5) * cell - p[1];
+                        for z in (c[2] - span).max(0)..=(c[2] + span).min(dims[2] as i64 - 1) {
+                            let cz = lo[2] + (z as f64 + 0.5) * cell - p[2];
+                            if cx * cx + cy * cy + cz * cz <= reach2 {
+                                let v = (x as usize * dims[1] + y as usize) * dims[2] + z as usize;
+                                visit(v, slot);
+                            }
+                        }
+                    }
+                }
+            }
+        };
+        let mut starts = vec![0u32; total + 1];
+        each(&mut |v, _| starts[v + 1] += 1);
+        for v in 0..total {
+            starts[v + 1] += starts[v];
+        }
+        let mut slots = vec![0u16; starts[total] as usize];
+        let mut next: Vec<u32> = starts[..total].to_vec();
+        each(&mut |v, slot| {
+            slots[next[v] as usize] = slot as u16;
+            next[v] += 1;
+        });
+        Some(Self {
+            radius,
+            cell,
+            origin: lo,
+            dims,
+            starts,
+            slots,
+        })
+    }
+
+    /// [`NeighbourIndex::nearest_within`] for this halo's radius.
+    fn nearest_within(
+        &self,
+        index: &NeighbourIndex,
+        query: &[f64; 3],
+        k: usize,
+        out: &mut Neighbours,
+    ) {
+        out.len = 0;
+        if k == 0 {
+            return;
+        }
+        let c = [0, 1, 2].map(|a| (query[a] - self.origin[a]) / self.cell);
+        // Outside the grid (or NaN): no point is within the radius.
+        if (0..3).any(|a| !(c[a] >= 0.0 && c[a] < self.dims[a] as f64)) {
+            return;
+        }
+        let v = (c[0] as usize * self.dims[1] + c[1] as usize) * self.dims[2] + c[2] as usize;
+        let list = &self.slots[self.starts[v] as usize..self.starts[v + 1] as usize];
+        let r2 = self.radius * self.radius;
+        let [qx, qy, qz] = *query;
+        let mut found = 0usize;
+        for chunk in list.chunks(CHUNK) {
+            if out.found.len() < found + CHUNK {
+                out.found.resize(found + 2 * CHUNK, (0.0, 0));
+            }
+            let dst: &mut [(f64, u32); CHUNK] = (&mut out.found[found..found + CHUNK])
+                .try_into()
+                .expect("CHUNK entries");
+            // As in the main grid: the same distance arithmetic, branch-free append.
+            let mut n = 0;
+            for &slot in chunk {
+                let p = index.positions[usize::from(slot)];
+                let dx = p[0] - qx;
+                let dy = p[1] - qy;
+                let dz = p[2] - qz;
+                let d2 = dx * dx + dy * dy + dz * dz;
+                dst[n % CHUNK] = (d2, u32::from(slot));
+                n += usize::from(d2 < r2);
+            }
+            found += n;
+        }
+        out.len = found;
+        if found > k {
+            out.select(k, r2, &index.index);
         }
     }
 }
@@ -470,19 +633,27 @@ mod tests {
                     let p = points[rng.gen_range(0..points.len())];
                     p.map(|v| v + rng.gen_range(-0.015..0.015))
                 };
-                for (k, r) in [(10, 0.01), (1, 0.004), (40, 0.02), (3, 0.0)] {
-                    index.nearest_within(&query, k, r, &mut out);
-                    let mut got: Vec<u128> = out
-                        .iter()
-                        .map(|n| {
-                            let p = index.location(n.slot);
-                            let d = [p[0] - query[0], p[1] - query[1], p[2] - query[2]];
-                            assert_eq!(n.distance_sq, d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
-                            key(n.distance_sq, index.slot_index()[n.slot as usize], 0)
-                        })
-                        .collect();
-                    got.sort_unstable();
-                    assert_eq!(got, brute(&points, &query, k, r), "cell {cell} k {k} r {r}");
+                for (k, r) in [(10, 0.01), (1, 0.004), (40, 0.02), (3, 0.0), (10, 0.01)] {
+                    for cached in [false, true] {
+                        // The halo lists are built for the first radius (0.01); the others
+                        // use the main grid.
+                        if cached {
+                            index.nearest_within_cached(&query, k, r, &mut out);
+                        } else {
+                            index.nearest_within(&query, k, r, &mut out);
+                        }
+                        let mut got: Vec<u128> = out
+                            .iter()
+                            .map(|n| {
+                                let p = index.location(n.slot);
+                                let d = [p[0] - query[0], p[1] - query[1], p[2] - query[2]];
+                                assert_eq!(n.distance_sq, d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+                                key(n.distance_sq, index.slot_index()[n.slot as usize], 0)
+                            })
+                            .collect();
+                        got.sort_unstable();
+                        assert_eq!(got, brute(&points, &query, k, r), "cell {cell} k {k} r {r}");
+                    }
                 }
             }
         }
@@ -498,7 +669,8 @@ mod tests {
 
     /// Not a test: `cargo test --release -p learning-module --lib neighbour_query_speed
     /// -- --ignored --nocapture` prints the cost of one query (k = 10, r = 1 cm) on a
-    /// 2000-point mug near its surface.
+    /// 2000-point mug near its surface; with `LM_HALO=1` through the halo lists
+    /// (`LM_QUERIES`, `LM_CELLS` change the query count and the main-grid voxels).
     #[test]
     #[ignore]
     fn neighbour_query_speed() {
@@ -524,8 +696,13 @@ mod tests {
             let t = std::time::Instant::now();
             let cpu = thread_cpu_ns();
             let mut found = 0usize;
+            let cached = std::env::var_os("LM_HALO").is_some();
             for q in &queries {
-                index.nearest_within(q, 10, 0.01, &mut out);
+                if cached {
+                    index.nearest_within_cached(q, 10, 0.01, &mut out);
+                } else {
+                    index.nearest_within(q, 10, 0.01, &mut out);
+                }
                 found += out.len();
             }
             let per = |ns: f64| ns / queries.len() as f64;
