@@ -71,7 +71,18 @@ fn position<E: Environment>(
     config: &ExperimentConfig,
     agent_id: &str,
 ) -> Result<(), EpisodeError> {
-    let mut procedure = GetGoodView::new(agent_id, PATCH, VIEW_FINDER, &config.motor);
+    position_patch(env, obs, config, agent_id, PATCH)
+}
+
+/// [`position`] orienting the patch `patch_id` (the central patch of a multi-patch agent).
+pub(crate) fn position_patch<E: Environment>(
+    env: &mut E,
+    obs: &mut Observation,
+    config: &ExperimentConfig,
+    agent_id: &str,
+    patch_id: &str,
+) -> Result<(), EpisodeError> {
+    let mut procedure = GetGoodView::new(agent_id, patch_id, VIEW_FINDER, &config.motor);
     for _ in 0..MAX_POSITIONING_STEPS {
         match procedure.next(obs) {
             Ok(Positioning::Done) => return Ok(()),

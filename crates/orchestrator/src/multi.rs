@@ -17,14 +17,15 @@ use learning_module::voting::{episode_outcome, mean_rotation_error, Outcome, Vot
 use learning_module::{LearningModule, ModelStore};
 use motor_system::distant::RandomWalk;
 use motor_system::jump::{jump_actions, jump_succeeded, undo_actions};
-use motor_system::positioning::{GetGoodView, Positioning};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sensor_module::SensorModule;
 use serde::{Deserialize, Serialize};
 
 use crate::config::ExperimentConfig;
-use crate::episode::{eval_sm_config, placement, EpisodeError, EpisodeSpec, VIEW_FINDER};
+use crate::episode::{
+    eval_sm_config, placement, position_patch, EpisodeError, EpisodeSpec, VIEW_FINDER,
+};
 use crate::results::{mean, median, EpisodeResult, Performance};
 
 /// Where the patches sit on the mount (ALGORITHM.md 7.1).
@@ -148,15 +149,8 @@ pub fn evaluate_multi_episode<E: Environment>(
     let mut walk = RandomWalk::new(agent_id, &config.motor);
     let placement = placement(&spec.object, spec.rotation_deg);
     let mut obs = env.reset(&placement).map_err(env_err)?;
-    let position = |env: &mut E, obs: &mut environment::Observation| -> Result<(), EpisodeError> {
-        let mut procedure = GetGoodView::new(agent_id, &ids[0], VIEW_FINDER, &config.motor);
-        for _ in 0..100 {
-            match procedure.next(obs) {
-                Ok(Positioning::Done) | Err(_) => return Ok(()),
-                Ok(Positioning::Act(actions)) => *obs = env.step(&actions).map_err(env_err)?,
-            }
-        }
-        Ok(())
+    let position = |env: &mut E, obs: &mut environment::Observation| {
+        position_patch(env, obs, config, agent_id, &ids[0])
     };
     position(env, &mut obs)?;
     let (mut lm_ms, mut render_ms, mut hypotheses) = (Vec::new(), Vec::new(), Vec::new());
