@@ -5,7 +5,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use orchestrator::report::{
-    markdown_table, plot_accuracy, plot_confusion, plot_evidence, write_markdown,
+    markdown_table, plot_accuracy, plot_confusion, plot_evidence, plot_steps, write_markdown,
     write_summary_json,
 };
 use orchestrator::results::{EpisodeResult, ExperimentSummary};
@@ -25,6 +25,7 @@ pub fn write_all(
     write_markdown(&out.join("summary.md"), &table)?;
     write_summary_json(&out.join("summary.json"), summaries)?;
     plot_accuracy(&out.join("accuracy.png"), summaries)?;
+    plot_steps(&out.join("steps.png"), summaries)?;
     let mut conditions: Vec<(&str, &str)> = episodes
         .iter()
         .map(|e| (e.experiment.as_str(), e.condition.as_str()))

@@ -19,7 +19,7 @@ use thiserror::Error;
 use crate::results::ExperimentSummary;
 
 pub use confusion::{confusion_counts, plot_confusion, NO_DETECTION_LABEL};
-pub use plot::{plot_accuracy, plot_evidence, plot_path};
+pub use plot::{plot_accuracy, plot_evidence, plot_path, plot_steps};
 
 /// Why a report file could not be written.
 #[derive(Debug, Error)]

@@ -581,6 +581,72 @@ pub fn plot_path(path: &Path, episode: &EpisodeResult) -> Result<(), ReportError
     })
 }
 
+/// PNG of median matching steps (top) and % correct (bottom) per summary, in the order
+/// given: for sweeps such as the number of voting LMs (paper Fig. 6).
+pub fn plot_steps(path: &Path, summaries: &[ExperimentSummary]) -> Result<(), ReportError> {
+    if summaries.is_empty() {
+        return Err(input_error(path, "no experiment summaries to plot"));
+    }
+    let names: Vec<String> = summaries
+        .iter()
+        .map(|s| shorten(&s.experiment, 24))
+        .collect();
+    let n = summaries.len();
+    let steps: Vec<(f64, f64)> = summaries
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (i as f64, s.median_match_steps))
+        .collect();
+    let accuracy: Vec<(f64, f64)> = summaries
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (i as f64, s.accuracy_pct))
+        .collect();
+    let max_steps = steps.iter().map(|p| p.1).fold(1.0, f64::max) * 1.15;
+    let x_range = -0.5..(n as f64 - 0.5);
+    let label = move |x: &f64| {
+        let i = x.round();
+        if (x - i).abs() < 1e-9 && i >= 0.0 && (i as usize) < names.len() {
+            names[i as usize].clone()
+        } else {
+            String::new()
+        }
+    };
+    render_png(path, (900, 800), |root| {
+        let (header, body) = root.split_vertically(HEADER_PX);
+        draw_header(
+            &header,
+            "Steps and accuracy per condition",
+            "median matching steps (top), % correct (bottom)",
+        )?;
+        let (top, bottom) = body.split_vertically(360);
+        for (area, points, y_max, y_desc, colour) in [
+            (&top, &steps, max_steps, "median matching steps", PALETTE[0]),
+            (&bottom, &accuracy, 105.0, "% correct", PALETTE[2]),
+        ] {
+            let mut chart = ChartBuilder::on(area)
+                .margin(20)
+                .x_label_area_size(45)
+                .y_label_area_size(70)
+                .build_cartesian_2d(x_range.clone(), 0.0..y_max)?;
+            chart
+                .configure_mesh()
+                .x_labels(n.max(2))
+                .x_label_formatter(&label)
+                .y_desc(y_desc)
+                .label_style(font(13))
+                .axis_desc_style(font(15))
+                .draw()?;
+            chart.draw_series(LineSeries::new(
+                points.iter().copied(),
+                colour.stroke_width(2),
+            ))?;
+            chart.draw_series(points.iter().map(|p| Circle::new(*p, 5, colour.filled())))?;
+        }
+        Ok(())
+    })
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
@@ -633,6 +699,22 @@ pub(crate) mod tests {
         assert!((0.08..0.4).contains(&share), "ink share {share}");
         let bytes = std::fs::metadata(&path).unwrap().len();
         assert!(bytes > 5_000, "{bytes} bytes");
+    }
+
+    #[test]
+    fn steps_plot_is_a_png_and_rejects_no_summaries() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("steps.png");
+        plot_steps(&path, &summaries()).unwrap();
+        let (width, height, share) = inspect_png(&path);
+        assert_eq!((width, height), (900, 800));
+        // Axes, two polylines with markers and labels: a few percent of ink, never none.
+        assert!((0.01..0.3).contains(&share), "ink share {share}");
+        let empty = dir.path().join("empty.png");
+        assert!(matches!(
+            plot_steps(&empty, &[]),
+            Err(ReportError::Input { .. })
+        ));
     }
 
     #[test]
