@@ -20,6 +20,10 @@ use crate::observation::Observation;
 /// of at least this size (results do not depend on the split, 4.7).
 const PARALLEL_CHUNK: usize = 2048;
 
+/// Objects with fewer hypotheses tested in a step query the main neighbour grid: the
+/// halo lists are larger, so they pay off only when many queries keep them in cache.
+const HALO_MIN_QUERIES: usize = 1024;
+
 /// A rotation matrix stored row-major, `model_from_body` for a hypothesis.
 pub type RowMajor3 = [f64; 9];
 
@@ -381,14 +385,17 @@ impl Hypotheses {
         displacement: Option<&Vec3>,
     ) -> usize {
         let index = model.neighbour_index();
-        let step = StepConstants::new(query, config);
+        let tested = self.evidence.iter().filter(|e| **e >= threshold).count();
+        let mut step = StepConstants::new(query, config);
+        // The halo lists pay off (and are built) only for many queries; both give the
+        // same neighbours.
+        step.halo = tested >= HALO_MIN_QUERIES;
         // Feature evidence of every stored point, unless so few hypotheses are tested
         // that evaluating it per neighbour is cheaper (same values either way).
         let computed;
         let f_slots = match f_slots {
             Some(f) => Some(f),
             None => {
-                let tested = self.evidence.iter().filter(|e| **e >= threshold).count();
                 if tested.saturating_mul(step.k) < index.slot_index().len() {
                     None
                 } else {
@@ -490,6 +497,8 @@ struct StepConstants {
     k: usize,
     max_match_distance: f64,
     bound: f64,
+    /// Query through the model's halo lists.
+    halo: bool,
 }
 
 impl StepConstants {
@@ -510,6 +519,7 @@ impl StepConstants {
             // The bound is widened by a relative 1e-9 so rounding never drops a point;
             // the exact test on D decides.
             bound: config.max_match_distance * (1.0 + 1e-9),
+            halo: false,
         }
     }
 
@@ -524,7 +534,11 @@ impl StepConstants {
         f: &impl Fn(u32) -> f64,
         buf: &mut Neighbours,
     ) -> f64 {
-        index.nearest_within_cached(x, self.k, self.bound, buf);
+        if self.halo {
+            index.nearest_within_cached(x, self.k, self.bound, buf);
+        } else {
+            index.nearest_within(x, self.k, self.bound, buf);
+        }
         if buf.is_empty() {
             return -1.0;
         }

@@ -447,37 +447,58 @@ impl Halo {
         // within `reach` of the centre.
         let reach = radius * (1.0 + MARGIN) + cell * 3f64.sqrt() / 2.0 * (1.0 + 1e-9);
         let reach2 = reach * reach;
-        let span = (reach / cell).ceil() as i64 + 1;
-        let voxel_of = |p: &[f64; 3]| [0, 1, 2].map(|a| ((p[a] - lo[a]) / cell) as i64);
-        let each = |visit: &mut dyn FnMut(usize, usize)| {
-            for (slot, p) in index.positions.iter().enumerate() {
-                let c = voxel_of(p);
-                for x in (c[0] - span).max(0)..=(c[0] + span).min(dims[0] as i64 - 1) {
-                    let cx = lo[0] + (x as f64 + 0.5) * cell - p[0];
-                    for y in (c[1] - span).max(0)..=(c[1] + span).min(dims[1] as i64 - 1) {
-                        let cy = lo[1] + (y as f64 + 0.5) * cell - p[1];
-                        for z in (c[2] - span).max(0)..=(c[2] + span).min(dims[2] as i64 - 1) {
-                            let cz = lo[2] + (z as f64 + 0.5) * cell - p[2];
-                            if cx * cx + cy * cy + cz * cz <= reach2 {
-                                let v = (x as usize * dims[1] + y as usize) * dims[2] + z as usize;
-                                visit(v, slot);
-                            }
+        // Voxel indices along `axis` whose centre is within `h` of `v` (floor and ceil
+        // of the bounds, clamped: casts of non-negative values truncate, i.e. floor).
+        let centres = |axis: usize, v: f64, h: f64| {
+            let lower = ((v - h - lo[axis]) / cell - 0.5).max(0.0);
+            let upper = ((v + h - lo[axis]) / cell - 0.5).max(0.0);
+            let first = lower as usize;
+            let last =
+                (upper as usize + usize::from((upper as usize as f64) < upper)).min(dims[axis] - 1);
+            first..=last
+        };
+        let centre = |axis: usize, i: usize, v: f64| lo[axis] + (i as f64 + 0.5) * cell - v;
+        // Visits the voxels whose centre is within `reach` of each point (each range is
+        // widened to whole voxels from the remaining reach, then each voxel is checked).
+        let mut pairs: Vec<(u32, u16)> = Vec::with_capacity(n * 100);
+        let mut visit = |v: usize, slot: usize| pairs.push((v as u32, slot as u16));
+        for (slot, p) in index.positions.iter().enumerate() {
+            for x in centres(0, p[0], reach) {
+                let cx = centre(0, x, p[0]);
+                let rest_x = reach2 - cx * cx;
+                if rest_x < 0.0 {
+                    continue;
+                }
+                for y in centres(1, p[1], rest_x.sqrt()) {
+                    let cy = centre(1, y, p[1]);
+                    let rest = rest_x - cy * cy;
+                    if rest < 0.0 {
+                        continue;
+                    }
+                    let column = (x * dims[1] + y) * dims[2];
+                    for z in centres(2, p[2], rest.sqrt()) {
+                        let cz = centre(2, z, p[2]);
+                        if cx * cx + cy * cy + cz * cz <= reach2 {
+                            visit(column + z, slot);
                         }
                     }
                 }
             }
-        };
+        }
+        // Counting sort by voxel; slots stay in ascending order within a voxel.
         let mut starts = vec![0u32; total + 1];
-        each(&mut |v, _| starts[v + 1] += 1);
+        for &(v, _) in &pairs {
+            starts[v as usize + 1] += 1;
+        }
         for v in 0..total {
             starts[v + 1] += starts[v];
         }
-        let mut slots = vec![0u16; starts[total] as usize];
+        let mut slots = vec![0u16; pairs.len()];
         let mut next: Vec<u32> = starts[..total].to_vec();
-        each(&mut |v, slot| {
-            slots[next[v] as usize] = slot as u16;
-            next[v] += 1;
-        });
+        for &(v, slot) in &pairs {
+            slots[next[v as usize] as usize] = slot;
+            next[v as usize] += 1;
+        }
         Some(Self {
             radius,
             cell,
@@ -697,6 +718,17 @@ mod tests {
             let cpu = thread_cpu_ns();
             let mut found = 0usize;
             let cached = std::env::var_os("LM_HALO").is_some();
+            if cached {
+                let t = std::time::Instant::now();
+                let halo = Halo::new(&index, 0.01).expect("small model");
+                println!(
+                    "halo build {:.2} ms, {} slots ({:.0} per point), {} voxels",
+                    t.elapsed().as_secs_f64() * 1e3,
+                    halo.slots.len(),
+                    halo.slots.len() as f64 / points.len() as f64,
+                    halo.starts.len() - 1
+                );
+            }
             for q in &queries {
                 if cached {
                     index.nearest_within_cached(q, 10, 0.01, &mut out);
