@@ -7,7 +7,15 @@
 //! [`crate::ObjectModel::nearest_within`]). A grid answers that with a few contiguous
 //! scans and no allocation: points are stored sorted by voxel (x-major, z fastest), so
 //! the candidates of a query are, per `(x, y)` column of voxels near the query, one run
-//! of consecutive slots.
+//! of consecutive slots. For objects with many queries in a step, *halo lists* (built on
+//! first use, about 200 bytes per point) give per voxel of half the radius every point
+//! that can be in radius of a query inside it, in one list: about half the candidates
+//! of the 3 x 3 x 3 voxel block and no run bookkeeping.
+//!
+//! Among the candidates in radius, the `k` nearest are selected by a histogram of the
+//! squared distances (the bucket is monotone in the distance, so only the boundary
+//! bucket needs ordering), without sorting. The caller only takes a maximum over them,
+//! so their order does not matter.
 //!
 //! Exactness: the grid only chooses which points are *looked at*, always a superset of
 //! the points within the radius (the voxel ranges are widened by a relative 1e-6, far
