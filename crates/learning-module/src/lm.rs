@@ -580,7 +580,10 @@ impl LearningModule {
 
     // Voting hooks (ALGORITHM.md 5.3), used by `crate::voting`.
 
-    /// Mutable hypotheses of one object, for votes (5.3 adds to `e_k`).
+    /// Mutable hypotheses of one object, for votes (5.3 adds to `e_k`). Call
+    /// [`Self::refresh_after_votes`] after changing evidence: the per-object best
+    /// evidence behind the MLH, the possible matches and [`StepResult::best_evidence`]
+    /// is cached between updates.
     pub fn hypotheses_mut(&mut self, object_index: usize) -> &mut Hypotheses {
         &mut self.hypotheses[object_index]
     }
