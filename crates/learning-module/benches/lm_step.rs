@@ -5,6 +5,11 @@
 //!
 //! Prints a summary over steps 6..=35 of one noisy episode (median step time,
 //! hypotheses tested per second), then runs criterion on step 6.
+//!
+//! Quicker: `cargo run --release -p learning-module --example lm_step_quick` runs the
+//! same episode and prints a result fingerprint, to check that an optimisation leaves
+//! every evidence value unchanged; `--example replay_fingerprint STREAM.jsonl` does the
+//! same on a recorded stream.
 
 #[path = "../tests/support/mod.rs"]
 mod support;
