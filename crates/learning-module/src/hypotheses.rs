@@ -169,12 +169,13 @@ impl Hypotheses {
         if self.pending.is_empty() {
             return &self.locations;
         }
+        // Sequential on purpose: a rayon job stolen while this initialiser runs could
+        // wait on the same cell.
         self.displaced.get_or_init(|| {
             let mut x = self.locations.clone();
-            x.par_iter_mut()
-                .zip(self.rotations.par_iter())
-                .with_min_len(PARALLEL_CHUNK)
-                .for_each(|(x, r)| displace_one(x, r, &self.pending));
+            for (x, r) in x.iter_mut().zip(&self.rotations) {
+                displace_one(x, r, &self.pending);
+            }
             x
         })
     }
