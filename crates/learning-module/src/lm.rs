@@ -146,8 +146,13 @@ impl LearningModule {
     /// An LM over `store`; the config is validated here.
     pub fn new(config: LmConfig, store: Arc<ModelStore>) -> Result<Self, LmError> {
         config.validate()?;
+        Ok(Self::fresh(config, store))
+    }
+
+    /// An LM at the start of an episode (no hypotheses, counters zero).
+    fn fresh(config: LmConfig, store: Arc<ModelStore>) -> Self {
         let n = store.len();
-        Ok(Self {
+        Self {
             config,
             store,
             hypotheses: vec![Hypotheses::default(); n],
@@ -161,7 +166,7 @@ impl LearningModule {
             detection: None,
             burst_left: 0,
             best: vec![None; n],
-        })
+        }
     }
 
     /// The configuration.
@@ -176,21 +181,7 @@ impl LearningModule {
 
     /// Starts a new episode: clears hypotheses, counters and the terminal state.
     pub fn reset(&mut self) {
-        *self = Self {
-            config: self.config.clone(),
-            store: self.store.clone(),
-            hypotheses: vec![Hypotheses::default(); self.store.len()],
-            initialised: false,
-            last_location: None,
-            lm_steps: 0,
-            mlh: None,
-            possible_matches: Vec::new(),
-            no_match: false,
-            symmetry_evidence: 0,
-            detection: None,
-            burst_left: 0,
-            best: vec![None; self.store.len()],
-        };
+        *self = Self::fresh(self.config.clone(), self.store.clone());
     }
 
     /// The hypotheses of the object at `object_index` (memory order).
