@@ -555,6 +555,16 @@ impl ExperimentConfig {
         Ok(())
     }
 
+    /// The patch ids training learns from: one per LM with several patches and
+    /// `patches.per_lm_models`, else the single central patch.
+    pub fn training_patch_ids(&self) -> Vec<String> {
+        if self.patches.count > 1 && self.patches.per_lm_models {
+            self.patches.ids()
+        } else {
+            vec![crate::episode::PATCH.to_owned()]
+        }
+    }
+
     /// The config as condition `index` runs it: its `patches` override applied.
     pub fn for_condition(&self, index: usize) -> Self {
         let mut config = self.clone();

@@ -124,23 +124,29 @@ pub fn training_sm_config(agent: AgentKind) -> SensorModuleConfig {
     }
 }
 
-/// The States one LM received in an episode, for `--record` (STREAM.md).
+/// The States the LMs received in an episode, for `--record` (STREAM.md).
 #[derive(Debug, Clone)]
 pub struct RecordedEpisode {
     /// The object shown.
     pub object: String,
     /// Its rotation, Euler "xyz" degrees.
     pub rotation_deg: [f64; 3],
-    /// `(env_step, State)` for every delivered State.
-    pub states: Vec<(usize, cmp_messages::State)>,
-    /// The LM's result (evaluation only).
-    pub detection: Option<learning_module::Detection>,
+    /// `(env_step, LM index, State)` for every delivered State, by env step and then
+    /// LM.
+    pub states: Vec<(usize, usize, cmp_messages::State)>,
+    /// The episode's outcome (evaluation only): with several LMs the combined label of
+    /// ALGORITHM.md 5.4, `lm_steps` counting the steps on which any LM processed.
+    pub outcome: Option<learning_module::stream::Outcome>,
+    /// With several LMs, each LM's outcome (when every LM has a detection).
+    pub per_lm: Option<Vec<learning_module::stream::Outcome>>,
     /// Environment steps of the episode.
     pub env_steps: usize,
 }
 
-/// Learns `object` at every training rotation into a fresh store holding only it. With
-/// `record`, also returns every episode's delivered States.
+/// Learns `object` at every training rotation into fresh stores holding only it, one
+/// per patch (ALGORITHM.md 3.2: with several patches every LM learns from its own patch;
+/// the locations are all in B, so the models share one frame). With `record`, also
+/// returns every episode's delivered States.
 pub fn train_object<E: Environment>(
     env: &mut E,
     config: &ExperimentConfig,
@@ -148,17 +154,31 @@ pub fn train_object<E: Environment>(
     object_index: usize,
     rotations: &[[f64; 3]],
     record: bool,
-) -> Result<(ModelStore, Vec<RecordedEpisode>), EpisodeError> {
+) -> Result<(Vec<ModelStore>, Vec<RecordedEpisode>), EpisodeError> {
     let mut recorded = Vec::new();
     let agent_id = "agent_0";
     let training = &config.training;
-    let mut store = ModelStore::new();
-    let mut learner = Learner::new(training.learning.clone())?;
-    let mut sm = SensorModule::new(PATCH, training_sm_config(training.agent), 0)?;
+    let ids = config.training_patch_ids();
+    if ids.len() > 1 && training.agent != AgentKind::Distant {
+        return Err(EpisodeError::Env(
+            "training with several patches is implemented for the distant agent only".into(),
+        ));
+    }
+    let mut stores: Vec<ModelStore> = ids.iter().map(|_| ModelStore::new()).collect();
+    let mut learners = ids
+        .iter()
+        .map(|_| Learner::new(training.learning.clone()))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut sms = ids
+        .iter()
+        .map(|id| SensorModule::new(id.clone(), training_sm_config(training.agent), 0))
+        .collect::<Result<Vec<_>, _>>()?;
     for (epoch, rotation) in rotations.iter().enumerate() {
         let seed = crate::seeds::training_seed(config.seed, object_index, epoch);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        sm.reset(seed);
+        for sm in &mut sms {
+            sm.reset(seed);
+        }
         let placement = placement(object, *rotation);
         let mut obs = env.reset(&placement).map_err(env_err)?;
         let mut env_steps = 0usize;
@@ -166,16 +186,24 @@ pub fn train_object<E: Environment>(
         let mut states = Vec::new();
         match training.agent {
             AgentKind::Distant => {
-                position(env, &mut obs, config, agent_id)?;
+                position_patch(env, &mut obs, config, agent_id, &ids[0])?;
                 let mut scan = SpiralScan::new(agent_id, &config.motor);
                 loop {
-                    let state = sm.step(image(&obs, PATCH)?, false);
-                    if learner.observe(&state)? {
-                        processed += 1;
+                    // A step counts when any LM processed it (Monty's exploratory steps).
+                    let mut any = false;
+                    for (lm, ((sm, learner), id)) in
+                        sms.iter_mut().zip(&mut learners).zip(&ids).enumerate()
+                    {
+                        let image = obs
+                            .image(id)
+                            .ok_or(EpisodeError::MissingSensor("patch_i"))?;
+                        let state = sm.step(image, false);
+                        any |= learner.observe(&state)?;
+                        if record && state.pass_message {
+                            states.push((env_steps, lm, state));
+                        }
                     }
-                    if record && state.pass_message {
-                        states.push((env_steps, state));
-                    }
+                    processed += usize::from(any);
                     if processed >= training.num_exploratory_steps
                         || env_steps >= training.max_total_steps
                     {
@@ -191,13 +219,14 @@ pub fn train_object<E: Environment>(
             AgentKind::Surface => {
                 let mut policy = SurfacePolicy::new(agent_id, &config.motor);
                 let mut motor_only = true;
+                let (sm, learner) = (&mut sms[0], &mut learners[0]);
                 loop {
                     let (state, percept) = sm.step_with_percept(image(&obs, PATCH)?, motor_only);
                     if learner.observe(&state)? {
                         processed += 1;
                     }
                     if record && state.pass_message {
-                        states.push((env_steps, state.clone()));
+                        states.push((env_steps, 0, state.clone()));
                     }
                     if processed >= training.num_exploratory_steps
                         || env_steps >= training.max_total_steps
@@ -213,12 +242,15 @@ pub fn train_object<E: Environment>(
             }
         }
         let body_from_model = from_euler_xyz_deg(*rotation);
-        let added = learner.finish_episode(
-            &mut store,
-            object,
-            &body_from_model,
-            &Vec3::from(OBJECT_POSITION),
-        );
+        let mut added = 0;
+        for (learner, store) in learners.iter_mut().zip(&mut stores) {
+            added += learner.finish_episode(
+                store,
+                object,
+                &body_from_model,
+                &Vec3::from(OBJECT_POSITION),
+            );
+        }
         tracing::debug!(
             object,
             epoch,
@@ -232,12 +264,13 @@ pub fn train_object<E: Environment>(
                 object: object.into(),
                 rotation_deg: *rotation,
                 states,
-                detection: None,
+                outcome: None,
+                per_lm: None,
                 env_steps,
             });
         }
     }
-    Ok((store, recorded))
+    Ok((stores, recorded))
 }
 
 fn surface_input<'a, E: Environment>(
@@ -327,7 +360,7 @@ pub fn evaluate_episode<E: Environment>(
         sm_ms.push(t.elapsed().as_secs_f64() * 1e3);
         let mut processed = false;
         if record && state.pass_message && !lm.is_done() {
-            states.push((env_steps, state.clone()));
+            states.push((env_steps, 0, state.clone()));
         }
         if state.pass_message {
             seen_object |= state.on_object();
@@ -434,7 +467,13 @@ pub fn evaluate_episode<E: Environment>(
         object: spec.object.clone(),
         rotation_deg: spec.rotation_deg,
         states,
-        detection: Some(detection.clone()),
+        outcome: Some(learning_module::stream::Outcome::from_detection(
+            &detection,
+            &spec.object,
+            Some(&true_rotation),
+            env_steps,
+        )),
+        per_lm: None,
         env_steps,
     });
     let result = EpisodeResult {

@@ -1,11 +1,11 @@
 //! Several patches, each with its own sensor module and learning module, voting
 //! (ALGORITHM.md 5, 7.1, 8.8): the multi-LM evaluation episode.
 //!
-//! All LMs share one model store learned from the central patch (the models of one
-//! object frame are the same whichever patch learns them; ALGORITHM.md 3.2 has every LM
-//! learn from its own patch into that shared frame, which gives denser models: not done
-//! yet). Goals: every LM's goal-state generator may propose; the most confident wins
-//! (6.7, ties to the first LM).
+//! By default every LM has its own models, learned from its own patch into the shared
+//! object frame (ALGORITHM.md 3.2, [`crate::run::train`]); with
+//! `patches.per_lm_models = false` all LMs use the central patch's single-LM models.
+//! Goals: every LM's goal-state generator may propose; the most confident wins (6.7,
+//! ties to the first LM).
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -24,7 +24,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::ExperimentConfig;
 use crate::episode::{
-    eval_sm_config, placement, position_patch, EpisodeError, EpisodeSpec, VIEW_FINDER,
+    eval_sm_config, placement, position_patch, EpisodeError, EpisodeSpec, RecordedEpisode,
+    VIEW_FINDER,
 };
 use crate::results::{mean, median, EpisodeResult, Performance};
 
@@ -46,6 +47,10 @@ pub struct PatchesConfig {
     pub count: usize,
     /// Their layout.
     pub layout: PatchLayout,
+    /// Train one model set per LM, each from its own patch (ALGORITHM.md 3.2; the
+    /// default); `false` gives every LM the central patch's single-LM models (quicker
+    /// to train, the same frame).
+    pub per_lm_models: bool,
 }
 
 impl Default for PatchesConfig {
@@ -53,6 +58,7 @@ impl Default for PatchesConfig {
         Self {
             count: 1,
             layout: PatchLayout::PaperGrid,
+            per_lm_models: true,
         }
     }
 }
@@ -111,17 +117,31 @@ impl PatchesConfig {
     }
 }
 
+/// The stream's name for an outcome class.
+fn stream_performance(p: Performance) -> learning_module::stream::Performance {
+    use learning_module::stream::Performance as S;
+    match p {
+        Performance::Correct => S::Correct,
+        Performance::Confused => S::Confused,
+        Performance::CorrectMlh => S::CorrectMlh,
+        Performance::ConfusedMlh | Performance::PatchOffObject => S::ConfusedMlh,
+        Performance::NoMatch => S::NoMatch,
+    }
+}
+
 fn env_err<E: std::fmt::Display>(e: E) -> EpisodeError {
     EpisodeError::Env(e.to_string())
 }
 
 /// One multi-LM evaluation episode (distant agent).
+/// LM `i` uses `stores[i]`, or `stores[0]` when there is one store for all.
 pub fn evaluate_multi_episode<E: Environment>(
     env: &mut E,
     config: &ExperimentConfig,
-    store: &Arc<ModelStore>,
+    stores: &[Arc<ModelStore>],
     spec: &EpisodeSpec,
-) -> Result<EpisodeResult, EpisodeError> {
+    record: bool,
+) -> Result<(EpisodeResult, Option<RecordedEpisode>), EpisodeError> {
     let eval = &config.evaluation[spec.condition];
     let agent_id = "agent_0";
     let ids = config.patches.ids();
@@ -138,6 +158,9 @@ pub fn evaluate_multi_episode<E: Environment>(
             eval_sm_config(eval),
             spec.seed.wrapping_add(i as u64),
         )?);
+        let store = stores.get(i).or(stores.first()).ok_or_else(|| {
+            EpisodeError::Env("no models for the multi-LM episode".into())
+        })?;
         lms.push(LearningModule::new(lm_config.clone(), store.clone())?);
         gsgs.push(GoalStateGenerator::new(
             config.gsg.clone(),
@@ -154,6 +177,7 @@ pub fn evaluate_multi_episode<E: Environment>(
     };
     position(env, &mut obs)?;
     let (mut lm_ms, mut render_ms, mut hypotheses) = (Vec::new(), Vec::new(), Vec::new());
+    let mut recorded = Vec::new();
     let (mut env_steps, mut matching_steps, mut jumps, mut landed) =
         (0usize, 0usize, 0usize, 0usize);
     let mut motor_only = false;
@@ -169,6 +193,13 @@ pub fn evaluate_multi_episode<E: Environment>(
                 centre_on_object = percept.on_object;
             }
             states.push(state);
+        }
+        if record {
+            for (i, state) in states.iter().enumerate() {
+                if state.pass_message && !voting.lms()[i].is_done() {
+                    recorded.push((env_steps, i, state.clone()));
+                }
+            }
         }
         let t = Instant::now();
         let step = voting.step(&states)?;
@@ -255,7 +286,32 @@ pub fn evaluate_multi_episode<E: Environment>(
         _ => None,
     };
     let _ = AgentKind::Distant;
-    Ok(EpisodeResult {
+    let recorded = record.then(|| {
+        let of = |d: &learning_module::Detection| {
+            learning_module::stream::Outcome::from_detection(d, &spec.object, Some(&truth), env_steps)
+        };
+        let outcome = chosen.map(|d| {
+            let mut o = of(d);
+            o.performance = stream_performance(performance);
+            o.rotation_error_deg = rotation_error.map(f64::to_degrees);
+            o.lm_steps = matching_steps;
+            o
+        });
+        let per_lm: Option<Vec<_>> = voting
+            .lms()
+            .iter()
+            .map(|lm| lm.detection().map(of))
+            .collect();
+        RecordedEpisode {
+            object: spec.object.clone(),
+            rotation_deg: spec.rotation_deg,
+            states: recorded,
+            outcome,
+            per_lm,
+            env_steps,
+        }
+    });
+    let result = EpisodeResult {
         experiment: config.name.clone(),
         condition: eval.name.clone(),
         episode: spec.episode,
@@ -284,5 +340,6 @@ pub fn evaluate_multi_episode<E: Environment>(
         sm_step_ms_median: 0.0,
         trace_objects: Vec::new(),
         trace: Vec::new(),
-    })
+    };
+    Ok((result, recorded))
 }

@@ -8,16 +8,19 @@ use std::path::Path;
 use cmp_messages::geometry::{from_euler_xyz_deg, quat_to_wxyz};
 use learning_module::replay::header_config;
 use learning_module::stream::{
-    EpisodeEnd, EpisodeStart, GroundTruth, Header, Line, LmEntry, Mode, Outcome, Producer,
-    StateLine, StreamWriter,
+    EpisodeEnd, EpisodeStart, GroundTruth, Header, Line, LmEntry, Mode, Producer, StateLine,
+    StreamWriter,
 };
 use nalgebra::UnitQuaternion;
 
 use crate::config::ExperimentConfig;
-use crate::episode::{RecordedEpisode, OBJECT_POSITION, PATCH};
+use crate::episode::{RecordedEpisode, OBJECT_POSITION};
 use crate::run::RunError;
 
-const LM_ID: &str = "LM_0";
+/// The id of LM `i` in the stream.
+fn lm_id(i: usize) -> String {
+    format!("LM_{i}")
+}
 
 fn quat(rotation_deg: [f64; 3]) -> [f64; 4] {
     quat_to_wxyz(&UnitQuaternion::from_rotation_matrix(&from_euler_xyz_deg(
@@ -26,7 +29,9 @@ fn quat(rotation_deg: [f64; 3]) -> [f64; 4] {
 }
 
 /// Writes the stream atomically: train episodes (object by object) first, then the
-/// evaluation episodes in order.
+/// evaluation episodes in order. With several LMs the header lists them (LM `i` fed by
+/// patch `i`) with the vote matrix and `terminal.match_count`, and every env step has one
+/// `state` line per LM that received a State.
 pub fn write_stream(
     path: &Path,
     config: &ExperimentConfig,
@@ -38,6 +43,8 @@ pub fn write_stream(
         path: path.to_owned(),
         message: e.to_string(),
     };
+    let n_lms = config.patches.count.max(1);
+    let shared_training = n_lms > 1 && config.training_patch_ids().len() == 1;
     let tmp = path.with_extension("jsonl.tmp");
     let file = std::fs::File::create(&tmp).map_err(|e| err(&e))?;
     let mut writer = StreamWriter::new(BufWriter::new(file));
@@ -58,20 +65,47 @@ pub fn write_stream(
             terminal.insert("min_eval_steps".into(), t.min_eval_steps.into());
             terminal.insert("max_eval_steps".into(), t.max_eval_steps.into());
             terminal.insert("max_total_steps".into(), t.max_total_steps.into());
+            if n_lms > 1 {
+                let count = config.voting.min_lms_match.min(n_lms);
+                terminal.insert("match_count".into(), count.into());
+            }
+        }
+        if let Some(lm) = map.get_mut("lm").and_then(|t| t.as_object_mut()) {
+            lm.insert(
+                "vote_displacement".into(),
+                serde_json::to_value(config.voting.vote_displacement).unwrap_or_default(),
+            );
         }
     }
+    let senders = config.patches.ids();
+    let lms: Vec<LmEntry> = (0..n_lms)
+        .map(|i| LmEntry {
+            id: lm_id(i),
+            sender: senders[i].clone(),
+        })
+        .collect();
+    // Who votes to whom: the configured matrix, or all-to-all.
+    let vote_matrix = (n_lms > 1).then(|| {
+        config
+            .voting
+            .lm_to_lm_vote_matrix
+            .clone()
+            .unwrap_or_else(|| {
+                (0..n_lms)
+                    .map(|r| (0..n_lms).filter(|&s| s != r).collect())
+                    .collect()
+            })
+    });
     let mut header = Header::new(
         Producer {
             name: "tbs".into(),
             version: env!("CARGO_PKG_VERSION").into(),
             git: None,
         },
-        vec![LmEntry {
-            id: LM_ID.into(),
-            sender: PATCH.into(),
-        }],
+        lms,
         header_json,
     );
+    header.vote_matrix = vote_matrix;
     header.seed = Some(config.seed);
     header.body_frame = Some("mujoco: y up, -z forward".into());
     writer.write(&Line::Header(header)).map_err(|e| err(&e))?;
@@ -89,30 +123,38 @@ pub fn write_stream(
                 position: OBJECT_POSITION,
                 scale: Some(1.0),
             }))?;
-            for (env_step, state) in &episode.states {
+            for (env_step, lm, state) in &episode.states {
                 let gt = (mode == Mode::Train).then(|| GroundTruth {
                     object: episode.object.clone(),
                     rotation_quat_wxyz: q,
                     position: OBJECT_POSITION,
                 });
-                writer.write(&Line::State(StateLine::from_state(
-                    number, *env_step, LM_ID, state, gt,
-                )))?;
+                // LMs sharing the central patch's models learn from its States.
+                let receivers = if mode == Mode::Train && shared_training {
+                    0..n_lms
+                } else {
+                    *lm..*lm + 1
+                };
+                for receiver in receivers {
+                    writer.write(&Line::State(StateLine::from_state(
+                        number,
+                        *env_step,
+                        &lm_id(receiver),
+                        state,
+                        gt.clone(),
+                    )))?;
+                }
             }
-            let outcome = episode.detection.as_ref().map(|d| {
-                Outcome::from_detection(
-                    d,
-                    &episode.object,
-                    Some(&from_euler_xyz_deg(episode.rotation_deg)),
-                    episode.env_steps,
-                )
-            });
             writer.write(&Line::EpisodeEnd(EpisodeEnd {
                 episode: number,
                 mode,
                 object: episode.object.clone(),
-                outcome,
-                per_lm: None,
+                outcome: episode.outcome.clone(),
+                per_lm: if n_lms > 1 {
+                    episode.per_lm.clone()
+                } else {
+                    None
+                },
                 timing: serde_json::Value::Null,
             }))?;
             number += 1;

@@ -221,6 +221,38 @@ struct TrainingKey<'a> {
     sensors: &'a [env_mujoco::SensorSpec],
 }
 
+/// The training environment: the central patch, or with per-LM models one patch per LM.
+fn training_env_config(config: &ExperimentConfig, paths: &RunPaths) -> Result<EnvConfig, RunError> {
+    if config.training_patch_ids().len() > 1 {
+        eval_env_config(config, config.training.agent, paths)
+    } else {
+        env_config(config, config.training.agent, paths)
+    }
+}
+
+/// The model files for the experiment's training setup, one per LM that learns
+/// (`-lm{i}` suffixes when there are several): the same setup in any config maps to the
+/// same files.
+pub fn model_paths(
+    config: &ExperimentConfig,
+    objects: &[String],
+    env_config: &EnvConfig,
+    models_dir: &Path,
+) -> Vec<PathBuf> {
+    let base = model_path(config, objects, env_config, models_dir);
+    let n = config.training_patch_ids().len();
+    if n == 1 {
+        return vec![base];
+    }
+    let stem = base
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    (0..n)
+        .map(|i| base.with_file_name(format!("{stem}-lm{i}.tbsm")))
+        .collect()
+}
+
 /// The model file for the experiment's training setup: the same setup in any config
 /// maps to the same file.
 pub fn model_path(
@@ -255,8 +287,9 @@ pub fn model_path(
 /// Trained models, with the training episodes' States when recording.
 #[derive(Debug)]
 pub struct Trained {
-    /// The models.
-    pub store: Arc<ModelStore>,
+    /// The models, one store per LM (one for all LMs when they share the central
+    /// patch's models).
+    pub stores: Vec<Arc<ModelStore>>,
     /// Training wall time, seconds (0 for a cache hit).
     pub secs: f64,
     /// Per object (in order), its recorded training episodes.
@@ -269,15 +302,19 @@ pub fn train(
     paths: &RunPaths,
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<Trained, RunError> {
-    let env_config = env_config(config, config.training.agent, paths)?;
+    let env_config = training_env_config(config, paths)?;
     let objects = objects(config, &env_config)?;
-    let path = model_path(config, &objects, &env_config, &paths.models_dir);
+    let model_files = model_paths(config, &objects, &env_config, &paths.models_dir);
+    let path = model_files[0].clone();
     let record = paths.record.is_some();
-    if path.is_file() && !record {
-        let store = ModelStore::load(&path)?;
+    if model_files.iter().all(|p| p.is_file()) && !record {
+        let stores = model_files
+            .iter()
+            .map(|p| ModelStore::load(p).map(Arc::new))
+            .collect::<Result<Vec<_>, _>>()?;
         progress(Progress::ModelsCached { path });
         return Ok(Trained {
-            store: Arc::new(store),
+            stores,
             secs: 0.0,
             recorded: Vec::new(),
         });
@@ -292,7 +329,7 @@ pub fn train(
         objects: objects.len(),
     });
     let started = Instant::now();
-    let stores: Vec<(ModelStore, Vec<RecordedEpisode>)> = objects
+    let per_object: Vec<(Vec<ModelStore>, Vec<RecordedEpisode>)> = objects
         .par_iter()
         .enumerate()
         .map(|(i, object)| {
@@ -308,18 +345,22 @@ pub fn train(
             Ok(store)
         })
         .collect::<Result<_, RunError>>()?;
-    let mut store = ModelStore::new();
+    let mut stores: Vec<ModelStore> = model_files.iter().map(|_| ModelStore::new()).collect();
     let mut recorded = Vec::new();
-    for (single, episodes) in stores {
-        for model in single.models() {
-            store.insert(model.clone());
+    for (singles, episodes) in per_object {
+        for (store, single) in stores.iter_mut().zip(singles) {
+            for model in single.models() {
+                store.insert(model.clone());
+            }
         }
         recorded.push(episodes);
     }
     std::fs::create_dir_all(&paths.models_dir).map_err(|e| file_err(&paths.models_dir, e))?;
-    store.save(&path)?;
+    for (store, path) in stores.iter().zip(&model_files) {
+        store.save(path)?;
+    }
     Ok(Trained {
-        store: Arc::new(store),
+        stores: stores.into_iter().map(Arc::new).collect(),
         secs: started.elapsed().as_secs_f64(),
         recorded,
     })
@@ -429,14 +470,15 @@ pub fn run_experiment(
     let started = Instant::now();
     std::fs::create_dir_all(&paths.out_dir).map_err(|e| file_err(&paths.out_dir, e))?;
     check_config_unchanged(config, &paths.out_dir)?;
-    let trained = train(config, paths, progress)?;
-    let (store, train_secs) = (trained.store.clone(), trained.secs);
     let results_path = paths.out_dir.join("episodes.jsonl");
     let previous = finished_episodes(&results_path, &config.name)?;
-    if paths.record.is_some() && config.patches.count > 1 {
+    let lm_counts: BTreeSet<usize> = (0..config.evaluation.len())
+        .map(|i| config.for_condition(i).patches.count)
+        .collect();
+    if paths.record.is_some() && lm_counts.len() > 1 {
         return Err(file_err(
             &results_path,
-            "--record of multi-LM runs is not implemented yet",
+            "--record needs every condition to have the same number of LMs (one stream header)",
         ));
     }
     if paths.record.is_some() && !previous.is_empty() {
@@ -463,10 +505,36 @@ pub fn run_experiment(
     let mut summaries = Vec::new();
     let mut all = Vec::new();
     let base_config = config;
+    // Conditions with the same training setup share one training (and its models).
+    let mut trainings: Vec<(Vec<String>, Trained)> = Vec::new();
+    let mut recorded_train = Vec::new();
+    let mut store_ids: Vec<String> = Vec::new();
     for index in 0..base_config.evaluation.len() {
         let condition_started = Instant::now();
         let condition_config = base_config.for_condition(index);
         let config = &condition_config;
+        let ids = config.training_patch_ids();
+        let train_secs = match trainings.iter().position(|(k, _)| *k == ids) {
+            Some(_) => 0.0,
+            None => {
+                let trained = train(config, paths, progress)?;
+                let secs = trained.secs;
+                if recorded_train.is_empty() {
+                    recorded_train = trained.recorded.clone();
+                }
+                trainings.push((ids.clone(), trained));
+                secs
+            }
+        };
+        let stores = &trainings
+            .iter()
+            .find(|(k, _)| *k == ids)
+            .expect("just inserted")
+            .1
+            .stores;
+        if store_ids.is_empty() {
+            store_ids = stores[0].object_ids().map(str::to_owned).collect();
+        }
         let eval = &config.evaluation[index];
         let env_config = eval_env_config(config, eval.agent, paths)?;
         let objects = objects(config, &env_config)?;
@@ -489,11 +557,11 @@ pub fn run_experiment(
             .par_iter()
             .map(|spec| {
                 let (result, recorded) = with_env(&env_config, |env| {
+                    let record = paths.record.is_some();
                     let run = if config.patches.count > 1 {
-                        crate::multi::evaluate_multi_episode(env, config, &store, spec)
-                            .map(|r| (r, None))
+                        crate::multi::evaluate_multi_episode(env, config, stores, spec, record)
                     } else {
-                        evaluate_episode(env, config, &store, spec, paths.record.is_some())
+                        evaluate_episode(env, config, &stores[0], spec, record)
                     };
                     run.map_err(|source| RunError::Episode {
                         context: format!(
@@ -530,13 +598,13 @@ pub fn run_experiment(
             .collect();
         episodes.sort_by_key(|r| r.episode);
         episodes.dedup_by_key(|r| r.episode);
-        let wall =
-            condition_started.elapsed().as_secs_f64() + if index == 0 { train_secs } else { 0.0 };
+        // The wall time includes this condition's training (none when shared).
+        let wall = condition_started.elapsed().as_secs_f64();
         summaries.push(ExperimentSummary::from_episodes(
             &condition_label(config, index),
             &episodes,
             wall,
-            if index == 0 { train_secs } else { 0.0 },
+            train_secs,
             &condition_options(config, index),
         ));
         all.extend(episodes);
@@ -547,8 +615,14 @@ pub fn run_experiment(
             .expect("the record lock is never poisoned");
         eval.sort_by_key(|(condition, episode, _)| (*condition, *episode));
         let eval: Vec<RecordedEpisode> = eval.into_iter().map(|(_, _, r)| r).collect();
-        let objects: Vec<String> = store.object_ids().map(str::to_owned).collect();
-        crate::record::write_stream(path, config, &objects, &trained.recorded, &eval)?;
+        let recording_config = config.for_condition(0);
+        crate::record::write_stream(
+            path,
+            &recording_config,
+            &store_ids,
+            &recorded_train,
+            &eval,
+        )?;
     }
     tracing::info!(experiment = %config.name, secs = started.elapsed().as_secs_f64(), "experiment finished");
     Ok(ExperimentOutcome {
@@ -607,7 +681,7 @@ pub fn run_single_episode(
         traced: true,
     };
     with_env(&env_config, |env| {
-        evaluate_episode(env, config, &trained.store, &spec, false)
+        evaluate_episode(env, config, &trained.stores[0], &spec, false)
             .map(|(result, _)| result)
             .map_err(|source| RunError::Episode {
                 context: format!("{object} at {rotation_deg:?}"),

@@ -1,0 +1,109 @@
+//! Several LMs on the real environment with two built-in objects: every LM learns its own
+//! models from its own patch (ALGORITHM.md 3.2), and a recorded multi-LM run replays
+//! through the learning modules alone with the same outcomes (STREAM.md).
+
+use std::path::Path;
+
+use learning_module::replay::{run as replay, ReplayOptions};
+use learning_module::stream::{Line, StreamReader};
+use learning_module::ModelStore;
+use orchestrator::config::ExperimentConfig;
+use orchestrator::run::{run_experiment, RunPaths};
+
+const CONFIG: &str = r#"
+name = "tiny_2lms"
+seed = 11
+traced_episodes = 0
+[objects]
+source = "builtin"
+list = "custom"
+names = ["mug", "banana"]
+[training]
+agent = "distant"
+rotations = "custom"
+rotations_euler_xyz_deg = [[0.0, 0.0, 0.0], [0.0, 90.0, 0.0]]
+[patches]
+count = 2
+layout = "paper_grid"
+[voting]
+min_lms_match = 2
+[[evaluation]]
+agent = "distant"
+rotations = "custom"
+rotations_euler_xyz_deg = [[10.0, 20.0, 30.0]]
+noise = "location"
+hypothesis_testing = true
+terminal = { min_eval_steps = 20, max_eval_steps = 40, max_total_steps = 300 }
+"#;
+
+fn paths(root: &Path, record: bool) -> RunPaths {
+    RunPaths {
+        ycb_dir: None,
+        cache_dir: root.join("cache"),
+        models_dir: root.join("models"),
+        out_dir: root.join("out"),
+        record: record.then(|| root.join("run.jsonl")),
+    }
+}
+
+#[test]
+fn every_lm_learns_its_own_models_and_a_recorded_run_replays_the_same() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = ExperimentConfig::parse(CONFIG, Path::new("tiny_2lms.toml")).unwrap();
+    let run = run_experiment(&config, &paths(dir.path(), true), &|_| {}).unwrap();
+    assert_eq!(run.episodes.len(), 2);
+
+    // Two model files, one per LM, each with both objects; the patches are 1 cm apart,
+    // so the LMs' models differ but lie in one frame (their centroids nearly agree).
+    let mut files: Vec<_> = std::fs::read_dir(dir.path().join("models"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    assert_eq!(files.len(), 2, "{files:?}");
+    assert!(files[0].to_string_lossy().ends_with("-lm0.tbsm"));
+    let stores: Vec<ModelStore> = files.iter().map(|f| ModelStore::load(f).unwrap()).collect();
+    for object in ["mug", "banana"] {
+        let models: Vec<_> = stores
+            .iter()
+            .map(|s| s.models().iter().find(|m| m.id() == object).unwrap())
+            .collect();
+        let centroid = |m: &learning_module::ObjectModel| {
+            let n = m.len() as f64;
+            m.locations()
+                .iter()
+                .fold([0.0; 3], |a, p| [a[0] + p[0] / n, a[1] + p[1] / n, a[2] + p[2] / n])
+        };
+        assert_ne!(models[0].locations(), models[1].locations(), "{object}");
+        let (a, b) = (centroid(models[0]), centroid(models[1]));
+        let d = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt();
+        assert!(d < 0.02, "{object}: centroids {d} m apart");
+    }
+
+    // The stream lists both LMs, with every LM's States.
+    let file = std::fs::File::open(dir.path().join("run.jsonl")).unwrap();
+    let (header, mut reader) = StreamReader::new(std::io::BufReader::new(file)).unwrap();
+    assert_eq!(header.lms.len(), 2);
+    assert_eq!(header.vote_matrix, Some(vec![vec![1], vec![0]]));
+    let mut per_lm = [0usize; 2];
+    while let Some(line) = reader.next_line().unwrap() {
+        if let Line::State(s) = line {
+            per_lm[if s.lm == "LM_0" { 0 } else { 1 }] += 1;
+        }
+    }
+    assert!(per_lm[0] > 100 && per_lm[1] > 100, "{per_lm:?}");
+
+    // Replaying it through two voting LMs gives the run's outcomes.
+    let report = replay(&dir.path().join("run.jsonl"), &ReplayOptions::default()).unwrap();
+    assert_eq!(report.episodes, 2);
+    for (replayed, produced) in report.per_episode.iter().zip(&run.episodes) {
+        assert_eq!(replayed.detected_object, produced.detected_object);
+        assert_eq!(replayed.steps, produced.matching_steps);
+        assert_eq!(
+            replayed.terminal_state.as_str(),
+            produced.terminal_state,
+            "episode {}",
+            produced.episode
+        );
+    }
+}
