@@ -8,7 +8,9 @@
 
 use std::io::{BufRead, Write};
 
-use cmp_messages::geometry::{from_euler_xyz_deg, quat_from_wxyz, quat_to_wxyz, to_euler_xyz_deg};
+use cmp_messages::geometry::{
+    from_euler_xyz_deg, geodesic_angle, quat_from_wxyz, quat_to_wxyz, to_euler_xyz_deg,
+};
 use cmp_messages::{
     Features, MorphologicalFeatures, PoseVectors, Quat, Rot3, SenderType, State, Vec3,
 };
@@ -16,6 +18,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::lm::{Detection, TerminalState};
+use crate::voting::{episode_outcome, mean_rotation_error, Outcome as LmOutcome};
 
 /// The `format` value of the header.
 pub const FORMAT: &str = "tbs-observation-stream";
@@ -111,7 +114,8 @@ pub struct Header {
     pub seed: Option<u64>,
     /// The learning modules, in order.
     pub lms: Vec<LmEntry>,
-    /// Per LM, the LM indices it receives votes from; `null` without voting.
+    /// Per LM (in `lms` order), the LM indices it receives votes from; `null`: every LM
+    /// receives the votes of all others (a single LM has none to receive).
     #[serde(default)]
     pub vote_matrix: Option<Vec<Vec<usize>>>,
     /// Summary of the producing run (STREAM.md "header"); the replay reads `learning`,
@@ -121,7 +125,8 @@ pub struct Header {
 }
 
 impl Header {
-    /// A header for a single-LM stream written by this crate.
+    /// A header for a stream written by this crate, without a vote matrix (set
+    /// [`Self::vote_matrix`] for several LMs that do not vote all-to-all).
     pub fn new(producer: Producer, lms: Vec<LmEntry>, config: serde_json::Value) -> Self {
         Self {
             format: FORMAT.into(),
@@ -361,6 +366,15 @@ pub struct Outcome {
     pub env_steps: usize,
 }
 
+fn wxyz(r: &Rot3) -> [f64; 4] {
+    quat_to_wxyz(&Quat::from_rotation_matrix(r))
+}
+
+/// ALGORITHM.md 4.4: Euler degrees rounded to 3 decimals, mod 360.
+fn rounded_euler_xyz_deg(r: &Rot3) -> [f64; 3] {
+    to_euler_xyz_deg(r).map(|a| ((a.rem_euclid(360.0)) * 1000.0).round() / 1000.0)
+}
+
 impl Outcome {
     /// The outcome of `detection` for an episode showing `object` at `true_rotation`.
     pub fn from_detection(
@@ -370,7 +384,6 @@ impl Outcome {
         env_steps: usize,
     ) -> Self {
         let performance = Performance::of(detection, object);
-        let wxyz = |r: &Rot3| quat_to_wxyz(&Quat::from_rotation_matrix(r));
         let rotation_error_deg = if performance.is_correct() {
             true_rotation
                 .and_then(|t| detection.rotation_error(t))
@@ -383,14 +396,63 @@ impl Outcome {
             detected_object: detection.object.clone(),
             performance,
             rotation_quat_wxyz: detection.body_from_model.as_ref().map(wxyz),
-            rotation_euler_xyz_deg: detection.body_from_model.as_ref().map(|r| {
-                // ALGORITHM.md 4.4: rounded to 3 decimals, mod 360.
-                to_euler_xyz_deg(r).map(|a| ((a.rem_euclid(360.0)) * 1000.0).round() / 1000.0)
-            }),
+            rotation_euler_xyz_deg: detection
+                .body_from_model
+                .as_ref()
+                .map(rounded_euler_xyz_deg),
             symmetric_rotations_quat_wxyz: (!detection.symmetric_rotations.is_empty())
                 .then(|| detection.symmetric_rotations.iter().map(wxyz).collect()),
             rotation_error_deg,
             lm_steps: detection.lm_steps,
+            env_steps,
+        }
+    }
+
+    /// The combined outcome of several LMs' detections (ALGORITHM.md 5.4), as the
+    /// multi-LM evaluation episode reports it: the strongest LM label
+    /// ([`episode_outcome`], first LM on ties) with that LM's terminal state, object and
+    /// pose (`time_out` and `confused_mlh` without detections). The rotation error is the
+    /// mean over the LMs labelled `correct` for a `correct` episode
+    /// ([`mean_rotation_error`]) and the chosen LM's MLH pose error for `correct_mlh`.
+    /// `lm_steps` is the episode's matching steps: the env steps at which at least one
+    /// LM processed features.
+    pub fn from_detections(
+        detections: &[&Detection],
+        object: &str,
+        true_rotation: Option<&Rot3>,
+        lm_steps: usize,
+        env_steps: usize,
+    ) -> Self {
+        let (index, label) = episode_outcome(detections, object).unwrap_or((0, LmOutcome::TimeOut));
+        let chosen = detections.get(index).copied();
+        let performance = match label {
+            LmOutcome::Correct => Performance::Correct,
+            LmOutcome::Confused => Performance::Confused,
+            LmOutcome::NoMatch => Performance::NoMatch,
+            LmOutcome::CorrectMlh => Performance::CorrectMlh,
+            LmOutcome::ConfusedMlh | LmOutcome::TimeOut => Performance::ConfusedMlh,
+        };
+        let body_from_model = chosen.and_then(|d| d.body_from_model);
+        let rotation_error = match performance {
+            Performance::Correct => {
+                true_rotation.and_then(|t| mean_rotation_error(detections, object, t))
+            }
+            Performance::CorrectMlh => body_from_model
+                .zip(true_rotation)
+                .map(|(r, t)| geodesic_angle(&r, t)),
+            _ => None,
+        };
+        Self {
+            terminal_state: chosen.map_or(TerminalState::TimeOut, |d| d.terminal_state),
+            detected_object: chosen.and_then(|d| d.object.clone()),
+            performance,
+            rotation_quat_wxyz: body_from_model.as_ref().map(wxyz),
+            rotation_euler_xyz_deg: body_from_model.as_ref().map(rounded_euler_xyz_deg),
+            symmetric_rotations_quat_wxyz: chosen
+                .filter(|d| !d.symmetric_rotations.is_empty())
+                .map(|d| d.symmetric_rotations.iter().map(wxyz).collect()),
+            rotation_error_deg: rotation_error.map(f64::to_degrees),
+            lm_steps,
             env_steps,
         }
     }

@@ -1,5 +1,6 @@
 //! A stream written by a run and replayed gives the same outcomes as the run (issue 4),
-//! and the report has the STREAM.md `--json` shape.
+//! for one LM and for several LMs that vote, and the report has the STREAM.md `--json`
+//! shape.
 
 mod support;
 
@@ -7,12 +8,21 @@ use std::io::Write;
 use std::sync::Arc;
 
 use cmp_messages::geometry::{from_euler_xyz_deg, quat_to_wxyz, sample_uniform_rotation, Quat};
-use learning_module::replay::{self, header_config, ReplayError, ReplayOptions};
-use learning_module::stream::{
-    EpisodeEnd, EpisodeStart, GroundTruth, Header, Line, LmEntry, Mode, Outcome, Producer,
-    StateLine, StreamWriter,
+use cmp_messages::{Rot3, State, Vec3};
+use learning_module::replay::{
+    self, header_config, voting_header_config, ReplayError, ReplayOptions,
 };
-use learning_module::{Learner, LearnerConfig, LearningModule, LmConfig, ModelStore};
+use learning_module::stream::{
+    EpisodeEnd, EpisodeStart, GroundTruth, Header, Line, LmEntry, Mode, Outcome, Performance,
+    Producer, StateLine, StreamWriter,
+};
+use learning_module::voting::{
+    episode_outcome, Outcome as LmOutcome, VoteDisplacement, VotingConfig, VotingLms,
+};
+use learning_module::{
+    Detection, Learner, LearnerConfig, LearningModule, LmConfig, ModelStore, TerminalConfig,
+    TerminalState,
+};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use support::*;
@@ -271,19 +281,16 @@ fn replay_reproduces_the_run_that_wrote_the_stream() {
 }
 
 #[test]
-fn several_lms_and_bad_lines_are_clear_errors() {
+fn no_lms_and_bad_lines_are_clear_errors() {
     let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("five.jsonl");
+    let path = dir.path().join("none.jsonl");
     let mut w = StreamWriter::new(Vec::new());
-    w.write(&header(5, &LearnerConfig::default(), &LmConfig::default()))
+    w.write(&header(0, &LearnerConfig::default(), &LmConfig::default()))
         .unwrap();
     std::fs::write(&path, w.finish().unwrap()).unwrap();
     let err = replay::run(&path, &ReplayOptions::default()).unwrap_err();
-    assert!(
-        matches!(err, ReplayError::Unsupported { line: 1, .. }),
-        "{err}"
-    );
-    assert!(err.to_string().contains("5 LMs"), "{err}");
+    assert!(matches!(err, ReplayError::Invalid { line: 1, .. }), "{err}");
+    assert!(err.to_string().contains("no LMs"), "{err}");
 
     let mut f = std::fs::File::create(&path).unwrap();
     let mut w = StreamWriter::new(Vec::new());
@@ -298,4 +305,554 @@ fn several_lms_and_bad_lines_are_clear_errors() {
     drop(f);
     let err = replay::run(&path, &ReplayOptions::default()).unwrap_err();
     assert!(err.to_string().contains("line 2"), "{err}");
+}
+
+// Streams of several LMs that vote.
+
+/// The multi-LM tests' LMs; patch `i` sits at `PATCH_OFFSETS_M[i]` in the body frame
+/// (7.1: 1 cm apart).
+const N_LMS: usize = 3;
+const PATCH_OFFSETS_M: [[f64; 3]; N_LMS] = [[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.0, 0.01, 0.0]];
+
+fn lm_ids() -> Vec<String> {
+    (0..N_LMS).map(|i| format!("LM_{i}")).collect()
+}
+
+/// Not all-to-all: LM 1 hears LM 0 only.
+fn vote_matrix() -> Vec<Vec<usize>> {
+    vec![vec![1, 2], vec![0], vec![0, 1]]
+}
+
+fn multi_lm_config() -> LmConfig {
+    let mut c = LmConfig::default();
+    // The earliest match after 5 processed steps: the speed of convergence with votes,
+    // not min_eval_steps = 20, decides the step count.
+    c.terminal.min_eval_steps = 5;
+    c
+}
+
+fn multi_voting() -> VotingConfig {
+    VotingConfig {
+        vote_displacement: VoteDisplacement::Consistent,
+        lm_to_lm_vote_matrix: Some(vote_matrix()),
+        min_lms_match: 2,
+    }
+}
+
+fn multi_header(learner: &LearnerConfig, lm: &LmConfig, voting: &VotingConfig) -> Line {
+    let objects: Vec<String> = [mug(), rounded_box(), cylinder()]
+        .iter()
+        .map(|o| o.name.clone())
+        .collect();
+    let mut header = Header::new(
+        Producer {
+            name: "learning-module tests".into(),
+            version: "0".into(),
+            git: None,
+        },
+        lm_ids()
+            .into_iter()
+            .enumerate()
+            .map(|(i, id)| LmEntry {
+                id,
+                sender: format!("patch_{i}"),
+            })
+            .collect(),
+        voting_header_config(learner, lm, voting, &objects),
+    );
+    header.vote_matrix = voting.lm_to_lm_vote_matrix.clone();
+    Line::Header(header)
+}
+
+/// A State that is not delivered (a motor-only step for that LM): no stream line.
+fn absent(i: usize) -> State {
+    let mut s = state_of(
+        &mug().sample(1, &mut ChaCha8Rng::seed_from_u64(0))[0],
+        &Rot3::identity(),
+        &object_position(),
+    );
+    s.sender_id = format!("patch_{i}");
+    s.pass_message = false;
+    s.process_features_in_lm = false;
+    s
+}
+
+/// One eval episode: per env step, the State of each LM (`pass_message = false`:
+/// none). Patch 0 walks the surface; patch `i` sees the surface point nearest to patch
+/// 0's point plus its offset. Every seventh env step no LM gets a State (as after a
+/// jump), LM 2 misses every fourth, and each LM is location-only every fifth step.
+fn multi_eval_steps(
+    object: &SyntheticObject,
+    body_from_model: &Rot3,
+    steps: usize,
+    rng: &mut ChaCha8Rng,
+) -> Vec<Vec<State>> {
+    let cloud = object.sample(10_000, rng);
+    let offsets: Vec<Vec3> = PATCH_OFFSETS_M
+        .iter()
+        .map(|o| body_from_model.inverse() * Vec3::from(*o))
+        .collect();
+    let noise = Noise {
+        location_m: 0.002,
+        pose_deg: 2.0,
+    };
+    surface_walk(&cloud, steps, rng)
+        .into_iter()
+        .enumerate()
+        .map(|(t, p0)| {
+            (0..N_LMS)
+                .map(|i| {
+                    if t % 7 == 6 || (i == 2 && t % 4 == 1) {
+                        return absent(i);
+                    }
+                    let target = p0.location + offsets[i];
+                    let p = cloud
+                        .iter()
+                        .min_by(|a, b| {
+                            (a.location - target)
+                                .norm()
+                                .total_cmp(&(b.location - target).norm())
+                        })
+                        .unwrap();
+                    let mut s = state_of(p, body_from_model, &object_position());
+                    s.sender_id = format!("patch_{i}");
+                    noise.apply(&mut s, rng);
+                    s.process_features_in_lm = (t + i) % 5 != 4;
+                    s
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// What the producing run (VotingLms driven directly, in the order of the
+/// orchestrator's multi-LM episode) ended with.
+#[derive(Debug, Clone)]
+struct Produced {
+    detected_object: Option<String>,
+    terminal_state: TerminalState,
+    performance: Performance,
+    /// Env-step groups in which at least one LM processed features.
+    matching_steps: usize,
+    /// Env steps consumed (the last one included).
+    env_steps: usize,
+    /// The States ran out before the terminal condition.
+    exhausted: bool,
+    rotation_error_deg: Option<f64>,
+    per_lm: Vec<Detection>,
+}
+
+/// The multi-LM episode loop: all LMs step, count a matching step if any processed,
+/// stop when done, else time out at `max_total_steps` env steps or `max_eval_steps`
+/// matching steps; time out when the States run out.
+fn produce_episode(
+    voting: &mut VotingLms,
+    steps: &[Vec<State>],
+    terminal: &TerminalConfig,
+    object: &str,
+    truth: &Rot3,
+) -> Produced {
+    voting.reset();
+    let (mut matching_steps, mut env_steps, mut exhausted) = (0, 0, true);
+    for (env_step, states) in steps.iter().enumerate() {
+        env_steps = env_step + 1;
+        let step = voting.step(states).unwrap();
+        if step.results.iter().any(|r| r.processed) {
+            matching_steps += 1;
+        }
+        if voting.is_done() {
+            exhausted = false;
+            break;
+        }
+        if env_step >= terminal.max_total_steps || matching_steps >= terminal.max_eval_steps {
+            voting.time_out();
+            exhausted = false;
+            break;
+        }
+    }
+    let per_lm = voting.time_out();
+    let refs: Vec<&Detection> = per_lm.iter().collect();
+    let (best, label) = episode_outcome(&refs, object).unwrap();
+    let performance = match label {
+        LmOutcome::Correct => Performance::Correct,
+        LmOutcome::Confused => Performance::Confused,
+        LmOutcome::NoMatch => Performance::NoMatch,
+        LmOutcome::CorrectMlh => Performance::CorrectMlh,
+        LmOutcome::ConfusedMlh | LmOutcome::TimeOut => Performance::ConfusedMlh,
+    };
+    let rotation_error_deg = match performance {
+        Performance::Correct => {
+            let errors: Vec<f64> = per_lm
+                .iter()
+                .filter(|d| {
+                    d.terminal_state == TerminalState::Match && d.object.as_deref() == Some(object)
+                })
+                .filter_map(|d| d.rotation_error(truth))
+                .collect();
+            Some(errors.iter().sum::<f64>() / errors.len() as f64)
+        }
+        Performance::CorrectMlh => per_lm[best]
+            .body_from_model
+            .map(|r| cmp_messages::geometry::geodesic_angle(&r, truth)),
+        _ => None,
+    }
+    .map(f64::to_degrees);
+    Produced {
+        detected_object: per_lm[best].object.clone(),
+        terminal_state: per_lm[best].terminal_state,
+        performance,
+        matching_steps,
+        env_steps,
+        exhausted,
+        rotation_error_deg,
+        per_lm,
+    }
+}
+
+fn voting_lms(stores: &[Arc<ModelStore>], lm: &LmConfig, voting: &VotingConfig) -> VotingLms {
+    let lms = stores
+        .iter()
+        .map(|s| LearningModule::new(lm.clone(), s.clone()).unwrap())
+        .collect();
+    VotingLms::new(lms, voting.clone()).unwrap()
+}
+
+/// A 3-LM run: every LM learns 3 objects at 2 rotations from its own train lines (LM 2
+/// misses every third step), then 4 eval episodes with the LMs voting, the last one too
+/// short to finish. Returns the stream, the run's per-LM stores, each eval episode's
+/// object, ground truth and the States the stream holds, and the run's results.
+#[allow(clippy::type_complexity)]
+fn produce_multi() -> (
+    Vec<u8>,
+    Vec<Arc<ModelStore>>,
+    Vec<(String, Rot3, Vec<Vec<State>>)>,
+    Vec<Produced>,
+) {
+    let mut rng = ChaCha8Rng::seed_from_u64(33);
+    let objects = [mug(), rounded_box(), cylinder()];
+    let learner_config = LearnerConfig::default();
+    let lm_config = multi_lm_config();
+    let voting = multi_voting();
+    let ids = lm_ids();
+    let mut w = StreamWriter::new(Vec::new());
+    w.write(&multi_header(&learner_config, &lm_config, &voting))
+        .unwrap();
+    let mut learners: Vec<Learner> = (0..N_LMS)
+        .map(|_| Learner::new(learner_config.clone()).unwrap())
+        .collect();
+    let mut stores: Vec<ModelStore> = (0..N_LMS).map(|_| ModelStore::new()).collect();
+    let mut episode = 0;
+    for (epoch, euler) in [[0.0, 0.0, 0.0], [0.0, 90.0, 0.0]].iter().enumerate() {
+        let body_from_model = from_euler_xyz_deg(*euler);
+        for object in &objects {
+            w.write(&start(
+                episode,
+                Mode::Train,
+                epoch,
+                &object.name,
+                &body_from_model,
+            ))
+            .unwrap();
+            let gt = GroundTruth {
+                object: object.name.clone(),
+                rotation_quat_wxyz: quat_to_wxyz(&Quat::from_rotation_matrix(&body_from_model)),
+                position: object_position().into(),
+            };
+            let mut points: Vec<_> = (0..N_LMS)
+                .map(|_| object.sample(500, &mut rng).into_iter())
+                .collect();
+            for step in 0..500 {
+                for (i, lm_points) in points.iter_mut().enumerate() {
+                    let p = lm_points.next().unwrap();
+                    if i == 2 && step % 3 == 0 {
+                        continue;
+                    }
+                    let mut state = state_of(&p, &body_from_model, &object_position());
+                    state.sender_id = format!("patch_{i}");
+                    learners[i].observe(&state).unwrap();
+                    w.write(&Line::State(StateLine::from_state(
+                        episode,
+                        step,
+                        &ids[i],
+                        &state,
+                        Some(gt.clone()),
+                    )))
+                    .unwrap();
+                }
+            }
+            for (learner, store) in learners.iter_mut().zip(&mut stores) {
+                learner.finish_episode(store, &object.name, &body_from_model, &object_position());
+            }
+            w.write(&Line::EpisodeEnd(EpisodeEnd {
+                episode,
+                mode: Mode::Train,
+                object: object.name.clone(),
+                outcome: None,
+                per_lm: None,
+                timing: serde_json::json!({"train_secs": 0.0}),
+            }))
+            .unwrap();
+            episode += 1;
+        }
+    }
+    let stores: Vec<Arc<ModelStore>> = stores.into_iter().map(Arc::new).collect();
+    let mut lms = voting_lms(&stores, &lm_config, &voting);
+    let (mut recorded, mut produced) = (Vec::new(), Vec::new());
+    let evals = [
+        (&objects[0], 50),
+        (&objects[1], 50),
+        (&objects[2], 50),
+        (&objects[0], 8),
+    ];
+    for (epoch, (object, steps)) in evals.into_iter().enumerate() {
+        let body_from_model = sample_uniform_rotation(&mut rng);
+        let all_steps = multi_eval_steps(object, &body_from_model, steps, &mut rng);
+        let result = produce_episode(
+            &mut lms,
+            &all_steps,
+            &lm_config.terminal,
+            &object.name,
+            &body_from_model,
+        );
+        // The stream holds what the LMs consumed: the env steps up to the terminal one.
+        let consumed = all_steps[..result.env_steps].to_vec();
+        w.write(&start(
+            episode,
+            Mode::Eval,
+            epoch,
+            &object.name,
+            &body_from_model,
+        ))
+        .unwrap();
+        for (env_step, states) in consumed.iter().enumerate() {
+            for (id, state) in ids.iter().zip(states) {
+                if state.pass_message {
+                    w.write(&Line::State(StateLine::from_state(
+                        episode, env_step, id, state, None,
+                    )))
+                    .unwrap();
+                }
+            }
+        }
+        let chosen = result
+            .per_lm
+            .iter()
+            .find(|d| {
+                d.terminal_state == result.terminal_state && d.object == result.detected_object
+            })
+            .unwrap();
+        let outcome = Outcome {
+            terminal_state: result.terminal_state,
+            detected_object: result.detected_object.clone(),
+            performance: result.performance,
+            rotation_quat_wxyz: chosen
+                .body_from_model
+                .map(|r| quat_to_wxyz(&Quat::from_rotation_matrix(&r))),
+            rotation_euler_xyz_deg: None,
+            symmetric_rotations_quat_wxyz: None,
+            rotation_error_deg: result.rotation_error_deg,
+            lm_steps: result.matching_steps,
+            env_steps: result.env_steps,
+        };
+        let per_lm = result
+            .per_lm
+            .iter()
+            .map(|d| {
+                Outcome::from_detection(d, &object.name, Some(&body_from_model), result.env_steps)
+            })
+            .collect();
+        w.write(&Line::EpisodeEnd(EpisodeEnd {
+            episode,
+            mode: Mode::Eval,
+            object: object.name.clone(),
+            outcome: Some(outcome),
+            per_lm: Some(per_lm),
+            timing: serde_json::json!({}),
+        }))
+        .unwrap();
+        recorded.push((object.name.clone(), body_from_model, consumed));
+        produced.push(result);
+        episode += 1;
+    }
+    (w.finish().unwrap(), stores, recorded, produced)
+}
+
+fn assert_same(report: &replay::ReplayReport, produced: &[Produced], what: &str) {
+    assert_eq!(report.episodes, produced.len(), "{what}");
+    for (e, p) in report.per_episode.iter().zip(produced) {
+        let got = (&e.detected_object, e.terminal_state, e.steps);
+        let want = (&p.detected_object, p.terminal_state, p.matching_steps);
+        assert_eq!(got, want, "{what}: episode {}", e.episode);
+    }
+}
+
+#[test]
+fn multi_lm_replay_reproduces_the_voting_run() {
+    let (bytes, stores, recorded, produced) = produce_multi();
+    for p in &produced {
+        eprintln!(
+            "produced: {:?} {:?} after {} matching steps, {} env steps{}",
+            p.detected_object,
+            p.terminal_state,
+            p.matching_steps,
+            p.env_steps,
+            if p.exhausted { " (exhausted)" } else { "" }
+        );
+    }
+    // The run exercises matches, episode ends before the path does and a short episode.
+    assert!(produced[..3]
+        .iter()
+        .all(|p| p.terminal_state == TerminalState::Match && !p.exhausted));
+    assert!(produced[3].exhausted);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("voting.jsonl");
+    std::fs::write(&path, &bytes).unwrap();
+
+    let report = replay::run(&path, &ReplayOptions::default()).unwrap();
+    assert_same(&report, &produced, "replay");
+    for (e, p) in report.per_episode.iter().zip(&produced) {
+        assert_eq!(e.performance, p.performance, "episode {}", e.episode);
+        assert_eq!(e.correct, p.performance.is_correct());
+        assert_eq!(e.stream_exhausted, p.exhausted, "episode {}", e.episode);
+        match (e.rotation_error_deg, p.rotation_error_deg) {
+            (Some(a), Some(b)) => assert!((a - b).abs() < 1e-9, "{a} vs {b}"),
+            (a, b) => assert_eq!(a, b),
+        }
+        assert!(e.lm_step_ms_median.is_some());
+    }
+    let a = &report.agreement_pct;
+    assert_eq!(
+        (a.detected_object, a.terminal_state, a.steps),
+        (Some(100.0), Some(100.0), Some(100.0))
+    );
+    assert!(
+        report.per_episode[..3].iter().all(|e| e.correct),
+        "{report:#?}"
+    );
+
+    // Overrides reach the voting replay; the expected results are the producing loop's
+    // on the States the stream holds, with the same configs.
+    let rerun = |lm: &LmConfig, voting: &VotingConfig| -> Vec<Produced> {
+        let mut lms = voting_lms(&stores, lm, voting);
+        recorded
+            .iter()
+            .map(|(object, truth, steps)| {
+                produce_episode(&mut lms, steps, &lm.terminal, object, truth)
+            })
+            .collect()
+    };
+    // Env step 6 has no States: the run times out there, before the group of step 7.
+    let mut short = multi_lm_config();
+    short.terminal.max_total_steps = 6;
+    let expected = rerun(&short, &multi_voting());
+    assert!(expected[..3]
+        .iter()
+        .all(|p| p.terminal_state == TerminalState::TimeOut && p.matching_steps == 6));
+    let mut options = ReplayOptions::default();
+    options.set("terminal.max_total_steps=6").unwrap();
+    let report = replay::run(&path, &options).unwrap();
+    assert_same(&report, &expected, "max_total_steps 6");
+    assert!(!report.per_episode[0].stream_exhausted);
+
+    // The match count and the vote transform: one match ends an episode (earlier than
+    // two), three cannot be reached before the stream ends (the third LM still runs).
+    for (count, transform) in [(1, "monty_transpose"), (3, "consistent")] {
+        let mut voting = multi_voting();
+        voting.min_lms_match = count;
+        voting.vote_displacement = serde_json::from_value(transform.into()).unwrap();
+        let expected = rerun(&multi_lm_config(), &voting);
+        let mut options = ReplayOptions::default();
+        options
+            .set(&format!("terminal.match_count={count}"))
+            .unwrap();
+        options
+            .set(&format!("lm.vote_displacement={transform}"))
+            .unwrap();
+        let report = replay::run(&path, &options).unwrap();
+        let what = format!("match_count {count}");
+        assert_same(&report, &expected, &what);
+        for (e, p) in report.per_episode.iter().zip(&expected) {
+            assert_eq!(
+                e.stream_exhausted, p.exhausted,
+                "{what}: episode {}",
+                e.episode
+            );
+        }
+        if count == 1 {
+            assert!(
+                expected
+                    .iter()
+                    .zip(&produced)
+                    .any(|(e, p)| e.matching_steps < p.matching_steps),
+                "one match ends some episode earlier"
+            );
+        } else {
+            assert!(expected.iter().all(|p| p.exhausted), "{expected:#?}");
+        }
+    }
+}
+
+#[test]
+fn multi_lm_stream_errors_name_the_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.jsonl");
+    let learner = LearnerConfig::default();
+    let lm = multi_lm_config();
+    let body_from_model = Rot3::identity();
+    let state = state_of(
+        &mug().sample(1, &mut ChaCha8Rng::seed_from_u64(1))[0],
+        &body_from_model,
+        &object_position(),
+    );
+    // An eval-only stream whose episode has one state line per given (LM id, env step),
+    // from line 3 on.
+    let write = |voting: &VotingConfig, lines: &[(&str, usize)]| {
+        let mut w = StreamWriter::new(Vec::new());
+        w.write(&multi_header(&learner, &lm, voting)).unwrap();
+        w.write(&start(0, Mode::Eval, 0, "mug", &body_from_model))
+            .unwrap();
+        for (id, env_step) in lines {
+            w.write(&Line::State(StateLine::from_state(
+                0, *env_step, id, &state, None,
+            )))
+            .unwrap();
+        }
+        w.write(&Line::EpisodeEnd(EpisodeEnd {
+            episode: 0,
+            mode: Mode::Eval,
+            object: "mug".into(),
+            outcome: None,
+            per_lm: None,
+            timing: serde_json::Value::Null,
+        }))
+        .unwrap();
+        std::fs::write(&path, w.finish().unwrap()).unwrap();
+        replay::run(&path, &ReplayOptions::default())
+    };
+
+    // A correct stream replays (the episode ends with the stream).
+    let ok = write(&multi_voting(), &[("LM_0", 0), ("LM_1", 0), ("LM_2", 1)]).unwrap();
+    assert!(ok.per_episode[0].stream_exhausted);
+    assert_eq!(ok.per_episode[0].steps, 2);
+
+    let err = write(&multi_voting(), &[("LM_0", 0), ("LM_7", 0)]).unwrap_err();
+    assert!(matches!(err, ReplayError::Invalid { line: 4, .. }), "{err}");
+    let text = err.to_string();
+    assert!(
+        text.contains("line 4") && text.contains("LM_7") && text.contains("bad.jsonl"),
+        "{text}"
+    );
+    let err = write(&multi_voting(), &[("LM_0", 0), ("LM_0", 0)]).unwrap_err();
+    assert!(matches!(err, ReplayError::Invalid { line: 4, .. }), "{err}");
+    let err = write(&multi_voting(), &[("LM_0", 1), ("LM_1", 0)]).unwrap_err();
+    assert!(matches!(err, ReplayError::Invalid { line: 4, .. }), "{err}");
+
+    // A vote matrix that does not fit the LMs names the header key.
+    let mut bad = multi_voting();
+    bad.lm_to_lm_vote_matrix = Some(vec![vec![1], vec![1], vec![0]]);
+    let err = write(&bad, &[]).unwrap_err();
+    assert!(
+        matches!(&err, ReplayError::Config { key, .. } if key == "vote_matrix[1][0]"),
+        "{err}"
+    );
 }
