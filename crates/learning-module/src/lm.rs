@@ -136,6 +136,10 @@ pub struct LearningModule {
     no_match: bool,
     symmetry_evidence: usize,
     detection: Option<Detection>,
+    /// In a multi-LM episode, this LM's current terminal state (Monty's
+    /// `terminal_state` before the episode ends; a `match` can fall back) and the
+    /// symmetric pose set of its last `match`.
+    individual: Option<(TerminalState, Vec<usize>)>,
     /// Remaining steps of the current sampling burst (4.6).
     burst_left: usize,
     /// `Hypotheses::best` of every object, refreshed whenever evidence changes.
@@ -164,6 +168,7 @@ impl LearningModule {
             no_match: false,
             symmetry_evidence: 0,
             detection: None,
+            individual: None,
             burst_left: 0,
             best: vec![None; n],
         }
@@ -433,6 +438,61 @@ impl LearningModule {
             self.finish(TerminalState::TimeOut, None);
         }
         self.detection.as_ref().map(|d| d.terminal_state)
+    }
+
+    /// ALGORITHM.md 5.4 / Monty's `update_terminal_condition` for one LM of several,
+    /// after votes, on every processed step once the episode's matching steps exceed
+    /// `min_eval_steps`, whether or not this LM processed the step. Unlike
+    /// [`Self::check_terminal`] nothing is final: a `match` falls back to none when the
+    /// object or pose is no longer unique, and the LM keeps updating and voting until
+    /// [`Self::finish_individual`] ends its episode. Returns the current state.
+    pub fn update_individual_terminal(&mut self) -> Option<TerminalState> {
+        if self.detection.is_some() {
+            return self.detection.as_ref().map(|d| d.terminal_state);
+        }
+        let was_match = matches!(self.individual, Some((TerminalState::Match, _)));
+        if self.possible_matches.is_empty() {
+            self.individual = Some((TerminalState::NoMatch, Vec::new()));
+        } else if self.lm_steps > 0 && self.possible_matches.len() == 1 {
+            match self.check_match() {
+                Some(symmetric) => self.individual = Some((TerminalState::Match, symmetric)),
+                None if was_match => self.individual = None,
+                None => {}
+            }
+        } else {
+            self.clear_possible_flags();
+            if was_match {
+                self.individual = None;
+            }
+        }
+        // Votes that restored a possible match clear `no_match` (5.3).
+        if matches!(self.individual, Some((TerminalState::NoMatch, _))) && !self.no_match {
+            self.individual = None;
+        }
+        self.individual.as_ref().map(|(t, _)| *t)
+    }
+
+    /// Ends a multi-LM episode for this LM: with its current `match` (and symmetric
+    /// set) or `no_match` if it has one, else as a time-out on the MLH.
+    pub fn finish_individual(&mut self) -> &Detection {
+        if self.detection.is_none() {
+            match self.individual.take() {
+                Some((TerminalState::Match, symmetric)) => {
+                    self.finish(TerminalState::Match, Some(symmetric))
+                }
+                Some((TerminalState::NoMatch, _)) => self.finish(TerminalState::NoMatch, None),
+                _ => self.finish(TerminalState::TimeOut, None),
+            }
+        }
+        self.detection.as_ref().expect("finish sets the detection")
+    }
+
+    /// The current multi-LM state of [`Self::update_individual_terminal`].
+    pub fn individual_terminal(&self) -> Option<TerminalState> {
+        self.detection
+            .as_ref()
+            .map(|d| d.terminal_state)
+            .or(self.individual.as_ref().map(|(t, _)| *t))
     }
 
     /// Ends the episode as a time-out now (e.g. the env-step limit or an exhausted

@@ -356,6 +356,8 @@ pub struct VotingLms {
     lms: Vec<LearningModule>,
     config: VotingConfig,
     parallel: bool,
+    /// Steps on which at least one LM processed features (Monty's `matching_steps`).
+    matching_steps: usize,
 }
 
 impl VotingLms {
@@ -366,6 +368,7 @@ impl VotingLms {
             lms,
             config,
             parallel: true,
+            matching_steps: 0,
         })
     }
 
@@ -382,6 +385,12 @@ impl VotingLms {
     /// Starts a new episode in every LM.
     pub fn reset(&mut self) {
         self.lms.iter_mut().for_each(LearningModule::reset);
+        self.matching_steps = 0;
+    }
+
+    /// Steps so far on which at least one LM processed features (4.4 `matching_steps`).
+    pub fn matching_steps(&self) -> usize {
+        self.matching_steps
     }
 
     /// True once every LM has a detection.
@@ -389,11 +398,12 @@ impl VotingLms {
         self.lms.iter().all(LearningModule::is_done)
     }
 
-    /// Ends the episode now: every LM without a detection times out.
+    /// Ends the episode now (Monty's `_set_time_outs`): an LM currently in `match` or
+    /// `no_match` keeps it, every other LM times out.
     pub fn time_out(&mut self) -> Vec<Detection> {
         self.lms
             .iter_mut()
-            .map(|lm| lm.time_out().clone())
+            .map(|lm| lm.finish_individual().clone())
             .collect()
     }
 
@@ -450,20 +460,29 @@ impl VotingLms {
                 );
             }
         }
-        for (lm, result) in self.lms.iter_mut().zip(&mut results) {
-            if result.processed && !lm.is_done() {
-                lm.check_terminal();
+        // 4.4 / 5.4 (Monty `_set_step_type_and_check_if_done`): only steps on which an
+        // LM processed features count and are checked; once they exceed
+        // `min_eval_steps`, every LM's current state is updated (also LMs that did not
+        // process this step), and the episode ends when `min_lms_match` LMs are in
+        // `match` at once or every LM is in `no_match`.
+        if results.iter().any(|r| r.processed) && !self.is_done() {
+            self.matching_steps += 1;
+            let min_steps = self.lms[0].config().terminal.min_eval_steps;
+            if self.matching_steps > min_steps {
+                let states: Vec<Option<TerminalState>> = self
+                    .lms
+                    .iter_mut()
+                    .map(LearningModule::update_individual_terminal)
+                    .collect();
+                let matched = states
+                    .iter()
+                    .filter(|s| **s == Some(TerminalState::Match))
+                    .count();
+                let all_no_match = states.iter().all(|s| *s == Some(TerminalState::NoMatch));
+                if matched >= self.config.min_lms_match.min(n) || all_no_match {
+                    self.time_out();
+                }
             }
-        }
-        let matched = self
-            .lms
-            .iter()
-            .filter(|lm| lm.detection().map(|d| d.terminal_state) == Some(TerminalState::Match))
-            .count();
-        if matched >= self.config.min_lms_match.min(n) {
-            self.lms.iter_mut().for_each(|lm| {
-                lm.time_out();
-            });
         }
         for (lm, result) in self.lms.iter().zip(&mut results) {
             result.terminal_state = lm.detection().map(|d| d.terminal_state);

@@ -338,3 +338,50 @@ fn serial_and_parallel_updates_agree_bit_for_bit() {
     }
     assert_eq!(runs[0], runs[1]);
 }
+
+/// ALGORITHM.md 4.4 / 5.4: the minimum-step rule counts the episode's matching steps
+/// (Monty's `matching_steps`), not each LM's own, and every LM's state is updated on
+/// every checked step. LM 1 receives nothing for the first 10 steps; with the default
+/// `min_eval_steps` (20) and both LMs required to match, the episode still ends before
+/// LM 1 has 21 processed steps of its own.
+#[test]
+fn the_minimum_step_rule_counts_the_episode_steps_not_each_lms() {
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let store = memory(&mut rng);
+    let config = LmConfig::default();
+    assert_eq!(config.terminal.min_eval_steps, 20);
+    let lms = (0..2)
+        .map(|_| LearningModule::new(config.clone(), store.clone()).unwrap())
+        .collect();
+    let mut lms = VotingLms::new(lms, VotingConfig::default()).unwrap();
+    let object = mug();
+    let cloud = object.sample(20_000, &mut rng);
+    let body_from_model = sample_uniform_rotation(&mut rng);
+    let path = two_patch_path(&cloud, &body_from_model, 80, &mut rng);
+    let late = 10;
+    let mut ended = None;
+    for (t, step) in path.iter().enumerate() {
+        let mut s = states(step, &body_from_model, Noise::NONE, &mut rng);
+        if t < late {
+            s[1].pass_message = false;
+        }
+        if lms.step(&s).unwrap().done {
+            ended = Some(t + 1);
+            break;
+        }
+    }
+    let ended = ended.expect("the episode ended");
+    let own_steps: Vec<usize> = lms.lms().iter().map(LearningModule::lm_steps).collect();
+    eprintln!("ended after {ended} steps; LM steps {own_steps:?}");
+    assert_eq!(lms.matching_steps(), ended);
+    assert!(ended > 20, "no match before the 21st step: {ended}");
+    assert!(
+        own_steps[1] <= 20,
+        "LM 1 had {} steps of its own",
+        own_steps[1]
+    );
+    for d in lms.detections() {
+        assert_eq!(d.terminal_state, learning_module::TerminalState::Match);
+        assert_eq!(d.object.as_deref(), Some(object.name.as_str()));
+    }
+}

@@ -158,9 +158,10 @@ pub fn evaluate_multi_episode<E: Environment>(
             eval_sm_config(eval),
             spec.seed.wrapping_add(i as u64),
         )?);
-        let store = stores.get(i).or(stores.first()).ok_or_else(|| {
-            EpisodeError::Env("no models for the multi-LM episode".into())
-        })?;
+        let store = stores
+            .get(i)
+            .or(stores.first())
+            .ok_or_else(|| EpisodeError::Env("no models for the multi-LM episode".into()))?;
         lms.push(LearningModule::new(lm_config.clone(), store.clone())?);
         gsgs.push(GoalStateGenerator::new(
             config.gsg.clone(),
@@ -288,7 +289,12 @@ pub fn evaluate_multi_episode<E: Environment>(
     let _ = AgentKind::Distant;
     let recorded = record.then(|| {
         let of = |d: &learning_module::Detection| {
-            learning_module::stream::Outcome::from_detection(d, &spec.object, Some(&truth), env_steps)
+            learning_module::stream::Outcome::from_detection(
+                d,
+                &spec.object,
+                Some(&truth),
+                env_steps,
+            )
         };
         let outcome = chosen.map(|d| {
             let mut o = of(d);

@@ -616,13 +616,7 @@ pub fn run_experiment(
         eval.sort_by_key(|(condition, episode, _)| (*condition, *episode));
         let eval: Vec<RecordedEpisode> = eval.into_iter().map(|(_, _, r)| r).collect();
         let recording_config = config.for_condition(0);
-        crate::record::write_stream(
-            path,
-            &recording_config,
-            &store_ids,
-            &recorded_train,
-            &eval,
-        )?;
+        crate::record::write_stream(path, &recording_config, &store_ids, &recorded_train, &eval)?;
     }
     tracing::info!(experiment = %config.name, secs = started.elapsed().as_secs_f64(), "experiment finished");
     Ok(ExperimentOutcome {

@@ -70,9 +70,9 @@ fn every_lm_learns_its_own_models_and_a_recorded_run_replays_the_same() {
             .collect();
         let centroid = |m: &learning_module::ObjectModel| {
             let n = m.len() as f64;
-            m.locations()
-                .iter()
-                .fold([0.0; 3], |a, p| [a[0] + p[0] / n, a[1] + p[1] / n, a[2] + p[2] / n])
+            m.locations().iter().fold([0.0; 3], |a, p| {
+                [a[0] + p[0] / n, a[1] + p[1] / n, a[2] + p[2] / n]
+            })
         };
         assert_ne!(models[0].locations(), models[1].locations(), "{object}");
         let (a, b) = (centroid(models[0]), centroid(models[1]));
