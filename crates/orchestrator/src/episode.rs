@@ -491,6 +491,7 @@ pub fn evaluate_episode<E: Environment>(
         symmetric_poses: detection.symmetric_rotations.len(),
         rotation_error_deg: rotation_error.map(f64::to_degrees),
         matching_steps: lm.lm_steps(),
+        lm_steps: vec![lm.lm_steps()],
         env_steps,
         jumps,
         jumps_succeeded,

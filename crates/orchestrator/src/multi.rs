@@ -335,6 +335,7 @@ pub fn evaluate_multi_episode<E: Environment>(
         symmetric_poses: chosen.map_or(0, |d| d.symmetric_rotations.len()),
         rotation_error_deg: rotation_error.map(f64::to_degrees),
         matching_steps,
+        lm_steps: voting.lms().iter().map(LearningModule::lm_steps).collect(),
         env_steps,
         jumps,
         jumps_succeeded: landed,

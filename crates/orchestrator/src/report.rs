@@ -67,11 +67,12 @@ pub enum ReportError {
 }
 
 /// The columns of [`markdown_table`], in order.
-const TABLE_COLUMNS: [&str; 11] = [
+const TABLE_COLUMNS: [&str; 12] = [
     "Experiment",
     "% Correct",
     "% Used MLH",
     "Match Steps (median)",
+    "LM Steps (median)",
     "Rot. Err median (deg)",
     "Rot. Err mean (deg)",
     "Run Time (min)",
@@ -110,13 +111,14 @@ pub fn markdown_table(summaries: &[ExperimentSummary]) -> String {
 }
 
 /// The cells of one table row, in [`TABLE_COLUMNS`] order.
-fn table_row(summary: &ExperimentSummary) -> [String; 11] {
+fn table_row(summary: &ExperimentSummary) -> [String; 12] {
     let rotation = |deg: Option<f64>| deg.map_or_else(|| "n/a".to_owned(), |d| format!("{d:.2}"));
     [
         summary.experiment.replace('|', "\\|"),
         format!("{:.2}", summary.accuracy_pct),
         format!("{:.2}", summary.used_mlh_pct),
         format!("{:.0}", summary.median_match_steps.round()),
+        format!("{:.0}", summary.median_lm_steps.round()),
         rotation(summary.rotation_error_median_deg),
         rotation(summary.rotation_error_mean_deg),
         format!("{:.1}", summary.wall_secs / 60.0),
@@ -199,6 +201,7 @@ pub(crate) mod tests {
             symmetric_poses: 0,
             rotation_error_deg: performance.is_correct().then_some(4.0),
             matching_steps: 30,
+            lm_steps: vec![30],
             env_steps: 40,
             jumps: 1,
             jumps_succeeded: 1,
@@ -246,6 +249,7 @@ pub(crate) mod tests {
             used_mlh_pct: 2.142857,
             median_match_steps: 28.5,
             mean_match_steps: 31.25,
+            median_lm_steps: 24.0,
             rotation_error_median_deg: rotation,
             rotation_error_mean_deg: rotation.map(|r| r + 1.0),
             wall_secs: 754.0,
@@ -274,20 +278,20 @@ pub(crate) mod tests {
         let lines: Vec<&str> = text.lines().collect();
         assert_eq!(
             lines[0],
-            "| Experiment | % Correct | % Used MLH | Match Steps (median) | Rot. Err median (deg) \
-             | Rot. Err mean (deg) | Run Time (min) | Ep. Time (s) | Episodes | LM step (ms) \
-             | Render step (ms) |"
+            "| Experiment | % Correct | % Used MLH | Match Steps (median) | LM Steps (median) \
+             | Rot. Err median (deg) | Rot. Err mean (deg) | Run Time (min) | Ep. Time (s) \
+             | Episodes | LM step (ms) | Render step (ms) |"
         );
-        assert_eq!(lines[1], format!("|{}", "---|".repeat(11)));
+        assert_eq!(lines[1], format!("|{}", "---|".repeat(12)));
         assert_eq!(
             lines[2],
-            "| base_config_10distinctobj_dist_agent | 98.57 | 2.14 | 29 | 10.29 | 11.29 | 12.6 \
-             | 5.13 | 140 | 12.35 | 2.50 |"
+            "| base_config_10distinctobj_dist_agent | 98.57 | 2.14 | 29 | 24 | 10.29 | 11.29 \
+             | 12.6 | 5.13 | 140 | 12.35 | 2.50 |"
         );
         assert_eq!(
             lines[3],
-            "| randrot_noise_10simobj_surf_agent | 100.00 | 2.14 | 29 | n/a | n/a | 12.6 | 5.13 \
-             | 140 | 12.35 | 2.50 |"
+            "| randrot_noise_10simobj_surf_agent | 100.00 | 2.14 | 29 | 24 | n/a | n/a | 12.6 \
+             | 5.13 | 140 | 12.35 | 2.50 |"
         );
         let table_rows = lines.iter().filter(|l| l.starts_with('|')).count();
         assert_eq!(table_rows, 2 + 2);
@@ -327,6 +331,7 @@ pub(crate) mod tests {
             "accuracy_pct",
             "used_mlh_pct",
             "median_match_steps",
+            "median_lm_steps",
             "rotation_error_median_deg",
             "rotation_error_mean_deg",
             "wall_secs",

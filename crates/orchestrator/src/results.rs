@@ -83,8 +83,13 @@ pub struct EpisodeResult {
     pub symmetric_poses: usize,
     /// Geodesic rotation error in degrees, for correct and correct_mlh episodes.
     pub rotation_error_deg: Option<f64>,
-    /// LM processed (feature) steps: Monty's `matching_steps`.
+    /// LM processed (feature) steps: Monty's `matching_steps` (with several LMs, the
+    /// steps on which at least one LM processed features).
     pub matching_steps: usize,
+    /// Each LM's own processed steps (Monty's per-LM `num_steps`, which the paper's
+    /// Fig. 6 plots); one entry for one LM.
+    #[serde(default)]
+    pub lm_steps: Vec<usize>,
     /// All environment steps after positioning: Monty's `monty_steps`.
     pub env_steps: usize,
     /// Jumps proposed by the goal-state generator and executed.
@@ -126,6 +131,10 @@ pub struct ExperimentSummary {
     pub median_match_steps: f64,
     /// Mean matching steps over all episodes (Monty's "Match Steps").
     pub mean_match_steps: f64,
+    /// Median over every LM of every episode of its own processed steps (the paper's
+    /// Fig. 6 steps; equal to `median_match_steps` for one LM).
+    #[serde(default)]
+    pub median_lm_steps: f64,
     /// Median rotation error over correct episodes, degrees.
     pub rotation_error_median_deg: Option<f64>,
     /// Mean rotation error over correct episodes, degrees (Monty's CSV column).
@@ -182,6 +191,17 @@ impl ExperimentSummary {
             }
         };
         let steps: Vec<f64> = episodes.iter().map(|e| e.matching_steps as f64).collect();
+        // Results written before per-LM steps were kept count as one LM.
+        let lm_steps: Vec<f64> = episodes
+            .iter()
+            .flat_map(|e| {
+                if e.lm_steps.is_empty() {
+                    vec![e.matching_steps as f64]
+                } else {
+                    e.lm_steps.iter().map(|&s| s as f64).collect()
+                }
+            })
+            .collect();
         let errors: Vec<f64> = episodes
             .iter()
             .filter(|e| e.performance.is_correct())
@@ -200,6 +220,7 @@ impl ExperimentSummary {
             used_mlh_pct: pct(episodes.iter().filter(|e| e.performance.used_mlh()).count()),
             median_match_steps: median(&steps).unwrap_or(0.0),
             mean_match_steps: mean(&steps).unwrap_or(0.0),
+            median_lm_steps: median(&lm_steps).unwrap_or(0.0),
             rotation_error_median_deg: median(&errors),
             rotation_error_mean_deg: mean(&errors),
             wall_secs,

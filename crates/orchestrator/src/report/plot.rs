@@ -597,12 +597,22 @@ pub fn plot_steps(path: &Path, summaries: &[ExperimentSummary]) -> Result<(), Re
         .enumerate()
         .map(|(i, s)| (i as f64, s.median_match_steps))
         .collect();
+    let lm_steps: Vec<(f64, f64)> = summaries
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (i as f64, s.median_lm_steps))
+        .collect();
     let accuracy: Vec<(f64, f64)> = summaries
         .iter()
         .enumerate()
         .map(|(i, s)| (i as f64, s.accuracy_pct))
         .collect();
-    let max_steps = steps.iter().map(|p| p.1).fold(1.0, f64::max) * 1.15;
+    let max_steps = steps
+        .iter()
+        .chain(&lm_steps)
+        .map(|p| p.1)
+        .fold(1.0, f64::max)
+        * 1.15;
     let x_range = -0.5..(n as f64 - 0.5);
     let label = move |x: &f64| {
         let i = x.round();
@@ -617,12 +627,13 @@ pub fn plot_steps(path: &Path, summaries: &[ExperimentSummary]) -> Result<(), Re
         draw_header(
             &header,
             "Steps and accuracy per condition",
-            "median matching steps (top), % correct (bottom)",
+            "top: median matching steps (circles) and each LM's own steps (triangles, \
+             the paper's Fig. 6); bottom: % correct",
         )?;
         let (top, bottom) = body.split_vertically(360);
-        for (area, points, y_max, y_desc, colour) in [
-            (&top, &steps, max_steps, "median matching steps", PALETTE[0]),
-            (&bottom, &accuracy, 105.0, "% correct", PALETTE[2]),
+        for (area, points, y_max, y_desc, colour, is_steps) in [
+            (&top, &steps, max_steps, "median steps", PALETTE[0], true),
+            (&bottom, &accuracy, 105.0, "% correct", PALETTE[2], false),
         ] {
             let mut chart = ChartBuilder::on(area)
                 .margin(20)
@@ -642,6 +653,15 @@ pub fn plot_steps(path: &Path, summaries: &[ExperimentSummary]) -> Result<(), Re
                 colour.stroke_width(2),
             ))?;
             chart.draw_series(points.iter().map(|p| Circle::new(*p, 5, colour.filled())))?;
+            if is_steps {
+                let c = PALETTE[1];
+                chart.draw_series(LineSeries::new(lm_steps.iter().copied(), c.stroke_width(2)))?;
+                chart.draw_series(
+                    lm_steps
+                        .iter()
+                        .map(|p| TriangleMarker::new(*p, 6, c.filled())),
+                )?;
+            }
         }
         Ok(())
     })
