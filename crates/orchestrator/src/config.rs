@@ -514,34 +514,51 @@ impl ExperimentConfig {
                 ));
             }
         }
+        self.patches
+            .offsets_m()
+            .map_err(|m| invalid("patches", 0, "count", m))?;
+        self.voting
+            .validate_for(self.patches.count)
+            .map_err(|e| invalid("voting", 0, &e.key, e.to_string()))?;
+        // Every condition with its own patch count: a valid layout, the distant agent
+        // (evaluation, and training when every LM learns from its own patch), and a
+        // voting config that fits its number of LMs.
         for (i, eval) in self.evaluation.iter().enumerate() {
+            let count = eval.patches.unwrap_or(self.patches.count);
+            let (section, index, key) = match eval.patches {
+                Some(_) => ("evaluation", i, "patches"),
+                None => ("patches", 0, "count"),
+            };
             let patches = crate::multi::PatchesConfig {
-                count: eval.patches.unwrap_or(self.patches.count),
+                count,
                 ..self.patches.clone()
             };
             patches
                 .offsets_m()
-                .map_err(|m| invalid("evaluation", i, "patches", m))?;
+                .map_err(|m| invalid(section, index, key, m))?;
+            if count > 1 && eval.agent != AgentKind::Distant {
+                return Err(invalid(
+                    section,
+                    index,
+                    key,
+                    "several patches need the distant agent".into(),
+                ));
+            }
+            if count > 1 && self.patches.per_lm_models && self.training.agent != AgentKind::Distant
+            {
+                return Err(invalid(
+                    section,
+                    index,
+                    key,
+                    "training one model per patch needs the distant agent \
+                     (or set patches.per_lm_models = false)"
+                        .into(),
+                ));
+            }
+            self.voting
+                .validate_for(count)
+                .map_err(|e| invalid("voting", 0, &e.key, e.to_string()))?;
         }
-        self.patches
-            .offsets_m()
-            .map_err(|m| invalid("patches", 0, "count", m))?;
-        if self.patches.count > 1
-            && self
-                .evaluation
-                .iter()
-                .any(|e| e.agent != AgentKind::Distant)
-        {
-            return Err(invalid(
-                "patches",
-                0,
-                "count",
-                "several patches need the distant agent".into(),
-            ));
-        }
-        self.voting
-            .validate_for(self.patches.count)
-            .map_err(|e| invalid("voting", 0, &e.key, e.to_string()))?;
         self.lm
             .validate()
             .map_err(|e| invalid("lm", 0, &e.key, e.to_string()))?;
@@ -654,6 +671,38 @@ rotations = "evaluation_5"
             err.contains(":7: key 'training.num_exploratory_steps'"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn several_patches_need_a_distant_agent_and_a_fitting_vote_matrix() {
+        // A condition's own patch count is checked against its agent.
+        let text = MINIMAL.replace(
+            "[[evaluation]]\nagent = \"distant\"",
+            "[[evaluation]]\nagent = \"surface\"\npatches = 2",
+        );
+        let err = parse(&text).unwrap_err().to_string();
+        assert!(err.contains("key 'evaluation.patches'"), "{err}");
+        assert!(err.contains("distant agent"), "{err}");
+        // Per-LM training needs the distant agent; shared central models do not.
+        let text = MINIMAL
+            .replace(
+                "[training]\nagent = \"distant\"",
+                "[training]\nagent = \"surface\"",
+            )
+            .replace("[[evaluation]]", "[patches]\ncount = 2\n[[evaluation]]");
+        let err = parse(&text).unwrap_err().to_string();
+        assert!(err.contains("key 'patches.count'"), "{err}");
+        assert!(err.contains("per_lm_models"), "{err}");
+        let shared = text.replace("count = 2", "count = 2\nper_lm_models = false");
+        assert!(parse(&shared).is_ok());
+        // A vote matrix for 2 LMs does not fit a condition with 4.
+        let text = MINIMAL.replace(
+            "[[evaluation]]\nagent = \"distant\"",
+            "[patches]\ncount = 2\n[voting]\nlm_to_lm_vote_matrix = [[1], [0]]\n\
+             [[evaluation]]\nagent = \"distant\"\npatches = 4",
+        );
+        let err = parse(&text).unwrap_err().to_string();
+        assert!(err.contains("voting"), "{err}");
     }
 
     #[test]

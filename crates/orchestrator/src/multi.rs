@@ -11,7 +11,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use cmp_messages::geometry::{from_euler_xyz_deg, geodesic_angle, quat_to_wxyz};
-use environment::{AgentKind, Environment};
+use environment::Environment;
 use goal_state_generator::GoalStateGenerator;
 use learning_module::voting::{episode_outcome, mean_rotation_error, Outcome, VotingLms};
 use learning_module::{LearningModule, ModelStore};
@@ -286,7 +286,6 @@ pub fn evaluate_multi_episode<E: Environment>(
             .map(|r| geodesic_angle(&r, &truth)),
         _ => None,
     };
-    let _ = AgentKind::Distant;
     let recorded = record.then(|| {
         let of = |d: &learning_module::Detection| {
             learning_module::stream::Outcome::from_detection(
