@@ -1,0 +1,92 @@
+//! The whole loop on real YCB meshes from `../shared/ycb` (issue 6, for CI): a tiny
+//! config of 3 objects and 2 rotations is trained and evaluated end to end, and the
+//! outcome file `episodes.jsonl` is checked line by line.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+use orchestrator::config::ExperimentConfig;
+use orchestrator::results::{EpisodeResult, ExperimentSummary};
+use orchestrator::run::{run_experiment, RunPaths};
+
+const CONFIG: &str = r#"
+name = "ycb_tiny"
+seed = 3
+traced_episodes = 0
+[objects]
+source = "ycb"
+list = "custom"
+names = ["mug", "banana", "tomato_soup_can"]
+[training]
+agent = "distant"
+rotations = "custom"
+rotations_euler_xyz_deg = [[0.0, 0.0, 0.0], [0.0, 90.0, 0.0]]
+[[evaluation]]
+agent = "distant"
+rotations = "custom"
+rotations_euler_xyz_deg = [[0.0, 10.0, 0.0], [0.0, 80.0, 0.0]]
+noise = "location"
+hypothesis_testing = true
+terminal = { min_eval_steps = 20, max_eval_steps = 60, max_total_steps = 600 }
+"#;
+
+fn ycb_dir() -> PathBuf {
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/ycb"))
+}
+
+#[test]
+fn a_tiny_ycb_experiment_runs_end_to_end_and_writes_its_outcome_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = ExperimentConfig::parse(CONFIG, Path::new("ycb_tiny.toml")).unwrap();
+    let paths = RunPaths {
+        ycb_dir: Some(ycb_dir()),
+        cache_dir: dir.path().join("cache"),
+        models_dir: dir.path().join("models"),
+        out_dir: dir.path().join("out"),
+        record: None,
+    };
+    let run = run_experiment(&config, &paths, &|_| {}).unwrap();
+
+    // One line per episode (3 objects x 2 rotations), each a complete result.
+    let text = std::fs::read_to_string(paths.out_dir.join("episodes.jsonl")).unwrap();
+    let lines: Vec<EpisodeResult> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect();
+    assert_eq!(lines.len(), 6);
+    let episodes: BTreeSet<usize> = lines.iter().map(|r| r.episode).collect();
+    assert_eq!(episodes, (0..6).collect());
+    let shown: BTreeSet<(&str, usize)> =
+        lines.iter().map(|r| (r.object.as_str(), r.epoch)).collect();
+    assert_eq!(shown.len(), 6);
+    for r in &lines {
+        assert_eq!(r.experiment, "ycb_tiny");
+        assert!(
+            ["match", "no_match", "time_out"].contains(&r.terminal_state.as_str()),
+            "{r:?}"
+        );
+        assert!(r.matching_steps > 0 && r.matching_steps <= 60, "{r:?}");
+        assert!(r.env_steps <= 600, "{r:?}");
+        assert_eq!(r.lm_steps, vec![r.matching_steps]);
+        assert!(
+            r.lm_step_ms_median > 0.0 && r.render_step_ms_median > 0.0,
+            "{r:?}"
+        );
+        if r.performance.is_correct() {
+            let error = r
+                .rotation_error_deg
+                .expect("a correct episode has an error");
+            assert!((0.0..=180.0).contains(&error), "{r:?}");
+        }
+    }
+    // The loop recognises these three distinct objects (near the training rotations,
+    // location noise only); a broken stage anywhere drops this far below.
+    let correct = lines.iter().filter(|r| r.performance.is_correct()).count();
+    assert!(correct >= 5, "{correct} of 6 correct: {lines:#?}");
+
+    // The summary agrees with the file.
+    let summary: &ExperimentSummary = &run.summaries[0];
+    assert_eq!(summary.episodes, 6);
+    assert!((summary.accuracy_pct - 100.0 * correct as f64 / 6.0).abs() < 1e-9);
+    assert!(summary.train_secs > 0.0);
+}
