@@ -487,14 +487,6 @@ impl LearningModule {
         self.detection.as_ref().expect("finish sets the detection")
     }
 
-    /// The current multi-LM state of [`Self::update_individual_terminal`].
-    pub fn individual_terminal(&self) -> Option<TerminalState> {
-        self.detection
-            .as_ref()
-            .map(|d| d.terminal_state)
-            .or(self.individual.as_ref().map(|(t, _)| *t))
-    }
-
     /// Ends the episode as a time-out now (e.g. the env-step limit or an exhausted
     /// stream), reporting the MLH object if its evidence is high enough.
     pub fn time_out(&mut self) -> &Detection {

@@ -557,8 +557,6 @@ struct EvalEpisode {
     group: Option<Group>,
     /// Several LMs: the env step of the last group processed.
     last_env_step: Option<usize>,
-    /// Several LMs: env-step groups in which at least one LM processed features.
-    matching_steps: usize,
     /// Several LMs: the replay's terminal condition was reached.
     finished: bool,
 }
@@ -571,7 +569,6 @@ impl EvalEpisode {
             env_steps: 0,
             group: None,
             last_env_step: None,
-            matching_steps: 0,
             finished: false,
         }
     }
@@ -643,7 +640,7 @@ impl VotingEval {
         }
         let timed = group.lines.iter().any(|(_, _, l)| l.use_state);
         let started = Instant::now();
-        let step = self.voting.step(&states).map_err(|source| {
+        self.voting.step(&states).map_err(|source| {
             // Name the first line the LMs would reject.
             let line = group
                 .lines
@@ -659,13 +656,10 @@ impl VotingEval {
                 source,
             }
         })?;
-        if step.results.iter().any(|r| r.processed) {
-            episode.matching_steps += 1;
-        }
         if self.voting.is_done() {
             episode.finished = true;
         } else if group.env_step >= self.terminal.max_total_steps
-            || episode.matching_steps >= self.terminal.max_eval_steps
+            || self.voting.matching_steps() >= self.terminal.max_eval_steps
         {
             self.voting.time_out();
             episode.finished = true;
@@ -931,7 +925,7 @@ pub fn run(path: &Path, options: &ReplayOptions) -> Result<ReplayReport, ReplayE
                                 &v.voting.detections(),
                                 &episode.start.object,
                                 truth.as_ref(),
-                                episode.matching_steps,
+                                v.voting.matching_steps(),
                                 episode.env_steps,
                             );
                             (outcome, stream_exhausted)

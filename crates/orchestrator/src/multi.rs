@@ -10,10 +10,11 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use cmp_messages::geometry::{from_euler_xyz_deg, geodesic_angle, quat_to_wxyz};
+use cmp_messages::geometry::from_euler_xyz_deg;
 use environment::Environment;
 use goal_state_generator::GoalStateGenerator;
-use learning_module::voting::{episode_outcome, mean_rotation_error, Outcome, VotingLms};
+use learning_module::stream::Outcome;
+use learning_module::voting::VotingLms;
 use learning_module::{LearningModule, ModelStore};
 use motor_system::distant::RandomWalk;
 use motor_system::jump::{jump_actions, jump_succeeded, undo_actions};
@@ -27,7 +28,7 @@ use crate::episode::{
     eval_sm_config, placement, position_patch, EpisodeError, EpisodeSpec, RecordedEpisode,
     VIEW_FINDER,
 };
-use crate::results::{mean, median, EpisodeResult, Performance};
+use crate::results::{mean, median, EpisodeResult};
 
 /// Where the patches sit on the mount (ALGORITHM.md 7.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -117,18 +118,6 @@ impl PatchesConfig {
     }
 }
 
-/// The stream's name for an outcome class.
-fn stream_performance(p: Performance) -> learning_module::stream::Performance {
-    use learning_module::stream::Performance as S;
-    match p {
-        Performance::Correct => S::Correct,
-        Performance::Confused => S::Confused,
-        Performance::CorrectMlh => S::CorrectMlh,
-        Performance::ConfusedMlh | Performance::PatchOffObject => S::ConfusedMlh,
-        Performance::NoMatch => S::NoMatch,
-    }
-}
-
 fn env_err<E: std::fmt::Display>(e: E) -> EpisodeError {
     EpisodeError::Env(e.to_string())
 }
@@ -179,8 +168,7 @@ pub fn evaluate_multi_episode<E: Environment>(
     position(env, &mut obs)?;
     let (mut lm_ms, mut render_ms, mut hypotheses) = (Vec::new(), Vec::new(), Vec::new());
     let mut recorded = Vec::new();
-    let (mut env_steps, mut matching_steps, mut jumps, mut landed) =
-        (0usize, 0usize, 0usize, 0usize);
+    let (mut env_steps, mut jumps, mut landed) = (0usize, 0usize, 0usize);
     let mut motor_only = false;
     loop {
         let mut states = Vec::with_capacity(ids.len());
@@ -209,7 +197,6 @@ pub fn evaluate_multi_episode<E: Environment>(
             .collect();
         if !processed.is_empty() {
             lm_ms.push(t.elapsed().as_secs_f64() * 1e3);
-            matching_steps += 1;
             hypotheses.push(
                 processed
                     .iter()
@@ -221,7 +208,7 @@ pub fn evaluate_multi_episode<E: Environment>(
             break;
         }
         if env_steps >= eval.terminal.max_total_steps
-            || matching_steps >= eval.terminal.max_eval_steps
+            || voting.matching_steps() >= eval.terminal.max_eval_steps
         {
             voting.time_out();
             break;
@@ -267,51 +254,31 @@ pub fn evaluate_multi_episode<E: Environment>(
         render_ms.push(t.elapsed().as_secs_f64() * 1e3);
         env_steps += 1;
     }
+    let matching_steps = voting.matching_steps();
     let detections = voting.detections();
     let truth = from_euler_xyz_deg(spec.rotation_deg);
-    let (index, outcome) =
-        episode_outcome(&detections, &spec.object).unwrap_or((0, Outcome::TimeOut));
-    let chosen = detections.get(index).copied();
-    let performance = match outcome {
-        Outcome::Correct => Performance::Correct,
-        Outcome::Confused => Performance::Confused,
-        Outcome::NoMatch => Performance::NoMatch,
-        Outcome::CorrectMlh => Performance::CorrectMlh,
-        Outcome::ConfusedMlh | Outcome::TimeOut => Performance::ConfusedMlh,
-    };
-    let rotation_error = match performance {
-        Performance::Correct => mean_rotation_error(&detections, &spec.object, &truth),
-        Performance::CorrectMlh => chosen
-            .and_then(|d| d.body_from_model)
-            .map(|r| geodesic_angle(&r, &truth)),
-        _ => None,
-    };
+    // The combined label of ALGORITHM.md 5.4, the same computation the replay uses.
+    let outcome = Outcome::from_detections(
+        &detections,
+        &spec.object,
+        Some(&truth),
+        matching_steps,
+        env_steps,
+    );
     let recorded = record.then(|| {
-        let of = |d: &learning_module::Detection| {
-            learning_module::stream::Outcome::from_detection(
-                d,
-                &spec.object,
-                Some(&truth),
-                env_steps,
-            )
-        };
-        let outcome = chosen.map(|d| {
-            let mut o = of(d);
-            o.performance = stream_performance(performance);
-            o.rotation_error_deg = rotation_error.map(f64::to_degrees);
-            o.lm_steps = matching_steps;
-            o
-        });
         let per_lm: Option<Vec<_>> = voting
             .lms()
             .iter()
-            .map(|lm| lm.detection().map(of))
+            .map(|lm| {
+                lm.detection()
+                    .map(|d| Outcome::from_detection(d, &spec.object, Some(&truth), env_steps))
+            })
             .collect();
         RecordedEpisode {
             object: spec.object.clone(),
             rotation_deg: spec.rotation_deg,
             states: recorded,
-            outcome,
+            outcome: Some(outcome.clone()),
             per_lm,
             env_steps,
         }
@@ -323,16 +290,12 @@ pub fn evaluate_multi_episode<E: Environment>(
         epoch: spec.epoch,
         object: spec.object.clone(),
         rotation_euler_xyz_deg: spec.rotation_deg,
-        terminal_state: chosen
-            .map_or("time_out", |d| d.terminal_state.as_str())
-            .to_owned(),
-        performance,
-        detected_object: chosen.and_then(|d| d.object.clone()),
-        detected_rotation_quat_wxyz: chosen
-            .and_then(|d| d.body_from_model)
-            .map(|r| quat_to_wxyz(&nalgebra::UnitQuaternion::from_rotation_matrix(&r))),
-        symmetric_poses: chosen.map_or(0, |d| d.symmetric_rotations.len()),
-        rotation_error_deg: rotation_error.map(f64::to_degrees),
+        terminal_state: outcome.terminal_state.as_str().to_owned(),
+        performance: outcome.performance.into(),
+        detected_object: outcome.detected_object,
+        detected_rotation_quat_wxyz: outcome.rotation_quat_wxyz,
+        symmetric_poses: outcome.symmetric_rotations_quat_wxyz.map_or(0, |s| s.len()),
+        rotation_error_deg: outcome.rotation_error_deg,
         matching_steps,
         lm_steps: voting.lms().iter().map(LearningModule::lm_steps).collect(),
         env_steps,

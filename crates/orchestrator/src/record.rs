@@ -6,7 +6,7 @@ use std::io::BufWriter;
 use std::path::Path;
 
 use cmp_messages::geometry::{from_euler_xyz_deg, quat_to_wxyz};
-use learning_module::replay::header_config;
+use learning_module::replay::{header_config, voting_header_config};
 use learning_module::stream::{
     EpisodeEnd, EpisodeStart, GroundTruth, Header, Line, LmEntry, Mode, Producer, StateLine,
     StreamWriter,
@@ -48,7 +48,17 @@ pub fn write_stream(
     let tmp = path.with_extension("jsonl.tmp");
     let file = std::fs::File::create(&tmp).map_err(|e| err(&e))?;
     let mut writer = StreamWriter::new(BufWriter::new(file));
-    let mut header_json = header_config(&config.training.learning, &config.lm, objects);
+    // The LM as the evaluation runs it: the condition's terminal limits; with several
+    // LMs also the vote transform and `terminal.match_count`.
+    let mut lm = config.lm.clone();
+    lm.terminal = config.evaluation[0].terminal.clone();
+    let mut header_json = if n_lms > 1 {
+        let mut voting = config.voting.clone();
+        voting.min_lms_match = voting.min_lms_match.min(n_lms);
+        voting_header_config(&config.training.learning, &lm, &voting, objects)
+    } else {
+        header_config(&config.training.learning, &lm, objects)
+    };
     if let Some(map) = header_json.as_object_mut() {
         map.insert("experiment".into(), config.name.clone().into());
         map.insert(
@@ -60,22 +70,6 @@ pub fn write_stream(
             serde_json::to_value(crate::episode::eval_sm_config(&config.evaluation[0]))
                 .unwrap_or_default(),
         );
-        if let Some(terminal) = map.get_mut("terminal").and_then(|t| t.as_object_mut()) {
-            let t = &config.evaluation[0].terminal;
-            terminal.insert("min_eval_steps".into(), t.min_eval_steps.into());
-            terminal.insert("max_eval_steps".into(), t.max_eval_steps.into());
-            terminal.insert("max_total_steps".into(), t.max_total_steps.into());
-            if n_lms > 1 {
-                let count = config.voting.min_lms_match.min(n_lms);
-                terminal.insert("match_count".into(), count.into());
-            }
-        }
-        if let Some(lm) = map.get_mut("lm").and_then(|t| t.as_object_mut()) {
-            lm.insert(
-                "vote_displacement".into(),
-                serde_json::to_value(config.voting.vote_displacement).unwrap_or_default(),
-            );
-        }
     }
     let senders = config.patches.ids();
     let lms: Vec<LmEntry> = (0..n_lms)

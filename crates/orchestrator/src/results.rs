@@ -21,6 +21,19 @@ pub enum Performance {
     PatchOffObject,
 }
 
+impl From<learning_module::stream::Performance> for Performance {
+    fn from(p: learning_module::stream::Performance) -> Self {
+        use learning_module::stream::Performance as S;
+        match p {
+            S::Correct => Self::Correct,
+            S::Confused => Self::Confused,
+            S::CorrectMlh => Self::CorrectMlh,
+            S::ConfusedMlh => Self::ConfusedMlh,
+            S::NoMatch => Self::NoMatch,
+        }
+    }
+}
+
 impl Performance {
     /// Counts towards "% Correct" (correct + correct_mlh).
     pub fn is_correct(self) -> bool {
