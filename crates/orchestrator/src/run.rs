@@ -514,24 +514,19 @@ pub fn run_experiment(
         let condition_config = base_config.for_condition(index);
         let config = &condition_config;
         let ids = config.training_patch_ids();
-        let train_secs = match trainings.iter().position(|(k, _)| *k == ids) {
-            Some(_) => 0.0,
+        let (slot, train_secs) = match trainings.iter().position(|(k, _)| *k == ids) {
+            Some(slot) => (slot, 0.0),
             None => {
-                let trained = train(config, paths, progress)?;
-                let secs = trained.secs;
+                let mut trained = train(config, paths, progress)?;
                 if recorded_train.is_empty() {
-                    recorded_train = trained.recorded.clone();
+                    recorded_train = std::mem::take(&mut trained.recorded);
                 }
-                trainings.push((ids.clone(), trained));
-                secs
+                let secs = trained.secs;
+                trainings.push((ids, trained));
+                (trainings.len() - 1, secs)
             }
         };
-        let stores = &trainings
-            .iter()
-            .find(|(k, _)| *k == ids)
-            .expect("just inserted")
-            .1
-            .stores;
+        let stores = &trainings[slot].1.stores;
         if store_ids.is_empty() {
             store_ids = stores[0].object_ids().map(str::to_owned).collect();
         }
