@@ -27,24 +27,41 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use support::*;
 
-fn header(lms: usize, learner: &LearnerConfig, lm: &LmConfig) -> Line {
-    let objects: Vec<String> = [mug(), rounded_box(), cylinder()]
+/// The names of the three synthetic objects every stream here holds, in memory order.
+fn object_names() -> Vec<String> {
+    [mug(), rounded_box(), cylinder()]
         .iter()
         .map(|o| o.name.clone())
-        .collect();
+        .collect()
+}
+
+fn producer() -> Producer {
+    Producer {
+        name: "learning-module tests".into(),
+        version: "0".into(),
+        git: None,
+    }
+}
+
+/// The supervision of a train line showing `object` at `body_from_model`.
+fn ground_truth(object: &str, body_from_model: &cmp_messages::Rot3) -> GroundTruth {
+    GroundTruth {
+        object: object.into(),
+        rotation_quat_wxyz: quat_to_wxyz(&Quat::from_rotation_matrix(body_from_model)),
+        position: object_position().into(),
+    }
+}
+
+fn header(lms: usize, learner: &LearnerConfig, lm: &LmConfig) -> Line {
     Line::Header(Header::new(
-        Producer {
-            name: "learning-module tests".into(),
-            version: "0".into(),
-            git: None,
-        },
+        producer(),
         (0..lms)
             .map(|i| LmEntry {
                 id: format!("LM_{i}"),
                 sender: "patch".into(),
             })
             .collect(),
-        header_config(learner, lm, &objects),
+        header_config(learner, lm, &object_names()),
     ))
 }
 
@@ -90,11 +107,7 @@ fn produce() -> (Vec<u8>, Vec<Outcome>) {
                 &body_from_model,
             ))
             .unwrap();
-            let gt = GroundTruth {
-                object: object.name.clone(),
-                rotation_quat_wxyz: quat_to_wxyz(&Quat::from_rotation_matrix(&body_from_model)),
-                position: object_position().into(),
-            };
+            let gt = ground_truth(&object.name, &body_from_model);
             for (step, p) in object.sample(600, &mut rng).iter().enumerate() {
                 let state = state_of(p, &body_from_model, &object_position());
                 learner.observe(&state).unwrap();
@@ -340,16 +353,8 @@ fn multi_voting() -> VotingConfig {
 }
 
 fn multi_header(learner: &LearnerConfig, lm: &LmConfig, voting: &VotingConfig) -> Line {
-    let objects: Vec<String> = [mug(), rounded_box(), cylinder()]
-        .iter()
-        .map(|o| o.name.clone())
-        .collect();
     let mut header = Header::new(
-        Producer {
-            name: "learning-module tests".into(),
-            version: "0".into(),
-            git: None,
-        },
+        producer(),
         lm_ids()
             .into_iter()
             .enumerate()
@@ -358,7 +363,7 @@ fn multi_header(learner: &LearnerConfig, lm: &LmConfig, voting: &VotingConfig) -
                 sender: format!("patch_{i}"),
             })
             .collect(),
-        voting_header_config(learner, lm, voting, &objects),
+        voting_header_config(learner, lm, voting, &object_names()),
     );
     header.vote_matrix = voting.lm_to_lm_vote_matrix.clone();
     Line::Header(header)
@@ -553,11 +558,7 @@ fn produce_multi() -> (
                 &body_from_model,
             ))
             .unwrap();
-            let gt = GroundTruth {
-                object: object.name.clone(),
-                rotation_quat_wxyz: quat_to_wxyz(&Quat::from_rotation_matrix(&body_from_model)),
-                position: object_position().into(),
-            };
+            let gt = ground_truth(&object.name, &body_from_model);
             let mut points: Vec<_> = (0..N_LMS)
                 .map(|_| object.sample(500, &mut rng).into_iter())
                 .collect();

@@ -5,7 +5,7 @@
 //! then the policy, one environment step per decision), and measures the result in the
 //! rendered images or in the learning module.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 
 use cmp_messages::geometry::{
@@ -29,9 +29,8 @@ use sensor_module::{Percept, SensorModule, SensorModuleConfig};
 
 const AGENT: &str = "agent_0";
 
-fn ycb_dir() -> PathBuf {
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/ycb"))
-}
+mod support;
+use support::ycb_dir;
 
 fn new_env(config: EnvConfig) -> MujocoEnv {
     MujocoEnv::new(config)

@@ -10,6 +10,8 @@ use learning_module::ModelStore;
 use orchestrator::config::ExperimentConfig;
 use orchestrator::run::{run_experiment, RunPaths};
 
+mod support;
+
 const CONFIG: &str = r#"
 name = "tiny_2lms"
 seed = 11
@@ -38,11 +40,8 @@ terminal = { min_eval_steps = 20, max_eval_steps = 40, max_total_steps = 300 }
 
 fn paths(root: &Path, record: bool) -> RunPaths {
     RunPaths {
-        ycb_dir: None,
-        cache_dir: root.join("cache"),
-        models_dir: root.join("models"),
-        out_dir: root.join("out"),
         record: record.then(|| root.join("run.jsonl")),
+        ..support::run_paths(root, "out")
     }
 }
 

@@ -5,7 +5,10 @@ use std::path::Path;
 
 use orchestrator::config::ExperimentConfig;
 use orchestrator::results::EpisodeResult;
-use orchestrator::run::{run_experiment, RunPaths};
+use orchestrator::run::run_experiment;
+
+mod support;
+use support::run_paths as paths;
 
 const CONFIG: &str = r#"
 name = "tiny"
@@ -27,16 +30,6 @@ noise = "full"
 hypothesis_testing = true
 terminal = { min_eval_steps = 20, max_eval_steps = 40, max_total_steps = 300 }
 "#;
-
-fn paths(root: &Path, out: &str) -> RunPaths {
-    RunPaths {
-        ycb_dir: None,
-        cache_dir: root.join("cache"),
-        models_dir: root.join("models"),
-        out_dir: root.join(out),
-        record: None,
-    }
-}
 
 /// The parts of a result that do not depend on timing.
 fn outcome(r: &EpisodeResult) -> String {

@@ -3,11 +3,14 @@
 //! outcome file `episodes.jsonl` is checked line by line.
 
 use std::collections::BTreeSet;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use orchestrator::config::ExperimentConfig;
 use orchestrator::results::{EpisodeResult, ExperimentSummary};
 use orchestrator::run::{run_experiment, RunPaths};
+
+mod support;
+use support::{run_paths, ycb_dir};
 
 const CONFIG: &str = r#"
 name = "ycb_tiny"
@@ -30,20 +33,13 @@ hypothesis_testing = true
 terminal = { min_eval_steps = 20, max_eval_steps = 60, max_total_steps = 600 }
 "#;
 
-fn ycb_dir() -> PathBuf {
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/ycb"))
-}
-
 #[test]
 fn a_tiny_ycb_experiment_runs_end_to_end_and_writes_its_outcome_file() {
     let dir = tempfile::tempdir().unwrap();
     let config = ExperimentConfig::parse(CONFIG, Path::new("ycb_tiny.toml")).unwrap();
     let paths = RunPaths {
         ycb_dir: Some(ycb_dir()),
-        cache_dir: dir.path().join("cache"),
-        models_dir: dir.path().join("models"),
-        out_dir: dir.path().join("out"),
-        record: None,
+        ..run_paths(dir.path(), "out")
     };
     let run = run_experiment(&config, &paths, &|_| {}).unwrap();
 
