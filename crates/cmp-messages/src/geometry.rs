@@ -398,6 +398,12 @@ mod tests {
     }
 
     proptest! {
+        // A fixed seed: every run (and CI) checks the same cases.
+        #![proptest_config(proptest::test_runner::Config {
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0x0000_9e03),
+            failure_persistence: None,
+            ..proptest::test_runner::Config::default()
+        })]
         #[test]
         fn rotation_matrices_are_proper(r in arb_rot()) {
             let m = r.matrix();

@@ -551,6 +551,12 @@ mod tests {
     }
 
     proptest::proptest! {
+        // A fixed seed: every run (and CI) checks the same cases.
+        #![proptest_config(proptest::test_runner::Config {
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0x0007_0735),
+            failure_persistence: None,
+            ..proptest::test_runner::Config::default()
+        })]
         /// Rotating the whole scene (object pose, both sensed locations) by any rotation
         /// leaves the consistent vote location in the model frame unchanged, so the set
         /// of vote-matched hypotheses is unchanged too.

@@ -429,6 +429,12 @@ mod tests {
     }
 
     proptest! {
+        // A fixed seed: every run (and CI) checks the same cases.
+        #![proptest_config(proptest::test_runner::Config {
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0x005a_a9e5),
+            failure_persistence: None,
+            ..proptest::test_runner::Config::default()
+        })]
         #[test]
         fn spheres_of_any_tessellation_are_closed_and_on_the_radius(
             r in 0.001f64..1.0, n_lat in 2usize..40, n_lon in 3usize..40,
