@@ -2,6 +2,7 @@
 //! appending per-episode results to `OUT/episodes.jsonl` (a killed run resumes), then
 //! writes `OUT/summary.md`, `OUT/summary.json` and PNG plots.
 
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
@@ -91,6 +92,26 @@ pub fn run(options: Options) -> Result<()> {
         }
     }
     let multi = MultiProgress::new();
+    // Without a terminal (a log file, CI) the bars draw nothing: print plain lines instead.
+    let plain = !std::io::stderr().is_terminal();
+    let say = |line: String| {
+        if plain {
+            eprintln!("{line}");
+        } else {
+            let _ = multi.println(line);
+        }
+    };
+    let plain_progress = |bar: &ProgressBar, what: &str| {
+        if plain {
+            eprintln!(
+                "{}: {}/{} {what} ({:.0} s)",
+                bar.prefix().trim(),
+                bar.position(),
+                bar.length().unwrap_or(0),
+                bar.elapsed().as_secs_f64()
+            );
+        }
+    };
     let mut summaries = Vec::new();
     let mut episodes = Vec::new();
     for config in &loaded {
@@ -108,10 +129,11 @@ pub fn run(options: Options) -> Result<()> {
             Progress::ObjectTrained => {
                 if let Some(bar) = &*train_bar.lock().expect("progress lock") {
                     bar.inc(1);
+                    plain_progress(bar, "objects trained");
                 }
             }
             Progress::ModelsCached { path } => {
-                let _ = multi.println(format!("{name}: models from {}", path.display()));
+                say(format!("{name}: models from {}", path.display()));
             }
             Progress::ConditionStarted {
                 name: condition,
@@ -131,13 +153,15 @@ pub fn run(options: Options) -> Result<()> {
             Progress::EpisodeFinished(result) => {
                 if let Some(bar) = &*eval_bar.lock().expect("progress lock") {
                     bar.inc(1);
-                    bar.set_message(format!(
+                    let outcome = format!(
                         "{} -> {} ({}, {} steps)",
                         result.object,
                         result.detected_object.as_deref().unwrap_or("-"),
                         result.performance.as_str(),
                         result.matching_steps
-                    ));
+                    );
+                    plain_progress(bar, &format!("episodes, last {outcome}"));
+                    bar.set_message(outcome);
                 }
             }
         };

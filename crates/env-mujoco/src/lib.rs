@@ -467,6 +467,31 @@ impl MujocoEnv {
 
     /// Writes the poses, runs kinematics and renders every sensor.
     fn render(&mut self) -> Result<Observation, EnvError> {
+        self.render_only(None)
+    }
+
+    /// The indices of the sensors named in `ids`, in sensor order.
+    fn sensor_indices(&self, ids: &[&str]) -> Result<Vec<usize>, EnvError> {
+        if let Some(unknown) = ids
+            .iter()
+            .find(|id| !self.config.sensors.iter().any(|s| s.id == **id))
+        {
+            let known: Vec<&str> = self.config.sensors.iter().map(|s| s.id.as_str()).collect();
+            return Err(EnvError::InvalidAction(format!(
+                "no sensor '{unknown}' on this agent (it has: {})",
+                known.join(", ")
+            )));
+        }
+        Ok((0..self.config.sensors.len())
+            .filter(|&i| ids.contains(&self.config.sensors[i].id.as_str()))
+            .collect())
+    }
+
+    /// Writes the poses, runs kinematics and renders the sensors at `indices` (all when
+    /// `None`). The first rendered camera updates the scene, the others only the camera;
+    /// either way an image does not depend on which other cameras were rendered
+    /// (MUJOCO.md: `mjv_updateCamera` and a full `mjv_updateScene` give the same pixels).
+    fn render_only(&mut self, indices: Option<&[usize]>) -> Result<Observation, EnvError> {
         let placement = self.placement.as_ref().ok_or(EnvError::NotReset)?;
         let object_position: [f64; 3] = placement.body_from_model.translation.vector.into();
         let object_quat = quat_to_wxyz(&placement.body_from_model.rotation);
@@ -482,10 +507,13 @@ impl MujocoEnv {
         let (znear, zfar) = scene.clip_planes_m();
         let mut images = Vec::with_capacity(self.config.sensors.len());
         for (index, sensor) in self.config.sensors.iter().enumerate() {
+            if indices.is_some_and(|wanted| !wanted.contains(&index)) {
+                continue;
+            }
             let (w, h) = (sensor.width, sensor.height);
             let mut raw_rgb = vec![0u8; 3 * w * h];
             let mut raw_depth = vec![0f32; w * h];
-            scene.render(index, index == 0, w, h, &mut raw_rgb, &mut raw_depth)?;
+            scene.render(index, images.is_empty(), w, h, &mut raw_rgb, &mut raw_depth)?;
             let (position, matrix) = scene.camera_pose(index);
             let rotation = Rot3::from_matrix_unchecked(Matrix3::from_row_slice(&matrix));
             let body_from_camera = Transform::from_parts(
@@ -558,6 +586,34 @@ impl Environment for MujocoEnv {
     }
 
     fn step(&mut self, actions: &[Action]) -> Result<Observation, EnvError> {
+        self.apply(actions)?;
+        self.render()
+    }
+
+    fn step_rendering(
+        &mut self,
+        actions: &[Action],
+        sensors: &[&str],
+    ) -> Result<Observation, EnvError> {
+        let indices = self.sensor_indices(sensors)?;
+        self.apply(actions)?;
+        self.render_only(Some(&indices))
+    }
+
+    fn render_sensor(&mut self, sensor_id: &str) -> Result<CameraImage, EnvError> {
+        let indices = self.sensor_indices(&[sensor_id])?;
+        let mut obs = self.render_only(Some(&indices))?;
+        Ok(obs.images.remove(0))
+    }
+
+    fn agent_state(&self) -> AgentState {
+        self.current_agent_state()
+    }
+}
+
+impl MujocoEnv {
+    /// Applies `actions` in order to the agent (no rendering).
+    fn apply(&mut self, actions: &[Action]) -> Result<(), EnvError> {
         if self.placement.is_none() {
             return Err(EnvError::NotReset);
         }
@@ -571,11 +627,7 @@ impl Environment for MujocoEnv {
             }
             self.agent.apply(self.config.agent, action)?;
         }
-        self.render()
-    }
-
-    fn agent_state(&self) -> AgentState {
-        self.current_agent_state()
+        Ok(())
     }
 }
 

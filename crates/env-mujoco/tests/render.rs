@@ -212,6 +212,43 @@ fn centre_pixel_is_on_the_object_and_camera_pose_matches_the_mocap_pose() {
 }
 
 #[test]
+fn rendering_some_sensors_gives_the_same_images_as_rendering_all() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut env = env_with(EnvConfig::surface(ObjectSource::Builtin, dir.path()));
+    env.reset(&placement("mug", from_euler_xyz_deg([10.0, 30.0, 0.0])))
+        .unwrap();
+    let step = |agent_id: &str| {
+        vec![Action::MoveTangentially {
+            agent_id: agent_id.into(),
+            distance: 0.002,
+            direction: Vec3::new(1.0, 0.0, 0.0),
+        }]
+    };
+    let all = env.step(&step("agent_0")).unwrap();
+    let patch_only = env.step_rendering(&step("agent_0"), &["patch"]).unwrap();
+    assert_eq!(patch_only.images.len(), 1);
+    assert_eq!(patch_only.images[0].sensor_id, "patch");
+    // One more full step from the same start gives the same patch, and the view finder
+    // rendered afterwards on its own equals the one a full step returns.
+    let finder = env.render_sensor("view_finder").unwrap();
+    let mut reference = env_with(EnvConfig::surface(ObjectSource::Builtin, dir.path()));
+    reference
+        .reset(&placement("mug", from_euler_xyz_deg([10.0, 30.0, 0.0])))
+        .unwrap();
+    let first = reference.step(&step("agent_0")).unwrap();
+    assert_eq!(first, all);
+    let second = reference.step(&step("agent_0")).unwrap();
+    assert_eq!(second.image("patch"), Some(&patch_only.images[0]));
+    assert_eq!(second.image("view_finder"), Some(&finder));
+    assert_eq!(second.agent, patch_only.agent);
+    assert!(patch_only.images[0].depth_m[32 * 64 + 32] < 1.0);
+
+    let unknown = env.step_rendering(&step("agent_0"), &["eye"]).unwrap_err();
+    assert!(unknown.to_string().contains("'eye'"), "{unknown}");
+    assert!(env.render_sensor("nose").is_err());
+}
+
+#[test]
 fn surface_agent_view_finder_sits_behind_the_patch() {
     let dir = tempfile::tempdir().unwrap();
     let mut env = env_with(EnvConfig::surface(ObjectSource::Builtin, dir.path()));

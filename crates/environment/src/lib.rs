@@ -118,6 +118,19 @@ pub trait Environment {
     /// Apply `actions` in order, then render once.
     fn step(&mut self, actions: &[Action]) -> Result<Observation, Self::Error>;
 
+    /// Like [`Environment::step`], but render only the sensors named in `sensors` (in the
+    /// agent's sensor order; unknown names are an error). A sensor left out costs nothing
+    /// and can still be rendered at the same poses by [`Environment::render_sensor`].
+    fn step_rendering(
+        &mut self,
+        actions: &[Action],
+        sensors: &[&str],
+    ) -> Result<Observation, Self::Error>;
+
+    /// Render one sensor at the current poses without moving anything: the same image
+    /// the last step would have returned for it.
+    fn render_sensor(&mut self, sensor_id: &str) -> Result<CameraImage, Self::Error>;
+
     /// The agent's current proprioceptive state, without rendering.
     fn agent_state(&self) -> AgentState;
 }

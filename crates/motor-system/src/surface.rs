@@ -45,10 +45,19 @@ pub struct SurfaceInput<'a> {
     pub state: &'a State,
     /// The agent's proprioceptive state.
     pub agent: &'a AgentState,
+    /// What the view finder shows. Only re-finding the object reads it, so a caller may
+    /// skip rendering the view finder and pass `None` whenever
+    /// [`SurfacePolicy::needs_view_finder`] is false.
+    pub view_finder: Option<ViewFinderReading>,
+}
+
+/// The two numbers the surface policy reads from the view finder.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ViewFinderReading {
     /// Depth at the view finder's centre pixel, metres.
-    pub view_finder_centre_depth_m: f64,
+    pub centre_depth_m: f64,
     /// The view finder's offset behind the patch along the agent's z, metres.
-    pub view_finder_offset_z_m: f64,
+    pub offset_z_m: f64,
 }
 
 /// The policy's decision: actions for one environment step, and whether the
@@ -100,14 +109,20 @@ impl SurfacePolicy {
         self.last
     }
 
-    /// The next decision (ALGORITHM.md 7.6.1).
+    /// Whether the next decision, for a step that sensed `percept`, reads the view finder
+    /// (it re-finds the object: too little of it in the patch, or a search under way).
+    pub fn needs_view_finder(&self, percept: &Percept) -> bool {
+        percept.object_coverage < self.config.min_object_coverage || self.attempting_to_find_object
+    }
+
+    /// The next decision (ALGORITHM.md 7.6.1). `input.view_finder` must be given when
+    /// [`SurfacePolicy::needs_view_finder`] is true; without it the object counts as not
+    /// in view.
     pub fn next(&mut self, input: &SurfaceInput<'_>, rng: &mut ChaCha8Rng) -> SurfaceDecision {
         if self.last == Some(SurfaceAction::OrientVertical) {
             self.heading.record(input);
         }
-        if input.percept.object_coverage < self.config.min_object_coverage
-            || self.attempting_to_find_object
-        {
+        if self.needs_view_finder(input.percept) {
             return SurfaceDecision {
                 actions: vec![self.touch_object(input, rng)],
                 motor_only: true,
@@ -210,14 +225,13 @@ impl SurfacePolicy {
     /// Re-finding the object with the view finder (`_touch_object`).
     fn touch_object(&mut self, input: &SurfaceInput<'_>, rng: &mut ChaCha8Rng) -> Action {
         let agent_id = self.agent_id.clone();
-        let depth = input.view_finder_centre_depth_m;
-        if depth < 1.0 {
+        if let Some(finder) = input.view_finder.filter(|f| f.centre_depth_m < 1.0) {
             self.attempting_to_find_object = false;
             return Action::MoveForward {
                 agent_id,
-                distance: depth
+                distance: finder.centre_depth_m
                     - self.config.desired_object_distance
-                    - input.view_finder_offset_z_m,
+                    - finder.offset_z_m,
             };
         }
         self.attempting_to_find_object = true;
@@ -585,8 +599,10 @@ mod tests {
             percept: &percept,
             state: &state,
             agent: &agent,
-            view_finder_centre_depth_m: 0.055,
-            view_finder_offset_z_m: 0.03,
+            view_finder: Some(ViewFinderReading {
+                centre_depth_m: 0.055,
+                offset_z_m: 0.03,
+            }),
         };
         let mut policy = SurfacePolicy::new("agent_0", &MotorConfig::default());
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -601,6 +617,66 @@ mod tests {
                 _ => None,
             })
             .collect()
+    }
+
+    #[test]
+    fn only_re_finding_the_object_reads_the_view_finder() {
+        use environment::CameraImage;
+        use rand::SeedableRng;
+        use sensor_module::SensorModuleConfig;
+
+        let body_from_camera = cmp_messages::geometry::transform(
+            cmp_messages::Rot3::identity(),
+            Vec3::new(0.0, 1.5, 0.1),
+        );
+        let image = |depth: f32| CameraImage {
+            sensor_id: "patch".into(),
+            width: 64,
+            height: 64,
+            tan_half_fov: 0.1,
+            rgb: vec![128; 3 * 64 * 64],
+            depth_m: vec![depth; 64 * 64],
+            body_from_camera,
+        };
+        let config = SensorModuleConfig::training_surface();
+        let on = Percept::extract(&image(0.025), &config);
+        let off = Percept::extract(&image(10.0), &config);
+        let agent = AgentState {
+            agent_id: "agent_0".into(),
+            body_from_agent: body_from_camera,
+            sensor_pitch_rad: 0.0,
+            sensors: Vec::new(),
+        };
+        let motor = MotorConfig::default();
+        let mut policy = SurfacePolicy::new("agent_0", &motor);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        assert!(!policy.needs_view_finder(&on));
+        assert!(policy.needs_view_finder(&off));
+        let state = off.to_state("patch", &config);
+        let input = |view_finder| SurfaceInput {
+            percept: &off,
+            state: &state,
+            agent: &agent,
+            view_finder,
+        };
+        // Without a reading the object counts as not in view: a search turn, and the
+        // search goes on (the view finder is needed again even for an on-object patch).
+        let searching = policy.next(&input(None), &mut rng);
+        assert!(!matches!(searching.actions[0], Action::MoveForward { .. }));
+        assert!(policy.needs_view_finder(&on));
+        // A reading with the object 20 cm ahead of the view finder moves towards it.
+        let reading = ViewFinderReading {
+            centre_depth_m: 0.2,
+            offset_z_m: 0.03,
+        };
+        let found = policy.next(&input(Some(reading)), &mut rng);
+        match found.actions[0] {
+            Action::MoveForward { distance, .. } => {
+                assert!((distance - (0.2 - motor.desired_object_distance - 0.03)).abs() < 1e-12)
+            }
+            ref other => panic!("expected MoveForward, got {other:?}"),
+        }
+        assert!(!policy.needs_view_finder(&on));
     }
 
     #[test]

@@ -12,7 +12,7 @@ use learning_module::{Learner, LearningModule, ModelStore, TerminalState};
 use motor_system::distant::{RandomWalk, SpiralScan};
 use motor_system::jump::{jump_actions, jump_succeeded, undo_actions};
 use motor_system::positioning::{GetGoodView, Positioning};
-use motor_system::surface::{SurfaceInput, SurfacePolicy};
+use motor_system::surface::{SurfaceInput, SurfacePolicy, ViewFinderReading};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sensor_module::{SensorModule, SensorModuleConfig};
@@ -53,6 +53,20 @@ fn env_err<E: std::fmt::Display>(e: E) -> EpisodeError {
 
 fn image<'a>(obs: &'a Observation, id: &'static str) -> Result<&'a CameraImage, EpisodeError> {
     obs.image(id).ok_or(EpisodeError::MissingSensor(id))
+}
+
+/// The view finder's image, rendered now at the observation's poses if the step that
+/// made `obs` skipped it (policy steps render the patches only: the view finder costs as
+/// much as a patch and most steps never look at it).
+pub(crate) fn view_finder<'a, E: Environment>(
+    env: &mut E,
+    obs: &'a mut Observation,
+) -> Result<&'a CameraImage, EpisodeError> {
+    if obs.image(VIEW_FINDER).is_none() {
+        obs.images
+            .push(env.render_sensor(VIEW_FINDER).map_err(env_err)?);
+    }
+    image(obs, VIEW_FINDER)
 }
 
 /// The placement of `object` at Euler "xyz" `rotation_deg`.
@@ -159,6 +173,7 @@ pub fn train_object<E: Environment>(
     let agent_id = "agent_0";
     let training = &config.training;
     let ids = config.training_patch_ids();
+    let patch_ids: Vec<&str> = ids.iter().map(String::as_str).collect();
     if ids.len() > 1 && training.agent != AgentKind::Distant {
         return Err(EpisodeError::Env(
             "training with several patches is implemented for the distant agent only".into(),
@@ -212,7 +227,7 @@ pub fn train_object<E: Environment>(
                     let Some(action) = scan.next_action() else {
                         break;
                     };
-                    obs = env.step(&[action]).map_err(env_err)?;
+                    obs = env.step_rendering(&[action], &patch_ids).map_err(env_err)?;
                     env_steps += 1;
                 }
             }
@@ -233,10 +248,14 @@ pub fn train_object<E: Environment>(
                     {
                         break;
                     }
+                    let finder =
+                        surface_view_finder(env, &mut obs, policy.needs_view_finder(&percept))?;
                     let decision =
-                        policy.next(&surface_input(&obs, &state, &percept, env)?, &mut rng);
+                        policy.next(&surface_input(&obs, &state, &percept, finder), &mut rng);
                     motor_only = decision.motor_only;
-                    obs = env.step(&decision.actions).map_err(env_err)?;
+                    obs = env
+                        .step_rendering(&decision.actions, &[PATCH])
+                        .map_err(env_err)?;
                     env_steps += 1;
                 }
             }
@@ -273,27 +292,41 @@ pub fn train_object<E: Environment>(
     Ok((stores, recorded))
 }
 
-fn surface_input<'a, E: Environment>(
+/// What the surface policy reads from the view finder, when it reads it (`needed`; the
+/// view finder is then rendered if the step skipped it).
+fn surface_view_finder<E: Environment>(
+    env: &mut E,
+    obs: &mut Observation,
+    needed: bool,
+) -> Result<Option<ViewFinderReading>, EpisodeError> {
+    if !needed {
+        return Ok(None);
+    }
+    let patch = image(obs, PATCH)?.body_from_camera;
+    let finder = view_finder(env, obs)?;
+    Ok(Some(ViewFinderReading {
+        centre_depth_m: f64::from(
+            finder.depth_m[finder.index(finder.height / 2, finder.width / 2)],
+        ),
+        offset_z_m: (patch.inverse() * finder.body_from_camera)
+            .translation
+            .vector
+            .z,
+    }))
+}
+
+fn surface_input<'a>(
     obs: &'a Observation,
     state: &'a cmp_messages::State,
     percept: &'a sensor_module::Percept,
-    _env: &E,
-) -> Result<SurfaceInput<'a>, EpisodeError> {
-    let finder = image(obs, VIEW_FINDER)?;
-    let patch = image(obs, PATCH)?;
-    let offset = (patch.body_from_camera.inverse() * finder.body_from_camera)
-        .translation
-        .vector
-        .z;
-    Ok(SurfaceInput {
+    view_finder: Option<ViewFinderReading>,
+) -> SurfaceInput<'a> {
+    SurfaceInput {
         percept,
         state,
         agent: &obs.agent,
-        view_finder_centre_depth_m: f64::from(
-            finder.depth_m[finder.index(finder.height / 2, finder.width / 2)],
-        ),
-        view_finder_offset_z_m: offset,
-    })
+        view_finder,
+    }
 }
 
 /// What identifies one evaluation episode.
@@ -397,7 +430,7 @@ pub fn evaluate_episode<E: Environment>(
             let previous = env.agent_state();
             obs = env.step(&jump).map_err(env_err)?;
             jumps += 1;
-            if jump_succeeded(image(&obs, VIEW_FINDER)?) {
+            if jump_succeeded(view_finder(env, &mut obs)?) {
                 jumps_succeeded += 1;
                 walk.reset();
                 surface.after_jump();
@@ -405,7 +438,9 @@ pub fn evaluate_episode<E: Environment>(
                     position(env, &mut obs, config, agent_id)?;
                 }
             } else {
-                obs = env.step(&undo_actions(&previous)).map_err(env_err)?;
+                obs = env
+                    .step_rendering(&undo_actions(&previous), &[PATCH])
+                    .map_err(env_err)?;
             }
             motor_only = true;
         } else {
@@ -415,13 +450,15 @@ pub fn evaluate_episode<E: Environment>(
                     walk.next(percept.on_object, &mut rng)
                 }
                 AgentKind::Surface => {
+                    let finder =
+                        surface_view_finder(env, &mut obs, surface.needs_view_finder(&percept))?;
                     let decision =
-                        surface.next(&surface_input(&obs, &state, &percept, env)?, &mut rng);
+                        surface.next(&surface_input(&obs, &state, &percept, finder), &mut rng);
                     motor_only = decision.motor_only;
                     decision.actions
                 }
             };
-            obs = env.step(&actions).map_err(env_err)?;
+            obs = env.step_rendering(&actions, &[PATCH]).map_err(env_err)?;
         }
         render_ms.push(t.elapsed().as_secs_f64() * 1e3);
         env_steps += 1;

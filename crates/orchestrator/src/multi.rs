@@ -162,6 +162,7 @@ pub fn evaluate_multi_episode<E: Environment>(
     let mut walk = RandomWalk::new(agent_id, &config.motor);
     let placement = placement(&spec.object, spec.rotation_deg);
     let mut obs = env.reset(&placement).map_err(env_err)?;
+    let patch_ids: Vec<&str> = ids.iter().map(String::as_str).collect();
     let position = |env: &mut E, obs: &mut environment::Observation| {
         position_patch(env, obs, config, agent_id, &ids[0])
     };
@@ -243,13 +244,15 @@ pub fn evaluate_multi_episode<E: Environment>(
                 walk.reset();
                 position(env, &mut obs)?;
             } else {
-                obs = env.step(&undo_actions(&previous)).map_err(env_err)?;
+                obs = env
+                    .step_rendering(&undo_actions(&previous), &patch_ids)
+                    .map_err(env_err)?;
             }
             motor_only = true;
         } else {
             motor_only = false;
             let actions = walk.next(centre_on_object, &mut rng);
-            obs = env.step(&actions).map_err(env_err)?;
+            obs = env.step_rendering(&actions, &patch_ids).map_err(env_err)?;
         }
         render_ms.push(t.elapsed().as_secs_f64() * 1e3);
         env_steps += 1;

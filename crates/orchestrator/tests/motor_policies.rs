@@ -19,7 +19,7 @@ use learning_module::{Learner, LearnerConfig, LearningModule, LmConfig, ModelSto
 use motor_system::distant::{RandomWalk, SpiralScan};
 use motor_system::jump::{jump_actions, jump_succeeded, undo_actions};
 use motor_system::positioning::{GetGoodView, Positioning};
-use motor_system::surface::{SurfaceInput, SurfacePolicy};
+use motor_system::surface::{SurfaceInput, SurfacePolicy, ViewFinderReading};
 use motor_system::MotorConfig;
 use object_assets::ObjectAsset;
 use orchestrator::episode::{placement, OBJECT_POSITION, PATCH, VIEW_FINDER};
@@ -282,11 +282,13 @@ fn surface_run(
             percept: &percept,
             state: &state,
             agent: &obs.agent,
-            view_finder_centre_depth_m: centre_depth_m(finder),
-            view_finder_offset_z_m: (patch.body_from_camera.inverse() * finder.body_from_camera)
-                .translation
-                .vector
-                .z,
+            view_finder: Some(ViewFinderReading {
+                centre_depth_m: centre_depth_m(finder),
+                offset_z_m: (patch.body_from_camera.inverse() * finder.body_from_camera)
+                    .translation
+                    .vector
+                    .z,
+            }),
         };
         let decision = policy.next(&input, &mut rng);
         let centre_depth_m = centre_depth_m(patch);
