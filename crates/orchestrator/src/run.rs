@@ -419,7 +419,7 @@ pub fn condition_label(config: &ExperimentConfig, index: usize) -> String {
 pub fn condition_options(config: &ExperimentConfig, index: usize) -> String {
     let eval = &config.evaluation[index];
     format!(
-        "objects {:?}/{}; training {:?} agent, {} rotations; eval {:?} agent, rotations {}, hypothesis testing {}, noise {:?}{}; evidence threshold {:?}, paper defaults (no burst sampling, no salience)",
+        "objects {:?}/{}; training {:?} agent, {} rotations; eval {:?} agent, rotations {}, hypothesis testing {}, noise {:?}{}; LM updater {:?}, evidence threshold {:?}, hsv weights {:?} (salience saccades not implemented)",
         config.objects.source,
         config.objects.list,
         config.training.agent,
@@ -429,7 +429,9 @@ pub fn condition_options(config: &ExperimentConfig, index: usize) -> String {
         if eval.hypothesis_testing { "on" } else { "off" },
         eval.noise,
         if eval.new_colour { ", new colour" } else { "" },
+        config.lm.updater,
         config.lm.evidence_threshold_config,
+        config.lm.feature_weights.hsv,
     )
 }
 
