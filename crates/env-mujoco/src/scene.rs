@@ -361,6 +361,19 @@ impl LoadedScene {
     ) -> Result<(), EnvError> {
         assert!(rgb.len() >= 3 * width * height && depth.len() >= width * height);
         self.camera.fixedcamid = index as c_int;
+        if update_scene {
+            // The bound framebuffer is GL state shared by every scene in this context:
+            // after another scene was loaded or rendered, this scene's first render would
+            // draw into that scene's buffer and read back stale pixels from its own.
+            // SAFETY: the context belongs to this scene and was made current by the
+            // caller; mjr_setBuffer only binds its offscreen framebuffer.
+            unsafe {
+                sys::mjr_setBuffer(
+                    sys::mjtFramebuffer::mjFB_OFFSCREEN as c_int,
+                    &mut *self.context,
+                );
+            }
+        }
         let mut err = [0 as c_char; ERR_SIZE];
         // SAFETY: all handles are valid and belong to this scene, the buffers are large
         // enough for the viewport (asserted), the viewport fits the offscreen buffer

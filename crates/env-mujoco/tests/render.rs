@@ -248,6 +248,46 @@ fn rendering_some_sensors_gives_the_same_images_as_rendering_all() {
     assert!(env.render_sensor("nose").is_err());
 }
 
+/// Switching back to a cached scene after another object's scene was loaded renders
+/// exactly what a fresh environment renders.
+#[test]
+fn a_cached_scene_renders_like_a_freshly_loaded_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let walk = |env: &mut MujocoEnv, object: &str, rotation: [f64; 3]| {
+        let mut all = vec![env
+            .reset(&placement(object, from_euler_xyz_deg(rotation)))
+            .unwrap()];
+        for i in 0..6 {
+            let actions = vec![
+                Action::MoveForward {
+                    agent_id: "agent_0".into(),
+                    distance: 0.004,
+                },
+                Action::OrientHorizontal {
+                    agent_id: "agent_0".into(),
+                    rotation_degrees: 7.0 + i as f64,
+                    left_distance: 0.002,
+                    forward_distance: 0.001,
+                },
+            ];
+            all.push(env.step(&actions).unwrap());
+        }
+        all
+    };
+    let source = ObjectSource::Ycb { dir: ycb_dir() };
+    let mut used = env_with(EnvConfig::surface(source.clone(), dir.path()));
+    walk(&mut used, "mug", [40.0, 0.0, 10.0]);
+    walk(&mut used, "bowl", [0.0, 70.0, 0.0]);
+    let again = walk(&mut used, "mug", [10.0, 20.0, 30.0]);
+    let mut fresh = env_with(EnvConfig::surface(source, dir.path()));
+    let first = walk(&mut fresh, "mug", [10.0, 20.0, 30.0]);
+    // Before the fix the first patch image after switching back to the cached mug
+    // scene was another buffer's stale pixels (all 4096 depths differed).
+    for (step, (a, b)) in again.iter().zip(&first).enumerate() {
+        assert!(a == b, "step {step} differs after a scene-cache hit");
+    }
+}
+
 #[test]
 fn surface_agent_view_finder_sits_behind_the_patch() {
     let dir = tempfile::tempdir().unwrap();
