@@ -25,8 +25,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::ExperimentConfig;
 use crate::episode::{
-    eval_sm_config, placement, position_patch, EpisodeError, EpisodeSpec, RecordedEpisode,
-    VIEW_FINDER,
+    eval_sm_config, placement, position_patch, view_finder, EpisodeError, EpisodeSpec,
+    RecordedEpisode,
 };
 use crate::results::{mean, median, EpisodeResult};
 
@@ -236,10 +236,7 @@ pub fn evaluate_multi_episode<E: Environment>(
             let previous = env.agent_state();
             obs = env.step(&jump).map_err(env_err)?;
             jumps += 1;
-            let finder = obs
-                .image(VIEW_FINDER)
-                .ok_or(EpisodeError::MissingSensor(VIEW_FINDER))?;
-            if jump_succeeded(finder) {
+            if jump_succeeded(view_finder(env, &mut obs)?) {
                 landed += 1;
                 walk.reset();
                 position(env, &mut obs)?;
