@@ -119,8 +119,14 @@ pub fn run(options: Options) -> Result<()> {
         let eval_bar = Mutex::new(None::<ProgressBar>);
         let name = config.name.clone();
         let progress = |event: Progress| match event {
-            Progress::TrainingStarted { objects } => {
+            Progress::TrainingStarted { objects, done } => {
                 let bar = multi.add(ProgressBar::new(objects as u64));
+                if done > 0 {
+                    bar.set_position(done as u64);
+                    say(format!(
+                        "{name}: {done} of {objects} objects already trained by an earlier run"
+                    ));
+                }
                 bar.set_style(bar_style());
                 bar.set_prefix(format!("{name}: training"));
                 bar.set_message("objects");

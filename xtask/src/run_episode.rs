@@ -52,8 +52,11 @@ pub fn run(options: Options) -> Result<()> {
         ..default_paths(options.ycb_dir)
     };
     let progress = |event: Progress| {
-        if let Progress::TrainingStarted { objects } = event {
-            eprintln!("training {objects} objects (cached for later runs)...");
+        if let Progress::TrainingStarted { objects, done } = event {
+            eprintln!(
+                "training {} of {objects} objects (cached for later runs)...",
+                objects - done
+            );
         }
     };
     let result = run_single_episode(

@@ -86,6 +86,9 @@ pub enum Progress {
     TrainingStarted {
         /// Objects.
         objects: usize,
+        /// Of these, objects whose models a killed run already finished (loaded from
+        /// their checkpoints, not trained again).
+        done: usize,
     },
     /// One object's model is finished.
     ObjectTrained,
@@ -325,15 +328,35 @@ pub fn train(
         config.seed,
     )
     .map_err(|m| file_err(&path, m))?;
+    // Each object's models are checkpointed as soon as they are finished, so a killed
+    // run trains only the objects it had not finished. Recording needs every episode's
+    // States, so it trains every object again.
+    let checkpoint_dir = checkpoint_dir(&path);
+    let checkpoints: Vec<Vec<PathBuf>> = objects
+        .iter()
+        .enumerate()
+        .map(|(i, object)| object_checkpoints(&checkpoint_dir, i, object, model_files.len()))
+        .collect();
+    let resumable = |files: &[PathBuf]| !record && files.iter().all(|p| p.is_file());
     progress(Progress::TrainingStarted {
         objects: objects.len(),
+        done: checkpoints.iter().filter(|f| resumable(f)).count(),
     });
+    std::fs::create_dir_all(&checkpoint_dir).map_err(|e| file_err(&checkpoint_dir, e))?;
     let started = Instant::now();
     let per_object: Vec<(Vec<ModelStore>, Vec<RecordedEpisode>)> = objects
         .par_iter()
         .enumerate()
         .map(|(i, object)| {
-            let store = with_env(&env_config, |env| {
+            let files = &checkpoints[i];
+            if resumable(files) {
+                let stores = files
+                    .iter()
+                    .map(|p| ModelStore::load(p))
+                    .collect::<Result<Vec<_>, _>>()?;
+                return Ok((stores, Vec::new()));
+            }
+            let trained = with_env(&env_config, |env| {
                 train_object(env, config, object, i, &rotations, record).map_err(|source| {
                     RunError::Episode {
                         context: format!("training '{object}'"),
@@ -341,8 +364,11 @@ pub fn train(
                     }
                 })
             })?;
+            for (store, file) in trained.0.iter().zip(files) {
+                store.save(file)?;
+            }
             progress(Progress::ObjectTrained);
-            Ok(store)
+            Ok(trained)
         })
         .collect::<Result<_, RunError>>()?;
     let mut stores: Vec<ModelStore> = model_files.iter().map(|_| ModelStore::new()).collect();
@@ -359,11 +385,40 @@ pub fn train(
     for (store, path) in stores.iter().zip(&model_files) {
         store.save(path)?;
     }
+    // The finished model files make the checkpoints redundant; a failure to remove them
+    // costs disk space only.
+    let _ = std::fs::remove_dir_all(&checkpoint_dir);
     Ok(Trained {
         stores: stores.into_iter().map(Arc::new).collect(),
         secs: started.elapsed().as_secs_f64(),
         recorded,
     })
+}
+
+/// The folder of the per-object checkpoints of the training that writes `model_file`.
+pub fn checkpoint_dir(model_file: &Path) -> PathBuf {
+    let stem = model_file
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    model_file.with_file_name(format!("{stem}.partial"))
+}
+
+/// The checkpoint files of object `index` (one per training LM).
+fn object_checkpoints(dir: &Path, index: usize, object: &str, lms: usize) -> Vec<PathBuf> {
+    let name: String = object
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    (0..lms)
+        .map(|lm| dir.join(format!("{index:03}-{name}-lm{lm}.tbsm")))
+        .collect()
 }
 
 /// The episodes of condition `index`, in Monty's order (epoch-major).

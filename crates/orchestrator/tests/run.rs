@@ -1,11 +1,12 @@
 //! Whole-experiment behaviour on the real environment with two built-in objects:
-//! parallel results equal serial ones, and a finished run resumes without re-running.
+//! parallel results equal serial ones, a finished run resumes without re-running, and a
+//! killed training resumes from its per-object checkpoints.
 
 use std::path::Path;
 
 use orchestrator::config::ExperimentConfig;
 use orchestrator::results::EpisodeResult;
-use orchestrator::run::run_experiment;
+use orchestrator::run::{checkpoint_dir, run_experiment, train, Progress};
 
 mod support;
 use support::run_paths as paths;
@@ -103,4 +104,52 @@ fn parallel_equals_serial_and_a_finished_run_resumes() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("config changed"), "{err}");
+}
+
+/// A training killed after its first object resumes from that object's checkpoint: only
+/// the second object is trained, and the model file equals an uninterrupted run's.
+#[test]
+fn a_killed_training_resumes_from_its_object_checkpoints() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = ExperimentConfig::parse(CONFIG, Path::new("tiny.toml")).unwrap();
+    let whole_paths = paths(dir.path().join("whole").as_path(), "out");
+    let whole = train(&config, &whole_paths, &|_| {}).unwrap();
+    let files: Vec<_> = std::fs::read_dir(&whole_paths.models_dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    // A finished training leaves its model file and no checkpoints.
+    assert_eq!(files.len(), 1, "{files:?}");
+    let model_file = &files[0];
+    assert!(!checkpoint_dir(model_file).exists());
+    let models = whole.stores[0].models();
+    assert_eq!(models.len(), 2);
+
+    // What a run killed after finishing the mug leaves: the mug's checkpoint only.
+    let resumed_paths = paths(dir.path().join("resumed").as_path(), "out");
+    let name = model_file.file_name().unwrap();
+    let checkpoints = checkpoint_dir(&resumed_paths.models_dir.join(name));
+    std::fs::create_dir_all(&checkpoints).unwrap();
+    let mug = models.iter().find(|m| m.id() == "mug").unwrap();
+    let mut first = learning_module::ModelStore::new();
+    first.insert(mug.clone());
+    first.save(&checkpoints.join("000-mug-lm0.tbsm")).unwrap();
+
+    let events = std::sync::Mutex::new(Vec::new());
+    train(&config, &resumed_paths, &|e| {
+        let label = match e {
+            Progress::TrainingStarted { objects, done } => format!("start {objects} {done}"),
+            Progress::ObjectTrained => "trained".to_owned(),
+            _ => "other".to_owned(),
+        };
+        events.lock().unwrap().push(label);
+    })
+    .unwrap();
+    assert_eq!(*events.lock().unwrap(), ["start 2 1", "trained"]);
+    assert_eq!(
+        std::fs::read(resumed_paths.models_dir.join(name)).unwrap(),
+        std::fs::read(model_file).unwrap(),
+        "the resumed training's model file differs from the uninterrupted one"
+    );
+    assert!(!checkpoints.exists());
 }
