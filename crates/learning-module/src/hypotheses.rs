@@ -22,7 +22,7 @@ const PARALLEL_CHUNK: usize = 2048;
 
 /// Objects with fewer hypotheses tested in a step query the main neighbour grid: the
 /// halo lists are larger, so they pay off only when many queries keep them in cache.
-const HALO_MIN_QUERIES: usize = 0;
+const HALO_MIN_QUERIES: usize = 1024;
 
 /// A rotation matrix stored row-major, `model_from_body` for a hypothesis.
 pub type RowMajor3 = [f64; 9];
