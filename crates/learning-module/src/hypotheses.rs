@@ -24,6 +24,10 @@ const PARALLEL_CHUNK: usize = 2048;
 /// halo lists are larger, so they pay off only when many queries keep them in cache.
 const HALO_MIN_QUERIES: usize = 1024;
 
+/// Cost of evaluating the feature evidence of one neighbour on its own, in units of one
+/// point of the vectorised pass over all stored points (measured: `lm_step_quick`).
+const FEATURE_GATHER_COST: usize = 8;
+
 /// A rotation matrix stored row-major, `model_from_body` for a hypothesis.
 pub type RowMajor3 = [f64; 9];
 
@@ -392,12 +396,18 @@ impl Hypotheses {
         // same neighbours.
         step.halo = tested >= HALO_MIN_QUERIES;
         // Feature evidence of every stored point, unless so few hypotheses are tested
-        // that evaluating it per neighbour is cheaper (same values either way).
+        // that evaluating it per neighbour is cheaper (same values either way). The
+        // column pass vectorises; a neighbour's own evaluation gathers from five
+        // columns, about FEATURE_GATHER_COST times the cost per point.
         let computed;
         let f_slots = match f_slots {
             Some(f) => Some(f),
             None => {
-                if tested.saturating_mul(step.k) < index.slot_index().len() {
+                if tested
+                    .saturating_mul(step.k)
+                    .saturating_mul(FEATURE_GATHER_COST)
+                    < index.slot_index().len()
+                {
                     None
                 } else {
                     computed = feature_evidence_in_slots(model, &query.features);

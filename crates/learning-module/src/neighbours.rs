@@ -403,12 +403,17 @@ impl NeighbourIndex {
                     let first = (a + c * CHUNK) as u32;
                     // Branch-free append: every candidate is written, the count advances
                     // only for those in radius (n <= j < CHUNK).
-                    let mut n = 0;
-                    for (j, p) in chunk.iter().enumerate() {
+                    // The distances first (a loop without a carried dependency, which
+                    // vectorises), then the append.
+                    let mut d2s = [0.0f64; CHUNK];
+                    for (d2, p) in d2s.iter_mut().zip(chunk) {
                         let dx = p[0] - qx;
                         let dy = p[1] - qy;
                         let dz = p[2] - qz;
-                        let d2 = dx * dx + dy * dy + dz * dz;
+                        *d2 = dx * dx + dy * dy + dz * dz;
+                    }
+                    let mut n = 0;
+                    for (j, &d2) in d2s[..chunk.len()].iter().enumerate() {
                         dst[n % CHUNK] = (d2, first + j as u32);
                         n += usize::from(d2 < r2);
                     }
