@@ -31,9 +31,11 @@ pub fn config_path(name: &str) -> PathBuf {
 }
 
 fn bar_style() -> ProgressStyle {
-    ProgressStyle::with_template("{prefix:>28} [{bar:30}] {pos}/{len} {msg} ({elapsed})")
-        .expect("valid template")
-        .progress_chars("=> ")
+    ProgressStyle::with_template(
+        "{prefix:>28} [{bar:30}] {pos}/{len} {msg} ({elapsed}, {eta} left)",
+    )
+    .expect("valid template")
+    .progress_chars("=> ")
 }
 
 pub struct Options {
@@ -103,8 +105,16 @@ pub fn run(options: Options) -> Result<()> {
     };
     let plain_progress = |bar: &ProgressBar, what: &str| {
         if plain {
+            let eta = bar.eta().as_secs_f64();
+            let left = if bar.position() >= bar.length().unwrap_or(0) {
+                String::new()
+            } else if eta >= 90.0 {
+                format!(", about {:.0} min left", eta / 60.0)
+            } else {
+                format!(", about {eta:.0} s left")
+            };
             eprintln!(
-                "{}: {}/{} {what} ({:.0} s)",
+                "{}: {}/{} {what} ({:.0} s{left})",
                 bar.prefix().trim(),
                 bar.position(),
                 bar.length().unwrap_or(0),
@@ -123,6 +133,8 @@ pub fn run(options: Options) -> Result<()> {
                 let bar = multi.add(ProgressBar::new(objects as u64));
                 if done > 0 {
                     bar.set_position(done as u64);
+                    // The estimate of the time left counts only this run's objects.
+                    bar.reset_eta();
                     say(format!(
                         "{name}: {done} of {objects} objects already trained by an earlier run"
                     ));
@@ -153,6 +165,7 @@ pub fn run(options: Options) -> Result<()> {
                 bar.set_style(bar_style());
                 bar.set_prefix(condition);
                 bar.set_position(done as u64);
+                bar.reset_eta();
                 bar.set_message("episodes");
                 *eval_bar.lock().expect("progress lock") = Some(bar);
             }
