@@ -168,12 +168,15 @@ pub fn evaluate_multi_episode<E: Environment>(
     };
     position(env, &mut obs)?;
     let (mut lm_ms, mut render_ms, mut hypotheses) = (Vec::new(), Vec::new(), Vec::new());
+    let mut sm_ms = Vec::new();
     let mut recorded = Vec::new();
     let (mut env_steps, mut jumps, mut landed) = (0usize, 0usize, 0usize);
     let mut motor_only = false;
     loop {
         let mut states = Vec::with_capacity(ids.len());
         let mut centre_on_object = false;
+        // All patches' SMs of the step, as the render time covers all patches.
+        let t = Instant::now();
         for (i, (sm, id)) in sms.iter_mut().zip(&ids).enumerate() {
             let image = obs
                 .image(id)
@@ -184,6 +187,7 @@ pub fn evaluate_multi_episode<E: Environment>(
             }
             states.push(state);
         }
+        sm_ms.push(t.elapsed().as_secs_f64() * 1e3);
         if record {
             for (i, state) in states.iter().enumerate() {
                 if state.pass_message && !voting.lms()[i].is_done() {
@@ -306,7 +310,7 @@ pub fn evaluate_multi_episode<E: Environment>(
         lm_step_ms_median: median(&lm_ms).unwrap_or(0.0),
         lm_step_ms_mean: mean(&lm_ms).unwrap_or(0.0),
         render_step_ms_median: median(&render_ms).unwrap_or(0.0),
-        sm_step_ms_median: 0.0,
+        sm_step_ms_median: median(&sm_ms).unwrap_or(0.0),
         trace_objects: Vec::new(),
         trace: Vec::new(),
     };

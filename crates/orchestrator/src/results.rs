@@ -117,9 +117,9 @@ pub struct EpisodeResult {
     pub lm_step_ms_median: f64,
     /// Mean learning-module time per processed step, milliseconds.
     pub lm_step_ms_mean: f64,
-    /// Median render (environment step) time, milliseconds.
+    /// Median render (environment step) time, milliseconds (all patches of a step).
     pub render_step_ms_median: f64,
-    /// Median sensor-module time per step, milliseconds.
+    /// Median sensor-module time per step, milliseconds (all patches' SMs of a step).
     pub sm_step_ms_median: f64,
     /// Object names of the evidence trace columns (empty when no trace was kept).
     #[serde(default)]
