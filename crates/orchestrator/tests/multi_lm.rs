@@ -51,6 +51,17 @@ fn every_lm_learns_its_own_models_and_a_recorded_run_replays_the_same() {
     let config = ExperimentConfig::parse(CONFIG, Path::new("tiny_2lms.toml")).unwrap();
     let run = run_experiment(&config, &paths(dir.path(), true), &|_| {}).unwrap();
     assert_eq!(run.episodes.len(), 2);
+    // Per-step timings cover every part of the step.
+    for e in &run.episodes {
+        assert!(
+            e.render_step_ms_median > 0.0 && e.sm_step_ms_median > 0.0 && e.lm_step_ms_median > 0.0,
+            "episode {}: render {} sm {} lm {} ms",
+            e.episode,
+            e.render_step_ms_median,
+            e.sm_step_ms_median,
+            e.lm_step_ms_median
+        );
+    }
 
     // Two model files, one per LM, each with both objects; the patches are 1 cm apart,
     // so the LMs' models differ but lie in one frame (their centroids nearly agree).
