@@ -78,6 +78,15 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Report on the episodes a run has finished so far (a run still going, or killed):
+    /// the summary table, OUT/interim/summary.{md,json} and the plots.
+    Report {
+        /// Config names (`quick`) or paths; default `quick`.
+        configs: Vec<String>,
+        /// The run's results folder (default out/benchmark).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Train and evaluate experiments (configs/NAME.toml), writing OUT/episodes.jsonl,
     /// OUT/summary.md, OUT/summary.json and plots. A killed run resumes.
     RunBenchmark {
@@ -145,6 +154,7 @@ fn main() -> Result<()> {
             json,
             overrides,
         } => replay(&stream, json.as_deref(), &overrides),
+        Command::Report { configs, out } => run_benchmark::interim_report(&configs, out),
         Command::RunBenchmark {
             configs,
             ycb_dir,

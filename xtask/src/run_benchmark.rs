@@ -195,3 +195,34 @@ pub fn run(options: Options) -> Result<()> {
     crate::report::write_all(&paths.out_dir, &summaries, &episodes)?;
     Ok(())
 }
+
+/// `cargo xtask report [CONFIG...] [--out DIR]`: the summary table and plots of the
+/// episodes a run has finished so far, written to `OUT/interim/` (the run's own
+/// `OUT/summary.*` are left to the run).
+pub fn interim_report(configs: &[String], out: Option<PathBuf>) -> Result<()> {
+    let configs = if configs.is_empty() {
+        vec!["quick".to_string()]
+    } else {
+        configs.to_vec()
+    };
+    let out = out.unwrap_or_else(|| workspace_root().join("out").join("benchmark"));
+    let mut summaries = Vec::new();
+    let mut episodes = Vec::new();
+    for name in &configs {
+        let path = config_path(name);
+        let config =
+            ExperimentConfig::load(&path).with_context(|| format!("loading config '{name}'"))?;
+        let (s, e) = orchestrator::run::interim_summaries(&config, &out)
+            .with_context(|| format!("reading the results of '{name}' in {}", out.display()))?;
+        if s.is_empty() {
+            eprintln!("{name}: no finished episodes in {}", out.display());
+        }
+        summaries.extend(s);
+        episodes.extend(e);
+    }
+    let dir = out.join("interim");
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    crate::report::write_all(&dir, &summaries, &episodes)?;
+    eprintln!("interim report in {}", dir.display());
+    Ok(())
+}

@@ -652,12 +652,20 @@ pub fn run_experiment(
         episodes.dedup_by_key(|r| r.episode);
         // The wall time includes this condition's training (none when shared).
         let wall = condition_started.elapsed().as_secs_f64();
+        let mut options = condition_options(config, index);
+        if !done.is_empty() {
+            options.push_str(&format!(
+                "; resumed with {} of {} episodes finished by an earlier run: run time and training time cover this run only",
+                done.len(),
+                specs.len()
+            ));
+        }
         summaries.push(ExperimentSummary::from_episodes(
             &condition_label(config, index),
             &episodes,
             wall,
             train_secs,
-            &condition_options(config, index),
+            &options,
         ));
         all.extend(episodes);
     }
@@ -675,6 +683,58 @@ pub fn run_experiment(
         summaries,
         episodes: all,
     })
+}
+
+/// The summaries of the episodes a run of `config` has finished so far in `out_dir`, one
+/// per condition with at least one finished episode, and those episodes: a report on a
+/// run that is still going or was killed. Run and training times are not known there
+/// (0 in the summaries; their options say so).
+pub fn interim_summaries(
+    config: &ExperimentConfig,
+    out_dir: &Path,
+) -> Result<(Vec<ExperimentSummary>, Vec<EpisodeResult>), RunError> {
+    let config_path = out_dir.join(format!("{}.config.json", config.name));
+    let json = serde_json::to_string_pretty(config).expect("configs serialise");
+    match std::fs::read_to_string(&config_path) {
+        Ok(previous) if previous == json => {}
+        Ok(_) => {
+            return Err(file_err(
+                &config_path,
+                "these results were written by another version of the config",
+            ))
+        }
+        Err(e) => return Err(file_err(&config_path, e)),
+    }
+    let finished = finished_episodes(&out_dir.join("episodes.jsonl"), &config.name)?;
+    let mut summaries = Vec::new();
+    let mut all = Vec::new();
+    for (index, eval) in config.evaluation.iter().enumerate() {
+        let mut episodes: Vec<EpisodeResult> = finished
+            .iter()
+            .filter(|r| r.condition == eval.name)
+            .cloned()
+            .collect();
+        if episodes.is_empty() {
+            continue;
+        }
+        episodes.sort_by_key(|r| r.episode);
+        episodes.dedup_by_key(|r| r.episode);
+        let condition = config.for_condition(index);
+        let options = format!(
+            "{}; interim report of the {} episodes finished so far (run time not known)",
+            condition_options(&condition, index),
+            episodes.len()
+        );
+        summaries.push(ExperimentSummary::from_episodes(
+            &condition_label(config, index),
+            &episodes,
+            0.0,
+            0.0,
+            &options,
+        ));
+        all.extend(episodes);
+    }
+    Ok((summaries, all))
 }
 
 /// A results folder belongs to one version of each experiment's config: resuming with a

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use orchestrator::config::ExperimentConfig;
 use orchestrator::results::EpisodeResult;
-use orchestrator::run::{checkpoint_dir, run_experiment, train, Progress};
+use orchestrator::run::{checkpoint_dir, interim_summaries, run_experiment, train, Progress};
 
 mod support;
 use support::run_paths as paths;
@@ -97,13 +97,39 @@ fn parallel_equals_serial_and_a_finished_run_resumes() {
     let d: Vec<String> = repaired.episodes.iter().map(outcome).collect();
     assert_eq!(a, d);
 
-    // A changed config is refused in the same results folder.
+    // An interim report of the folder summarises the same episodes (run time unknown).
+    let (interim, interim_episodes) = interim_summaries(&config, &serial_paths.out_dir).unwrap();
+    assert_eq!(interim.len(), 1);
+    let (i, r) = (&interim[0], &repaired.summaries[0]);
+    assert_eq!(
+        (
+            i.episodes,
+            i.accuracy_pct,
+            i.median_match_steps,
+            i.rotation_error_mean_deg
+        ),
+        (
+            r.episodes,
+            r.accuracy_pct,
+            r.median_match_steps,
+            r.rotation_error_mean_deg
+        )
+    );
+    assert_eq!(i.wall_secs, 0.0);
+    assert!(i.options.contains("interim"), "{}", i.options);
+    assert_eq!(interim_episodes.iter().map(outcome).collect::<Vec<_>>(), a);
+
+    // A changed config is refused in the same results folder, by a run and a report.
     let mut changed = config.clone();
     changed.seed = 8;
     let err = run_experiment(&changed, &serial_paths, &|_| {})
         .unwrap_err()
         .to_string();
     assert!(err.contains("config changed"), "{err}");
+    let err = interim_summaries(&changed, &serial_paths.out_dir)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("another version of the config"), "{err}");
 }
 
 /// A training killed after its first object resumes from that object's checkpoint: only
