@@ -61,19 +61,21 @@ pub fn default_paths(ycb_dir: Option<PathBuf>) -> RunPaths {
     }
 }
 
-pub fn run(options: Options) -> Result<()> {
-    let configs = if options.configs.is_empty() {
-        vec!["quick".to_string()]
-    } else {
-        options.configs
-    };
-    let loaded: Vec<ExperimentConfig> = configs
+/// The configs named on the command line (default `quick`), loaded and validated.
+fn load_configs(names: &[String]) -> Result<Vec<ExperimentConfig>> {
+    let quick = ["quick".to_string()];
+    let names = if names.is_empty() { &quick[..] } else { names };
+    names
         .iter()
         .map(|name| {
             let path = config_path(name);
             ExperimentConfig::load(&path).with_context(|| format!("loading config '{name}'"))
         })
-        .collect::<Result<_>>()?;
+        .collect()
+}
+
+pub fn run(options: Options) -> Result<()> {
+    let loaded = load_configs(&options.configs)?;
     let root = workspace_root();
     if options.record.is_some() && loaded.len() != 1 {
         bail!("--record writes one stream: give exactly one config");
@@ -200,18 +202,11 @@ pub fn run(options: Options) -> Result<()> {
 /// episodes a run has finished so far, written to `OUT/interim/` (the run's own
 /// `OUT/summary.*` are left to the run).
 pub fn interim_report(configs: &[String], out: Option<PathBuf>) -> Result<()> {
-    let configs = if configs.is_empty() {
-        vec!["quick".to_string()]
-    } else {
-        configs.to_vec()
-    };
     let out = out.unwrap_or_else(|| workspace_root().join("out").join("benchmark"));
     let mut summaries = Vec::new();
     let mut episodes = Vec::new();
-    for name in &configs {
-        let path = config_path(name);
-        let config =
-            ExperimentConfig::load(&path).with_context(|| format!("loading config '{name}'"))?;
+    for config in load_configs(configs)? {
+        let name = &config.name;
         let (s, e) = orchestrator::run::interim_summaries(&config, &out)
             .with_context(|| format!("reading the results of '{name}' in {}", out.display()))?;
         if s.is_empty() {

@@ -642,14 +642,14 @@ pub fn run_experiment(
                 Ok(result)
             })
             .collect::<Result<_, RunError>>()?;
-        let mut episodes: Vec<EpisodeResult> = previous
-            .iter()
-            .filter(|r| r.condition == eval.name)
-            .cloned()
-            .chain(fresh)
-            .collect();
-        episodes.sort_by_key(|r| r.episode);
-        episodes.dedup_by_key(|r| r.episode);
+        let episodes = in_episode_order(
+            previous
+                .iter()
+                .filter(|r| r.condition == eval.name)
+                .cloned()
+                .chain(fresh)
+                .collect(),
+        );
         // The wall time includes this condition's training (none when shared).
         let wall = condition_started.elapsed().as_secs_f64();
         let mut options = condition_options(config, index);
@@ -693,9 +693,8 @@ pub fn interim_summaries(
     config: &ExperimentConfig,
     out_dir: &Path,
 ) -> Result<(Vec<ExperimentSummary>, Vec<EpisodeResult>), RunError> {
-    let config_path = out_dir.join(format!("{}.config.json", config.name));
-    let json = serde_json::to_string_pretty(config).expect("configs serialise");
-    match std::fs::read_to_string(&config_path) {
+    let (config_path, json, stored) = stored_config(config, out_dir);
+    match stored {
         Ok(previous) if previous == json => {}
         Ok(_) => {
             return Err(file_err(
@@ -709,16 +708,16 @@ pub fn interim_summaries(
     let mut summaries = Vec::new();
     let mut all = Vec::new();
     for (index, eval) in config.evaluation.iter().enumerate() {
-        let mut episodes: Vec<EpisodeResult> = finished
-            .iter()
-            .filter(|r| r.condition == eval.name)
-            .cloned()
-            .collect();
+        let episodes = in_episode_order(
+            finished
+                .iter()
+                .filter(|r| r.condition == eval.name)
+                .cloned()
+                .collect(),
+        );
         if episodes.is_empty() {
             continue;
         }
-        episodes.sort_by_key(|r| r.episode);
-        episodes.dedup_by_key(|r| r.episode);
         let condition = config.for_condition(index);
         let options = format!(
             "{}; interim report of the {} episodes finished so far (run time not known)",
@@ -737,12 +736,30 @@ pub fn interim_summaries(
     Ok((summaries, all))
 }
 
+/// The results folder's record of `config` (`NAME.config.json`): its path, `config` as
+/// it is stored there, and the stored text (an error when there is none).
+fn stored_config(
+    config: &ExperimentConfig,
+    out_dir: &Path,
+) -> (PathBuf, String, std::io::Result<String>) {
+    let path = out_dir.join(format!("{}.config.json", config.name));
+    let json = serde_json::to_string_pretty(config).expect("configs serialise");
+    let stored = std::fs::read_to_string(&path);
+    (path, json, stored)
+}
+
+/// A condition's episodes in episode order, each once.
+fn in_episode_order(mut episodes: Vec<EpisodeResult>) -> Vec<EpisodeResult> {
+    episodes.sort_by_key(|r| r.episode);
+    episodes.dedup_by_key(|r| r.episode);
+    episodes
+}
+
 /// A results folder belongs to one version of each experiment's config: resuming with a
 /// changed config would mix incomparable episodes.
 fn check_config_unchanged(config: &ExperimentConfig, out_dir: &Path) -> Result<(), RunError> {
-    let path = out_dir.join(format!("{}.config.json", config.name));
-    let json = serde_json::to_string_pretty(config).expect("configs serialise");
-    match std::fs::read_to_string(&path) {
+    let (path, json, stored) = stored_config(config, out_dir);
+    match stored {
         Ok(previous) if previous == json => Ok(()),
         Ok(_) => Err(file_err(
             &path,
