@@ -3,6 +3,7 @@
 //!
 //! - [`positioning`]: the episode-start `GetGoodView` procedure of the distant agent (7.3);
 //! - [`distant`]: the informed 5-degree random walk (7.4a) and the spiral scan (7.5);
+//! - [`salience`]: Monty HEAD's salience saccades with inhibition of return (7.4b);
 //! - [`surface`]: the surface agent's move/orient cycle with curvature-informed headings
 //!   and revisit avoidance (7.6);
 //! - [`jump`]: executing a goal state as an absolute jump, and its undo (7.7).
@@ -13,6 +14,7 @@
 pub mod distant;
 pub mod jump;
 pub mod positioning;
+pub mod salience;
 pub mod surface;
 
 use serde::{Deserialize, Serialize};
@@ -32,6 +34,25 @@ pub enum MotorError {
         /// What was expected.
         message: String,
     },
+}
+
+/// The distant agent's policy between jumps during inference (ALGORITHM.md 7.4).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DistantPolicy {
+    /// The paper's informed 5-degree random walk (7.4a).
+    #[default]
+    RandomWalk,
+    /// Monty HEAD's salience saccades (7.4b), with the random walk whenever the view
+    /// finder sees no object.
+    SalienceSaccades,
+}
+
+impl DistantPolicy {
+    /// True for the default (serialised configs leave it out).
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
 }
 
 /// Motor-system parameters, named as in ALGORITHM.md section 7 with its values as
@@ -70,6 +91,11 @@ pub struct MotorConfig {
     pub min_heading_steps: usize,
     /// Coverage below which the surface agent searches for the object.
     pub min_object_coverage: f64,
+    /// Salience saccades (7.4b), used by evaluations with
+    /// `distant_policy = "salience_saccades"`. Left out of the serialised config while
+    /// at its defaults, so cached models keep their keys.
+    #[serde(skip_serializing_if = "salience::SalienceConfig::is_default")]
+    pub salience: salience::SalienceConfig,
 }
 
 impl Default for MotorConfig {
@@ -90,6 +116,7 @@ impl Default for MotorConfig {
             min_general_steps: 8,
             min_heading_steps: 12,
             min_object_coverage: 0.1,
+            salience: salience::SalienceConfig::default(),
         }
     }
 }
@@ -127,6 +154,7 @@ impl MotorConfig {
                 });
             }
         }
+        self.salience.validate()?;
         if self.max_pc_bias_steps == 0 {
             return Err(MotorError::Config {
                 key: "max_pc_bias_steps",

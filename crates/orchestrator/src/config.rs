@@ -9,7 +9,7 @@ use cmp_messages::geometry::{
 use environment::AgentKind;
 use goal_state_generator::GsgConfig;
 use learning_module::{LearnerConfig, LmConfig, TerminalConfig};
-use motor_system::MotorConfig;
+use motor_system::{DistantPolicy, MotorConfig};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -262,6 +262,10 @@ pub struct EvaluationConfig {
     /// (the paper's Fig. 6 sweeps it).
     #[serde(default)]
     pub patches: Option<usize>,
+    /// The distant agent's policy between jumps: `random_walk` (the paper, 7.4a) or
+    /// `salience_saccades` (Monty HEAD's benchmarks, 7.4b).
+    #[serde(default, skip_serializing_if = "DistantPolicy::is_default")]
+    pub distant_policy: DistantPolicy,
 }
 
 fn default_condition() -> String {
@@ -499,6 +503,15 @@ impl ExperimentConfig {
                     "step limits must be at least 1".into(),
                 ));
             }
+            if eval.distant_policy != DistantPolicy::RandomWalk && eval.agent != AgentKind::Distant
+            {
+                return Err(invalid(
+                    "evaluation",
+                    i,
+                    "distant_policy",
+                    "salience saccades need the distant agent".into(),
+                ));
+            }
             if self
                 .evaluation
                 .iter()
@@ -703,6 +716,36 @@ rotations = "evaluation_5"
         );
         let err = parse(&text).unwrap_err().to_string();
         assert!(err.contains("voting"), "{err}");
+    }
+
+    #[test]
+    fn salience_saccades_need_a_distant_agent_and_valid_parameters() {
+        let text = MINIMAL.replace(
+            "[[evaluation]]\nagent = \"distant\"",
+            "[[evaluation]]\nagent = \"surface\"\ndistant_policy = \"salience_saccades\"",
+        );
+        let err = parse(&text).unwrap_err().to_string();
+        assert!(err.contains("key 'evaluation.distant_policy'"), "{err}");
+        let text = MINIMAL.replace(
+            "[[evaluation]]\nagent = \"distant\"",
+            "[motor.salience]\ntau_s = -1.0\n[[evaluation]]\nagent = \"distant\"\n\
+             distant_policy = \"salience_saccades\"",
+        );
+        let err = parse(&text).unwrap_err().to_string();
+        assert!(err.contains("salience.tau_s"), "{err}");
+        let text = MINIMAL.replace(
+            "[[evaluation]]\nagent = \"distant\"",
+            "[[evaluation]]\nagent = \"distant\"\ndistant_policy = \"saccades\"",
+        );
+        let err = parse(&text).unwrap_err().to_string();
+        assert!(err.contains("distant_policy"), "{err}");
+        // The default leaves the serialised config (and so the model keys) as before.
+        let config = parse(MINIMAL).unwrap();
+        let json = serde_json::to_string(&config).unwrap();
+        assert!(
+            !json.contains("distant_policy") && !json.contains("salience"),
+            "{json}"
+        );
     }
 
     #[test]

@@ -12,7 +12,9 @@ use learning_module::{Learner, LearningModule, ModelStore, TerminalState};
 use motor_system::distant::{RandomWalk, SpiralScan};
 use motor_system::jump::{jump_actions, jump_succeeded, undo_actions};
 use motor_system::positioning::{GetGoodView, Positioning};
+use motor_system::salience::{look_at, SalienceSaccades};
 use motor_system::surface::{SurfaceInput, SurfacePolicy, ViewFinderReading};
+use motor_system::DistantPolicy;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sensor_module::{SensorModule, SensorModuleConfig};
@@ -67,6 +69,63 @@ pub(crate) fn view_finder<'a, E: Environment>(
             .push(env.render_sensor(VIEW_FINDER).map_err(env_err)?);
     }
     image(obs, VIEW_FINDER)
+}
+
+/// The distant agent's policy between jumps during inference (ALGORITHM.md 7.4): the
+/// informed random walk, or salience saccades onto the view finder's best goal with the
+/// walk whenever the view finder sees no object.
+pub(crate) struct DistantMover {
+    agent_id: String,
+    constraint_degrees: f64,
+    walk: RandomWalk,
+    saccades: Option<SalienceSaccades>,
+}
+
+impl DistantMover {
+    pub(crate) fn new(agent_id: &str, eval: &EvaluationConfig, config: &ExperimentConfig) -> Self {
+        Self {
+            agent_id: agent_id.into(),
+            constraint_degrees: config.motor.constraint_degrees,
+            walk: RandomWalk::new(agent_id, &config.motor),
+            saccades: (eval.distant_policy == DistantPolicy::SalienceSaccades)
+                .then(|| SalienceSaccades::new(&config.motor.salience)),
+        }
+    }
+
+    /// True when every policy step needs the view finder's image.
+    pub(crate) fn needs_view_finder(&self) -> bool {
+        self.saccades.is_some()
+    }
+
+    /// After a successful jump.
+    pub(crate) fn after_jump(&mut self) {
+        self.walk.reset();
+        if let Some(s) = &mut self.saccades {
+            s.forget_goal();
+        }
+    }
+
+    /// The next actions. `patch_on_object` is the (central) patch's on-object flag and
+    /// `motor_only` whether this step's observation was motor-only.
+    pub(crate) fn next<E: Environment>(
+        &mut self,
+        env: &mut E,
+        obs: &mut Observation,
+        patch_on_object: bool,
+        motor_only: bool,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<Action>, EpisodeError> {
+        if let Some(saccades) = &mut self.saccades {
+            let goal = saccades.goal(view_finder(env, obs)?, motor_only, rng);
+            if let Some(goal) = goal {
+                match look_at(&obs.agent, VIEW_FINDER, &goal, self.constraint_degrees) {
+                    Ok(actions) => return Ok(actions),
+                    Err(e) => tracing::debug!("{}: {e}", self.agent_id),
+                }
+            }
+        }
+        Ok(self.walk.next(patch_on_object, rng))
+    }
 }
 
 /// The placement of `object` at Euler "xyz" `rotation_deg`.
@@ -370,7 +429,7 @@ pub fn evaluate_episode<E: Environment>(
         gsg_config.desired_object_distance = config.motor.desired_object_distance;
     }
     let mut gsg = GoalStateGenerator::new(gsg_config, config.lm.x_percent_threshold);
-    let mut walk = RandomWalk::new(agent_id, &config.motor);
+    let mut distant = DistantMover::new(agent_id, eval, config);
     let mut surface = SurfacePolicy::new(agent_id, &config.motor);
 
     let placement = placement(&spec.object, spec.rotation_deg);
@@ -432,7 +491,7 @@ pub fn evaluate_episode<E: Environment>(
             jumps += 1;
             if jump_succeeded(view_finder(env, &mut obs)?) {
                 jumps_succeeded += 1;
-                walk.reset();
+                distant.after_jump();
                 surface.after_jump();
                 if eval.agent == AgentKind::Distant {
                     position(env, &mut obs, config, agent_id)?;
@@ -446,8 +505,10 @@ pub fn evaluate_episode<E: Environment>(
         } else {
             let actions: Vec<Action> = match eval.agent {
                 AgentKind::Distant => {
+                    let actions =
+                        distant.next(env, &mut obs, percept.on_object, motor_only, &mut rng)?;
                     motor_only = false;
-                    walk.next(percept.on_object, &mut rng)
+                    actions
                 }
                 AgentKind::Surface => {
                     let finder =
@@ -458,7 +519,12 @@ pub fn evaluate_episode<E: Environment>(
                     decision.actions
                 }
             };
-            obs = env.step_rendering(&actions, &[PATCH]).map_err(env_err)?;
+            let sensors: &[&str] = if distant.needs_view_finder() {
+                &[PATCH, VIEW_FINDER]
+            } else {
+                &[PATCH]
+            };
+            obs = env.step_rendering(&actions, sensors).map_err(env_err)?;
         }
         render_ms.push(t.elapsed().as_secs_f64() * 1e3);
         env_steps += 1;

@@ -16,7 +16,6 @@ use goal_state_generator::GoalStateGenerator;
 use learning_module::stream::Outcome;
 use learning_module::voting::VotingLms;
 use learning_module::{LearningModule, ModelStore};
-use motor_system::distant::RandomWalk;
 use motor_system::jump::{jump_actions, jump_succeeded, undo_actions};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -25,8 +24,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::ExperimentConfig;
 use crate::episode::{
-    eval_sm_config, placement, position_patch, view_finder, EpisodeError, EpisodeSpec,
-    RecordedEpisode,
+    eval_sm_config, placement, position_patch, view_finder, DistantMover, EpisodeError,
+    EpisodeSpec, RecordedEpisode, VIEW_FINDER,
 };
 use crate::results::{mean, median, EpisodeResult};
 
@@ -159,7 +158,7 @@ pub fn evaluate_multi_episode<E: Environment>(
     }
     let mut voting = VotingLms::new(lms, config.voting.clone())
         .map_err(|e| EpisodeError::Env(format!("voting config: {e}")))?;
-    let mut walk = RandomWalk::new(agent_id, &config.motor);
+    let mut distant = DistantMover::new(agent_id, eval, config);
     let placement = placement(&spec.object, spec.rotation_deg);
     let mut obs = env.reset(&placement).map_err(env_err)?;
     let patch_ids: Vec<&str> = ids.iter().map(String::as_str).collect();
@@ -242,7 +241,7 @@ pub fn evaluate_multi_episode<E: Environment>(
             jumps += 1;
             if jump_succeeded(view_finder(env, &mut obs)?) {
                 landed += 1;
-                walk.reset();
+                distant.after_jump();
                 position(env, &mut obs)?;
             } else {
                 obs = env
@@ -251,9 +250,13 @@ pub fn evaluate_multi_episode<E: Environment>(
             }
             motor_only = true;
         } else {
+            let actions = distant.next(env, &mut obs, centre_on_object, motor_only, &mut rng)?;
             motor_only = false;
-            let actions = walk.next(centre_on_object, &mut rng);
-            obs = env.step_rendering(&actions, &patch_ids).map_err(env_err)?;
+            let mut sensors = patch_ids.clone();
+            if distant.needs_view_finder() {
+                sensors.push(VIEW_FINDER);
+            }
+            obs = env.step_rendering(&actions, &sensors).map_err(env_err)?;
         }
         render_ms.push(t.elapsed().as_secs_f64() * 1e3);
         env_steps += 1;

@@ -474,7 +474,7 @@ pub fn condition_label(config: &ExperimentConfig, index: usize) -> String {
 pub fn condition_options(config: &ExperimentConfig, index: usize) -> String {
     let eval = &config.evaluation[index];
     format!(
-        "objects {:?}/{}; training {:?} agent, {} rotations; eval {:?} agent, rotations {}, hypothesis testing {}, noise {:?}{}; LM updater {:?}, evidence threshold {:?}, hsv weights {:?} (salience saccades not implemented)",
+        "objects {:?}/{}; training {:?} agent, {} rotations; eval {:?} agent, rotations {}, hypothesis testing {}, noise {:?}{}{}; LM updater {:?}, evidence threshold {:?}, hsv weights {:?}",
         config.objects.source,
         config.objects.list,
         config.training.agent,
@@ -484,6 +484,15 @@ pub fn condition_options(config: &ExperimentConfig, index: usize) -> String {
         if eval.hypothesis_testing { "on" } else { "off" },
         eval.noise,
         if eval.new_colour { ", new colour" } else { "" },
+        match (eval.agent, eval.distant_policy) {
+            (environment::AgentKind::Distant, motor_system::DistantPolicy::RandomWalk) => {
+                ", policy random walk (7.4a)"
+            }
+            (environment::AgentKind::Distant, motor_system::DistantPolicy::SalienceSaccades) => {
+                ", policy salience saccades (7.4b)"
+            }
+            _ => "",
+        },
         config.lm.updater,
         config.lm.evidence_threshold_config,
         config.lm.feature_weights.hsv,

@@ -19,6 +19,7 @@ use learning_module::{Learner, LearnerConfig, LearningModule, LmConfig, ModelSto
 use motor_system::distant::{RandomWalk, SpiralScan};
 use motor_system::jump::{jump_actions, jump_succeeded, undo_actions};
 use motor_system::positioning::{GetGoodView, Positioning};
+use motor_system::salience::{look_at, SalienceConfig, SalienceSaccades};
 use motor_system::surface::{SurfaceInput, SurfacePolicy, ViewFinderReading};
 use motor_system::MotorConfig;
 use object_assets::ObjectAsset;
@@ -246,6 +247,82 @@ fn random_walk_never_stays_off_a_ycb_mug_for_more_than_one_step() {
     // must have reached the silhouette, so the undo path was exercised.
     assert!(off >= 1, "the walk never left the object");
     assert!(longest <= 1, "{longest} consecutive steps off the object");
+}
+
+/// Monty HEAD's salience saccades (ALGORITHM.md 7.4b) on the YCB mug: every saccade puts
+/// the patch centre on the view-finder pixel it chose, and the inhibition of return
+/// spreads the sensed points over the visible face far more than the random walk does in
+/// as many steps.
+#[test]
+fn salience_saccades_land_on_their_goal_and_spread_over_a_ycb_mug() {
+    let mut env = new_env(EnvConfig::distant(ycb(), env_mujoco::default_cache_dir()));
+    let start = env.reset(&placement("mug", [0.0; 3])).unwrap();
+    let start = position(&mut env, start);
+    let steps = 40;
+    let centre_point = |obs: &Observation| {
+        let patch = image(obs, PATCH);
+        (centre_depth_m(patch) < 1.0)
+            .then(|| patch.point_in_body(patch.height / 2, patch.width / 2))
+    };
+    // Saccades.
+    let mut obs = start.clone();
+    let mut saccades = SalienceSaccades::new(&SalienceConfig::default());
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let (mut sacc_points, mut misses) = (Vec::new(), Vec::new());
+    for _ in 0..steps {
+        let goal = saccades
+            .goal(image(&obs, VIEW_FINDER), false, &mut rng)
+            .expect("the view finder sees the mug");
+        let actions = look_at(&obs.agent, VIEW_FINDER, &goal, 90.0).unwrap();
+        obs = env.step(&actions).unwrap();
+        let landed = centre_point(&obs).expect("a saccade lands on the object");
+        misses.push((landed - goal).norm());
+        sacc_points.push(landed);
+    }
+    // The random walk from the same start.
+    let mut obs = start;
+    let mut sm = SensorModule::new(PATCH, SensorModuleConfig::training_distant(), 0).unwrap();
+    let mut walk = RandomWalk::new(AGENT, &MotorConfig::default());
+    let mut walk_points = Vec::new();
+    for _ in 0..steps {
+        let (_, percept) = sm.step_with_percept(image(&obs, PATCH), false);
+        obs = env.step(&walk.next(percept.on_object, &mut rng)).unwrap();
+        walk_points.extend(centre_point(&obs));
+    }
+    let spread = |points: &[Vec3]| {
+        let mean = points.iter().sum::<Vec3>() / points.len() as f64;
+        (points
+            .iter()
+            .map(|p| (p - mean).norm_squared())
+            .sum::<f64>()
+            / points.len() as f64)
+            .sqrt()
+    };
+    let (s_sacc, s_walk) = (spread(&sacc_points), spread(&walk_points));
+    // Consecutive saccades avoid the 2 cm around the recent centres.
+    let near_repeats = sacc_points
+        .windows(2)
+        .filter(|w| (w[1] - w[0]).norm() < 0.01)
+        .count();
+    misses.sort_by(f64::total_cmp);
+    let (median_miss, worst_miss) = (misses[misses.len() / 2], misses[misses.len() - 1]);
+    eprintln!(
+        "saccades on the YCB mug: landing miss median {:.2} mm, worst {:.2} mm, rms spread {:.1} mm (random walk {:.1} mm), {near_repeats} steps under 1 cm",
+        median_miss * 1e3,
+        worst_miss * 1e3,
+        s_sacc * 1e3,
+        s_walk * 1e3
+    );
+    // The patch's centre pixel looks half a pixel (0.09 degrees) off the axis that was
+    // turned onto the goal, which moves the sensed point by a few tenths of a millimetre,
+    // more on surfaces seen at a grazing angle.
+    assert!(median_miss < 0.001, "median miss {median_miss} m");
+    assert!(worst_miss < 0.005, "missed a goal by {worst_miss} m");
+    assert!(s_sacc > 2.0 * s_walk, "spread {s_sacc} vs {s_walk}");
+    assert!(
+        near_repeats <= 2,
+        "{near_repeats} saccades stayed within 1 cm"
+    );
 }
 
 /// One step of a surface-agent run.

@@ -86,3 +86,26 @@ fn a_tiny_ycb_experiment_runs_end_to_end_and_writes_its_outcome_file() {
     assert!((summary.accuracy_pct - 100.0 * correct as f64 / 6.0).abs() < 1e-9);
     assert!(summary.train_secs > 0.0);
 }
+
+/// The same loop with Monty HEAD's salience saccades (ALGORITHM.md 7.4b) instead of the
+/// random walk: the view finder is rendered every step and the agent looks where it
+/// proposes; the three objects are still recognised.
+#[test]
+fn the_tiny_ycb_experiment_recognises_its_objects_with_salience_saccades() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = CONFIG.replace(
+        "hypothesis_testing = true",
+        "hypothesis_testing = true\ndistant_policy = \"salience_saccades\"",
+    );
+    let config = ExperimentConfig::parse(&text, Path::new("ycb_tiny.toml")).unwrap();
+    let paths = RunPaths {
+        ycb_dir: Some(ycb_dir()),
+        ..run_paths(dir.path(), "out")
+    };
+    let run = run_experiment(&config, &paths, &|_| {}).unwrap();
+    let summary: &ExperimentSummary = &run.summaries[0];
+    assert_eq!(summary.episodes, 6);
+    assert!(summary.accuracy_pct >= 80.0, "{summary:#?}");
+    let options = orchestrator::run::condition_options(&config, 0);
+    assert!(options.contains("salience saccades"), "{options}");
+}
