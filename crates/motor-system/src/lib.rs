@@ -26,6 +26,9 @@ pub enum MotorError {
     /// Positioning found no on-object pixel to aim at.
     #[error("positioning failed: {0}")]
     Positioning(String),
+    /// A goal to look at lies at the sensor itself.
+    #[error("cannot look at the goal: {0}")]
+    LookAt(String),
     /// A bad configuration value.
     #[error("invalid motor config: {key}: {message}")]
     Config {
@@ -43,8 +46,8 @@ pub enum DistantPolicy {
     /// The paper's informed 5-degree random walk (7.4a).
     #[default]
     RandomWalk,
-    /// Monty HEAD's salience saccades (7.4b), with the random walk whenever the view
-    /// finder sees no object.
+    /// Monty HEAD's salience saccades (7.4b), with the random walk when the view finder
+    /// sees no object.
     SalienceSaccades,
 }
 

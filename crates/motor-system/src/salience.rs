@@ -2,8 +2,8 @@
 //! `frameworks/models/salience/`): every step the view finder proposes one goal per
 //! on-object pixel, weighted by a uniform salience, an inhibition of return around the
 //! recently visited locations and a little noise, and the agent turns its view onto the
-//! best one (`LookAtGoal`). The random walk (7.4a) runs only when the view finder sees
-//! no object.
+//! best one (`LookAtGoal`). The random walk (7.4a) runs when the view finder sees no
+//! object.
 
 use cmp_messages::geometry::Vec3;
 use cmp_messages::{Action, AgentState};
@@ -11,13 +11,10 @@ use environment::CameraImage;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
+use sensor_module::mask::ObjectMask;
 use serde::{Deserialize, Serialize};
 
 use crate::MotorError;
-
-/// Depth test of the view finder's on-object pixels (ALGORITHM.md 2.1: missing depth
-/// reads 1 m, and the object is always nearer).
-const MAX_DEPTH_M: f32 = 1.0;
 
 /// The saccade parameters, named and valued as in HEAD's `SalienceSM`, `ReturnInhibitor`
 /// and `DecayKernel` (ALGORITHM.md 7.4b).
@@ -176,15 +173,17 @@ impl ReturnInhibitor {
 }
 
 /// The view finder's on-object pixels in the body frame (row-major order, as NumPy's
-/// `where`) and the centre pixel's location when it is on the object.
+/// `where`) and the centre pixel's location when it is on the object. On-object is the
+/// sensor's mask of ALGORITHM.md 7.3: depth under 1 m, on the side of the depth-histogram
+/// split that holds the centre pixel (2.2).
 pub fn on_object_locations(view_finder: &CameraImage) -> (Vec<Vec3>, Option<Vec3>) {
+    let mask = ObjectMask::new(view_finder, None);
     let mut locations = Vec::new();
     let mut centre = None;
     let (cr, cc) = (view_finder.height / 2, view_finder.width / 2);
     for row in 0..view_finder.height {
         for col in 0..view_finder.width {
-            let d = view_finder.depth_m[view_finder.index(row, col)];
-            if d.is_finite() && d > 0.0 && d < MAX_DEPTH_M {
+            if mask.mask[view_finder.index(row, col)] {
                 let p = view_finder.point_in_body(row, col);
                 if (row, col) == (cr, cc) {
                     centre = Some(p);
@@ -217,12 +216,6 @@ impl SalienceSaccades {
     /// Forgets the visited locations and the last goal (an episode start).
     pub fn reset(&mut self) {
         self.inhibitor.reset();
-        self.last_goal = None;
-    }
-
-    /// Drops the last goal: after a jump the agent has moved, and the goals proposed
-    /// from the view before it no longer apply.
-    pub fn forget_goal(&mut self) {
         self.last_goal = None;
     }
 
@@ -299,11 +292,11 @@ pub fn look_at(
         .find(|s| s.sensor_id == sensor_id)
         .map(|s| s.agent_from_sensor.translation.vector)
         .unwrap_or_else(Vec3::zeros);
-    if (v - sensor_offset).norm() < 1e-12 {
-        return Err(MotorError::Config {
-            key: "look_at",
-            message: format!("the goal {goal:?} is at the sensor '{sensor_id}'"),
-        });
+    // NumPy `isclose(norm, 0)`, as HEAD checks.
+    if (v - sensor_offset).norm() <= 1e-8 {
+        return Err(MotorError::LookAt(format!(
+            "the goal {goal:?} is at the sensor '{sensor_id}'"
+        )));
     }
     let yaw = -v.x.atan2(-v.z);
     let pitch = v.y.atan2(v.x.hypot(v.z)) - agent.sensor_pitch_rad;
@@ -402,6 +395,10 @@ mod tests {
         let mut policy = SalienceSaccades::new(&SalienceConfig::default());
         let empty = plane_view(0.2, |_, _| false);
         assert_eq!(policy.goal(&empty, false, &mut rng), None);
+        // Background beyond 1 m and NaN depths are not the object either.
+        let mut far = plane_view(1.5, |_, _| true);
+        far.depth_m[0] = f32::NAN;
+        assert_eq!(policy.goal(&far, false, &mut rng), None);
         // The plane spans 0.2 m across: a goal is 0.1 m at most from the centre.
         let view = plane_view(0.2, |_, _| true);
         let centre = view.point_in_body(32, 32);
@@ -439,7 +436,9 @@ mod tests {
     #[test]
     fn ties_go_to_the_first_and_a_flat_range_clips() {
         assert_eq!(best(&[0.2, 0.7, 0.7, 0.1]), Some(1));
-        assert_eq!(best(&[1.3, 1.3]), Some(0));
+        // A range of at most 1e-8 clips: both become 1, and the first wins.
+        assert_eq!(best(&[1.3, 1.3 + 5e-9]), Some(0));
+        assert_eq!(best(&[0.3, 0.3 + 5e-9]), Some(1));
         assert_eq!(best(&[]), None);
     }
 

@@ -578,7 +578,9 @@ impl ExperimentConfig {
         self.motor.validate().map_err(|e| {
             let key = match &e {
                 motor_system::MotorError::Config { key, .. } => *key,
-                motor_system::MotorError::Positioning(_) => "",
+                motor_system::MotorError::Positioning(_) | motor_system::MotorError::LookAt(_) => {
+                    ""
+                }
             };
             invalid("motor", 0, key, e.to_string())
         })?;

@@ -73,12 +73,21 @@ pub(crate) fn view_finder<'a, E: Environment>(
 
 /// The distant agent's policy between jumps during inference (ALGORITHM.md 7.4): the
 /// informed random walk, or salience saccades onto the view finder's best goal with the
-/// walk whenever the view finder sees no object.
+/// walk when the view finder sees no object.
+///
+/// With saccades, the view finder's goals are computed on every step before the
+/// hypothesis-testing policy decides on a jump ([`Self::propose`]), as HEAD's `SalienceSM`
+/// steps with the other sensor modules, before the policy selector gives a jump
+/// precedence (6.7). HEAD's distant agent has no motor-only steps, so the goals are
+/// always fresh: after a jump (this project's one motor-only distant step, 7.7) the
+/// view finder's current image is used.
 pub(crate) struct DistantMover {
     agent_id: String,
     constraint_degrees: f64,
     walk: RandomWalk,
     saccades: Option<SalienceSaccades>,
+    /// This step's saccade goal, from [`Self::propose`].
+    goal: Option<Vec3>,
 }
 
 impl DistantMover {
@@ -89,6 +98,7 @@ impl DistantMover {
             walk: RandomWalk::new(agent_id, &config.motor),
             saccades: (eval.distant_policy == DistantPolicy::SalienceSaccades)
                 .then(|| SalienceSaccades::new(&config.motor.salience)),
+            goal: None,
         }
     }
 
@@ -100,31 +110,39 @@ impl DistantMover {
     /// After a successful jump.
     pub(crate) fn after_jump(&mut self) {
         self.walk.reset();
-        if let Some(s) = &mut self.saccades {
-            s.forget_goal();
-        }
     }
 
-    /// The next actions. `patch_on_object` is the (central) patch's on-object flag and
-    /// `motor_only` whether this step's observation was motor-only.
-    pub(crate) fn next<E: Environment>(
+    /// With saccades, this step's goal from the view finder's image of `obs` (rendered
+    /// now if the step skipped it): the return inhibitor steps and the noise is drawn
+    /// whether or not a jump then wins. Call once per step, before the goal-state
+    /// generator.
+    pub(crate) fn propose<E: Environment>(
         &mut self,
         env: &mut E,
         obs: &mut Observation,
-        patch_on_object: bool,
-        motor_only: bool,
         rng: &mut ChaCha8Rng,
-    ) -> Result<Vec<Action>, EpisodeError> {
+    ) -> Result<(), EpisodeError> {
         if let Some(saccades) = &mut self.saccades {
-            let goal = saccades.goal(view_finder(env, obs)?, motor_only, rng);
-            if let Some(goal) = goal {
-                match look_at(&obs.agent, VIEW_FINDER, &goal, self.constraint_degrees) {
-                    Ok(actions) => return Ok(actions),
-                    Err(e) => tracing::debug!("{}: {e}", self.agent_id),
-                }
+            self.goal = saccades.goal(view_finder(env, obs)?, false, rng);
+        }
+        Ok(())
+    }
+
+    /// The next actions when no jump is made: a look at this step's saccade goal, or the
+    /// random walk given the (central) patch's on-object flag.
+    pub(crate) fn next(
+        &mut self,
+        obs: &Observation,
+        patch_on_object: bool,
+        rng: &mut ChaCha8Rng,
+    ) -> Vec<Action> {
+        if let Some(goal) = self.goal.take() {
+            match look_at(&obs.agent, VIEW_FINDER, &goal, self.constraint_degrees) {
+                Ok(actions) => return actions,
+                Err(e) => tracing::trace!("{}: {e}", self.agent_id),
             }
         }
-        Ok(self.walk.next(patch_on_object, rng))
+        self.walk.next(patch_on_object, rng)
     }
 }
 
@@ -479,6 +497,9 @@ pub fn evaluate_episode<E: Environment>(
             break;
         }
         // Next action: a goal-state jump when the GSG proposes one, else the policy.
+        if eval.agent == AgentKind::Distant {
+            distant.propose(env, &mut obs, &mut rng)?;
+        }
         let goal = match (eval.hypothesis_testing && processed, state.location) {
             (true, Some(location)) => gsg.step(&lm, &location, &mut rng),
             _ => None,
@@ -505,10 +526,8 @@ pub fn evaluate_episode<E: Environment>(
         } else {
             let actions: Vec<Action> = match eval.agent {
                 AgentKind::Distant => {
-                    let actions =
-                        distant.next(env, &mut obs, percept.on_object, motor_only, &mut rng)?;
                     motor_only = false;
-                    actions
+                    distant.next(&obs, percept.on_object, &mut rng)
                 }
                 AgentKind::Surface => {
                     let finder =

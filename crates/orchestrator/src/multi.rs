@@ -217,6 +217,7 @@ pub fn evaluate_multi_episode<E: Environment>(
             voting.time_out();
             break;
         }
+        distant.propose(env, &mut obs, &mut rng)?;
         // 6.7: the most confident goal among the LMs that processed features.
         let mut best: Option<goal_state_generator::Proposal> = None;
         if eval.hypothesis_testing {
@@ -250,8 +251,8 @@ pub fn evaluate_multi_episode<E: Environment>(
             }
             motor_only = true;
         } else {
-            let actions = distant.next(env, &mut obs, centre_on_object, motor_only, &mut rng)?;
             motor_only = false;
+            let actions = distant.next(&obs, centre_on_object, &mut rng);
             let mut sensors = patch_ids.clone();
             if distant.needs_view_finder() {
                 sensors.push(VIEW_FINDER);

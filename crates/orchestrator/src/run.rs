@@ -264,12 +264,18 @@ pub fn model_path(
     env_config: &EnvConfig,
     models_dir: &Path,
 ) -> PathBuf {
+    // The saccade parameters act at evaluation only; at their defaults they are not
+    // serialised, so leaving them out keeps every key as it was.
+    let motor = motor_system::MotorConfig {
+        salience: Default::default(),
+        ..config.motor.clone()
+    };
     let key = TrainingKey {
         format: 1,
         source: config.objects.source,
         objects,
         training: &config.training,
-        motor: &config.motor,
+        motor: &motor,
         sm: training_sm_config(config.training.agent),
         sensors: &env_config.sensors,
     };
@@ -820,4 +826,34 @@ pub fn run_single_episode(
                 source,
             })
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn saccade_settings_do_not_change_the_model_key() {
+        let text = "name = \"t\"\n[objects]\nsource = \"builtin\"\n[training]\n\
+                    agent = \"distant\"\n[[evaluation]]\nagent = \"distant\"\n\
+                    rotations = \"evaluation_5\"\n";
+        let path = Path::new("configs/t.toml");
+        let plain = ExperimentConfig::parse(text, path).unwrap();
+        let saccades = ExperimentConfig::parse(
+            &text.replace(
+                "[[evaluation]]",
+                "[motor.salience]\ntau_t = 4.0\n[[evaluation]]\ndistant_policy = \"salience_saccades\"",
+            ),
+            path,
+        )
+        .unwrap();
+        let env = EnvConfig::distant(ObjectSource::Builtin, "cache");
+        let objects = vec!["mug".to_owned()];
+        let key = |c: &ExperimentConfig| model_path(c, &objects, &env, Path::new("models"));
+        assert_eq!(key(&plain), key(&saccades));
+        // A training setting does change it.
+        let mut scan = plain.clone();
+        scan.motor.rotation_degrees = 4.0;
+        assert_ne!(key(&plain), key(&scan));
+    }
 }

@@ -5,7 +5,7 @@
 use std::path::Path;
 
 use learning_module::replay::{run as replay, ReplayOptions};
-use learning_module::stream::{Line, Mode, StreamReader};
+use learning_module::stream::{Line, StreamReader};
 use learning_module::ModelStore;
 use orchestrator::config::ExperimentConfig;
 use orchestrator::run::{run_experiment, RunPaths};
@@ -118,37 +118,6 @@ fn every_lm_learns_its_own_models_and_a_recorded_run_replays_the_same() {
     }
 }
 
-/// The median distance between LM_0's consecutive sensed locations in the evaluation
-/// episodes of a recorded run.
-fn median_lm0_step_m(stream: &Path) -> f64 {
-    let file = std::fs::File::open(stream).unwrap();
-    let (_, mut reader) = StreamReader::new(std::io::BufReader::new(file)).unwrap();
-    let (mut eval, mut last) = (false, None::<[f64; 3]>);
-    let mut steps = Vec::new();
-    while let Some(line) = reader.next_line().unwrap() {
-        let s = match line {
-            Line::EpisodeStart(e) => {
-                eval = e.mode == Mode::Eval;
-                last = None;
-                continue;
-            }
-            Line::State(s) => s,
-            _ => continue,
-        };
-        let (true, Some(x)) = (eval && s.lm == "LM_0" && s.on_object, s.location) else {
-            continue;
-        };
-        if let Some(y) = last {
-            steps.push(
-                ((x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) + (x[2] - y[2]).powi(2)).sqrt(),
-            );
-        }
-        last = Some(x);
-    }
-    steps.sort_by(f64::total_cmp);
-    steps[steps.len() / 2]
-}
-
 /// The multi-LM loop with Monty HEAD's salience saccades (ALGORITHM.md 7.4b): the agent
 /// looks where the view finder proposes (the sensed point jumps several times farther
 /// per step than on the 5-degree random walk), both patches' LMs vote, and the two
@@ -158,7 +127,7 @@ fn voting_lms_recognise_the_objects_with_salience_saccades() {
     let walk_dir = tempfile::tempdir().unwrap();
     let config = ExperimentConfig::parse(CONFIG, Path::new("tiny_2lms.toml")).unwrap();
     run_experiment(&config, &paths(walk_dir.path(), true), &|_| {}).unwrap();
-    let walk_step = median_lm0_step_m(&walk_dir.path().join("run.jsonl"));
+    let walk_step = support::median_lm0_step_m(&walk_dir.path().join("run.jsonl"));
 
     let dir = tempfile::tempdir().unwrap();
     let text = CONFIG.replace(
@@ -172,7 +141,7 @@ fn voting_lms_recognise_the_objects_with_salience_saccades() {
         assert!(e.performance.is_correct(), "{e:#?}");
         assert!(e.render_step_ms_median > 0.0 && e.lm_step_ms_median > 0.0);
     }
-    let saccade_step = median_lm0_step_m(&dir.path().join("run.jsonl"));
+    let saccade_step = support::median_lm0_step_m(&dir.path().join("run.jsonl"));
     eprintln!(
         "median step of the sensed point: saccades {:.1} mm, random walk {:.1} mm",
         saccade_step * 1e3,

@@ -88,24 +88,42 @@ fn a_tiny_ycb_experiment_runs_end_to_end_and_writes_its_outcome_file() {
 }
 
 /// The same loop with Monty HEAD's salience saccades (ALGORITHM.md 7.4b) instead of the
-/// random walk: the view finder is rendered every step and the agent looks where it
-/// proposes; the three objects are still recognised.
+/// random walk: the agent looks where the view finder proposes, so the sensed point
+/// jumps far farther per step than on the 5-degree walk, and the three objects are
+/// still recognised.
 #[test]
 fn the_tiny_ycb_experiment_recognises_its_objects_with_salience_saccades() {
+    let run_with = |text: &str, root: &Path| {
+        let config = ExperimentConfig::parse(text, Path::new("ycb_tiny.toml")).unwrap();
+        let paths = RunPaths {
+            ycb_dir: Some(ycb_dir()),
+            record: Some(root.join("run.jsonl")),
+            ..run_paths(root, "out")
+        };
+        let run = run_experiment(&config, &paths, &|_| {}).unwrap();
+        let step = support::median_lm0_step_m(&root.join("run.jsonl"));
+        (config, run, step)
+    };
+    let walk_dir = tempfile::tempdir().unwrap();
+    let (_, _, walk_step) = run_with(CONFIG, walk_dir.path());
     let dir = tempfile::tempdir().unwrap();
     let text = CONFIG.replace(
         "hypothesis_testing = true",
         "hypothesis_testing = true\ndistant_policy = \"salience_saccades\"",
     );
-    let config = ExperimentConfig::parse(&text, Path::new("ycb_tiny.toml")).unwrap();
-    let paths = RunPaths {
-        ycb_dir: Some(ycb_dir()),
-        ..run_paths(dir.path(), "out")
-    };
-    let run = run_experiment(&config, &paths, &|_| {}).unwrap();
+    let (config, run, saccade_step) = run_with(&text, dir.path());
     let summary: &ExperimentSummary = &run.summaries[0];
     assert_eq!(summary.episodes, 6);
     assert!(summary.accuracy_pct >= 80.0, "{summary:#?}");
     let options = orchestrator::run::condition_options(&config, 0);
     assert!(options.contains("salience saccades"), "{options}");
+    eprintln!(
+        "median step of the sensed point: saccades {:.1} mm, random walk {:.1} mm",
+        saccade_step * 1e3,
+        walk_step * 1e3
+    );
+    assert!(
+        saccade_step > 2.0 * walk_step,
+        "{saccade_step} vs {walk_step}"
+    );
 }

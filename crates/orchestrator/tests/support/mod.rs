@@ -3,6 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
+use learning_module::stream::{Line, Mode, StreamReader};
 use orchestrator::run::RunPaths;
 
 /// The read-only YCB objects beside the checkout (`../shared/ycb`).
@@ -20,4 +21,35 @@ pub fn run_paths(root: &Path, out: &str) -> RunPaths {
         out_dir: root.join(out),
         record: None,
     }
+}
+
+/// The median distance between LM_0's consecutive sensed locations in the evaluation
+/// episodes of a recorded run.
+pub fn median_lm0_step_m(stream: &Path) -> f64 {
+    let file = std::fs::File::open(stream).unwrap();
+    let (_, mut reader) = StreamReader::new(std::io::BufReader::new(file)).unwrap();
+    let (mut eval, mut last) = (false, None::<[f64; 3]>);
+    let mut steps = Vec::new();
+    while let Some(line) = reader.next_line().unwrap() {
+        let s = match line {
+            Line::EpisodeStart(e) => {
+                eval = e.mode == Mode::Eval;
+                last = None;
+                continue;
+            }
+            Line::State(s) => s,
+            _ => continue,
+        };
+        let (true, Some(x)) = (eval && s.lm == "LM_0" && s.on_object, s.location) else {
+            continue;
+        };
+        if let Some(y) = last {
+            steps.push(
+                ((x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) + (x[2] - y[2]).powi(2)).sqrt(),
+            );
+        }
+        last = Some(x);
+    }
+    steps.sort_by(f64::total_cmp);
+    steps[steps.len() / 2]
 }
