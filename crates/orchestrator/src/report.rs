@@ -88,7 +88,8 @@ const TABLE_COLUMNS: [&str; 12] = [
 ///
 /// Percentages and rotation errors have 2 decimals, match steps are rounded to an
 /// integer, run time is in minutes with 1 decimal; a rotation error is `n/a` when no
-/// episode was scored correct.
+/// episode was scored correct, and the run time when it is not known (0, an interim
+/// report).
 pub fn markdown_table(summaries: &[ExperimentSummary]) -> String {
     // Writing to a String cannot fail, so the `fmt::Result`s below are ignored.
     let mut text = String::new();
@@ -121,7 +122,12 @@ fn table_row(summary: &ExperimentSummary) -> [String; 12] {
         format!("{:.0}", summary.median_lm_steps.round()),
         rotation(summary.rotation_error_median_deg),
         rotation(summary.rotation_error_mean_deg),
-        format!("{:.1}", summary.wall_secs / 60.0),
+        // An interim report does not know the run time (recorded as 0).
+        if summary.wall_secs > 0.0 {
+            format!("{:.1}", summary.wall_secs / 60.0)
+        } else {
+            "n/a".to_owned()
+        },
         format!("{:.2}", summary.episode_secs_mean),
         summary.episodes.to_string(),
         format!("{:.2}", summary.lm_step_ms_median),
@@ -311,6 +317,11 @@ pub(crate) mod tests {
             .is_some_and(|row| row.starts_with("| a\\|b | 98.57 |")));
         assert!(text.contains("- `a|b`: (none recorded)"));
         assert_eq!(markdown_table(&[]).lines().count(), 2);
+        // An interim summary has no run time.
+        let mut interim = summaries().remove(0);
+        interim.wall_secs = 0.0;
+        let text = markdown_table(&[interim]);
+        assert!(text.contains("| 11.29 | n/a | 5.13 |"), "{text}");
     }
 
     #[test]
