@@ -26,7 +26,7 @@ use learning_module::voting::{VotingConfig, VotingLms};
 use learning_module::{EvidenceThreshold, HypothesesUpdater, LearningModule, LmConfig, ModelStore};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use support::{bench_memory, object_position, state_of, surface_walk, Noise, SurfacePoint};
+use support::{bench_memory, noisy_surface_walk, SurfacePoint};
 
 const WARM_UP_STEPS: usize = 5;
 
@@ -45,18 +45,13 @@ fn walks(cloud: &[SurfacePoint], lms: usize, steps: usize, seed: u64) -> Vec<Vec
     let body_from_model = sample_uniform_rotation(&mut rng);
     (0..lms)
         .map(|_| {
-            surface_walk(cloud, steps, &mut rng)
-                .iter()
-                .map(|p| {
-                    let mut s = state_of(p, &body_from_model, &object_position());
-                    Noise {
-                        location_m: 0.002,
-                        pose_deg: 2.0,
-                    }
-                    .apply(&mut s, &mut rng);
-                    s
-                })
-                .collect()
+            noisy_surface_walk(
+                cloud,
+                steps,
+                &body_from_model,
+                bench_memory::WALK_NOISE,
+                &mut rng,
+            )
         })
         .collect()
 }

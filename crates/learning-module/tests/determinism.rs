@@ -40,18 +40,11 @@ fn fixture() -> (ModelStore, Vec<cmp_messages::State>) {
     );
     let cloud = mug().sample(10_000, &mut rng);
     let body_from_model = sample_uniform_rotation(&mut rng);
-    let mut states: Vec<_> = surface_walk(&cloud, 30, &mut rng)
-        .iter()
-        .map(|p| {
-            let mut s = state_of(p, &body_from_model, &object_position());
-            Noise {
-                location_m: 0.002,
-                pose_deg: 2.0,
-            }
-            .apply(&mut s, &mut rng);
-            s
-        })
-        .collect();
+    let noise = Noise {
+        location_m: 0.002,
+        pose_deg: 2.0,
+    };
+    let mut states = noisy_surface_walk(&cloud, 30, &body_from_model, noise, &mut rng);
     // A location-only State in the middle (4.2).
     states[10].process_features_in_lm = false;
     (store, states)

@@ -124,6 +124,22 @@ impl Default for MotorConfig {
     }
 }
 
+/// Checks that every `(key, value)` satisfies `ok`; the error names the first key that
+/// does not and says it expected `expected`.
+pub(crate) fn require(
+    values: &[(&'static str, f64)],
+    expected: &str,
+    ok: impl Fn(f64) -> bool,
+) -> Result<(), MotorError> {
+    match values.iter().find(|(_, v)| !ok(*v)) {
+        Some(&(key, value)) => Err(MotorError::Config {
+            key,
+            message: format!("expected {expected}, got {value}"),
+        }),
+        None => Ok(()),
+    }
+}
+
 impl MotorConfig {
     /// Checks ranges; the error names the key.
     pub fn validate(&self) -> Result<(), MotorError> {
@@ -135,28 +151,14 @@ impl MotorConfig {
             ("good_view_distance", self.good_view_distance),
             ("positioning_step", self.positioning_step),
         ];
-        for (key, value) in positive {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(MotorError::Config {
-                    key,
-                    message: format!("expected a positive number, got {value}"),
-                });
-            }
-        }
+        require(&positive, "a positive number", |v| v.is_finite() && v > 0.0)?;
         let unit = [
             ("good_view_percentage", self.good_view_percentage),
             ("alpha", self.alpha),
             ("pc_alpha", self.pc_alpha),
             ("min_object_coverage", self.min_object_coverage),
         ];
-        for (key, value) in unit {
-            if !(0.0..=1.0).contains(&value) {
-                return Err(MotorError::Config {
-                    key,
-                    message: format!("expected a value in [0, 1], got {value}"),
-                });
-            }
-        }
+        require(&unit, "a value in [0, 1]", |v| (0.0..=1.0).contains(&v))?;
         self.salience.validate()?;
         if self.max_pc_bias_steps == 0 {
             return Err(MotorError::Config {

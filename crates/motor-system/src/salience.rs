@@ -14,7 +14,7 @@ use rand_distr::StandardNormal;
 use sensor_module::mask::ObjectMask;
 use serde::{Deserialize, Serialize};
 
-use crate::MotorError;
+use crate::{require, MotorError};
 
 /// The saccade parameters, named and valued as in HEAD's `SalienceSM`, `ReturnInhibitor`
 /// and `DecayKernel` (ALGORITHM.md 7.4b).
@@ -63,26 +63,14 @@ impl SalienceConfig {
             ("salience.tau_s", self.tau_s),
             ("salience.spatial_cutoff", self.spatial_cutoff),
         ];
-        for (key, value) in positive {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(MotorError::Config {
-                    key,
-                    message: format!("expected a positive number, got {value}"),
-                });
-            }
-        }
+        require(&positive, "a positive number", |v| v.is_finite() && v > 0.0)?;
         let non_negative = [
             ("salience.decay_factor", self.decay_factor),
             ("salience.randomness_factor", self.randomness_factor),
         ];
-        for (key, value) in non_negative {
-            if !(value.is_finite() && value >= 0.0) {
-                return Err(MotorError::Config {
-                    key,
-                    message: format!("expected a non-negative number, got {value}"),
-                });
-            }
-        }
+        require(&non_negative, "a non-negative number", |v| {
+            v.is_finite() && v >= 0.0
+        })?;
         if !(self.w_t_min > 0.0 && self.w_t_min < 1.0) {
             return Err(MotorError::Config {
                 key: "salience.w_t_min",
@@ -91,6 +79,12 @@ impl SalienceConfig {
         }
         Ok(())
     }
+}
+
+/// A visited location's time weight after `age` steps, `exp(-age ln2 / tau_t)` (HEAD
+/// `DecayKernel.w_t`).
+fn time_weight(tau_t: f64, age: u32) -> f64 {
+    (-f64::from(age) * std::f64::consts::LN_2 / tau_t).exp()
 }
 
 /// One visited location and the steps since it was visited (HEAD `DecayKernel`).
@@ -123,21 +117,26 @@ impl ReturnInhibitor {
         self.kernels.clear();
     }
 
-    fn time_weight(&self, age: u32) -> f64 {
-        (-f64::from(age) * std::f64::consts::LN_2 / self.config.tau_t).exp()
-    }
-
-    /// The inhibition at `point` from the current kernels.
-    pub fn weight(&self, point: &Vec3) -> f64 {
+    /// Each kernel's time weight `exp(-t ln2 / tau_t)`, in kernel order.
+    fn time_weights(&self) -> Vec<f64> {
         self.kernels
             .iter()
-            .map(|k| {
+            .map(|k| time_weight(self.config.tau_t, k.age))
+            .collect()
+    }
+
+    /// The inhibition at `point` from the current kernels, given their time weights: the
+    /// strongest kernel's.
+    fn weight(&self, point: &Vec3, time_weights: &[f64]) -> f64 {
+        self.kernels
+            .iter()
+            .zip(time_weights)
+            .map(|(k, w_t)| {
                 let d = (k.location - point).norm();
                 if d > self.config.spatial_cutoff {
                     0.0
                 } else {
-                    self.time_weight(k.age)
-                        * (-d * std::f64::consts::LN_2 / self.config.tau_s).exp()
+                    w_t * (-d * std::f64::consts::LN_2 / self.config.tau_s).exp()
                 }
             })
             .fold(0.0, f64::max)
@@ -150,14 +149,17 @@ impl ReturnInhibitor {
         if let Some(location) = visited {
             self.kernels.push(Kernel { location, age: 0 });
         }
-        let weights = points.iter().map(|p| self.weight(p)).collect();
+        let time_weights = self.time_weights();
+        let weights = points
+            .iter()
+            .map(|p| self.weight(p, &time_weights))
+            .collect();
         for k in &mut self.kernels {
             k.age += 1;
         }
-        let w_t_min = self.config.w_t_min;
-        let tau_t = self.config.tau_t;
+        let (tau_t, w_t_min) = (self.config.tau_t, self.config.w_t_min);
         self.kernels
-            .retain(|k| (-f64::from(k.age) * std::f64::consts::LN_2 / tau_t).exp() >= w_t_min);
+            .retain(|k| time_weight(tau_t, k.age) >= w_t_min);
         weights
     }
 

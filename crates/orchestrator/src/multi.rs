@@ -162,6 +162,11 @@ pub fn evaluate_multi_episode<E: Environment>(
     let placement = placement(&spec.object, spec.rotation_deg);
     let mut obs = env.reset(&placement).map_err(env_err)?;
     let patch_ids: Vec<&str> = ids.iter().map(String::as_str).collect();
+    // A policy step renders the patches, and the view finder too when saccades need it.
+    let mut policy_sensors = patch_ids.clone();
+    if distant.needs_view_finder() {
+        policy_sensors.push(VIEW_FINDER);
+    }
     let position = |env: &mut E, obs: &mut environment::Observation| {
         position_patch(env, obs, config, agent_id, &ids[0])
     };
@@ -253,11 +258,9 @@ pub fn evaluate_multi_episode<E: Environment>(
         } else {
             motor_only = false;
             let actions = distant.next(&obs, centre_on_object, &mut rng);
-            let mut sensors = patch_ids.clone();
-            if distant.needs_view_finder() {
-                sensors.push(VIEW_FINDER);
-            }
-            obs = env.step_rendering(&actions, &sensors).map_err(env_err)?;
+            obs = env
+                .step_rendering(&actions, &policy_sensors)
+                .map_err(env_err)?;
         }
         render_ms.push(t.elapsed().as_secs_f64() * 1e3);
         env_steps += 1;

@@ -733,10 +733,9 @@ pub fn interim_summaries(
         if episodes.is_empty() {
             continue;
         }
-        let condition = config.for_condition(index);
         let options = format!(
             "{}; interim report of the {} episodes finished so far (run time not known)",
-            condition_options(&condition, index),
+            condition_options(config, index),
             episodes.len()
         );
         summaries.push(ExperimentSummary::from_episodes(

@@ -142,13 +142,5 @@ fn voting_lms_recognise_the_objects_with_salience_saccades() {
         assert!(e.render_step_ms_median > 0.0 && e.lm_step_ms_median > 0.0);
     }
     let saccade_step = support::median_lm0_step_m(&dir.path().join("run.jsonl"));
-    eprintln!(
-        "median step of the sensed point: saccades {:.1} mm, random walk {:.1} mm",
-        saccade_step * 1e3,
-        walk_step * 1e3
-    );
-    assert!(
-        saccade_step > 2.0 * walk_step,
-        "{saccade_step} vs {walk_step}"
-    );
+    support::assert_saccades_outpace_the_walk(saccade_step, walk_step);
 }

@@ -117,13 +117,5 @@ fn the_tiny_ycb_experiment_recognises_its_objects_with_salience_saccades() {
     assert!(summary.accuracy_pct >= 80.0, "{summary:#?}");
     let options = orchestrator::run::condition_options(&config, 0);
     assert!(options.contains("salience saccades"), "{options}");
-    eprintln!(
-        "median step of the sensed point: saccades {:.1} mm, random walk {:.1} mm",
-        saccade_step * 1e3,
-        walk_step * 1e3
-    );
-    assert!(
-        saccade_step > 2.0 * walk_step,
-        "{saccade_step} vs {walk_step}"
-    );
+    support::assert_saccades_outpace_the_walk(saccade_step, walk_step);
 }

@@ -65,16 +65,11 @@ pub fn memory(
 /// A noisy walk (2 mm, 2 degrees) of `steps` States over object 0 at a random rotation.
 pub fn noisy_walk(cloud: &[SurfacePoint], steps: usize, rng: &mut ChaCha8Rng) -> Vec<State> {
     let body_from_model = sample_uniform_rotation(rng);
-    surface_walk(cloud, steps, rng)
-        .iter()
-        .map(|p| {
-            let mut s = state_of(p, &body_from_model, &object_position());
-            Noise {
-                location_m: 0.002,
-                pose_deg: 2.0,
-            }
-            .apply(&mut s, rng);
-            s
-        })
-        .collect()
+    noisy_surface_walk(cloud, steps, &body_from_model, WALK_NOISE, rng)
 }
+
+/// The benchmark walks' noise: 2 mm, 2 degrees.
+pub const WALK_NOISE: Noise = Noise {
+    location_m: 0.002,
+    pose_deg: 2.0,
+};

@@ -481,6 +481,26 @@ impl Noise {
     }
 }
 
+/// The States of a [`surface_walk`] of `steps` points over `cloud`, the object placed at
+/// `body_from_model`, each with `noise` applied (walk first, then the noise per State in
+/// order, from the same generator).
+pub fn noisy_surface_walk(
+    cloud: &[SurfacePoint],
+    steps: usize,
+    body_from_model: &Rot3,
+    noise: Noise,
+    rng: &mut impl Rng,
+) -> Vec<State> {
+    surface_walk(cloud, steps, rng)
+        .iter()
+        .map(|p| {
+            let mut s = state_of(p, body_from_model, &object_position());
+            noise.apply(&mut s, rng);
+            s
+        })
+        .collect()
+}
+
 /// A random walk over a dense sample of the surface: each step moves 4 to 9 mm to a
 /// point whose normal is within about 107 degrees (so it crosses edges, but does not
 /// jump through thin parts), keeping roughly the previous heading. The

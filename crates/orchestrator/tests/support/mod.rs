@@ -53,3 +53,18 @@ pub fn median_lm0_step_m(stream: &Path) -> f64 {
     steps.sort_by(f64::total_cmp);
     steps[steps.len() / 2]
 }
+
+/// Saccades move the sensed point far more per step than the 5-degree walk: the median
+/// steps of a saccade run and of a walk run (from [`median_lm0_step_m`]), printed, and the
+/// first at least twice the second.
+pub fn assert_saccades_outpace_the_walk(saccade_step_m: f64, walk_step_m: f64) {
+    eprintln!(
+        "median step of the sensed point: saccades {:.1} mm, random walk {:.1} mm",
+        saccade_step_m * 1e3,
+        walk_step_m * 1e3
+    );
+    assert!(
+        saccade_step_m > 2.0 * walk_step_m,
+        "{saccade_step_m} vs {walk_step_m}"
+    );
+}
