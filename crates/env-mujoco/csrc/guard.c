@@ -77,3 +77,9 @@ int tbs_render_camera(const mjModel *m, mjData *d, const mjvOption *opt,
       mjr_render(viewport, scn, con);
       mjr_readPixels(rgb, depth, viewport, con))
 }
+
+int tbs_update_scene(const mjModel *m, mjData *d, const mjvOption *opt,
+                     const mjvPerturb *pert, mjvCamera *cam, mjvScene *scn, char *err,
+                     int err_size) {
+  TBS_GUARD(mjv_updateScene(m, d, opt, pert, cam, mjCAT_ALL, scn))
+}

@@ -9,6 +9,7 @@
 #![allow(unsafe_code)]
 
 mod agent;
+mod chunks;
 mod gl;
 mod handlers;
 mod scene;
@@ -27,7 +28,7 @@ use thiserror::Error;
 pub use agent::AgentPose;
 
 use crate::gl::GlContext;
-use crate::scene::LoadedScene;
+use crate::scene::{Compiled, LoadedScene};
 
 /// Errors from the MuJoCo environment.
 #[derive(Debug, Error)]
@@ -224,7 +225,19 @@ pub struct EnvConfig {
     pub texture_size: u32,
     /// How many compiled scenes (one per object) to keep loaded.
     pub scene_cache_size: usize,
+    /// Edge (m) of the grid cells by which object meshes are split into chunks for
+    /// frustum culling, or `None` to render each mesh whole. The images are the same
+    /// either way; culling only saves time (see the `chunks` module).
+    #[serde(default = "default_render_chunk_m")]
+    pub render_chunk_m: Option<f64>,
 }
+
+fn default_render_chunk_m() -> Option<f64> {
+    Some(DEFAULT_RENDER_CHUNK_M)
+}
+
+/// The default [`EnvConfig::render_chunk_m`].
+pub const DEFAULT_RENDER_CHUNK_M: f64 = 0.02;
 
 impl EnvConfig {
     /// The distant agent of ALGORITHM.md 7.1: at (0, 1.5, 0.2), patch and view finder
@@ -245,6 +258,7 @@ impl EnvConfig {
             cache_dir: cache_dir.into(),
             texture_size: 1024,
             scene_cache_size: 8,
+            render_chunk_m: default_render_chunk_m(),
         }
     }
 
@@ -364,6 +378,13 @@ impl MujocoEnv {
         &self.config
     }
 
+    /// For the current object's scene when its mesh is chunked
+    /// ([`EnvConfig::render_chunk_m`]): `(chunks drawn, chunks offered)` summed over
+    /// every camera rendered since the scene was loaded; `None` otherwise.
+    pub fn culling_stats(&self) -> Option<(u64, u64)> {
+        self.scenes.front().and_then(|(_, s)| s.culling_stats())
+    }
+
     /// Adds an object from an already prepared asset (for example a test shape);
     /// it replaces any object of the same name.
     pub fn add_object(&mut self, asset: ObjectAsset) {
@@ -427,15 +448,41 @@ impl MujocoEnv {
             path: dir.clone(),
             source,
         })?;
-        let xml = scene::scene_xml(&self.config, &asset);
-        let path = dir.join(format!(
-            "{}-{:016x}.xml",
-            sanitize(name),
-            fnv1a(xml.as_bytes())
-        ));
+        let xml = scene::scene_xml(&self.config, &asset, None);
+        let stem = format!("{}-{:016x}", sanitize(name), fnv1a(xml.as_bytes()));
+        let path = dir.join(format!("{stem}.xml"));
         write_atomic(&path, xml.as_bytes())?;
         self.gl.make_current()?;
-        let loaded = LoadedScene::load(&path, self.config.sensors.len())?;
+        let cameras = self.config.sensors.len();
+        let loaded = match self.config.render_chunk_m {
+            None => LoadedScene::load(&path, cameras)?,
+            Some(cell) => {
+                let whole = Compiled::load(&path)?;
+                match (whole.triangles(), whole.mesh(0), whole.geom_pose(0)) {
+                    (n, Some(mesh), Some(pose)) if n >= chunks::MIN_TRIANGLES => {
+                        let parts = chunks::partition(&mesh, cell);
+                        let chunk_dir = dir.join(format!("{stem}-chunks-{cell}"));
+                        std::fs::create_dir_all(&chunk_dir).map_err(|source| EnvError::Io {
+                            path: chunk_dir.clone(),
+                            source,
+                        })?;
+                        let files = parts
+                            .iter()
+                            .enumerate()
+                            .map(|(i, c)| {
+                                let file = chunk_dir.join(format!("chunk_{i}.msh"));
+                                chunks::write_msh(&file, &mesh, c).map(|()| file)
+                            })
+                            .collect::<Result<Vec<_>, _>>()?;
+                        let chunked = scene::scene_xml(&self.config, &asset, Some(&files));
+                        let chunked_path = chunk_dir.join("scene.xml");
+                        write_atomic(&chunked_path, chunked.as_bytes())?;
+                        LoadedScene::load_chunked(&chunked_path, cameras, &mesh, pose, &parts)?
+                    }
+                    _ => LoadedScene::from_compiled(whole, &path, cameras)?,
+                }
+            }
+        };
         while self.scenes.len() >= self.config.scene_cache_size {
             self.scenes.pop_back();
         }

@@ -3,11 +3,12 @@
 
 use std::ffi::{c_char, c_int, CStr, CString};
 use std::fmt::Write as _;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use mujoco_sys as sys;
 use object_assets::ObjectAsset;
 
+use crate::chunks::{self, Chunk, Frustum, MeshData};
 use crate::{EnvConfig, EnvError};
 
 unsafe extern "C" {
@@ -34,6 +35,17 @@ unsafe extern "C" {
     fn tbs_kinematics(
         m: *const sys::mjModel,
         d: *mut sys::mjData,
+        err: *mut c_char,
+        size: c_int,
+    ) -> c_int;
+    #[allow(clippy::too_many_arguments)]
+    fn tbs_update_scene(
+        m: *const sys::mjModel,
+        d: *mut sys::mjData,
+        opt: *const sys::mjvOption,
+        pert: *const sys::mjvPerturb,
+        cam: *mut sys::mjvCamera,
+        scn: *mut sys::mjvScene,
         err: *mut c_char,
         size: c_int,
     ) -> c_int;
@@ -66,6 +78,15 @@ fn error_text(buf: &[c_char]) -> String {
         .to_owned()
 }
 
+/// The mesh asset name of the whole mesh, or of chunk `i`.
+fn mesh_name(i: usize, chunked: bool) -> String {
+    if chunked {
+        format!("object_{i}")
+    } else {
+        "object".into()
+    }
+}
+
 fn xml_escape(path: &Path) -> String {
     path.display()
         .to_string()
@@ -76,7 +97,13 @@ fn xml_escape(path: &Path) -> String {
 
 /// The MJCF for one object and the agent's cameras. Paths are absolute, so the XML
 /// compiles from wherever it is written.
-pub(crate) fn scene_xml(config: &EnvConfig, asset: &ObjectAsset) -> String {
+/// The scene of `asset`: its mesh as one geom, or, with `chunks`, as one mesh geom per
+/// chunk file (see [`crate::chunks`]).
+pub(crate) fn scene_xml(
+    config: &EnvConfig,
+    asset: &ObjectAsset,
+    chunks: Option<&[PathBuf]>,
+) -> String {
     let (offwidth, offheight) = config.offscreen_size();
     let mut xml = String::new();
     let l = &config.lighting;
@@ -92,15 +119,25 @@ pub(crate) fn scene_xml(config: &EnvConfig, asset: &ObjectAsset) -> String {
     <headlight ambient="{a} {a} {a}" diffuse="{d} {d} {d}" specular="0 0 0"/>
   </visual>
   <asset>
-    <mesh name="object" file="{mesh}"/>
 "#,
         name = asset.name,
         znear = config.znear_m,
         zfar = config.zfar_m,
         a = l.headlight_ambient,
         d = l.headlight_diffuse,
-        mesh = xml_escape(&asset.mesh_obj),
     );
+    let mesh_files: Vec<&Path> = match chunks {
+        Some(files) => files.iter().map(PathBuf::as_path).collect(),
+        None => vec![asset.mesh_obj.as_path()],
+    };
+    for (i, file) in mesh_files.iter().enumerate() {
+        let _ = writeln!(
+            xml,
+            r#"    <mesh name="{}" file="{}"/>"#,
+            mesh_name(i, chunks.is_some()),
+            xml_escape(file)
+        );
+    }
     let [r, g, b, alpha] = asset.rgba;
     match &asset.texture_png {
         Some(png) => {
@@ -133,13 +170,15 @@ pub(crate) fn scene_xml(config: &EnvConfig, asset: &ObjectAsset) -> String {
             s = light.specular,
         );
     }
-    xml.push_str(
-        r#"    <body name="object" mocap="true">
-      <geom type="mesh" mesh="object" material="object" contype="0" conaffinity="0"/>
-    </body>
-    <body name="agent" mocap="true">
-"#,
-    );
+    xml.push_str("    <body name=\"object\" mocap=\"true\">\n");
+    for i in 0..mesh_files.len() {
+        let _ = writeln!(
+            xml,
+            r#"      <geom type="mesh" mesh="{}" material="object" contype="0" conaffinity="0"/>"#,
+            mesh_name(i, chunks.is_some())
+        );
+    }
+    xml.push_str("    </body>\n    <body name=\"agent\" mocap=\"true\">\n");
     for sensor in &config.sensors {
         let [x, y, z] = sensor.offset_m;
         let _ = writeln!(
@@ -165,18 +204,48 @@ pub(crate) struct LoadedScene {
     camera: Box<sys::mjvCamera>,
     agent_mocap: usize,
     object_mocap: usize,
+    /// For a chunked scene: the chunks' bounding boxes, culled per camera.
+    culling: Option<Culling>,
 }
 
-impl std::fmt::Debug for LoadedScene {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("LoadedScene").finish_non_exhaustive()
+/// Frustum culling of a chunked scene: chunk `i` is geom `i`.
+#[derive(Debug)]
+struct Culling {
+    /// Bounding box corners of each chunk in the object geom's frame.
+    boxes: Vec<[[f64; 3]; 8]>,
+    /// Each chunk's box centre in that frame (for the drawing order).
+    centres: Vec<[f64; 3]>,
+    /// Scratch: (squared distance, index into `saved`) of the chunks drawn.
+    order: Vec<(f64, usize)>,
+    /// Chunks drawn and chunks offered over all renders (for [`LoadedScene::culling_stats`]).
+    drawn: u64,
+    offered: u64,
+    /// The scene's geoms after the step's `mjv_updateScene`, before culling.
+    saved: Vec<sys::mjvGeom>,
+}
+
+/// A geom's pose in its body: position and quaternion (w, x, y, z).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct GeomPose {
+    pub pos: [f64; 3],
+    pub quat: [f64; 4],
+}
+
+/// A compiled model not yet given to a [`LoadedScene`]; deleted on drop.
+pub(crate) struct Compiled(*mut sys::mjModel);
+
+impl Drop for Compiled {
+    fn drop(&mut self) {
+        if !self.0.is_null() {
+            // SAFETY: the model was created by mj_loadXML and is deleted once.
+            unsafe { sys::mj_deleteModel(self.0) }
+        }
     }
 }
 
-impl LoadedScene {
-    /// Compiles `xml_path` and creates its data, scene and render context. A GL context
-    /// must be current on this thread.
-    pub(crate) fn load(xml_path: &Path, camera_count: usize) -> Result<Self, EnvError> {
+impl Compiled {
+    /// Compiles `xml_path` (no GL needed).
+    pub(crate) fn load(xml_path: &Path) -> Result<Self, EnvError> {
         let path_c =
             CString::new(xml_path.to_string_lossy().as_bytes()).map_err(|_| EnvError::Scene {
                 path: xml_path.to_owned(),
@@ -199,6 +268,228 @@ impl LoadedScene {
                 message: error_text(&err),
             });
         }
+        Ok(Self(model))
+    }
+
+    fn into_raw(mut self) -> *mut sys::mjModel {
+        std::mem::replace(&mut self.0, std::ptr::null_mut())
+    }
+
+    fn model(&self) -> &sys::mjModel {
+        // SAFETY: non-null (checked at load) and owned by self.
+        unsafe { &*self.0 }
+    }
+
+    /// Number of triangles of mesh 0 (0 without meshes).
+    pub(crate) fn triangles(&self) -> usize {
+        let m = self.model();
+        if m.nmesh < 1 {
+            return 0;
+        }
+        // SAFETY: mesh_facenum has nmesh >= 1 entries.
+        unsafe { *m.mesh_facenum }.max(0) as usize
+    }
+
+    /// Mesh `id` as compiled (mesh frame), or `None` if there is no such mesh.
+    pub(crate) fn mesh(&self, id: usize) -> Option<MeshData> {
+        let m = self.model();
+        if id >= m.nmesh.max(0) as usize {
+            return None;
+        }
+        // SAFETY: id < nmesh; the per-mesh address and count arrays have nmesh entries
+        // and index into mesh_vert/mesh_normal (3 floats per vertex), mesh_texcoord
+        // (2 per vertex, address -1 when absent) and mesh_face (3 ints per face), as
+        // laid out by the compiler.
+        unsafe {
+            let vadr = *m.mesh_vertadr.add(id) as usize;
+            let vnum = *m.mesh_vertnum.add(id) as usize;
+            let fadr = *m.mesh_faceadr.add(id) as usize;
+            let fnum = *m.mesh_facenum.add(id) as usize;
+            let tadr = *m.mesh_texcoordadr.add(id);
+            let triples = |p: *const f32| {
+                (0..vnum)
+                    .map(|i| [0, 1, 2].map(|a| *p.add(3 * (vadr + i) + a)))
+                    .collect::<Vec<_>>()
+            };
+            Some(MeshData {
+                vert: triples(m.mesh_vert),
+                normal: triples(m.mesh_normal),
+                texcoord: (tadr >= 0).then(|| {
+                    (0..vnum)
+                        .map(|i| [0, 1].map(|a| *m.mesh_texcoord.add(2 * (tadr as usize + i) + a)))
+                        .collect()
+                }),
+                face: (0..fnum)
+                    .map(|f| [0, 1, 2].map(|a| *m.mesh_face.add(3 * (fadr + f) + a)))
+                    .collect(),
+            })
+        }
+    }
+
+    /// The pose of geom `id` in its body (`None` if there is no such geom).
+    pub(crate) fn geom_pose(&self, id: usize) -> Option<GeomPose> {
+        let m = self.model();
+        if id >= m.ngeom.max(0) as usize {
+            return None;
+        }
+        // SAFETY: id < ngeom; geom_pos and geom_quat hold 3 and 4 doubles per geom.
+        unsafe {
+            Some(GeomPose {
+                pos: [0, 1, 2].map(|a| *m.geom_pos.add(3 * id + a)),
+                quat: [0, 1, 2, 3].map(|a| *m.geom_quat.add(4 * id + a)),
+            })
+        }
+    }
+
+    /// Gives mesh and geom `i` of this (chunked) model the data of chunk `i` of
+    /// `whole` and the whole mesh's geom pose. Fails, naming what differs, when the
+    /// compiled chunk meshes do not have the chunks' vertex and face counts and faces.
+    fn give_chunks(
+        &mut self,
+        whole: &MeshData,
+        pose: GeomPose,
+        chunks: &[Chunk],
+    ) -> Result<(), String> {
+        let m = self.model();
+        if m.nmesh.max(0) as usize != chunks.len() || m.ngeom.max(0) as usize != chunks.len() {
+            return Err(format!(
+                "expected {} chunk meshes and geoms, found {} and {}",
+                chunks.len(),
+                m.nmesh,
+                m.ngeom
+            ));
+        }
+        let extra = chunks::TETRA_VERTICES.len();
+        for (i, chunk) in chunks.iter().enumerate() {
+            let compiled = self.mesh(i).expect("i < nmesh");
+            let own = chunk.faces.len();
+            if compiled.vert.len() != chunk.vertices.len() + extra
+                || compiled.face.len() != own + extra
+                || compiled.face[..own] != chunk.faces[..]
+                || compiled.texcoord.is_some() != whole.texcoord.is_some()
+            {
+                return Err(format!(
+                    "chunk {i}: MuJoCo compiled {} vertices and {} faces (expected {} and {}, \
+                     the same faces, texture coordinates {})",
+                    compiled.vert.len(),
+                    compiled.face.len(),
+                    chunk.vertices.len() + extra,
+                    own + extra,
+                    if whole.texcoord.is_some() {
+                        "present"
+                    } else {
+                        "absent"
+                    }
+                ));
+            }
+        }
+        let m = self.0;
+        for (i, chunk) in chunks.iter().enumerate() {
+            // SAFETY: m is valid and exclusively borrowed through &mut self; i < nmesh =
+            // ngeom (checked); the mesh's vertex range has chunk.vertices.len() + extra
+            // entries (checked above) in mesh_vert, mesh_normal and, when present,
+            // mesh_texcoord, and its face range own + extra faces of 3 ints;
+            // geom_pos/geom_quat hold 3 and 4 doubles per geom.
+            unsafe {
+                let m = &mut *m;
+                let vadr = *m.mesh_vertadr.add(i) as usize;
+                let tadr = *m.mesh_texcoordadr.add(i);
+                let fadr = *m.mesh_faceadr.add(i) as usize;
+                // The tetrahedron's faces become degenerate (all on the chunk's first
+                // vertex, so they cover no pixel) and its vertices copies of that one.
+                for f in chunk.faces.len()..chunk.faces.len() + extra {
+                    for a in 0..3 {
+                        *m.mesh_face.add(3 * (fadr + f) + a) = 0;
+                    }
+                }
+                let first = chunk.vertices[0];
+                let all = chunk
+                    .vertices
+                    .iter()
+                    .copied()
+                    .chain(std::iter::repeat_n(first, extra));
+                for (j, v) in all.enumerate() {
+                    let v = v as usize;
+                    for a in 0..3 {
+                        *m.mesh_vert.add(3 * (vadr + j) + a) = whole.vert[v][a];
+                        *m.mesh_normal.add(3 * (vadr + j) + a) = whole.normal[v][a];
+                    }
+                    if let (Some(tex), true) = (&whole.texcoord, tadr >= 0) {
+                        for (a, &t) in tex[v].iter().enumerate() {
+                            *m.mesh_texcoord.add(2 * (tadr as usize + j) + a) = t;
+                        }
+                    }
+                }
+                for a in 0..3 {
+                    *m.geom_pos.add(3 * i + a) = pose.pos[a];
+                }
+                for a in 0..4 {
+                    *m.geom_quat.add(4 * i + a) = pose.quat[a];
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl std::fmt::Debug for LoadedScene {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LoadedScene").finish_non_exhaustive()
+    }
+}
+
+impl LoadedScene {
+    /// Compiles `xml_path` and creates its data, scene and render context. A GL context
+    /// must be current on this thread.
+    pub(crate) fn load(xml_path: &Path, camera_count: usize) -> Result<Self, EnvError> {
+        Self::from_model(Compiled::load(xml_path)?, xml_path, camera_count, None)
+    }
+
+    /// [`Self::load`] for a chunked scene (see [`crate::chunks`]): `chunked_xml` has one
+    /// mesh geom per chunk of `chunks`, in order; `whole` and `pose` are the whole mesh
+    /// and its geom pose as MuJoCo compiled them, which the chunks are given.
+    pub(crate) fn load_chunked(
+        chunked_xml: &Path,
+        camera_count: usize,
+        whole: &MeshData,
+        pose: GeomPose,
+        chunks: &[Chunk],
+    ) -> Result<Self, EnvError> {
+        let mut compiled = Compiled::load(chunked_xml)?;
+        compiled
+            .give_chunks(whole, pose, chunks)
+            .map_err(|message| EnvError::Scene {
+                path: chunked_xml.to_owned(),
+                message,
+            })?;
+        let culling = Culling {
+            boxes: chunks.iter().map(|c| c.corners).collect(),
+            centres: chunks.iter().map(|c| c.centre).collect(),
+            order: Vec::new(),
+            drawn: 0,
+            offered: 0,
+            saved: Vec::new(),
+        };
+        Self::from_model(compiled, chunked_xml, camera_count, Some(culling))
+    }
+
+    /// [`Self::load`] from a model already compiled from `xml_path`.
+    pub(crate) fn from_compiled(
+        compiled: Compiled,
+        xml_path: &Path,
+        camera_count: usize,
+    ) -> Result<Self, EnvError> {
+        Self::from_model(compiled, xml_path, camera_count, None)
+    }
+
+    fn from_model(
+        compiled: Compiled,
+        xml_path: &Path,
+        camera_count: usize,
+        culling: Option<Culling>,
+    ) -> Result<Self, EnvError> {
+        let mut err = [0 as c_char; ERR_SIZE];
+        let model = compiled.into_raw();
         let mut scene = LoadedScene {
             model,
             data: std::ptr::null_mut(),
@@ -211,6 +502,7 @@ impl LoadedScene {
             camera: Box::new(unsafe { std::mem::zeroed() }),
             agent_mocap: 0,
             object_mocap: 0,
+            culling,
         };
         // SAFETY: model is non-null and owned by `scene`, which frees it on error paths.
         let m = unsafe { &*model };
@@ -262,7 +554,7 @@ impl LoadedScene {
             if tbs_make_scene(
                 model,
                 &mut *scene.scene,
-                100,
+                100.max(m.ngeom + 16),
                 err.as_mut_ptr(),
                 ERR_SIZE as c_int,
             ) == 0
@@ -375,6 +667,39 @@ impl LoadedScene {
             }
         }
         let mut err = [0 as c_char; ERR_SIZE];
+        let mut update_scene = update_scene;
+        if self.culling.is_some() {
+            if update_scene {
+                // SAFETY: as for tbs_render_camera below.
+                let ok = unsafe {
+                    tbs_update_scene(
+                        self.model,
+                        self.data,
+                        &*self.option,
+                        &*self.perturb,
+                        &mut *self.camera,
+                        &mut *self.scene,
+                        err.as_mut_ptr(),
+                        ERR_SIZE as c_int,
+                    )
+                };
+                if ok == 0 {
+                    return Err(EnvError::MuJoCo(format!(
+                        "mjv_updateScene: {}",
+                        error_text(&err)
+                    )));
+                }
+                let scn = &*self.scene;
+                let culling = self.culling.as_mut().expect("checked");
+                culling.saved.clear();
+                // SAFETY: mjv_updateScene filled geoms[0..ngeom] (ngeom <= maxgeom).
+                culling.saved.extend_from_slice(unsafe {
+                    std::slice::from_raw_parts(scn.geoms, scn.ngeom.max(0) as usize)
+                });
+                update_scene = false;
+            }
+            self.cull_for_camera(index, width as f64 / height as f64);
+        }
         // SAFETY: all handles are valid and belong to this scene, the buffers are large
         // enough for the viewport (asserted), the viewport fits the offscreen buffer
         // (sized from the same sensor list), and the caller made the GL context current.
@@ -400,6 +725,74 @@ impl LoadedScene {
             return Err(EnvError::MuJoCo(format!("render: {}", error_text(&err))));
         }
         Ok(())
+    }
+
+    /// Puts into the scene the saved geoms that camera `index` (with this aspect ratio)
+    /// may see: first every geom that is not a chunk, in MuJoCo's order, then the chunks
+    /// whose bounding box meets the camera's frustum, nearest first (the depth test
+    /// then rejects hidden fragments before they are shaded; only exact depth ties
+    /// could depend on the order, and the tests find none).
+    fn cull_for_camera(&mut self, index: usize, aspect: f64) {
+        let (position, rotation) = self.camera_pose(index);
+        // SAFETY: model is valid and index < ncam (checked at load); cam_fovy holds one
+        // double per camera.
+        let fovy_deg = unsafe { *(*self.model).cam_fovy.add(index) };
+        let tan_half_y = (fovy_deg.to_radians() / 2.0).tan();
+        let frustum = Frustum {
+            position,
+            rotation,
+            tan_half_x: tan_half_y * aspect,
+            tan_half_y,
+        };
+        let culling = self.culling.as_mut().expect("a chunked scene");
+        let geom_type = sys::mjtObj::mjOBJ_GEOM as c_int;
+        let mut others = Vec::new();
+        culling.order.clear();
+        for (k, g) in culling.saved.iter().enumerate() {
+            let chunk = usize::try_from(g.objid)
+                .ok()
+                .filter(|&i| g.objtype == geom_type && i < culling.boxes.len());
+            let Some(i) = chunk else {
+                others.push(k);
+                continue;
+            };
+            let p = g.pos.map(f64::from);
+            let m = g.mat.map(f64::from);
+            let world = |c: &[f64; 3]| {
+                [0, 1, 2]
+                    .map(|a| p[a] + m[3 * a] * c[0] + m[3 * a + 1] * c[1] + m[3 * a + 2] * c[2])
+            };
+            if frustum.may_see_box(&culling.boxes[i].map(|c| world(&c))) {
+                let d = [0, 1, 2].map(|a| world(&culling.centres[i])[a] - position[a]);
+                culling
+                    .order
+                    .push((d[0] * d[0] + d[1] * d[1] + d[2] * d[2], k));
+            }
+        }
+        // Ties by geom order, so the order is total.
+        culling
+            .order
+            .sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let scn = &mut *self.scene;
+        let kept = others
+            .into_iter()
+            .chain(culling.order.iter().map(|&(_, k)| k));
+        let mut n = 0usize;
+        for k in kept {
+            // SAFETY: n < saved.len() = the ngeom that mjv_updateScene wrote, which is
+            // at most maxgeom, the capacity of geoms.
+            unsafe { *scn.geoms.add(n) = culling.saved[k] };
+            n += 1;
+        }
+        scn.ngeom = n as c_int;
+        culling.drawn += culling.order.len() as u64;
+        culling.offered += culling.boxes.len() as u64;
+    }
+
+    /// For a chunked scene, `(chunks drawn, chunks offered)` summed over every camera
+    /// rendered so far.
+    pub(crate) fn culling_stats(&self) -> Option<(u64, u64)> {
+        self.culling.as_ref().map(|c| (c.drawn, c.offered))
     }
 
     /// `(znear, zfar)` in metres: `vis.map.{znear,zfar} * stat.extent`.

@@ -1,0 +1,307 @@
+//! Chunked meshes and frustum culling (issue: rendering cost scales with the triangles
+//! drawn, MUJOCO.md section 8, about 1 ms per 64x64 camera for a 16k-triangle scan).
+//!
+//! A patch camera sees a few centimetres of an object, yet every triangle of the mesh
+//! goes through llvmpipe's vertex stage. So the object mesh is split into chunks (its
+//! triangles binned by centroid on a grid of `cell` metres), each chunk a mesh geom of
+//! its own, and before each camera renders, the chunks whose bounding sphere lies
+//! outside the camera's view frustum are left out of the scene.
+//!
+//! Exactness: the chunk geoms carry the very vertex, normal and texture data MuJoCo
+//! compiled for the whole mesh (copied into the chunk model after compilation, with the
+//! whole mesh's geom pose), so every triangle is rasterised from the same numbers as
+//! before. A culled chunk has no point inside the frustum, so it would have produced no
+//! fragment. The images are therefore those of the unsplit mesh (tested pixel for pixel
+//! in `tests/chunked_rendering.rs`).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use crate::EnvError;
+
+/// Meshes with fewer triangles are not split: culling cannot save much on them.
+pub(crate) const MIN_TRIANGLES: usize = 2048;
+
+/// The fewest vertices MuJoCo accepts in a mesh.
+const MIN_VERTICES: usize = 4;
+
+/// A compiled mesh as MuJoCo holds it (its mesh frame), for one mesh id.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct MeshData {
+    pub vert: Vec<[f32; 3]>,
+    pub normal: Vec<[f32; 3]>,
+    /// Per vertex, when the mesh has texture coordinates.
+    pub texcoord: Option<Vec<[f32; 2]>>,
+    pub face: Vec<[i32; 3]>,
+}
+
+/// One chunk: its vertices (indices into the whole mesh, in first-use order), its faces
+/// in local indices, and its bounding box in the mesh frame.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Chunk {
+    pub vertices: Vec<u32>,
+    pub faces: Vec<[i32; 3]>,
+    /// The centre of the bounding box.
+    pub centre: [f64; 3],
+    /// The corners of the chunk's bounding box (mesh frame), widened by 1e-6 m.
+    pub corners: [[f64; 3]; 8],
+}
+
+/// Splits `mesh` into chunks of triangles whose centroids share a grid cell of edge
+/// `cell` (m), in cell order (deterministic). Every face is in exactly one chunk.
+pub(crate) fn partition(mesh: &MeshData, cell: f64) -> Vec<Chunk> {
+    let point = |i: i32| mesh.vert[i as usize].map(f64::from);
+    let mut lo = [f64::INFINITY; 3];
+    for v in &mesh.vert {
+        for a in 0..3 {
+            lo[a] = lo[a].min(f64::from(v[a]));
+        }
+    }
+    let mut cells: BTreeMap<[i64; 3], Vec<usize>> = BTreeMap::new();
+    for (f, face) in mesh.face.iter().enumerate() {
+        let [p, q, r] = face.map(point);
+        let key = [0, 1, 2].map(|a| (((p[a] + q[a] + r[a]) / 3.0 - lo[a]) / cell).floor() as i64);
+        cells.entry(key).or_default().push(f);
+    }
+    // MuJoCo needs at least 4 vertices per mesh: a cell with fewer joins the chunk
+    // before it (or, at the start, the one after it).
+    let distinct = |faces: &[usize]| {
+        let mut v: Vec<i32> = faces.iter().flat_map(|&f| mesh.face[f]).collect();
+        v.sort_unstable();
+        v.dedup();
+        v.len()
+    };
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    let mut carry: Vec<usize> = Vec::new();
+    for mut faces in cells.into_values() {
+        if !carry.is_empty() {
+            carry.append(&mut faces);
+            faces = std::mem::take(&mut carry);
+        }
+        if distinct(&faces) >= MIN_VERTICES {
+            groups.push(faces);
+        } else if let Some(last) = groups.last_mut() {
+            last.extend(faces);
+        } else {
+            carry = faces;
+        }
+    }
+    if !carry.is_empty() {
+        groups.push(carry);
+    }
+    groups
+        .into_iter()
+        .map(|faces| {
+            let mut local: BTreeMap<i32, i32> = BTreeMap::new();
+            let mut vertices = Vec::new();
+            let faces: Vec<[i32; 3]> = faces
+                .iter()
+                .map(|&f| {
+                    mesh.face[f].map(|v| {
+                        *local.entry(v).or_insert_with(|| {
+                            vertices.push(v as u32);
+                            (vertices.len() - 1) as i32
+                        })
+                    })
+                })
+                .collect();
+            let points = vertices.iter().map(|&v| point(v as i32));
+            let mut lo = [f64::INFINITY; 3];
+            let mut hi = [f64::NEG_INFINITY; 3];
+            for p in points {
+                for a in 0..3 {
+                    lo[a] = lo[a].min(p[a] - 1e-6);
+                    hi[a] = hi[a].max(p[a] + 1e-6);
+                }
+            }
+            let corners = std::array::from_fn(|i| {
+                [0, 1, 2].map(|a| if i >> a & 1 == 0 { lo[a] } else { hi[a] })
+            });
+            Chunk {
+                vertices,
+                faces,
+                centre: [0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a])),
+                corners,
+            }
+        })
+        .collect()
+}
+
+/// The closed tetrahedron appended to each chunk file, so that MuJoCo's compiler finds
+/// a positive volume (a chunk is an open piece of surface): vertices, then outward
+/// faces in local indices after the chunk's own vertices. The environment turns its
+/// faces into degenerate ones after compilation, so it is never rasterised.
+pub(crate) const TETRA_VERTICES: [[f32; 3]; 4] = [
+    [0.0, 0.0, 0.0],
+    [1.0, 0.0, 0.0],
+    [0.0, 1.0, 0.0],
+    [0.0, 0.0, 1.0],
+];
+const TETRA_FACES: [[i32; 3]; 4] = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]];
+
+/// Writes `chunk` as a MuJoCo binary mesh (`.msh`: vertex, normal, texcoord and face
+/// counts, then the arrays), followed by [`TETRA_VERTICES`]. Only the counts and the
+/// chunk's faces matter: the environment overwrites the compiled vertex data with the
+/// whole mesh's.
+pub(crate) fn write_msh(path: &Path, mesh: &MeshData, chunk: &Chunk) -> Result<(), EnvError> {
+    let own = chunk.vertices.len() as i32;
+    let n = own + TETRA_VERTICES.len() as i32;
+    let textured = mesh.texcoord.is_some();
+    let faces = chunk.faces.len() + TETRA_FACES.len();
+    let mut bytes = Vec::new();
+    for count in [n, n, if textured { n } else { 0 }, faces as i32] {
+        bytes.extend_from_slice(&count.to_le_bytes());
+    }
+    let mut floats = |v: &[f32]| {
+        for x in v {
+            bytes.extend_from_slice(&x.to_le_bytes());
+        }
+    };
+    for &v in &chunk.vertices {
+        floats(&mesh.vert[v as usize]);
+    }
+    for v in &TETRA_VERTICES {
+        floats(v);
+    }
+    for &v in &chunk.vertices {
+        floats(&mesh.normal[v as usize]);
+    }
+    for _ in &TETRA_VERTICES {
+        floats(&[0.0, 0.0, 1.0]);
+    }
+    if let Some(tex) = &mesh.texcoord {
+        for &v in &chunk.vertices {
+            floats(&tex[v as usize]);
+        }
+        for _ in &TETRA_VERTICES {
+            floats(&[0.0, 0.0]);
+        }
+    }
+    let tetra = TETRA_FACES.map(|f| f.map(|i| i + own));
+    for f in chunk.faces.iter().chain(&tetra) {
+        for i in f {
+            bytes.extend_from_slice(&i.to_le_bytes());
+        }
+    }
+    crate::write_atomic(path, &bytes)
+}
+
+/// A camera's view frustum in the world: position, row-major rotation (columns are the
+/// camera's x, y, z axes; it looks along -z) and the tangents of its half angles.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Frustum {
+    pub position: [f64; 3],
+    pub rotation: [f64; 9],
+    pub tan_half_x: f64,
+    pub tan_half_y: f64,
+}
+
+impl Frustum {
+    /// False only when no point of the sphere can be inside the frustum (its four side
+    /// planes and the camera plane; the far plane is ignored). Conservative.
+    /// False only when all the corners of a box lie outside one of the frustum's four
+    /// side planes or behind the camera plane (so no point of the box is inside).
+    /// Conservative: each plane is moved out by 1e-5 m for the float poses.
+    pub(crate) fn may_see_box(&self, corners: &[[f64; 3]; 8]) -> bool {
+        const SLACK: f64 = 1e-5;
+        let r = &self.rotation;
+        let (tx, ty) = (self.tan_half_x, self.tan_half_y);
+        let (nx, ny) = ((1.0 + tx * tx).sqrt(), (1.0 + ty * ty).sqrt());
+        // Bits set for the planes each corner is outside of; a plane all corners are
+        // outside of separates the box from the frustum.
+        let mut all_outside = 0b11111u8;
+        for c in corners {
+            let d = [0, 1, 2].map(|a| c[a] - self.position[a]);
+            let x = r[0] * d[0] + r[3] * d[1] + r[6] * d[2];
+            let y = r[1] * d[0] + r[4] * d[1] + r[7] * d[2];
+            let depth = -(r[2] * d[0] + r[5] * d[1] + r[8] * d[2]);
+            let outside = u8::from(depth < -SLACK)
+                | u8::from(x - tx * depth > SLACK * nx) << 1
+                | u8::from(-x - tx * depth > SLACK * nx) << 2
+                | u8::from(y - ty * depth > SLACK * ny) << 3
+                | u8::from(-y - ty * depth > SLACK * ny) << 4;
+            all_outside &= outside;
+            if all_outside == 0 {
+                return true;
+            }
+        }
+        false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grid_mesh(n: usize) -> MeshData {
+        // A flat n x n grid of squares (two triangles each) over [0, 0.1]^2 at z = 0.
+        let mut mesh = MeshData::default();
+        for i in 0..=n {
+            for j in 0..=n {
+                let s = 0.1 / n as f32;
+                mesh.vert.push([i as f32 * s, j as f32 * s, 0.0]);
+                mesh.normal.push([0.0, 0.0, 1.0]);
+            }
+        }
+        let id = |i: usize, j: usize| (i * (n + 1) + j) as i32;
+        for i in 0..n {
+            for j in 0..n {
+                mesh.face.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
+                mesh.face.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
+            }
+        }
+        mesh
+    }
+
+    #[test]
+    fn every_face_is_in_one_chunk_and_inside_its_box() {
+        let mesh = grid_mesh(40);
+        let chunks = partition(&mesh, 0.02);
+        assert_eq!(chunks.len(), 25);
+        let mut seen = std::collections::BTreeSet::new();
+        for c in &chunks {
+            for f in &c.faces {
+                let global = f.map(|v| c.vertices[v as usize] as i32);
+                assert!(seen.insert(global), "face {global:?} twice");
+                for v in global {
+                    let p = mesh.vert[v as usize].map(f64::from);
+                    for (a, x) in p.iter().enumerate() {
+                        assert!(c.corners[0][a] <= *x && *x <= c.corners[7][a]);
+                    }
+                }
+            }
+        }
+        assert_eq!(seen.len(), mesh.face.len());
+    }
+
+    #[test]
+    fn the_frustum_keeps_what_it_sees_and_drops_what_is_behind_or_aside() {
+        // Camera at the origin looking along -z (identity rotation), 10 degrees half.
+        let t = 10f64.to_radians().tan();
+        let f = Frustum {
+            position: [0.0; 3],
+            rotation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            tan_half_x: t,
+            tan_half_y: t,
+        };
+        // A cube of edge 2h centred at c.
+        let cube = |c: [f64; 3], h: f64| -> [[f64; 3]; 8] {
+            std::array::from_fn(|i| [0, 1, 2].map(|a| c[a] + if i >> a & 1 == 0 { -h } else { h }))
+        };
+        assert!(f.may_see_box(&cube([0.0, 0.0, -1.0], 0.01)));
+        assert!(!f.may_see_box(&cube([0.0, 0.0, 1.0], 0.01)), "behind");
+        assert!(
+            f.may_see_box(&cube([0.0, 0.0, 0.005], 0.01)),
+            "around the eye"
+        );
+        // At depth 1 the edge is at x = t: a cube reaching over it is kept, one
+        // clearly beside it is not, on every side.
+        assert!(f.may_see_box(&cube([t + 0.005, 0.0, -1.0], 0.01)));
+        assert!(!f.may_see_box(&cube([t + 0.05, 0.0, -1.0], 0.01)));
+        assert!(!f.may_see_box(&cube([-(t + 0.05), 0.0, -1.0], 0.01)));
+        assert!(!f.may_see_box(&cube([0.0, t + 0.05, -1.0], 0.01)));
+        assert!(!f.may_see_box(&cube([0.0, -(t + 0.05), -1.0], 0.01)));
+        // A large box spanning the frustum without a corner inside it is kept.
+        assert!(f.may_see_box(&cube([0.0, 0.0, -1.0], 0.5)));
+    }
+}

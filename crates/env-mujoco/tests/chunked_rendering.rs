@@ -1,0 +1,169 @@
+//! Chunked meshes with frustum culling render exactly the pixels of the whole mesh
+//! (`EnvConfig::render_chunk_m`, the `chunks` module): same RGB, same depth, for the
+//! patch and the view finder, from far and from close, on- and off-object.
+
+use std::path::PathBuf;
+
+use cmp_messages::geometry::{from_euler_xyz_deg, quat_to_wxyz, transform};
+use cmp_messages::{Action, Vec3};
+use env_mujoco::{EnvConfig, MujocoEnv, ObjectSource};
+use environment::{Environment, ObjectPlacement, Observation};
+use nalgebra::UnitQuaternion;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const OBJECT_POSITION: [f64; 3] = [0.0, 1.5, 0.0];
+
+fn ycb() -> ObjectSource {
+    ObjectSource::Ycb {
+        dir: PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/ycb")),
+    }
+}
+
+fn env(mut config: EnvConfig, chunk: Option<f64>) -> MujocoEnv {
+    config.render_chunk_m = chunk;
+    MujocoEnv::new(config)
+        .expect("a headless GL context (install libegl1 libegl-mesa0 libgl1-mesa-dri)")
+}
+
+/// `n` seeded agent poses around the object: at 3 to 30 cm from its centre, looking at
+/// a point up to 6 cm off the centre (so some patches miss the object).
+fn poses(n: usize, seed: u64) -> Vec<Action> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let centre = Vec3::from(OBJECT_POSITION);
+    (0..n)
+        .map(|_| {
+            let d = loop {
+                let v = Vec3::new(
+                    rng.gen_range(-1.0..1.0),
+                    rng.gen_range(-1.0..1.0),
+                    rng.gen_range(-1.0..1.0),
+                );
+                if v.norm() > 0.1 && v.norm() <= 1.0 {
+                    break v.normalize();
+                }
+            };
+            let position = centre + d * rng.gen_range(0.03..0.3);
+            let target = centre
+                + Vec3::new(
+                    rng.gen_range(-0.06..0.06),
+                    rng.gen_range(-0.06..0.06),
+                    rng.gen_range(-0.06..0.06),
+                );
+            let back = (position - target).normalize();
+            let up = if back.y.abs() > 0.9 {
+                Vec3::z()
+            } else {
+                Vec3::y()
+            };
+            // face_towards points +z along `back`; the cameras look along -z.
+            let rotation = UnitQuaternion::face_towards(&back, &up);
+            Action::SetAgentPose {
+                agent_id: "agent_0".into(),
+                location: position,
+                rotation_quat_wxyz: quat_to_wxyz(&rotation),
+            }
+        })
+        .collect()
+}
+
+/// Renders `object` from `actions` and returns every observation.
+fn render_all(env: &mut MujocoEnv, object: &str, actions: &[Action]) -> Vec<Observation> {
+    let placement = ObjectPlacement {
+        object: object.into(),
+        body_from_model: transform(
+            from_euler_xyz_deg([30.0, 70.0, 10.0]),
+            OBJECT_POSITION.into(),
+        ),
+    };
+    let mut out = vec![env.reset(&placement).unwrap()];
+    for a in actions {
+        out.push(env.step(std::slice::from_ref(a)).unwrap());
+    }
+    out
+}
+
+/// Asserts identical images and returns how many patch images show the object.
+fn assert_same(object: &str, whole: &[Observation], chunked: &[Observation]) -> usize {
+    let mut on_object = 0;
+    for (step, (a, b)) in whole.iter().zip(chunked).enumerate() {
+        assert_eq!(a.images.len(), b.images.len());
+        for (x, y) in a.images.iter().zip(&b.images) {
+            let rgb_diff = x.rgb.iter().zip(&y.rgb).filter(|(p, q)| p != q).count();
+            let depth_diff = x
+                .depth_m
+                .iter()
+                .zip(&y.depth_m)
+                .filter(|(p, q)| p.to_bits() != q.to_bits())
+                .count();
+            assert!(
+                rgb_diff == 0 && depth_diff == 0,
+                "{object}, step {step}, {}: {rgb_diff} RGB bytes and {depth_diff} depth values differ",
+                x.sensor_id
+            );
+        }
+        let patch = &a.images[0];
+        if patch.depth_m.iter().any(|&z| z < 1.0) {
+            on_object += 1;
+        }
+    }
+    on_object
+}
+
+fn check(config: impl Fn() -> EnvConfig, objects: &[&str], seed: u64) {
+    let actions = poses(60, seed);
+    let mut whole = env(config(), None);
+    let mut chunked = env(config(), Some(0.02));
+    for object in objects {
+        let a = render_all(&mut whole, object, &actions);
+        let b = render_all(&mut chunked, object, &actions);
+        let seen = assert_same(object, &a, &b);
+        // Patches alone: culling leaves most chunks out.
+        let (drawn0, offered0) = chunked.culling_stats().expect("a chunked scene");
+        for action in &actions {
+            chunked
+                .step_rendering(std::slice::from_ref(action), &["patch"])
+                .unwrap();
+        }
+        let (drawn, offered) = chunked.culling_stats().unwrap();
+        let share = (drawn - drawn0) as f64 / (offered - offered0) as f64;
+        assert!(
+            share < 0.5,
+            "{object}: patches drew {:.0} % of the chunks",
+            100.0 * share
+        );
+        // The comparison means something: most patches see the object, some do not.
+        assert!(
+            (20..a.len()).contains(&seen),
+            "{object}: {seen} of {} patches on the object",
+            a.len()
+        );
+    }
+}
+
+#[test]
+fn chunked_ycb_objects_render_the_same_pixels_as_whole_meshes() {
+    let cache = env_mujoco::default_cache_dir();
+    check(
+        || EnvConfig::distant(ycb(), &cache),
+        &["mug", "power_drill", "golf_ball"],
+        1,
+    );
+}
+
+#[test]
+fn chunked_surface_agent_views_render_the_same_pixels() {
+    let cache = env_mujoco::default_cache_dir();
+    check(|| EnvConfig::surface(ycb(), &cache), &["banana", "bowl"], 2);
+}
+
+#[test]
+fn chunked_builtin_objects_render_the_same_pixels() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().to_owned();
+    check(
+        || EnvConfig::distant(ObjectSource::Builtin, &path),
+        &["mug", "spoon"],
+        3,
+    );
+}
