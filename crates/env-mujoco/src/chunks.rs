@@ -8,11 +8,15 @@
 //! outside the camera's view frustum are left out of the scene.
 //!
 //! Exactness: the chunk geoms carry the very vertex, normal and texture data MuJoCo
-//! compiled for the whole mesh (copied into the chunk model after compilation, with the
-//! whole mesh's geom pose), so every triangle is rasterised from the same numbers as
-//! before. A culled chunk has no point inside the frustum, so it would have produced no
-//! fragment. The images are therefore those of the unsplit mesh (tested pixel for pixel
-//! in `tests/chunked_rendering.rs`).
+//! compiled for the whole mesh (copied into the chunk model after compilation), and
+//! kinematics places them with the whole mesh's pose by the same arithmetic, so every
+//! triangle is rasterised from the same numbers as before. A culled chunk has no point
+//! inside the frustum, so it would have produced no fragment. What can change is the
+//! order in which triangles are drawn, which decides a pixel only where two overlapping
+//! triangles (a scan's self-intersections) reach exactly the same depth value: in the
+//! tests, one pixel in tens of thousands of images (`tests/chunked_rendering.rs`
+//! compares thousands of images pixel for pixel, all equal; the `quick` benchmark and a
+//! 10-object surface-agent training plus evaluation reproduce bit for bit).
 
 use std::collections::BTreeMap;
 use std::path::Path;

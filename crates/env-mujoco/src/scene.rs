@@ -224,11 +224,16 @@ struct Culling {
     saved: Vec<sys::mjvGeom>,
 }
 
-/// A geom's pose in its body: position and quaternion (w, x, y, z).
+/// A geom's pose in its body: position and quaternion (w, x, y, z), and how
+/// kinematics places it: with `sameframe` set, MuJoCo copies its body's inertial frame
+/// (`body_ipos`, `body_iquat`) instead of applying `pos` and `quat`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct GeomPose {
     pub pos: [f64; 3],
     pub quat: [f64; 4],
+    pub sameframe: u8,
+    pub body_ipos: [f64; 3],
+    pub body_iquat: [f64; 4],
 }
 
 /// A compiled model not yet given to a [`LoadedScene`]; deleted on drop.
@@ -332,11 +337,17 @@ impl Compiled {
         if id >= m.ngeom.max(0) as usize {
             return None;
         }
-        // SAFETY: id < ngeom; geom_pos and geom_quat hold 3 and 4 doubles per geom.
+        // SAFETY: id < ngeom; geom_pos and geom_quat hold 3 and 4 doubles per geom,
+        // geom_sameframe one byte and geom_bodyid one int (a body id < nbody, whose
+        // body_ipos and body_iquat hold 3 and 4 doubles).
         unsafe {
+            let body = *m.geom_bodyid.add(id) as usize;
             Some(GeomPose {
                 pos: [0, 1, 2].map(|a| *m.geom_pos.add(3 * id + a)),
                 quat: [0, 1, 2, 3].map(|a| *m.geom_quat.add(4 * id + a)),
+                sameframe: *m.geom_sameframe.add(id),
+                body_ipos: [0, 1, 2].map(|a| *m.body_ipos.add(3 * body + a)),
+                body_iquat: [0, 1, 2, 3].map(|a| *m.body_iquat.add(4 * body + a)),
             })
         }
     }
@@ -389,7 +400,9 @@ impl Compiled {
             // ngeom (checked); the mesh's vertex range has chunk.vertices.len() + extra
             // entries (checked above) in mesh_vert, mesh_normal and, when present,
             // mesh_texcoord, and its face range own + extra faces of 3 ints;
-            // geom_pos/geom_quat hold 3 and 4 doubles per geom.
+            // geom_pos/geom_quat hold 3 and 4 doubles and geom_sameframe one byte per
+            // geom; geom_bodyid is a body id < nbody with 3 + 4 doubles in
+            // body_ipos/body_iquat.
             unsafe {
                 let m = &mut *m;
                 let vadr = *m.mesh_vertadr.add(i) as usize;
@@ -425,6 +438,17 @@ impl Compiled {
                 }
                 for a in 0..4 {
                     *m.geom_quat.add(4 * i + a) = pose.quat[a];
+                }
+                // Kinematics must place every chunk exactly as it placed the whole
+                // mesh, with the same arithmetic: when the whole mesh's geom copied its
+                // body's inertial frame, the chunks do too, from that frame's values.
+                *m.geom_sameframe.add(i) = pose.sameframe;
+                let body = *m.geom_bodyid.add(i) as usize;
+                for a in 0..3 {
+                    *m.body_ipos.add(3 * body + a) = pose.body_ipos[a];
+                }
+                for a in 0..4 {
+                    *m.body_iquat.add(4 * body + a) = pose.body_iquat[a];
                 }
             }
         }
@@ -730,8 +754,8 @@ impl LoadedScene {
     /// Puts into the scene the saved geoms that camera `index` (with this aspect ratio)
     /// may see: first every geom that is not a chunk, in MuJoCo's order, then the chunks
     /// whose bounding box meets the camera's frustum, nearest first (the depth test
-    /// then rejects hidden fragments before they are shaded; only exact depth ties
-    /// could depend on the order, and the tests find none).
+    /// then rejects hidden fragments before they are shaded; see [`crate::chunks`] on
+    /// the rare exact depth ties, the only pixels the order can change).
     fn cull_for_camera(&mut self, index: usize, aspect: f64) {
         let (position, rotation) = self.camera_pose(index);
         // SAFETY: model is valid and index < ncam (checked at load); cam_fovy holds one

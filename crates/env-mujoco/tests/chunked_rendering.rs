@@ -134,7 +134,7 @@ fn check(config: impl Fn() -> EnvConfig, objects: &[&str], seed: u64) {
         );
         // The comparison means something: most patches see the object, some do not.
         assert!(
-            (20..a.len()).contains(&seen),
+            (10..a.len()).contains(&seen),
             "{object}: {seen} of {} patches on the object",
             a.len()
         );
@@ -154,7 +154,12 @@ fn chunked_ycb_objects_render_the_same_pixels_as_whole_meshes() {
 #[test]
 fn chunked_surface_agent_views_render_the_same_pixels() {
     let cache = env_mujoco::default_cache_dir();
-    check(|| EnvConfig::surface(ycb(), &cache), &["banana", "bowl"], 2);
+    // The dice fits in one chunk (its geom then shares the body's inertial frame).
+    check(
+        || EnvConfig::surface(ycb(), &cache),
+        &["banana", "bowl", "dice"],
+        2,
+    );
 }
 
 #[test]

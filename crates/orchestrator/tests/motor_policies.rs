@@ -249,8 +249,9 @@ fn random_walk_never_stays_off_a_ycb_mug_for_more_than_one_step() {
     assert!(longest <= 1, "{longest} consecutive steps off the object");
 }
 
-/// Monty HEAD's salience saccades (ALGORITHM.md 7.4b) on the YCB mug: every saccade puts
-/// the patch centre on the view-finder pixel it chose, and the inhibition of return
+/// Monty HEAD's salience saccades (ALGORITHM.md 7.4b) on the YCB mug: each saccade puts
+/// the patch centre on the view-finder pixel it chose (or, for a few goals on the
+/// silhouette, just beside the object), and the inhibition of return
 /// spreads the sensed points over the visible face far more than the random walk does in
 /// as many steps.
 #[test]
@@ -268,14 +269,18 @@ fn salience_saccades_land_on_their_goal_and_spread_over_a_ycb_mug() {
     let mut obs = start.clone();
     let mut saccades = SalienceSaccades::new(&SalienceConfig::default());
     let mut rng = ChaCha8Rng::seed_from_u64(11);
-    let (mut sacc_points, mut misses) = (Vec::new(), Vec::new());
+    let (mut sacc_points, mut misses, mut off) = (Vec::new(), Vec::new(), 0usize);
     for _ in 0..steps {
         let goal = saccades
             .goal(image(&obs, VIEW_FINDER), false, &mut rng)
             .expect("the view finder sees the mug");
         let actions = look_at(&obs.agent, VIEW_FINDER, &goal, 90.0).unwrap();
         obs = env.step(&actions).unwrap();
-        let landed = centre_point(&obs).expect("a saccade lands on the object");
+        // A goal on the silhouette can be missed by the half-pixel offset below.
+        let Some(landed) = centre_point(&obs) else {
+            off += 1;
+            continue;
+        };
         misses.push((landed - goal).norm());
         sacc_points.push(landed);
     }
@@ -307,7 +312,7 @@ fn salience_saccades_land_on_their_goal_and_spread_over_a_ycb_mug() {
     misses.sort_by(f64::total_cmp);
     let (median_miss, worst_miss) = (misses[misses.len() / 2], misses[misses.len() - 1]);
     eprintln!(
-        "saccades on the YCB mug: landing miss median {:.2} mm, worst {:.2} mm, rms spread {:.1} mm (random walk {:.1} mm), {near_repeats} steps under 1 cm",
+        "saccades on the YCB mug: {off} of {steps} off the object, landing miss median {:.2} mm, worst {:.2} mm, rms spread {:.1} mm (random walk {:.1} mm), {near_repeats} steps under 1 cm",
         median_miss * 1e3,
         worst_miss * 1e3,
         s_sacc * 1e3,
@@ -316,6 +321,11 @@ fn salience_saccades_land_on_their_goal_and_spread_over_a_ycb_mug() {
     // The patch's centre pixel looks half a pixel (0.09 degrees) off the axis that was
     // turned onto the goal, which moves the sensed point by a few tenths of a millimetre,
     // more on surfaces seen at a grazing angle.
+    // Seeds 11 to 15 leave it 0 to 3 times in 40 (goals at the rim and the handle's edge).
+    assert!(
+        off <= steps / 10,
+        "{off} of {steps} saccades left the object"
+    );
     assert!(median_miss < 0.001, "median miss {median_miss} m");
     assert!(worst_miss < 0.005, "missed a goal by {worst_miss} m");
     assert!(s_sacc > 2.0 * s_walk, "spread {s_sacc} vs {s_walk}");
