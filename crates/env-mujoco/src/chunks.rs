@@ -1,10 +1,10 @@
-//! Chunked meshes and frustum culling (issue: rendering cost scales with the triangles
-//! drawn, MUJOCO.md section 8, about 1 ms per 64x64 camera for a 16k-triangle scan).
+//! Chunked meshes and frustum culling. Rendering cost scales with the triangles drawn
+//! (MUJOCO.md section 8: about 1 ms per 64x64 camera for a 16k-triangle scan).
 //!
 //! A patch camera sees a few centimetres of an object, yet every triangle of the mesh
 //! goes through llvmpipe's vertex stage. So the object mesh is split into chunks (its
 //! triangles binned by centroid on a grid of `cell` metres), each chunk a mesh geom of
-//! its own, and before each camera renders, the chunks whose bounding sphere lies
+//! its own, and before each camera renders, the chunks whose bounding box lies
 //! outside the camera's view frustum are left out of the scene.
 //!
 //! Exactness: the chunk geoms carry the very vertex, normal and texture data MuJoCo
@@ -23,11 +23,10 @@ use std::path::Path;
 
 use crate::EnvError;
 
-/// Meshes with fewer triangles are not split: culling cannot save much on them.
+/// Meshes with fewer triangles are not split: a 64x64 camera draws a few thousand
+/// triangles in well under the fixed cost of a render (MUJOCO.md section 8: a box renders
+/// in 0.07 ms, 16k triangles in about 1 ms), so culling cannot save much on them.
 pub(crate) const MIN_TRIANGLES: usize = 2048;
-
-/// The fewest vertices MuJoCo accepts in a mesh.
-const MIN_VERTICES: usize = 4;
 
 /// A compiled mesh as MuJoCo holds it (its mesh frame), for one mesh id.
 #[derive(Debug, Clone, Default)]
@@ -67,32 +66,9 @@ pub(crate) fn partition(mesh: &MeshData, cell: f64) -> Vec<Chunk> {
         let key = [0, 1, 2].map(|a| (((p[a] + q[a] + r[a]) / 3.0 - lo[a]) / cell).floor() as i64);
         cells.entry(key).or_default().push(f);
     }
-    // MuJoCo needs at least 4 vertices per mesh: a cell with fewer joins the chunk
-    // before it (or, at the start, the one after it).
-    let distinct = |faces: &[usize]| {
-        let mut v: Vec<i32> = faces.iter().flat_map(|&f| mesh.face[f]).collect();
-        v.sort_unstable();
-        v.dedup();
-        v.len()
-    };
-    let mut groups: Vec<Vec<usize>> = Vec::new();
-    let mut carry: Vec<usize> = Vec::new();
-    for mut faces in cells.into_values() {
-        if !carry.is_empty() {
-            carry.append(&mut faces);
-            faces = std::mem::take(&mut carry);
-        }
-        if distinct(&faces) >= MIN_VERTICES {
-            groups.push(faces);
-        } else if let Some(last) = groups.last_mut() {
-            last.extend(faces);
-        } else {
-            carry = faces;
-        }
-    }
-    if !carry.is_empty() {
-        groups.push(carry);
-    }
+    // Every chunk file also holds the tetrahedron, so even a one-triangle cell meets
+    // MuJoCo's minimum of 4 vertices and a positive volume.
+    let groups: Vec<Vec<usize>> = cells.into_values().collect();
     groups
         .into_iter()
         .map(|faces| {

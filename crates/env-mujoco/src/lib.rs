@@ -239,6 +239,10 @@ fn default_render_chunk_m() -> Option<f64> {
 /// The default [`EnvConfig::render_chunk_m`].
 pub const DEFAULT_RENDER_CHUNK_M: f64 = 0.02;
 
+/// Accepted [`EnvConfig::render_chunk_m`]: below a few millimetres a scan would make
+/// thousands of chunk meshes.
+pub const RENDER_CHUNK_RANGE_M: (f64, f64) = (0.005, 1.0);
+
 impl EnvConfig {
     /// The distant agent of ALGORITHM.md 7.1: at (0, 1.5, 0.2), patch and view finder
     /// both at the mount origin.
@@ -325,6 +329,15 @@ impl EnvConfig {
         }
         if self.texture_size < 16 || self.texture_size > 8192 {
             return bad("texture_size", "expected 16..=8192");
+        }
+        if let Some(cell) = self.render_chunk_m {
+            let (lo, hi) = RENDER_CHUNK_RANGE_M;
+            if !(lo..=hi).contains(&cell) {
+                return bad(
+                    "render_chunk_m",
+                    &format!("expected {lo} to {hi} m (or none, to render meshes whole)"),
+                );
+            }
         }
         Ok(())
     }
@@ -458,28 +471,17 @@ impl MujocoEnv {
             None => LoadedScene::load(&path, cameras)?,
             Some(cell) => {
                 let whole = Compiled::load(&path)?;
-                match (whole.triangles(), whole.mesh(0), whole.geom_pose(0)) {
-                    (n, Some(mesh), Some(pose)) if n >= chunks::MIN_TRIANGLES => {
-                        let parts = chunks::partition(&mesh, cell);
-                        let chunk_dir = dir.join(format!("{stem}-chunks-{cell}"));
-                        std::fs::create_dir_all(&chunk_dir).map_err(|source| EnvError::Io {
-                            path: chunk_dir.clone(),
-                            source,
-                        })?;
-                        let files = parts
-                            .iter()
-                            .enumerate()
-                            .map(|(i, c)| {
-                                let file = chunk_dir.join(format!("chunk_{i}.msh"));
-                                chunks::write_msh(&file, &mesh, c).map(|()| file)
-                            })
-                            .collect::<Result<Vec<_>, _>>()?;
-                        let chunked = scene::scene_xml(&self.config, &asset, Some(&files));
-                        let chunked_path = chunk_dir.join("scene.xml");
-                        write_atomic(&chunked_path, chunked.as_bytes())?;
-                        LoadedScene::load_chunked(&chunked_path, cameras, &mesh, pose, &parts)?
+                match self.load_chunked(&whole, &asset, &dir, &stem, cell) {
+                    Ok(Some(scene)) => scene,
+                    Ok(None) => LoadedScene::from_compiled(whole, &path, cameras)?,
+                    Err(e) => {
+                        tracing::warn!(
+                            object = name,
+                            error = %e,
+                            "chunked rendering unavailable, rendering the mesh whole"
+                        );
+                        LoadedScene::from_compiled(whole, &path, cameras)?
                     }
-                    _ => LoadedScene::from_compiled(whole, &path, cameras)?,
                 }
             }
         };
@@ -488,6 +490,44 @@ impl MujocoEnv {
         }
         self.scenes.push_front((name.to_owned(), loaded));
         Ok(())
+    }
+
+    /// The chunked scene of `asset` (see the `chunks` module) from its whole-mesh
+    /// model, or `None` when its mesh is not worth splitting or is transparent (MuJoCo
+    /// would sort and blend each chunk on its own).
+    fn load_chunked(
+        &self,
+        whole: &Compiled,
+        asset: &ObjectAsset,
+        dir: &Path,
+        stem: &str,
+        cell: f64,
+    ) -> Result<Option<LoadedScene>, EnvError> {
+        let (Some(mesh), Some(pose)) = (whole.mesh(0), whole.geom_pose(0)) else {
+            return Ok(None);
+        };
+        if whole.triangles() < chunks::MIN_TRIANGLES || asset.rgba[3] < 1.0 {
+            return Ok(None);
+        }
+        let parts = chunks::partition(&mesh, cell);
+        let chunk_dir = dir.join(format!("{stem}-chunks-{cell}"));
+        std::fs::create_dir_all(&chunk_dir).map_err(|source| EnvError::Io {
+            path: chunk_dir.clone(),
+            source,
+        })?;
+        let files = parts
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
+                let file = chunk_dir.join(format!("chunk_{i}.msh"));
+                chunks::write_msh(&file, &mesh, c).map(|()| file)
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let xml = scene::scene_xml(&self.config, asset, Some(&files));
+        let path = chunk_dir.join("scene.xml");
+        write_atomic(&path, xml.as_bytes())?;
+        let cameras = self.config.sensors.len();
+        LoadedScene::load_chunked(&path, cameras, &mesh, pose, &parts).map(Some)
     }
 
     /// The current agent state (pose and sensors).
