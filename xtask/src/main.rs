@@ -114,12 +114,10 @@ enum Command {
 }
 
 fn main() -> Result<()> {
-    // Mesa's llvmpipe renders a 64x64 image fastest on the calling thread (0: no
-    // rasteriser threads); our parallelism is one environment per worker instead. With
-    // rasteriser threads, Mesa 22.3 crashed now and then (swrast_dri.so, checking a
-    // scene's resource list) when two workers rendered chunked meshes.
+    // Mesa's llvmpipe renders a 64x64 image fastest on the calling thread; our
+    // parallelism is one environment per worker instead.
     if std::env::var_os("LP_NUM_THREADS").is_none() {
-        std::env::set_var("LP_NUM_THREADS", "0");
+        std::env::set_var("LP_NUM_THREADS", "1");
     }
     tracing_subscriber::fmt()
         .with_env_filter(

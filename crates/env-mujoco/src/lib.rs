@@ -226,17 +226,16 @@ pub struct EnvConfig {
     /// How many compiled scenes (one per object) to keep loaded.
     pub scene_cache_size: usize,
     /// Edge (m) of the grid cells by which object meshes are split into chunks for
-    /// frustum culling, or `None` to render each mesh whole. The images are the same
-    /// either way; culling only saves time (see the `chunks` module).
-    #[serde(default = "default_render_chunk_m")]
+    /// frustum culling ([`DEFAULT_RENDER_CHUNK_M`] is a good value), or `None` (the
+    /// default) to render each mesh whole. The images are the same either way, apart
+    /// from rare exact depth ties; culling only saves time (see the `chunks` module).
+    /// Off by default: long two-worker runs with chunked meshes crashed inside Mesa
+    /// 22.3's llvmpipe (`swrast_dri.so`, during `mjr_render`), about once per 30 min.
+    #[serde(default)]
     pub render_chunk_m: Option<f64>,
 }
 
-fn default_render_chunk_m() -> Option<f64> {
-    Some(DEFAULT_RENDER_CHUNK_M)
-}
-
-/// The default [`EnvConfig::render_chunk_m`].
+/// A good [`EnvConfig::render_chunk_m`] when chunking is wanted.
 pub const DEFAULT_RENDER_CHUNK_M: f64 = 0.02;
 
 /// Accepted [`EnvConfig::render_chunk_m`]: below a few millimetres a scan would make
@@ -262,7 +261,7 @@ impl EnvConfig {
             cache_dir: cache_dir.into(),
             texture_size: 1024,
             scene_cache_size: 8,
-            render_chunk_m: default_render_chunk_m(),
+            render_chunk_m: None,
         }
     }
 

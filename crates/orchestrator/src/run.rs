@@ -176,23 +176,39 @@ fn eval_env_config(
 }
 
 thread_local! {
-    static WORKER_ENV: RefCell<Option<(EnvConfig, MujocoEnv)>> = const { RefCell::new(None) };
+    /// This thread's idle environments, most recently used last.
+    static WORKER_ENVS: RefCell<Vec<(EnvConfig, MujocoEnv)>> = const { RefCell::new(Vec::new()) };
 }
 
-/// Runs `f` with this thread's environment for `config`, creating it on first use.
+/// Idle environments kept per thread (each holds a GL context and its scenes).
+const IDLE_ENVS_PER_THREAD: usize = 2;
+
+/// Runs `f` with one of this thread's environments for `config`, creating it when none
+/// is idle. The environment is taken out of the thread's pool while `f` runs: a rayon
+/// job this thread steals while it waits inside `f` (the learning module's own parallel
+/// loops) may be another episode, which then gets an environment of its own.
 fn with_env<T>(
     config: &EnvConfig,
     f: impl FnOnce(&mut MujocoEnv) -> Result<T, RunError>,
 ) -> Result<T, RunError> {
-    WORKER_ENV.with(|slot| {
-        let mut slot = slot.borrow_mut();
-        if slot.as_ref().is_none_or(|(c, _)| c != config) {
-            *slot = None;
-            *slot = Some((config.clone(), MujocoEnv::new(config.clone())?));
+    let idle = WORKER_ENVS.with(|pool| {
+        let mut pool = pool.borrow_mut();
+        let i = pool.iter().rposition(|(c, _)| c == config)?;
+        Some(pool.remove(i))
+    });
+    let (config, mut env) = match idle {
+        Some(entry) => entry,
+        None => (config.clone(), MujocoEnv::new(config.clone())?),
+    };
+    let result = f(&mut env);
+    WORKER_ENVS.with(|pool| {
+        let mut pool = pool.borrow_mut();
+        pool.push((config, env));
+        while pool.len() > IDLE_ENVS_PER_THREAD {
+            pool.remove(0);
         }
-        let (_, env) = slot.as_mut().expect("just created");
-        f(env)
-    })
+    });
+    result
 }
 
 /// The experiment's object names, checked against the environment's.
