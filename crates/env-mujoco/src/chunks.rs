@@ -177,11 +177,10 @@ pub(crate) struct Frustum {
 }
 
 impl Frustum {
-    /// False only when no point of the sphere can be inside the frustum (its four side
-    /// planes and the camera plane; the far plane is ignored). Conservative.
     /// False only when all the corners of a box lie outside one of the frustum's four
     /// side planes or behind the camera plane (so no point of the box is inside).
-    /// Conservative: each plane is moved out by 1e-5 m for the float poses.
+    /// Conservative: each plane is moved out by 1e-5 m for the float poses; the far
+    /// plane is ignored.
     pub(crate) fn may_see_box(&self, corners: &[[f64; 3]; 8]) -> bool {
         const SLACK: f64 = 1e-5;
         let r = &self.rotation;

@@ -95,10 +95,9 @@ fn xml_escape(path: &Path) -> String {
         .replace('<', "&lt;")
 }
 
-/// The MJCF for one object and the agent's cameras. Paths are absolute, so the XML
-/// compiles from wherever it is written.
-/// The scene of `asset`: its mesh as one geom, or, with `chunks`, as one mesh geom per
-/// chunk file (see [`crate::chunks`]).
+/// The MJCF for one object and the agent's cameras: the mesh of `asset` as one geom, or,
+/// with `chunks`, one mesh geom per chunk file (see [`crate::chunks`]). Paths are
+/// absolute, so the XML compiles from wherever it is written.
 pub(crate) fn scene_xml(
     config: &EnvConfig,
     asset: &ObjectAsset,
@@ -362,6 +361,9 @@ impl Compiled {
         chunks: &[Chunk],
     ) -> Result<(), String> {
         let m = self.model();
+        if chunks.is_empty() {
+            return Err("no chunks".into());
+        }
         if m.nmesh.max(0) as usize != chunks.len() || m.ngeom.max(0) as usize != chunks.len() {
             return Err(format!(
                 "expected {} chunk meshes and geoms, found {} and {}",
@@ -441,15 +443,22 @@ impl Compiled {
                 }
                 // Kinematics must place every chunk exactly as it placed the whole
                 // mesh, with the same arithmetic: when the whole mesh's geom copied its
-                // body's inertial frame, the chunks do too, from that frame's values.
+                // body's inertial frame, the chunks do too, from that frame's values
+                // (written below; the chunks share the whole mesh's body).
                 *m.geom_sameframe.add(i) = pose.sameframe;
-                let body = *m.geom_bodyid.add(i) as usize;
-                for a in 0..3 {
-                    *m.body_ipos.add(3 * body + a) = pose.body_ipos[a];
-                }
-                for a in 0..4 {
-                    *m.body_iquat.add(4 * body + a) = pose.body_iquat[a];
-                }
+            }
+        }
+        // SAFETY: m is valid and exclusively borrowed; there is at least one chunk geom
+        // (checked: ngeom = chunks.len() > 0), geom_bodyid holds a body id < nbody, and body_ipos/body_iquat hold
+        // 3 and 4 doubles per body.
+        unsafe {
+            let m = &mut *m;
+            let body = *m.geom_bodyid as usize;
+            for a in 0..3 {
+                *m.body_ipos.add(3 * body + a) = pose.body_ipos[a];
+            }
+            for a in 0..4 {
+                *m.body_iquat.add(4 * body + a) = pose.body_iquat[a];
             }
         }
         Ok(())
@@ -787,7 +796,8 @@ impl LoadedScene {
                     .map(|a| p[a] + m[3 * a] * c[0] + m[3 * a + 1] * c[1] + m[3 * a + 2] * c[2])
             };
             if frustum.may_see_box(&culling.boxes[i].map(|c| world(&c))) {
-                let d = [0, 1, 2].map(|a| world(&culling.centres[i])[a] - position[a]);
+                let centre = world(&culling.centres[i]);
+                let d = [0, 1, 2].map(|a| centre[a] - position[a]);
                 culling
                     .order
                     .push((d[0] * d[0] + d[1] * d[1] + d[2] * d[2], k));

@@ -113,7 +113,7 @@ fn assert_same(object: &str, whole: &[Observation], chunked: &[Observation]) -> 
 fn check(config: impl Fn() -> EnvConfig, objects: &[&str], seed: u64) {
     let actions = poses(60, seed);
     let mut whole = env(config(), None);
-    let mut chunked = env(config(), Some(0.02));
+    let mut chunked = env(config(), Some(env_mujoco::DEFAULT_RENDER_CHUNK_M));
     for object in objects {
         let a = render_all(&mut whole, object, &actions);
         let b = render_all(&mut chunked, object, &actions);
