@@ -114,10 +114,11 @@ enum Command {
 }
 
 fn main() -> Result<()> {
-    // Mesa's llvmpipe renders a 64x64 image fastest on the calling thread; our
-    // parallelism is one environment per worker instead.
+    // Mesa's llvmpipe renders a 64x64 image fastest on the calling thread (a rasteriser
+    // thread costs more in hand-offs than it saves); our parallelism is one environment
+    // per worker instead.
     if std::env::var_os("LP_NUM_THREADS").is_none() {
-        std::env::set_var("LP_NUM_THREADS", "1");
+        std::env::set_var("LP_NUM_THREADS", "0");
     }
     tracing_subscriber::fmt()
         .with_env_filter(

@@ -26,6 +26,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 pub use agent::AgentPose;
+pub use gl::display_count as gl_display_count;
 
 use crate::gl::GlContext;
 use crate::scene::{Compiled, LoadedScene};
@@ -226,17 +227,19 @@ pub struct EnvConfig {
     /// How many compiled scenes (one per object) to keep loaded.
     pub scene_cache_size: usize,
     /// Edge (m) of the grid cells by which object meshes are split into chunks for
-    /// frustum culling ([`DEFAULT_RENDER_CHUNK_M`] is a good value), or `None` (the
-    /// default) to render each mesh whole. The images are the same either way, apart
-    /// from rare exact depth ties; culling only saves time (see the `chunks` module).
-    /// Off by default: long two-worker runs with chunked meshes crashed inside Mesa
-    /// 22.3's llvmpipe (`swrast_dri.so`, during `mjr_render`), about once per 30 min.
-    #[serde(default)]
+    /// frustum culling (default [`DEFAULT_RENDER_CHUNK_M`]), or `None` to render each
+    /// mesh whole. The images are the same either way, apart from rare exact depth ties;
+    /// culling only saves time (see the `chunks` module).
+    #[serde(default = "default_render_chunk_m")]
     pub render_chunk_m: Option<f64>,
 }
 
-/// A good [`EnvConfig::render_chunk_m`] when chunking is wanted.
+/// The default [`EnvConfig::render_chunk_m`]: 2 cm cells.
 pub const DEFAULT_RENDER_CHUNK_M: f64 = 0.02;
+
+fn default_render_chunk_m() -> Option<f64> {
+    Some(DEFAULT_RENDER_CHUNK_M)
+}
 
 /// Accepted [`EnvConfig::render_chunk_m`]: below a few millimetres a scan would make
 /// thousands of chunk meshes.
@@ -261,7 +264,7 @@ impl EnvConfig {
             cache_dir: cache_dir.into(),
             texture_size: 1024,
             scene_cache_size: 8,
-            render_chunk_m: None,
+            render_chunk_m: default_render_chunk_m(),
         }
     }
 
@@ -397,11 +400,29 @@ impl MujocoEnv {
         self.scenes.front().and_then(|(_, s)| s.culling_stats())
     }
 
+    /// Which of the process's EGL displays ([`gl_display_count`]) this environment
+    /// renders on. A thread's first environment takes the display with the fewest live
+    /// threads, so environments on two threads render on two llvmpipe screens.
+    pub fn gl_display(&self) -> usize {
+        self.gl.display_index()
+    }
+
     /// Adds an object from an already prepared asset (for example a test shape);
     /// it replaces any object of the same name.
     pub fn add_object(&mut self, asset: ObjectAsset) {
         let name = asset.name.clone();
-        self.scenes.retain(|(n, _)| *n != name);
+        if self.scenes.iter().any(|(n, _)| *n == name) {
+            // The stale scene frees GL objects: under our context and lock.
+            let (stale, kept) = std::mem::take(&mut self.scenes)
+                .into_iter()
+                .partition::<VecDeque<_>, _>(|(n, _)| *n == name);
+            self.scenes = kept;
+            match self.gl.current() {
+                Ok(_gl) => drop(stale),
+                // Leaking is safer than freeing GL objects in the wrong context.
+                Err(_) => std::mem::forget(stale),
+            }
+        }
         if !self.available.contains(&name) {
             self.available.push(name.clone());
         }
@@ -464,7 +485,8 @@ impl MujocoEnv {
         let stem = format!("{}-{:016x}", sanitize(name), fnv1a(xml.as_bytes()));
         let path = dir.join(format!("{stem}.xml"));
         write_atomic(&path, xml.as_bytes())?;
-        self.gl.make_current()?;
+        // Held until the end: loading uploads to GL, and evicting frees GL objects.
+        let _gl = self.gl.current()?;
         let cameras = self.config.sensors.len();
         let loaded = match self.config.render_chunk_m {
             None => LoadedScene::load(&path, cameras)?,
@@ -511,6 +533,12 @@ impl MujocoEnv {
         let parts = chunks::partition(&mesh, cell);
         let chunk_dir = dir.join(format!("{stem}-chunks-{cell}"));
         std::fs::create_dir_all(&chunk_dir).map_err(|source| EnvError::Io {
+            path: chunk_dir.clone(),
+            source,
+        })?;
+        // The XML names its mesh files by absolute path (a relative cache directory
+        // would otherwise be resolved against the XML's own folder).
+        let chunk_dir = std::fs::canonicalize(&chunk_dir).map_err(|source| EnvError::Io {
             path: chunk_dir.clone(),
             source,
         })?;
@@ -584,7 +612,7 @@ impl MujocoEnv {
         let mount = self.agent.body_from_mount();
         let mount_position: [f64; 3] = mount.translation.vector.into();
         let mount_quat = quat_to_wxyz(&mount.rotation);
-        self.gl.make_current()?;
+        let _gl = self.gl.current()?;
         let agent = self.current_agent_state();
         let (_, scene) = self.scenes.front_mut().ok_or(EnvError::NotReset)?;
         scene.set_object_pose(object_position, object_quat);
@@ -720,7 +748,7 @@ impl MujocoEnv {
 impl Drop for MujocoEnv {
     fn drop(&mut self) {
         // Scenes free GL objects: make our context current first (MUJOCO.md section 3).
-        if self.gl.make_current().is_ok() {
+        if let Ok(_gl) = self.gl.current() {
             self.scenes.clear();
         } else {
             // Leaking is safer than freeing GL objects in the wrong context.

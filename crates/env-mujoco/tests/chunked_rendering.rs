@@ -172,3 +172,19 @@ fn chunked_builtin_objects_render_the_same_pixels() {
         3,
     );
 }
+
+#[test]
+fn a_relative_cache_dir_gets_chunked_meshes() {
+    // Integration tests run in the crate's folder; the workspace's target/ is ignored.
+    let relative = PathBuf::from("../../target/tbs-test-relative-cache");
+    let mut env = env(
+        EnvConfig::distant(ObjectSource::Builtin, &relative),
+        Some(env_mujoco::DEFAULT_RENDER_CHUNK_M),
+    );
+    env.reset(&ObjectPlacement {
+        object: "mug".into(),
+        body_from_model: transform(from_euler_xyz_deg([0.0; 3]), OBJECT_POSITION.into()),
+    })
+    .unwrap();
+    assert!(env.culling_stats().is_some(), "the mug was rendered whole");
+}

@@ -13,7 +13,7 @@ use motor_system::distant::{RandomWalk, SpiralScan};
 use motor_system::jump::{jump_actions, jump_succeeded, undo_actions};
 use motor_system::positioning::{GetGoodView, Positioning};
 use motor_system::salience::{look_at, SalienceSaccades};
-use motor_system::surface::{SurfaceInput, SurfacePolicy, ViewFinderReading};
+use motor_system::surface::{SurfaceAction, SurfaceInput, SurfacePolicy, ViewFinderReading};
 use motor_system::DistantPolicy;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -237,7 +237,8 @@ pub struct RecordedEpisode {
 /// Learns `object` at every training rotation into fresh stores holding only it, one
 /// per patch (ALGORITHM.md 3.2: with several patches every LM learns from its own patch;
 /// the locations are all in B, so the models share one frame). With `record`, also
-/// returns every episode's delivered States.
+/// returns every episode's delivered States. The episodes run in order here; see
+/// [`training_episode`] for running them in parallel.
 pub fn train_object<E: Environment>(
     env: &mut E,
     config: &ExperimentConfig,
@@ -246,7 +247,47 @@ pub fn train_object<E: Environment>(
     rotations: &[[f64; 3]],
     record: bool,
 ) -> Result<(Vec<ModelStore>, Vec<RecordedEpisode>), EpisodeError> {
-    let mut recorded = Vec::new();
+    let episodes = rotations
+        .iter()
+        .enumerate()
+        .map(|(epoch, rotation)| {
+            training_episode(env, config, object, object_index, epoch, *rotation, record)
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(learn_episodes(object, episodes))
+}
+
+/// One training episode's observations, not yet learned.
+#[derive(Debug)]
+pub struct TrainingEpisode {
+    /// The epoch (training-rotation index).
+    pub epoch: usize,
+    /// The rotation, Euler "xyz" degrees.
+    pub rotation_deg: [f64; 3],
+    /// One learner per training patch, holding the episode's buffered observations.
+    learners: Vec<Learner>,
+    /// Steps on which an LM buffered an observation.
+    pub processed: usize,
+    /// Environment steps.
+    pub env_steps: usize,
+    /// The delivered States, when recording.
+    pub recorded: Option<RecordedEpisode>,
+}
+
+/// Runs training episode `epoch` of `object` (ALGORITHM.md 8.5) with fresh sensor modules
+/// and learners, and returns what the learners buffered, to be learned in epoch order by
+/// [`learn_episodes`]. Training runs no inference, so an episode does not depend on the
+/// models of earlier ones: the episodes of an object may run in parallel, on any
+/// environments, with the same result.
+pub fn training_episode<E: Environment>(
+    env: &mut E,
+    config: &ExperimentConfig,
+    object: &str,
+    object_index: usize,
+    epoch: usize,
+    rotation: [f64; 3],
+    record: bool,
+) -> Result<TrainingEpisode, EpisodeError> {
     let agent_id = "agent_0";
     let training = &config.training;
     let ids = config.training_patch_ids();
@@ -256,90 +297,119 @@ pub fn train_object<E: Environment>(
             "training with several patches is implemented for the distant agent only".into(),
         ));
     }
-    let mut stores: Vec<ModelStore> = ids.iter().map(|_| ModelStore::new()).collect();
     let mut learners = ids
         .iter()
         .map(|_| Learner::new(training.learning.clone()))
         .collect::<Result<Vec<_>, _>>()?;
+    let seed = crate::seeds::training_seed(config.seed, object_index, epoch);
     let mut sms = ids
         .iter()
-        .map(|id| SensorModule::new(id.clone(), training_sm_config(training.agent), 0))
+        .map(|id| SensorModule::new(id.clone(), training_sm_config(training.agent), seed))
         .collect::<Result<Vec<_>, _>>()?;
-    for (epoch, rotation) in rotations.iter().enumerate() {
-        let seed = crate::seeds::training_seed(config.seed, object_index, epoch);
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        for sm in &mut sms {
-            sm.reset(seed);
-        }
-        let placement = placement(object, *rotation);
-        let mut obs = env.reset(&placement).map_err(env_err)?;
-        let mut env_steps = 0usize;
-        let mut processed = 0usize;
-        let mut states = Vec::new();
-        match training.agent {
-            AgentKind::Distant => {
-                position_patch(env, &mut obs, config, agent_id, &ids[0])?;
-                let mut scan = SpiralScan::new(agent_id, &config.motor);
-                loop {
-                    // A step counts when any LM processed it (Monty's exploratory steps).
-                    let mut any = false;
-                    for (lm, ((sm, learner), id)) in
-                        sms.iter_mut().zip(&mut learners).zip(&ids).enumerate()
-                    {
-                        let image = obs
-                            .image(id)
-                            .ok_or(EpisodeError::MissingSensor("patch_i"))?;
-                        let state = sm.step(image, false);
-                        any |= learner.observe(&state)?;
-                        if record && state.pass_message {
-                            states.push((env_steps, lm, state));
-                        }
-                    }
-                    processed += usize::from(any);
-                    if processed >= training.num_exploratory_steps
-                        || env_steps >= training.max_total_steps
-                    {
-                        break;
-                    }
-                    let Some(action) = scan.next_action() else {
-                        break;
-                    };
-                    obs = env.step_rendering(&[action], &patch_ids).map_err(env_err)?;
-                    env_steps += 1;
-                }
-            }
-            AgentKind::Surface => {
-                let mut policy = SurfacePolicy::new(agent_id, &config.motor);
-                let mut motor_only = true;
-                let (sm, learner) = (&mut sms[0], &mut learners[0]);
-                loop {
-                    let (state, percept) = sm.step_with_percept(image(&obs, PATCH)?, motor_only);
-                    if learner.observe(&state)? {
-                        processed += 1;
-                    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let placement = placement(object, rotation);
+    let mut obs = env.reset(&placement).map_err(env_err)?;
+    let mut env_steps = 0usize;
+    let mut processed = 0usize;
+    let mut states = Vec::new();
+    match training.agent {
+        AgentKind::Distant => {
+            position_patch(env, &mut obs, config, agent_id, &ids[0])?;
+            let mut scan = SpiralScan::new(agent_id, &config.motor);
+            loop {
+                // A step counts when any LM processed it (Monty's exploratory steps).
+                let mut any = false;
+                for (lm, ((sm, learner), id)) in
+                    sms.iter_mut().zip(&mut learners).zip(&ids).enumerate()
+                {
+                    let image = obs
+                        .image(id)
+                        .ok_or(EpisodeError::MissingSensor("patch_i"))?;
+                    let state = sm.step(image, false);
+                    any |= learner.observe(&state)?;
                     if record && state.pass_message {
-                        states.push((env_steps, 0, state.clone()));
+                        states.push((env_steps, lm, state));
                     }
-                    if processed >= training.num_exploratory_steps
-                        || env_steps >= training.max_total_steps
-                    {
-                        break;
-                    }
-                    let finder =
-                        surface_view_finder(env, &mut obs, policy.needs_view_finder(&percept))?;
-                    let decision =
-                        policy.next(&surface_input(&obs, &state, &percept, finder), &mut rng);
-                    motor_only = decision.motor_only;
-                    obs = env
-                        .step_rendering(&decision.actions, &[PATCH])
-                        .map_err(env_err)?;
-                    env_steps += 1;
                 }
+                processed += usize::from(any);
+                if processed >= training.num_exploratory_steps
+                    || env_steps >= training.max_total_steps
+                {
+                    break;
+                }
+                let Some(action) = scan.next_action() else {
+                    break;
+                };
+                obs = env.step_rendering(&[action], &patch_ids).map_err(env_err)?;
+                env_steps += 1;
             }
         }
-        let body_from_model = from_euler_xyz_deg(*rotation);
+        AgentKind::Surface => {
+            let mut policy = SurfacePolicy::new(agent_id, &config.motor);
+            let mut motor_only = true;
+            let (sm, learner) = (&mut sms[0], &mut learners[0]);
+            loop {
+                // The policy reads a step's curvatures only where the step after an
+                // OrientVertical chooses the tangential heading (7.6.2), a motor-only
+                // step when a re-finding move came in between; no LM sees motor-only
+                // States. So the other motor-only steps skip the curvature fit.
+                let reads_curvatures = policy.last_action() == Some(SurfaceAction::OrientVertical);
+                let (state, percept) =
+                    sm.step_with_percept_reading(image(&obs, PATCH)?, motor_only, reads_curvatures);
+                if learner.observe(&state)? {
+                    processed += 1;
+                }
+                if record && state.pass_message {
+                    states.push((env_steps, 0, state.clone()));
+                }
+                if processed >= training.num_exploratory_steps
+                    || env_steps >= training.max_total_steps
+                {
+                    break;
+                }
+                let finder =
+                    surface_view_finder(env, &mut obs, policy.needs_view_finder(&percept))?;
+                let decision =
+                    policy.next(&surface_input(&obs, &state, &percept, finder), &mut rng);
+                motor_only = decision.motor_only;
+                obs = env
+                    .step_rendering(&decision.actions, &[PATCH])
+                    .map_err(env_err)?;
+                env_steps += 1;
+            }
+        }
+    }
+    Ok(TrainingEpisode {
+        epoch,
+        rotation_deg: rotation,
+        learners,
+        processed,
+        env_steps,
+        recorded: record.then(|| RecordedEpisode {
+            object: object.into(),
+            rotation_deg: rotation,
+            states,
+            outcome: None,
+            per_lm: None,
+            env_steps,
+        }),
+    })
+}
+
+/// Learns the training episodes of `object`, sorted by epoch, into fresh stores holding
+/// only it, one per patch; also returns the recorded episodes, in the same order.
+pub fn learn_episodes(
+    object: &str,
+    mut episodes: Vec<TrainingEpisode>,
+) -> (Vec<ModelStore>, Vec<RecordedEpisode>) {
+    episodes.sort_by_key(|e| e.epoch);
+    let lms = episodes.first().map_or(0, |e| e.learners.len());
+    let mut stores: Vec<ModelStore> = (0..lms).map(|_| ModelStore::new()).collect();
+    let mut recorded = Vec::new();
+    for mut episode in episodes {
+        let body_from_model = from_euler_xyz_deg(episode.rotation_deg);
         let mut added = 0;
-        for (learner, store) in learners.iter_mut().zip(&mut stores) {
+        for (learner, store) in episode.learners.iter_mut().zip(&mut stores) {
             added += learner.finish_episode(
                 store,
                 object,
@@ -349,24 +419,15 @@ pub fn train_object<E: Environment>(
         }
         tracing::debug!(
             object,
-            epoch,
-            processed,
-            env_steps,
+            epoch = episode.epoch,
+            processed = episode.processed,
+            env_steps = episode.env_steps,
             added,
             "training episode"
         );
-        if record {
-            recorded.push(RecordedEpisode {
-                object: object.into(),
-                rotation_deg: *rotation,
-                states,
-                outcome: None,
-                per_lm: None,
-                env_steps,
-            });
-        }
+        recorded.extend(episode.recorded);
     }
-    Ok((stores, recorded))
+    (stores, recorded)
 }
 
 /// What the surface policy reads from the view finder, when it reads it (`needed`; the

@@ -3,7 +3,7 @@
 //! appended to JSONL as they finish, and resumption of a killed run.
 
 use std::cell::RefCell;
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fs::OpenOptions;
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
@@ -20,7 +20,8 @@ use thiserror::Error;
 
 use crate::config::{resolve_rotations, ExperimentConfig, ObjectSourceKind};
 use crate::episode::{
-    evaluate_episode, train_object, training_sm_config, EpisodeError, EpisodeSpec, RecordedEpisode,
+    evaluate_episode, learn_episodes, training_episode, training_sm_config, EpisodeError,
+    EpisodeSpec, RecordedEpisode,
 };
 use crate::results::{EpisodeResult, ExperimentSummary};
 use crate::seeds::{episode_seed, monty_random_rotation};
@@ -238,6 +239,10 @@ struct TrainingKey<'a> {
     motor: &'a motor_system::MotorConfig,
     sm: sensor_module::SensorModuleConfig,
     sensors: &'a [env_mujoco::SensorSpec],
+    /// Chunked and whole meshes can differ at rare exact depth ties, so models trained
+    /// with chunks get keys of their own (whole-mesh keys are as they were).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    render_chunk_m: Option<f64>,
 }
 
 /// The training environment: the central patch, or with per-LM models one patch per LM.
@@ -294,6 +299,7 @@ pub fn model_path(
         motor: &motor,
         sm: training_sm_config(config.training.agent),
         sensors: &env_config.sensors,
+        render_chunk_m: env_config.render_chunk_m,
     };
     let json = serde_json::to_vec(&key).expect("training keys serialise");
     let digest = Sha256::digest(&json);
@@ -378,14 +384,24 @@ pub fn train(
                     .collect::<Result<Vec<_>, _>>()?;
                 return Ok((stores, Vec::new()));
             }
-            let trained = with_env(&env_config, |env| {
-                train_object(env, config, object, i, &rotations, record).map_err(|source| {
-                    RunError::Episode {
-                        context: format!("training '{object}'"),
-                        source,
-                    }
+            // The episodes of one object run in parallel too (they do not depend on
+            // each other), so no worker idles while the last objects finish; they are
+            // learned in epoch order.
+            let episodes = rotations
+                .par_iter()
+                .enumerate()
+                .map(|(epoch, rotation)| {
+                    with_env(&env_config, |env| {
+                        training_episode(env, config, object, i, epoch, *rotation, record).map_err(
+                            |source| RunError::Episode {
+                                context: format!("training '{object}', epoch {epoch}"),
+                                source,
+                            },
+                        )
+                    })
                 })
-            })?;
+                .collect::<Result<Vec<_>, RunError>>()?;
+            let trained = learn_episodes(object, episodes);
             for (store, file) in trained.0.iter().zip(files) {
                 store.save(file)?;
             }
@@ -632,10 +648,20 @@ pub fn run_experiment(
             episodes: specs.len(),
             done: done.len(),
         });
-        let todo: Vec<&EpisodeSpec> = specs
+        let mut todo: Vec<&EpisodeSpec> = specs
             .iter()
             .filter(|s| !done.contains(&s.episode))
             .collect();
+        // Run an object's episodes one after the other (results are reported in Monty's
+        // epoch-major order all the same): a worker then loads each object's scene once
+        // rather than once per epoch, as its scene cache holds fewer than 77 objects.
+        // Every episode is seeded by its index, so the order changes no result.
+        let object_rank: BTreeMap<&str, usize> = objects
+            .iter()
+            .enumerate()
+            .map(|(i, o)| (o.as_str(), i))
+            .collect();
+        todo.sort_by_key(|s| (object_rank.get(s.object.as_str()).copied(), s.episode));
         let fresh: Vec<EpisodeResult> = todo
             .par_iter()
             .map(|spec| {
@@ -870,5 +896,14 @@ mod tests {
         let mut scan = plain.clone();
         scan.motor.rotation_degrees = 4.0;
         assert_ne!(key(&plain), key(&scan));
+        // So does rendering the meshes whole instead of chunked.
+        let whole = EnvConfig {
+            render_chunk_m: None,
+            ..env.clone()
+        };
+        assert_ne!(
+            key(&plain),
+            model_path(&plain, &objects, &whole, Path::new("models"))
+        );
     }
 }

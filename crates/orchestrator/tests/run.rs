@@ -179,3 +179,43 @@ fn a_killed_training_resumes_from_its_object_checkpoints() {
     );
     assert!(!checkpoints.exists());
 }
+
+/// Training episodes run in parallel, those of one object too, and are learned in epoch
+/// order: the model file is the one a single worker writes. The surface agent, whose
+/// motor-only steps skip the curvature fit, and the distant agent's spiral scan.
+#[test]
+fn parallel_training_writes_the_serial_model_file() {
+    for agent in ["surface", "distant"] {
+        let text = format!(
+            "name = \"t\"\nseed = 3\n[objects]\nsource = \"builtin\"\nlist = \"custom\"\n\
+             names = [\"mug\", \"banana\"]\n[training]\nagent = \"{agent}\"\n\
+             rotations = \"custom\"\n\
+             rotations_euler_xyz_deg = [[0.0, 0.0, 0.0], [0.0, 90.0, 0.0], [90.0, 0.0, 0.0]]\n\
+             num_exploratory_steps = 150\n[[evaluation]]\nagent = \"{agent}\"\n\
+             rotations = \"evaluation_5\"\n"
+        );
+        let config = ExperimentConfig::parse(&text, Path::new("t.toml")).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let model = |threads: usize, name: &str| {
+            let mut p = paths(dir.path(), name);
+            p.models_dir = dir.path().join(format!("models-{name}"));
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| train(&config, &p, &|_| {}))
+                .unwrap();
+            let file = std::fs::read_dir(&p.models_dir)
+                .unwrap()
+                .next()
+                .unwrap()
+                .unwrap()
+                .path();
+            std::fs::read(file).unwrap()
+        };
+        assert!(
+            model(1, "serial") == model(2, "parallel"),
+            "{agent}: the two-worker training wrote another model file"
+        );
+    }
+}

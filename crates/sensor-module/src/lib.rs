@@ -94,9 +94,33 @@ impl SensorModule {
     /// # Panics
     /// If the image's buffers do not hold `width * height` pixels.
     pub fn step_with_percept(&mut self, image: &CameraImage, motor_only: bool) -> (State, Percept) {
+        self.step_with_percept_reading(image, motor_only, true)
+    }
+
+    /// [`Self::step_with_percept`] for a motor-only step whose caller does not read the
+    /// principal curvatures (`reads_curvatures = false`). Then, when nothing else can see
+    /// them either, that is without noise (which draws random numbers for the curvature
+    /// features) and without the feature-change filter (which compares them), the
+    /// quadric fit is skipped: the percept's curvatures are Monty's invalid result, and
+    /// the undelivered State's curvature features, curvature directions and
+    /// `pose_fully_defined` are those of that result. The location, normal, depths and
+    /// coverage are exactly those of a full step.
+    ///
+    /// # Panics
+    /// If the image's buffers do not hold `width * height` pixels.
+    pub fn step_with_percept_reading(
+        &mut self,
+        image: &CameraImage,
+        motor_only: bool,
+        reads_curvatures: bool,
+    ) -> (State, Percept) {
+        let skip = motor_only
+            && !reads_curvatures
+            && self.filter.is_none()
+            && self.config.noise_params.is_none();
         // ALGORITHM.md 2 (`CameraSM.step`): process, noise, motor-only flag, filter; then
         // the paper's new-colour override (2.7).
-        let percept = Percept::extract(image, &self.config);
+        let percept = Percept::extract_with(image, &self.config, !skip);
         let mut state = percept.to_state(&self.sensor_id, &self.config);
         noise::add_noise(&mut state, &self.config.noise_params, &mut self.rng);
         if motor_only {

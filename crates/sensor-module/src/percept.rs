@@ -64,6 +64,19 @@ impl Percept {
     /// # Panics
     /// If the image's buffers do not hold `width * height` pixels.
     pub fn extract(image: &CameraImage, config: &SensorModuleConfig) -> Self {
+        Self::extract_with(image, config, true)
+    }
+
+    /// [`Self::extract`], with the principal-curvature fit (ALGORITHM.md 2.4) only when
+    /// `fit_curvatures`; otherwise the curvatures are Monty's invalid result (zeros).
+    ///
+    /// # Panics
+    /// If the image's buffers do not hold `width * height` pixels.
+    pub fn extract_with(
+        image: &CameraImage,
+        config: &SensorModuleConfig,
+        fit_curvatures: bool,
+    ) -> Self {
         let pixels = image.width * image.height;
         assert!(
             pixels > 0 && image.depth_m.len() == pixels && image.rgb.len() == 3 * pixels,
@@ -87,11 +100,15 @@ impl Percept {
                 width / config.normal_neighbor_patch_frac,
                 &camera_backward,
             );
-            let curvatures = principal_curvatures(
-                &cloud,
-                &normal.normal,
-                width / config.curvature_neighbor_patch_frac,
-            );
+            let curvatures = if fit_curvatures {
+                principal_curvatures(
+                    &cloud,
+                    &normal.normal,
+                    width / config.curvature_neighbor_patch_frac,
+                )
+            } else {
+                crate::curvature::PrincipalCurvatures::invalid()
+            };
             let [r, g, b] = image.rgb_at(image.height / 2, image.width / 2);
             SurfaceFeatures {
                 normal,

@@ -185,3 +185,41 @@ fn invalid_configs_are_rejected_by_new() {
         "{error}"
     );
 }
+
+#[test]
+fn motor_only_steps_that_read_no_curvatures_skip_only_the_fit() {
+    let image = sphere_patch(0.002);
+    // Training configs: no noise, no filter.
+    let mut sm = module(SensorModuleConfig::training_distant(), 0);
+    let (full_state, full) = sm.step_with_percept_reading(&image, true, true);
+    let (lite_state, lite) = sm.step_with_percept_reading(&image, true, false);
+    let (f, l) = (full.surface.unwrap(), lite.surface.unwrap());
+    assert!(f.curvatures.valid && !l.curvatures.valid);
+    // Everything a policy reads on a motor-only step is the full step's.
+    assert_eq!(l.normal.normal, f.normal.normal);
+    assert_eq!(
+        (
+            lite.location,
+            lite.on_object,
+            lite.object_coverage,
+            lite.min_mean_depth_m
+        ),
+        (
+            full.location,
+            full.on_object,
+            full.object_coverage,
+            full.min_mean_depth_m
+        )
+    );
+    assert!(!lite_state.pass_message && !full_state.pass_message);
+    assert_eq!(lite_state.location, full_state.location);
+    let normal = |s: &State| s.morphological_features.pose_vectors.map(|p| p.normal);
+    assert_eq!(normal(&lite_state), normal(&full_state));
+    // A delivered step always fits.
+    let (_, delivered) = sm.step_with_percept_reading(&image, false, false);
+    assert!(delivered.surface.unwrap().curvatures.valid);
+    // With noise (which draws for the curvature features) and a filter, it fits too.
+    let mut noisy = module(SensorModuleConfig::paper_eval_distant(), 0);
+    let (_, percept) = noisy.step_with_percept_reading(&image, true, false);
+    assert!(percept.surface.unwrap().curvatures.valid);
+}
