@@ -89,6 +89,7 @@ const INSTALL_HINT: &str = "install libegl1 libegl-mesa0 libgl1-mesa-dri \
     (EGL_LOG_LEVEL=debug shows the cause)";
 
 /// An initialised EGL display with its config, and the lock its GL call sequences hold.
+#[derive(Debug)]
 struct Display {
     handle: usize,
     config: usize,
@@ -297,7 +298,7 @@ fn thread_display() -> Result<(usize, &'static Display), EnvError> {
     let index = THREAD_DISPLAY.with(|assignment| match assignment.0.get() {
         Some(i) => i,
         None => {
-            let _choosing = CHOOSING.lock().unwrap_or_else(|p| p.into_inner());
+            let _choosing = lock(&CHOOSING);
             let i = (0..displays.len())
                 .min_by_key(|&i| displays[i].threads.load(Ordering::Relaxed))
                 .unwrap_or(0);
@@ -325,20 +326,10 @@ pub(crate) struct GlContext {
     context: EglContext,
 }
 
-impl std::fmt::Debug for Display {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Display")
-            .field("handle", &self.handle)
-            .finish()
-    }
-}
-
-fn lock(display: &'static Display) -> MutexGuard<'static, ()> {
-    // The lock guards no data: a panic while holding it leaves nothing inconsistent.
-    display
-        .lock
-        .lock()
-        .unwrap_or_else(|poisoned| poisoned.into_inner())
+/// Takes `lock`. It guards no data, so a panic while holding it leaves nothing
+/// inconsistent: a poisoned lock is taken all the same.
+fn lock(lock: &'static Mutex<()>) -> MutexGuard<'static, ()> {
+    lock.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 impl GlContext {
@@ -346,7 +337,7 @@ impl GlContext {
     pub(crate) fn new() -> Result<Self, EnvError> {
         let (index, display) = thread_display()?;
         let handle = display.handle as EglDisplay;
-        let guard = lock(display);
+        let guard = lock(&display.lock);
         // SAFETY: eglBindAPI only selects the API for this thread.
         if unsafe { eglBindAPI(EGL_OPENGL_API) } == 0 {
             return Err(EnvError::Gl(format!(
@@ -388,7 +379,7 @@ impl GlContext {
     /// Takes this thread's display lock and makes this context current: hold the guard
     /// across every GL call sequence (see the module doc).
     pub(crate) fn current(&self) -> Result<GlCurrent, EnvError> {
-        let guard = lock(self.display);
+        let guard = lock(&self.display.lock);
         self.make_current()?;
         Ok(GlCurrent { _lock: guard })
     }
@@ -421,7 +412,7 @@ impl GlContext {
 
 impl Drop for GlContext {
     fn drop(&mut self) {
-        let _lock = lock(self.display);
+        let _lock = lock(&self.display.lock);
         let handle = self.display.handle as EglDisplay;
         // SAFETY: the context was created on this display; releasing and destroying it is
         // valid whether or not it is current. The display stays initialised for others.

@@ -234,29 +234,6 @@ pub struct RecordedEpisode {
     pub env_steps: usize,
 }
 
-/// Learns `object` at every training rotation into fresh stores holding only it, one
-/// per patch (ALGORITHM.md 3.2: with several patches every LM learns from its own patch;
-/// the locations are all in B, so the models share one frame). With `record`, also
-/// returns every episode's delivered States. The episodes run in order here; see
-/// [`training_episode`] for running them in parallel.
-pub fn train_object<E: Environment>(
-    env: &mut E,
-    config: &ExperimentConfig,
-    object: &str,
-    object_index: usize,
-    rotations: &[[f64; 3]],
-    record: bool,
-) -> Result<(Vec<ModelStore>, Vec<RecordedEpisode>), EpisodeError> {
-    let episodes = rotations
-        .iter()
-        .enumerate()
-        .map(|(epoch, rotation)| {
-            training_episode(env, config, object, object_index, epoch, *rotation, record)
-        })
-        .collect::<Result<Vec<_>, _>>()?;
-    Ok(learn_episodes(object, episodes))
-}
-
 /// One training episode's observations, not yet learned.
 #[derive(Debug)]
 pub struct TrainingEpisode {
@@ -397,7 +374,9 @@ pub fn training_episode<E: Environment>(
 }
 
 /// Learns the training episodes of `object`, sorted by epoch, into fresh stores holding
-/// only it, one per patch; also returns the recorded episodes, in the same order.
+/// only it, one per patch (ALGORITHM.md 3.2: with several patches every LM learns from its
+/// own patch; the locations are all in B, so the models share one frame); also returns
+/// the recorded episodes, in the same order.
 pub fn learn_episodes(
     object: &str,
     mut episodes: Vec<TrainingEpisode>,

@@ -3,7 +3,7 @@
 //! appended to JSONL as they finish, and resumption of a killed run.
 
 use std::cell::RefCell;
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeSet;
 use std::fs::OpenOptions;
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
@@ -656,12 +656,7 @@ pub fn run_experiment(
         // epoch-major order all the same): a worker then loads each object's scene once
         // rather than once per epoch, as its scene cache holds fewer than 77 objects.
         // Every episode is seeded by its index, so the order changes no result.
-        let object_rank: BTreeMap<&str, usize> = objects
-            .iter()
-            .enumerate()
-            .map(|(i, o)| (o.as_str(), i))
-            .collect();
-        todo.sort_by_key(|s| (object_rank.get(s.object.as_str()).copied(), s.episode));
+        todo.sort_by(|a, b| (&a.object, a.episode).cmp(&(&b.object, b.episode)));
         let fresh: Vec<EpisodeResult> = todo
             .par_iter()
             .map(|spec| {

@@ -68,7 +68,7 @@ fn position(env: &mut MujocoEnv, mut obs: Observation) -> Observation {
 }
 
 /// Supervised spiral-scan learning of `object` at `rotations` (ALGORITHM.md 8.5), the
-/// loop of `episode::train_object` for the distant agent.
+/// loop of `episode::training_episode` for the distant agent.
 fn learn(env: &mut MujocoEnv, object: &str, rotations: &[[f64; 3]]) -> ModelStore {
     let mut store = ModelStore::new();
     let mut learner = Learner::new(LearnerConfig::default()).unwrap();
@@ -347,7 +347,7 @@ struct SurfaceStep {
     actions: Vec<Action>,
 }
 
-/// The surface agent's loop of `episode::train_object`: `steps` observations of
+/// The surface agent's loop of `episode::training_episode`: `steps` observations of
 /// `placement`.
 fn surface_run(
     env: &mut MujocoEnv,
