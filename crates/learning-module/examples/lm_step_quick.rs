@@ -70,7 +70,14 @@ fn run(store: &Arc<ModelStore>, states: &[cmp_messages::State], burst: bool, thr
         let mut ms = Vec::new();
         let mut cpu_start = None;
         let mut tested = 0usize;
+        let repeat_from: Option<usize> = std::env::var("LM_REPEAT_FROM")
+            .ok()
+            .map(|v| v.parse().expect("LM_REPEAT_FROM: a step number"));
+        let mut snapshot = None;
         for (i, s) in states.iter().enumerate() {
+            if Some(i) == repeat_from {
+                snapshot = Some(lm.clone());
+            }
             if i == WARM_UP_STEPS {
                 cpu_start = thread_cpu_ns();
             }
@@ -88,6 +95,9 @@ fn run(store: &Arc<ModelStore>, states: &[cmp_messages::State], burst: bool, thr
                 tested += r.hypotheses_updated;
             }
             fnv.bytes(serde_json::to_string(&r).unwrap().as_bytes());
+        }
+        if let Some((from, lm0)) = repeat_from.zip(snapshot) {
+            repeat_late_steps(&lm0, &states[from..], from);
         }
         for m in 0..store.len() {
             let h = lm.hypotheses(m);
@@ -122,6 +132,37 @@ fn run(store: &Arc<ModelStore>, states: &[cmp_messages::State], burst: bool, thr
             fnv.0
         );
     });
+}
+
+/// `LM_REPEAT_FROM=S` (optionally `LM_REPEAT=N`, default 50): replays the steps from S
+/// on N clones of the LM as it was before step S and prints each step's median time,
+/// steadier than one episode's timings for small changes, and a profile target.
+fn repeat_late_steps(lm0: &LearningModule, states: &[cmp_messages::State], from: usize) {
+    let n: usize = std::env::var("LM_REPEAT")
+        .ok()
+        .map_or(50, |v| v.parse().expect("LM_REPEAT: a count"));
+    let mut times = vec![Vec::with_capacity(n); states.len()];
+    for _ in 0..n {
+        let mut lm = lm0.clone();
+        for (s, t) in states.iter().zip(&mut times) {
+            let start = Instant::now();
+            lm.step(s).unwrap();
+            t.push(start.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    let mut total = 0.0;
+    let mut fastest = 0.0;
+    for (i, t) in times.iter_mut().enumerate() {
+        t.sort_by(f64::total_cmp);
+        total += t[t.len() / 2];
+        fastest += t[0];
+        println!(
+            "  repeated step {}: median {:.3} ms",
+            from + i,
+            t[t.len() / 2]
+        );
+    }
+    println!("  repeated steps {from}..: sum of medians {total:.2} ms, of minima {fastest:.2} ms");
 }
 
 fn main() {

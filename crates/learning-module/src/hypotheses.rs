@@ -78,6 +78,9 @@ pub struct Hypotheses {
     age: Vec<usize>,
     /// `window` values per hypothesis; the value of age `a` sits in slot `a % window`.
     history: Vec<f64>,
+    /// Each hypothesis's slope of its recorded values ([`Self::slope`]), computed when a
+    /// value is recorded, so that the burst trigger and the deletion read one array.
+    slopes: Vec<f64>,
 }
 
 /// The serialised form of [`Hypotheses`] (no queued displacements).
@@ -108,6 +111,13 @@ impl From<Hypotheses> for HypothesesData {
 
 impl From<HypothesesData> for Hypotheses {
     fn from(d: HypothesesData) -> Self {
+        let slopes = if d.window > 0 {
+            (0..d.age.len())
+                .map(|k| history_slope(&d.history[k * d.window..(k + 1) * d.window], d.age[k]))
+                .collect()
+        } else {
+            Vec::new()
+        };
         Self {
             locations: d.locations,
             pending: Vec::new(),
@@ -118,6 +128,7 @@ impl From<HypothesesData> for Hypotheses {
             window: d.window,
             age: d.age,
             history: d.history,
+            slopes,
         }
     }
 }
@@ -132,6 +143,18 @@ impl PartialEq for Hypotheses {
             && self.age == other.age
             && self.history == other.history
     }
+}
+
+/// ALGORITHM.md 4.6 slope of one hypothesis's ring buffer `row` (its `window` values)
+/// after `age` recorded values: the mean of the consecutive differences of the values in
+/// the window, i.e. `(newest - oldest) / (n - 1)`; NaN with fewer than 2 values.
+fn history_slope(row: &[f64], age: usize) -> f64 {
+    let window = row.len();
+    let n = age.min(window);
+    if n < 2 {
+        return f64::NAN;
+    }
+    (row[(age - 1) % window] - row[(age - n) % window]) / (n - 1) as f64
 }
 
 /// `x += R d` for each displacement in order (ALGORITHM.md 4.2), the one arithmetic
@@ -274,6 +297,11 @@ impl Hypotheses {
             } else {
                 Vec::new()
             },
+            slopes: if window > 0 {
+                vec![f64::NAN; total]
+            } else {
+                Vec::new()
+            },
         };
         let stored: Vec<Mat3> = points.iter().map(|&i| model.pose_matrix(i)).collect();
         for c in candidates {
@@ -294,19 +322,14 @@ impl Hypotheses {
         if self.window == 0 {
             return f64::NAN;
         }
-        let age = self.age[k];
-        let n = age.min(self.window);
-        if n < 2 {
-            return f64::NAN;
-        }
-        let row = &self.history[k * self.window..(k + 1) * self.window];
-        (row[(age - 1) % self.window] - row[(age - n) % self.window]) / (n - 1) as f64
+        self.slopes[k]
     }
 
     /// The largest finite slope, if any (4.6 burst trigger).
     pub(crate) fn max_slope(&self) -> Option<f64> {
-        (0..self.len())
-            .map(|k| self.slope(k))
+        self.slopes
+            .iter()
+            .copied()
             .filter(|s| s.is_finite())
             .reduce(f64::max)
     }
@@ -314,8 +337,11 @@ impl Hypotheses {
     /// ALGORITHM.md 4.6 deletion: keeps hypotheses with `slope >= deletion_trigger_slope`
     /// or `age < min_age`, in order; every array moves with them.
     pub(crate) fn retain_by_slope(&mut self, deletion_trigger_slope: f64, min_age: usize) {
-        let keep: Vec<bool> = (0..self.len())
-            .map(|k| self.age[k] < min_age || self.slope(k) >= deletion_trigger_slope)
+        let keep: Vec<bool> = self
+            .age
+            .iter()
+            .zip(&self.slopes)
+            .map(|(&age, &slope)| age < min_age || slope >= deletion_trigger_slope)
             .collect();
         if keep.iter().all(|k| *k) {
             return;
@@ -330,6 +356,7 @@ impl Hypotheses {
             self.evidence[next] = self.evidence[k];
             self.possible[next] = self.possible[k];
             self.age[next] = self.age[k];
+            self.slopes[next] = self.slopes[k];
             self.history.copy_within(k * w..(k + 1) * w, next * w);
             next += 1;
         }
@@ -338,6 +365,7 @@ impl Hypotheses {
         self.evidence.truncate(next);
         self.possible.truncate(next);
         self.age.truncate(next);
+        self.slopes.truncate(next);
         self.history.truncate(next * w);
     }
 
@@ -353,14 +381,23 @@ impl Hypotheses {
         self.possible.append(&mut other.possible);
         self.age.append(&mut other.age);
         self.history.append(&mut other.history);
+        self.slopes.append(&mut other.slopes);
     }
 
     /// Records every hypothesis's current evidence in its tracker (4.6), `age += 1`.
     pub(crate) fn record(&mut self) {
         let w = self.window;
-        for k in 0..self.len() {
-            self.history[k * w + self.age[k] % w] = self.evidence[k];
-            self.age[k] += 1;
+        for (k, ((age, slope), e)) in self
+            .age
+            .iter_mut()
+            .zip(&mut self.slopes)
+            .zip(&self.evidence)
+            .enumerate()
+        {
+            let row = &mut self.history[k * w..(k + 1) * w];
+            row[*age % w] = *e;
+            *age += 1;
+            *slope = history_slope(row, *age);
         }
     }
 
@@ -713,6 +750,12 @@ mod tests {
         assert_eq!(h.slope(0), 2.0); // window 3: (12 - 8) / 2
         assert_eq!(h.slope(1), 0.25);
         assert_eq!(h.max_slope(), Some(2.0));
+        // The cached slopes are rebuilt from the histories when deserialised.
+        let back: Hypotheses = serde_json::from_str(&serde_json::to_string(&h).unwrap()).unwrap();
+        assert_eq!(
+            (0..3).map(|k| back.slope(k)).collect::<Vec<_>>(),
+            [2.0, 0.25, 1.0]
+        );
         h.possible_mut()[2] = true;
         h.retain_by_slope(0.5, 5);
         assert_eq!(h.len(), 2);
