@@ -174,13 +174,15 @@ pub(crate) struct Frustum {
     pub rotation: [f64; 9],
     pub tan_half_x: f64,
     pub tan_half_y: f64,
+    /// Depth (along the view axis) beyond which nothing needs drawing: the sensor's
+    /// [`crate::SensorSpec::max_depth_m`] plus a margin, or infinity.
+    pub far: f64,
 }
 
 impl Frustum {
     /// False only when all the corners of a box lie outside one of the frustum's four
-    /// side planes or behind the camera plane (so no point of the box is inside).
-    /// Conservative: each plane is moved out by 1e-5 m for the float poses; the far
-    /// plane is ignored.
+    /// side planes, behind the camera plane or beyond `far` (so no point of the box is
+    /// inside). Conservative: each plane is moved out by 1e-5 m for the float poses.
     pub(crate) fn may_see_box(&self, corners: &[[f64; 3]; 8]) -> bool {
         const SLACK: f64 = 1e-5;
         let r = &self.rotation;
@@ -188,7 +190,7 @@ impl Frustum {
         let (nx, ny) = ((1.0 + tx * tx).sqrt(), (1.0 + ty * ty).sqrt());
         // Bits set for the planes each corner is outside of; a plane all corners are
         // outside of separates the box from the frustum.
-        let mut all_outside = 0b11111u8;
+        let mut all_outside = 0b111111u8;
         for c in corners {
             let d = [0, 1, 2].map(|a| c[a] - self.position[a]);
             let x = r[0] * d[0] + r[3] * d[1] + r[6] * d[2];
@@ -198,7 +200,8 @@ impl Frustum {
                 | u8::from(x - tx * depth > SLACK * nx) << 1
                 | u8::from(-x - tx * depth > SLACK * nx) << 2
                 | u8::from(y - ty * depth > SLACK * ny) << 3
-                | u8::from(-y - ty * depth > SLACK * ny) << 4;
+                | u8::from(-y - ty * depth > SLACK * ny) << 4
+                | u8::from(depth > self.far + SLACK) << 5;
             all_outside &= outside;
             if all_outside == 0 {
                 return true;
@@ -262,6 +265,7 @@ mod tests {
             rotation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
             tan_half_x: t,
             tan_half_y: t,
+            far: f64::INFINITY,
         };
         // A cube of edge 2h centred at c.
         let cube = |c: [f64; 3], h: f64| -> [[f64; 3]; 8] {
@@ -282,5 +286,13 @@ mod tests {
         assert!(!f.may_see_box(&cube([0.0, -(t + 0.05), -1.0], 0.01)));
         // A large box spanning the frustum without a corner inside it is kept.
         assert!(f.may_see_box(&cube([0.0, 0.0, -1.0], 0.5)));
+        // With a far depth: a box wholly beyond it is dropped, one reaching in is kept.
+        let near = Frustum { far: 0.05, ..f };
+        assert!(!near.may_see_box(&cube([0.0, 0.0, -0.07], 0.01)), "beyond");
+        assert!(
+            near.may_see_box(&cube([0.0, 0.0, -0.055], 0.01)),
+            "reaching in"
+        );
+        assert!(near.may_see_box(&cube([0.0, 0.0, -0.03], 0.01)));
     }
 }

@@ -117,6 +117,13 @@ pub struct SensorSpec {
     pub height: usize,
     /// Tangent of half the vertical field of view (patch 0.1, view finder 1.0).
     pub tan_half_fov: f64,
+    /// The largest depth (metres, along the view axis) whose pixels the sensor's user
+    /// reads, e.g. the surface agent's clip (ALGORITHM.md 2.2), or `None` (all). With
+    /// chunked meshes, geometry lying wholly farther than this plus a millimetre is not
+    /// drawn, so a pixel whose nearest surface lies beyond it may show the background
+    /// instead; every pixel nearer than `max_depth_m` is the same as without it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_depth_m: Option<f64>,
 }
 
 impl SensorSpec {
@@ -128,6 +135,7 @@ impl SensorSpec {
             width: 64,
             height: 64,
             tan_half_fov: 0.1,
+            max_depth_m: None,
         }
     }
 
@@ -139,6 +147,7 @@ impl SensorSpec {
             width: 64,
             height: 64,
             tan_half_fov: 1.0,
+            max_depth_m: None,
         }
     }
 
@@ -311,6 +320,12 @@ impl EnvConfig {
                 return bad(
                     &format!("sensors[{i}].tan_half_fov"),
                     "expected a value in (0, 100)",
+                );
+            }
+            if s.max_depth_m.is_some_and(|d| !(d.is_finite() && d > 0.0)) {
+                return bad(
+                    &format!("sensors[{i}].max_depth_m"),
+                    "expected a positive number of metres (or none)",
                 );
             }
             if s.id.is_empty() || !s.id.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
@@ -627,7 +642,15 @@ impl MujocoEnv {
             let (w, h) = (sensor.width, sensor.height);
             let mut raw_rgb = vec![0u8; 3 * w * h];
             let mut raw_depth = vec![0f32; w * h];
-            scene.render(index, images.is_empty(), w, h, &mut raw_rgb, &mut raw_depth)?;
+            scene.render(
+                index,
+                sensor.max_depth_m,
+                images.is_empty(),
+                w,
+                h,
+                &mut raw_rgb,
+                &mut raw_depth,
+            )?;
             let (position, matrix) = scene.camera_pose(index);
             let rotation = Rot3::from_matrix_unchecked(Matrix3::from_row_slice(&matrix));
             let body_from_camera = Transform::from_parts(

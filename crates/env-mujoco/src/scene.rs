@@ -70,6 +70,12 @@ unsafe extern "C" {
 
 const ERR_SIZE: usize = 1024;
 
+/// Slack added to a sensor's `max_depth_m` before chunks beyond it are left out: far
+/// above the depth buffer's resolution at the patch's working depths (well under a
+/// micrometre at 5 cm), so a left-out chunk's pixels would all have read deeper than
+/// `max_depth_m`.
+pub(crate) const MAX_DEPTH_MARGIN_M: f64 = 0.001;
+
 fn error_text(buf: &[c_char]) -> String {
     // SAFETY: the buffer is zero-initialised and MuJoCo/snprintf write a terminated string.
     unsafe { CStr::from_ptr(buf.as_ptr()) }
@@ -674,10 +680,13 @@ impl LoadedScene {
 
     /// Renders camera `index` into `rgb` (3 bytes per pixel) and `depth` (raw [0, 1]
     /// depth buffer), bottom row first. `update_scene` must be true for the first camera
-    /// of a step.
+    /// of a step. With `max_depth_m`, a chunked scene leaves out the chunks lying wholly
+    /// farther than that (plus [`MAX_DEPTH_MARGIN_M`]) along the view axis.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn render(
         &mut self,
         index: usize,
+        max_depth_m: Option<f64>,
         update_scene: bool,
         width: usize,
         height: usize,
@@ -731,7 +740,7 @@ impl LoadedScene {
                 });
                 update_scene = false;
             }
-            self.cull_for_camera(index, width as f64 / height as f64);
+            self.cull_for_camera(index, width as f64 / height as f64, max_depth_m);
         }
         // SAFETY: all handles are valid and belong to this scene, the buffers are large
         // enough for the viewport (asserted), the viewport fits the offscreen buffer
@@ -765,7 +774,7 @@ impl LoadedScene {
     /// whose bounding box meets the camera's frustum, nearest first (the depth test
     /// then rejects hidden fragments before they are shaded; see [`crate::chunks`] on
     /// the rare exact depth ties, the only pixels the order can change).
-    fn cull_for_camera(&mut self, index: usize, aspect: f64) {
+    fn cull_for_camera(&mut self, index: usize, aspect: f64, max_depth_m: Option<f64>) {
         let (position, rotation) = self.camera_pose(index);
         // SAFETY: model is valid and index < ncam (checked at load); cam_fovy holds one
         // double per camera.
@@ -776,6 +785,7 @@ impl LoadedScene {
             rotation,
             tan_half_x: tan_half_y * aspect,
             tan_half_y,
+            far: max_depth_m.map_or(f64::INFINITY, |d| d + MAX_DEPTH_MARGIN_M),
         };
         let culling = self.culling.as_mut().expect("a chunked scene");
         let geom_type = sys::mjtObj::mjOBJ_GEOM as c_int;

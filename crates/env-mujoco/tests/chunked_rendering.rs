@@ -188,3 +188,87 @@ fn a_relative_cache_dir_gets_chunked_meshes() {
     .unwrap();
     assert!(env.culling_stats().is_some(), "the mug was rendered whole");
 }
+
+/// A patch's `max_depth_m` (the surface agent's clip) leaves out the chunks beyond it:
+/// every pixel nearer than it, and every view-finder pixel, is the whole mesh's; the
+/// pixels beyond it read at least `max_depth_m`; and fewer chunks are drawn.
+#[test]
+fn a_patch_max_depth_changes_no_pixel_nearer_than_it() {
+    const MAX_DEPTH_M: f64 = 0.05;
+    let cache = env_mujoco::default_cache_dir();
+    let limited_config = || {
+        let mut config = EnvConfig::surface(ycb(), &cache);
+        config.sensors[0].max_depth_m = Some(MAX_DEPTH_M);
+        config
+    };
+    let mut whole = env(EnvConfig::surface(ycb(), &cache), None);
+    let mut full = env(
+        EnvConfig::surface(ycb(), &cache),
+        Some(env_mujoco::DEFAULT_RENDER_CHUNK_M),
+    );
+    let mut limited = env(limited_config(), Some(env_mujoco::DEFAULT_RENDER_CHUNK_M));
+    // Close views, so that many patches see the surface within the limit.
+    let actions = poses(80, 4);
+    let (mut near_pixels, mut beyond_pixels, mut background_now) = (0usize, 0usize, 0usize);
+    for object in ["mug", "power_drill"] {
+        let a = render_all(&mut whole, object, &actions);
+        let b = render_all(&mut limited, object, &actions);
+        render_all(&mut full, object, &actions);
+        for (step, (x, y)) in a.iter().zip(&b).enumerate() {
+            let (patch, limited_patch) = (&x.images[0], &y.images[0]);
+            for (i, (&z, &z_limited)) in
+                patch.depth_m.iter().zip(&limited_patch.depth_m).enumerate()
+            {
+                if f64::from(z) < MAX_DEPTH_M {
+                    near_pixels += 1;
+                    assert_eq!(
+                        (z.to_bits(), &patch.rgb[3 * i..3 * i + 3]),
+                        (z_limited.to_bits(), &limited_patch.rgb[3 * i..3 * i + 3]),
+                        "{object}, step {step}, pixel {i}: a pixel nearer than the limit changed"
+                    );
+                } else {
+                    assert!(
+                        f64::from(z_limited) >= MAX_DEPTH_M,
+                        "{object}, step {step}, pixel {i}: {z_limited} m, beyond {MAX_DEPTH_M} m before"
+                    );
+                    if z < 1.0 {
+                        beyond_pixels += 1;
+                        background_now += usize::from(z_limited.to_bits() != z.to_bits());
+                    }
+                }
+            }
+            // The view finder has no limit.
+            let (finder, limited_finder) = (&x.images[1], &y.images[1]);
+            assert!(
+                finder.rgb == limited_finder.rgb
+                    && finder
+                        .depth_m
+                        .iter()
+                        .map(|z| z.to_bits())
+                        .eq(limited_finder.depth_m.iter().map(|z| z.to_bits())),
+                "{object}, step {step}: the view finder changed"
+            );
+        }
+    }
+    println!(
+        "{near_pixels} pixels nearer, {beyond_pixels} beyond, {background_now} now background"
+    );
+    let (drawn, offered) = limited.culling_stats().unwrap();
+    let (drawn_full, offered_full) = full.culling_stats().unwrap();
+    assert_eq!(offered, offered_full);
+    assert!(
+        drawn < drawn_full,
+        "{drawn} chunks drawn with the limit, {drawn_full} without"
+    );
+    // The test means something: pixels on both sides of the limit, and some of those
+    // beyond it now show the background.
+    assert!(
+        near_pixels > 10_000,
+        "{near_pixels} pixels nearer than the limit"
+    );
+    assert!(
+        beyond_pixels > 10_000,
+        "{beyond_pixels} object pixels beyond the limit"
+    );
+    assert!(background_now > 0, "no pixel beyond the limit changed");
+}

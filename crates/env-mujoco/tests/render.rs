@@ -421,6 +421,7 @@ fn ycb_mug_at_two_rotations_maps_back_to_one_model_cloud() {
         width: 256,
         height: 256,
         tan_half_fov: 0.364,
+        max_depth_m: None,
     }];
     let mut env = env_with(config);
     let first = model_frame_cloud(&mut env, "mug", from_euler_xyz_deg([0.0, 0.0, 0.0]));

@@ -19,6 +19,7 @@ use sha2::{Digest, Sha256};
 use thiserror::Error;
 
 use crate::config::{resolve_rotations, ExperimentConfig, ObjectSourceKind};
+use crate::episode::VIEW_FINDER;
 use crate::episode::{
     evaluate_episode, learn_episodes, training_episode, training_sm_config, EpisodeError,
     EpisodeSpec, RecordedEpisode,
@@ -143,8 +144,28 @@ fn env_config(
     };
     Ok(match agent {
         AgentKind::Distant => EnvConfig::distant(source, &paths.cache_dir),
-        AgentKind::Surface => EnvConfig::surface(source, &paths.cache_dir),
+        AgentKind::Surface => {
+            let mut env = EnvConfig::surface(source, &paths.cache_dir);
+            limit_patch_depth(&mut env);
+            env
+        }
     })
+}
+
+/// The surface agent's sensor module reads no depth beyond its clip: deeper pixels are
+/// off the object at the clip depth whatever they show (ALGORITHM.md 2.2), so its patches
+/// get the clip as `max_depth_m` and the renderer leaves out what lies wholly beyond it.
+/// The view finder keeps its full depth (the policy reads its centre depth, 7.6.1).
+fn limit_patch_depth(env: &mut EnvConfig) {
+    let clip = surface_clip_m();
+    for sensor in env.sensors.iter_mut().filter(|s| s.id != VIEW_FINDER) {
+        sensor.max_depth_m = Some(clip);
+    }
+}
+
+/// The surface agent's depth clip, the same in training and evaluation.
+fn surface_clip_m() -> f64 {
+    sensor_module::SensorModuleConfig::training_surface().clip_value_m
 }
 
 /// The evaluation environment: the training one plus, with several patches, one patch
@@ -172,6 +193,9 @@ fn eval_env_config(
             .map(|(id, offset)| env_mujoco::SensorSpec::patch(id, offset))
             .collect();
         env.sensors.push(finder);
+        if agent == AgentKind::Surface {
+            limit_patch_depth(&mut env);
+        }
     }
     Ok(env)
 }
@@ -238,7 +262,8 @@ struct TrainingKey<'a> {
     training: &'a crate::config::TrainingConfig,
     motor: &'a motor_system::MotorConfig,
     sm: sensor_module::SensorModuleConfig,
-    sensors: &'a [env_mujoco::SensorSpec],
+    /// Without `max_depth_m`: it changes no pixel the sensor modules read.
+    sensors: Vec<env_mujoco::SensorSpec>,
     /// Chunked and whole meshes can differ at rare exact depth ties, so models trained
     /// with chunks get keys of their own (whole-mesh keys are as they were).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -298,7 +323,14 @@ pub fn model_path(
         training: &config.training,
         motor: &motor,
         sm: training_sm_config(config.training.agent),
-        sensors: &env_config.sensors,
+        sensors: env_config
+            .sensors
+            .iter()
+            .map(|s| env_mujoco::SensorSpec {
+                max_depth_m: None,
+                ..s.clone()
+            })
+            .collect(),
         render_chunk_m: env_config.render_chunk_m,
     };
     let json = serde_json::to_vec(&key).expect("training keys serialise");
