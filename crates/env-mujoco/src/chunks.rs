@@ -5,13 +5,16 @@
 //! goes through llvmpipe's vertex stage. So the object mesh is split into chunks (its
 //! triangles binned by centroid on a grid of `cell` metres), each chunk a mesh geom of
 //! its own, and before each camera renders, the chunks whose bounding box lies
-//! outside the camera's view frustum are left out of the scene.
+//! outside the camera's view frustum are left out of the scene; for a sensor with a
+//! `max_depth_m` (`crate::SensorSpec`), also those lying wholly beyond that depth.
 //!
 //! Exactness: the chunk geoms carry the very vertex, normal and texture data MuJoCo
 //! compiled for the whole mesh (copied into the chunk model after compilation), and
 //! kinematics places them with the whole mesh's pose by the same arithmetic, so every
-//! triangle is rasterised from the same numbers as before. A culled chunk has no point
-//! inside the frustum, so it would have produced no fragment. What can change is the
+//! triangle is rasterised from the same numbers as before. A chunk culled by the side
+//! or camera planes has no point inside the frustum, so it would have produced no
+//! fragment; one culled by `max_depth_m` could only have drawn pixels deeper than that
+//! (it may have been visible there). What can change otherwise is the
 //! order in which triangles are drawn, which decides a pixel only where two overlapping
 //! triangles (a scan's self-intersections) reach exactly the same depth value: in the
 //! tests, one pixel in tens of thousands of images (`tests/chunked_rendering.rs`

@@ -120,8 +120,9 @@ pub struct SensorSpec {
     /// The largest depth (metres, along the view axis) whose pixels the sensor's user
     /// reads, e.g. the surface agent's clip (ALGORITHM.md 2.2), or `None` (all). With
     /// chunked meshes, geometry lying wholly farther than this plus a millimetre is not
-    /// drawn, so a pixel whose nearest surface lies beyond it may show the background
-    /// instead; every pixel nearer than `max_depth_m` is the same as without it.
+    /// drawn, so a pixel whose nearest surface lies beyond it may show the background or
+    /// a farther surface instead (never anything nearer than `max_depth_m`); every pixel
+    /// nearer than `max_depth_m` is the same as without it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_depth_m: Option<f64>,
 }
@@ -237,8 +238,9 @@ pub struct EnvConfig {
     pub scene_cache_size: usize,
     /// Edge (m) of the grid cells by which object meshes are split into chunks for
     /// frustum culling (default [`DEFAULT_RENDER_CHUNK_M`]), or `None` to render each
-    /// mesh whole. The images are the same either way, apart from rare exact depth ties;
-    /// culling only saves time (see the `chunks` module).
+    /// mesh whole. The images are the same either way, apart from rare exact depth ties
+    /// and the pixels a sensor's [`SensorSpec::max_depth_m`] gives up; culling only saves
+    /// time (see the `chunks` module).
     #[serde(default = "default_render_chunk_m")]
     pub render_chunk_m: Option<f64>,
 }
@@ -831,4 +833,22 @@ pub fn default_cache_dir() -> PathBuf {
     std::env::var_os("TBS_CACHE_DIR")
         .map(PathBuf::from)
         .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target/tbs-assets"))
+}
+
+#[cfg(test)]
+mod config_tests {
+    use super::*;
+
+    #[test]
+    fn a_bad_max_depth_is_named_in_the_error() {
+        for bad in [0.0, -0.05, f64::NAN, f64::INFINITY] {
+            let mut config = EnvConfig::surface(ObjectSource::Builtin, "unused");
+            config.sensors[0].max_depth_m = Some(bad);
+            let err = config.validate().unwrap_err().to_string();
+            assert!(err.contains("sensors[0].max_depth_m"), "{bad}: {err}");
+        }
+        let mut config = EnvConfig::surface(ObjectSource::Builtin, "unused");
+        config.sensors[0].max_depth_m = Some(0.05);
+        config.validate().unwrap();
+    }
 }

@@ -209,7 +209,7 @@ fn a_patch_max_depth_changes_no_pixel_nearer_than_it() {
     let mut limited = env(limited_config(), Some(env_mujoco::DEFAULT_RENDER_CHUNK_M));
     // Close views, so that many patches see the surface within the limit.
     let actions = poses(80, 4);
-    let (mut near_pixels, mut beyond_pixels, mut background_now) = (0usize, 0usize, 0usize);
+    let (mut near_pixels, mut beyond_pixels, mut changed_beyond) = (0usize, 0usize, 0usize);
     for object in ["mug", "power_drill"] {
         let a = render_all(&mut whole, object, &actions);
         let b = render_all(&mut limited, object, &actions);
@@ -233,7 +233,7 @@ fn a_patch_max_depth_changes_no_pixel_nearer_than_it() {
                     );
                     if z < 1.0 {
                         beyond_pixels += 1;
-                        background_now += usize::from(z_limited.to_bits() != z.to_bits());
+                        changed_beyond += usize::from(z_limited.to_bits() != z.to_bits());
                     }
                 }
             }
@@ -250,9 +250,7 @@ fn a_patch_max_depth_changes_no_pixel_nearer_than_it() {
             );
         }
     }
-    println!(
-        "{near_pixels} pixels nearer, {beyond_pixels} beyond, {background_now} now background"
-    );
+    println!("{near_pixels} pixels nearer, {beyond_pixels} beyond, {changed_beyond} changed");
     let (drawn, offered) = limited.culling_stats().unwrap();
     let (drawn_full, offered_full) = full.culling_stats().unwrap();
     assert_eq!(offered, offered_full);
@@ -270,5 +268,5 @@ fn a_patch_max_depth_changes_no_pixel_nearer_than_it() {
         beyond_pixels > 10_000,
         "{beyond_pixels} object pixels beyond the limit"
     );
-    assert!(background_now > 0, "no pixel beyond the limit changed");
+    assert!(changed_beyond > 0, "no pixel beyond the limit changed");
 }

@@ -6,7 +6,9 @@
 //!
 //! `cargo run --release -p learning-module --example lm_step_quick -- [objects] [points] [threads,..] [steps]`
 //! (defaults: 77 2000 1,2 36, the benchmark episode). `LM_UPDATERS=paper|burst` runs one
-//! updater, `LM_VERBOSE=1` prints every step.
+//! updater, `LM_VERBOSE=1` prints every step. `LM_REPEAT_FROM=S` (with `LM_REPEAT=N`,
+//! default 50) then replays steps S.. on N copies of the LM and prints each step's median
+//! and minimum time: steadier than one episode on a shared machine.
 
 #[path = "../tests/support/mod.rs"]
 mod support;
@@ -70,9 +72,14 @@ fn run(store: &Arc<ModelStore>, states: &[cmp_messages::State], burst: bool, thr
         let mut ms = Vec::new();
         let mut cpu_start = None;
         let mut tested = 0usize;
-        let repeat_from: Option<usize> = std::env::var("LM_REPEAT_FROM")
-            .ok()
-            .map(|v| v.parse().expect("LM_REPEAT_FROM: a step number"));
+        let repeat_from: Option<usize> = std::env::var("LM_REPEAT_FROM").ok().map(|v| {
+            v.parse()
+                .ok()
+                .filter(|&s: &usize| s < states.len())
+                .unwrap_or_else(|| {
+                    panic!("LM_REPEAT_FROM={v}: expected a step below {}", states.len())
+                })
+        });
         let mut snapshot = None;
         for (i, s) in states.iter().enumerate() {
             if Some(i) == repeat_from {
@@ -96,6 +103,7 @@ fn run(store: &Arc<ModelStore>, states: &[cmp_messages::State], burst: bool, thr
             }
             fnv.bytes(serde_json::to_string(&r).unwrap().as_bytes());
         }
+        let cpu_end = thread_cpu_ns();
         if let Some((from, lm0)) = repeat_from.zip(snapshot) {
             repeat_late_steps(&lm0, &states[from..], from);
         }
@@ -110,7 +118,7 @@ fn run(store: &Arc<ModelStore>, states: &[cmp_messages::State], burst: bool, thr
             }
         }
         let secs = ms.iter().sum::<f64>() / 1e3;
-        let cpu_ms = thread_cpu_ns()
+        let cpu_ms = cpu_end
             .zip(cpu_start)
             .map(|(b, a)| (b - a) as f64 / 1e6 / ms.len() as f64);
         let mut sorted = ms.clone();
@@ -138,9 +146,12 @@ fn run(store: &Arc<ModelStore>, states: &[cmp_messages::State], burst: bool, thr
 /// on N clones of the LM as it was before step S and prints each step's median time,
 /// steadier than one episode's timings for small changes, and a profile target.
 fn repeat_late_steps(lm0: &LearningModule, states: &[cmp_messages::State], from: usize) {
-    let n: usize = std::env::var("LM_REPEAT")
-        .ok()
-        .map_or(50, |v| v.parse().expect("LM_REPEAT: a count"));
+    let n: usize = std::env::var("LM_REPEAT").ok().map_or(50, |v| {
+        v.parse()
+            .ok()
+            .filter(|&n: &usize| n > 0)
+            .unwrap_or_else(|| panic!("LM_REPEAT={v}: expected a positive count"))
+    });
     let mut times = vec![Vec::with_capacity(n); states.len()];
     for _ in 0..n {
         let mut lm = lm0.clone();

@@ -61,7 +61,7 @@ pub fn to_matrix(r: &RowMajor3) -> Mat3 {
 /// the same arithmetic, in the next evidence pass; [`Self::locations`] applies them on
 /// demand, so callers always see the displaced locations.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
-#[serde(into = "HypothesesData", from = "HypothesesData")]
+#[serde(into = "HypothesesData", try_from = "HypothesesData")]
 pub struct Hypotheses {
     /// Locations before the `pending` displacements.
     locations: Vec<[f64; 3]>,
@@ -109,8 +109,26 @@ impl From<Hypotheses> for HypothesesData {
     }
 }
 
-impl From<HypothesesData> for Hypotheses {
-    fn from(d: HypothesesData) -> Self {
+impl TryFrom<HypothesesData> for Hypotheses {
+    type Error = String;
+
+    /// Checks that every array has one entry per hypothesis (`window` history values
+    /// each with a slope tracker) before rebuilding the cached slopes.
+    fn try_from(d: HypothesesData) -> Result<Self, String> {
+        let n = d.evidence.len();
+        let tracked = if d.window > 0 { n } else { 0 };
+        let lengths = [
+            ("locations", d.locations.len(), n),
+            ("rotations", d.rotations.len(), n),
+            ("possible", d.possible.len(), n),
+            ("age", d.age.len(), tracked),
+            ("history", d.history.len(), tracked * d.window),
+        ];
+        if let Some((name, got, want)) = lengths.iter().find(|(_, got, want)| got != want) {
+            return Err(format!(
+                "hypotheses: `{name}` has {got} entries, expected {want} for {n} hypotheses"
+            ));
+        }
         let slopes = if d.window > 0 {
             (0..d.age.len())
                 .map(|k| history_slope(&d.history[k * d.window..(k + 1) * d.window], d.age[k]))
@@ -118,7 +136,7 @@ impl From<HypothesesData> for Hypotheses {
         } else {
             Vec::new()
         };
-        Self {
+        Ok(Self {
             locations: d.locations,
             pending: Vec::new(),
             displaced: OnceLock::new(),
@@ -129,7 +147,7 @@ impl From<HypothesesData> for Hypotheses {
             age: d.age,
             history: d.history,
             slopes,
-        }
+        })
     }
 }
 
@@ -751,7 +769,15 @@ mod tests {
         assert_eq!(h.slope(1), 0.25);
         assert_eq!(h.max_slope(), Some(2.0));
         // The cached slopes are rebuilt from the histories when deserialised.
-        let back: Hypotheses = serde_json::from_str(&serde_json::to_string(&h).unwrap()).unwrap();
+        let json = serde_json::to_string(&h).unwrap();
+        let back: Hypotheses = serde_json::from_str(&json).unwrap();
+        // A history of the wrong length is an error, not a panic.
+        let mut value: serde_json::Value = serde_json::from_str(&json).unwrap();
+        value["history"].as_array_mut().unwrap().pop();
+        let err = serde_json::from_value::<Hypotheses>(value)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("`history` has 8 entries, expected 9"), "{err}");
         assert_eq!(
             (0..3).map(|k| back.slope(k)).collect::<Vec<_>>(),
             [2.0, 0.25, 1.0]

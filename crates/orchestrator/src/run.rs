@@ -933,4 +933,50 @@ mod tests {
             model_path(&plain, &objects, &whole, Path::new("models"))
         );
     }
+
+    /// The surface agent's patch is limited to the sensor module's clip, the same in
+    /// training and evaluation (several surface patches are rejected by config
+    /// validation); the view finder and distant-agent sensors are not; the limit leaves
+    /// the model key as it was.
+    #[test]
+    fn surface_patches_are_limited_to_the_clip_and_the_key_ignores_it() {
+        let clip = sensor_module::SensorModuleConfig::paper_eval_surface().clip_value_m;
+        assert_eq!(clip, surface_clip_m());
+        assert!(sensor_module::SensorModuleConfig::paper_eval_surface().is_surface_sm);
+        let text = "name = \"t\"\n[objects]\nsource = \"builtin\"\n[training]\n\
+                    agent = \"surface\"\n[[evaluation]]\nagent = \"surface\"\n\
+                    rotations = \"evaluation_5\"\n";
+        let paths = RunPaths {
+            ycb_dir: None,
+            cache_dir: PathBuf::from("cache"),
+            models_dir: PathBuf::from("models"),
+            out_dir: PathBuf::from("out"),
+            record: None,
+        };
+        let config = ExperimentConfig::parse(text, Path::new("configs/t.toml")).unwrap();
+        let limited = training_env_config(&config, &paths).unwrap();
+        for env in [
+            limited.clone(),
+            eval_env_config(&config, AgentKind::Surface, &paths).unwrap(),
+        ] {
+            let (finders, patches): (Vec<_>, Vec<_>) =
+                env.sensors.iter().partition(|s| s.id == VIEW_FINDER);
+            assert_eq!(finders.len(), 1);
+            assert!(finders.iter().all(|s| s.max_depth_m.is_none()));
+            assert!(!patches.is_empty());
+            assert!(patches.iter().all(|s| s.max_depth_m == Some(clip)));
+        }
+        let distant = eval_env_config(&config, AgentKind::Distant, &paths).unwrap();
+        assert!(distant.sensors.iter().all(|s| s.max_depth_m.is_none()));
+        let mut unlimited = limited.clone();
+        unlimited
+            .sensors
+            .iter_mut()
+            .for_each(|s| s.max_depth_m = None);
+        let objects = vec!["mug".to_owned()];
+        assert_eq!(
+            model_path(&config, &objects, &limited, Path::new("models")),
+            model_path(&config, &objects, &unlimited, Path::new("models"))
+        );
+    }
 }
