@@ -646,10 +646,8 @@ impl MujocoEnv {
             let mut raw_depth = vec![0f32; w * h];
             scene.render(
                 index,
-                sensor.max_depth_m,
+                sensor,
                 images.is_empty(),
-                w,
-                h,
                 &mut raw_rgb,
                 &mut raw_depth,
             )?;

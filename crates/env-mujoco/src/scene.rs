@@ -9,7 +9,7 @@ use mujoco_sys as sys;
 use object_assets::ObjectAsset;
 
 use crate::chunks::{self, Chunk, Frustum, MeshData};
-use crate::{EnvConfig, EnvError};
+use crate::{EnvConfig, EnvError, SensorSpec};
 
 unsafe extern "C" {
     fn tbs_make_data(
@@ -678,21 +678,20 @@ impl LoadedScene {
         (position, matrix)
     }
 
-    /// Renders camera `index` into `rgb` (3 bytes per pixel) and `depth` (raw [0, 1]
-    /// depth buffer), bottom row first. `update_scene` must be true for the first camera
-    /// of a step. With `max_depth_m`, a chunked scene leaves out the chunks lying wholly
-    /// farther than that (plus [`MAX_DEPTH_MARGIN_M`]) along the view axis.
-    #[allow(clippy::too_many_arguments)]
+    /// Renders camera `index`, the one of `sensor`, into `rgb` (3 bytes per pixel) and
+    /// `depth` (raw [0, 1] depth buffer), bottom row first. `update_scene` must be true
+    /// for the first camera of a step. With the sensor's `max_depth_m`, a chunked scene
+    /// leaves out the chunks lying wholly farther than that (plus
+    /// [`MAX_DEPTH_MARGIN_M`]) along the view axis.
     pub(crate) fn render(
         &mut self,
         index: usize,
-        max_depth_m: Option<f64>,
+        sensor: &SensorSpec,
         update_scene: bool,
-        width: usize,
-        height: usize,
         rgb: &mut [u8],
         depth: &mut [f32],
     ) -> Result<(), EnvError> {
+        let (width, height) = (sensor.width, sensor.height);
         assert!(rgb.len() >= 3 * width * height && depth.len() >= width * height);
         self.camera.fixedcamid = index as c_int;
         if update_scene {
@@ -740,7 +739,7 @@ impl LoadedScene {
                 });
                 update_scene = false;
             }
-            self.cull_for_camera(index, width as f64 / height as f64, max_depth_m);
+            self.cull_for_camera(index, width as f64 / height as f64, sensor.max_depth_m);
         }
         // SAFETY: all handles are valid and belong to this scene, the buffers are large
         // enough for the viewport (asserted), the viewport fits the offscreen buffer

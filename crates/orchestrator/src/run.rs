@@ -19,10 +19,9 @@ use sha2::{Digest, Sha256};
 use thiserror::Error;
 
 use crate::config::{resolve_rotations, ExperimentConfig, ObjectSourceKind};
-use crate::episode::VIEW_FINDER;
 use crate::episode::{
     evaluate_episode, learn_episodes, training_episode, training_sm_config, EpisodeError,
-    EpisodeSpec, RecordedEpisode,
+    EpisodeSpec, RecordedEpisode, VIEW_FINDER,
 };
 use crate::results::{EpisodeResult, ExperimentSummary};
 use crate::seeds::{episode_seed, monty_random_rotation};
@@ -169,7 +168,8 @@ fn surface_clip_m() -> f64 {
 }
 
 /// The evaluation environment: the training one plus, with several patches, one patch
-/// camera per LM at the layout's offsets (the view finder last).
+/// camera per LM at the layout's offsets (the view finder last), each a copy of the
+/// central patch (so with its depth limit, if any).
 fn eval_env_config(
     config: &ExperimentConfig,
     agent: AgentKind,
@@ -185,17 +185,19 @@ fn eval_env_config(
             .sensors
             .pop()
             .expect("the default sensors end with the view finder");
+        let central = env.sensors[0].clone();
         env.sensors = config
             .patches
             .ids()
             .iter()
             .zip(offsets)
-            .map(|(id, offset)| env_mujoco::SensorSpec::patch(id, offset))
+            .map(|(id, offset_m)| env_mujoco::SensorSpec {
+                id: id.clone(),
+                offset_m,
+                ..central.clone()
+            })
             .collect();
         env.sensors.push(finder);
-        if agent == AgentKind::Surface {
-            limit_patch_depth(&mut env);
-        }
     }
     Ok(env)
 }

@@ -5,11 +5,10 @@
 use std::path::Path;
 
 use orchestrator::config::ExperimentConfig;
-use orchestrator::results::EpisodeResult;
 use orchestrator::run::{checkpoint_dir, interim_summaries, run_experiment, train, Progress};
 
 mod support;
-use support::run_paths as paths;
+use support::{outcome, run_paths as paths};
 
 const CONFIG: &str = r#"
 name = "tiny"
@@ -31,23 +30,6 @@ noise = "full"
 hypothesis_testing = true
 terminal = { min_eval_steps = 20, max_eval_steps = 40, max_total_steps = 300 }
 "#;
-
-/// The parts of a result that do not depend on timing.
-fn outcome(r: &EpisodeResult) -> String {
-    format!(
-        "{} {} {} {:?} {:?} {} {} {} {} {:?}",
-        r.episode,
-        r.object,
-        r.terminal_state,
-        r.performance,
-        r.detected_object,
-        r.matching_steps,
-        r.env_steps,
-        r.jumps,
-        r.jumps_succeeded,
-        r.rotation_error_deg.map(|e| (e * 1e6).round())
-    )
-}
 
 #[test]
 fn parallel_equals_serial_and_a_finished_run_resumes() {

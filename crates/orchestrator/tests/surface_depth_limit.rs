@@ -35,18 +35,13 @@ hypothesis_testing = true
 terminal = { min_eval_steps = 20, max_eval_steps = 40, max_total_steps = 400 }
 "#;
 
-/// The parts of a result that do not depend on timing.
+mod support;
+
+/// [`support::outcome`] with the rotation error and the hypotheses per step to the bit.
 fn outcome(r: &EpisodeResult) -> String {
     format!(
-        "{} {} {} {:?} {:?} {} {} {} {:?} {:?}",
-        r.episode,
-        r.object,
-        r.terminal_state,
-        r.performance,
-        r.detected_object,
-        r.matching_steps,
-        r.env_steps,
-        r.jumps,
+        "{} {:?} {}",
+        support::outcome(r),
         r.rotation_error_deg.map(f64::to_bits),
         r.hypotheses_per_step.to_bits(),
     )

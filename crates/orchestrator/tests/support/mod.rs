@@ -4,7 +4,26 @@
 use std::path::{Path, PathBuf};
 
 use learning_module::stream::{Line, Mode, StreamReader};
+use orchestrator::results::EpisodeResult;
 use orchestrator::run::RunPaths;
+
+/// The parts of a result that do not depend on timing (the rotation error to a
+/// micro-degree).
+pub fn outcome(r: &EpisodeResult) -> String {
+    format!(
+        "{} {} {} {:?} {:?} {} {} {} {} {:?}",
+        r.episode,
+        r.object,
+        r.terminal_state,
+        r.performance,
+        r.detected_object,
+        r.matching_steps,
+        r.env_steps,
+        r.jumps,
+        r.jumps_succeeded,
+        r.rotation_error_deg.map(|e| (e * 1e6).round())
+    )
+}
 
 /// The read-only YCB objects beside the checkout (`../shared/ycb`).
 pub fn ycb_dir() -> PathBuf {
