@@ -130,8 +130,10 @@ impl TryFrom<HypothesesData> for Hypotheses {
             ));
         }
         let slopes = if d.window > 0 {
-            (0..d.age.len())
-                .map(|k| history_slope(&d.history[k * d.window..(k + 1) * d.window], d.age[k]))
+            d.history
+                .chunks_exact(d.window)
+                .zip(&d.age)
+                .map(|(row, &age)| history_slope(row, age))
                 .collect()
         } else {
             Vec::new()
