@@ -7,14 +7,17 @@
 //! [`crate::ObjectModel::nearest_within`]). A grid answers that with a few contiguous
 //! scans and no allocation: points are stored sorted by voxel (x-major, z fastest), so
 //! the candidates of a query are, per `(x, y)` column of voxels near the query, one run
-//! of consecutive slots. For objects with many queries in a step, *halo lists* (built on
+//! of consecutive slots; the grid keeps the locations in x, y and z columns as well, so
+//! the distances of a run are computed in whole vector lanes. For objects with many
+//! queries in a step, *halo lists* (built on
 //! first use, about 200 bytes per point) give per voxel of half the radius every point
 //! that can be in radius of a query inside it, in one list: about half the candidates
 //! of the 3 x 3 x 3 voxel block and no run bookkeeping.
 //!
 //! Among the candidates in radius, the `k` nearest are selected by a histogram of the
 //! squared distances (the bucket is monotone in the distance, so only the boundary
-//! bucket needs ordering), without sorting. The caller only takes a maximum over them,
+//! bucket needs ordering), without sorting and without branches on the data except in
+//! the boundary bucket. The caller only takes a maximum over them,
 //! so their order does not matter.
 //!
 //! Exactness: the grid only chooses which points are *looked at*, always a superset of
@@ -45,6 +48,14 @@ const CHUNK: usize = 64;
 /// Buckets of the distance histogram that selects the `k` nearest.
 const BUCKETS: usize = 32;
 
+/// Boundary buckets up to this size are ordered by selection, larger ones by
+/// `select_nth_unstable_by`.
+const SMALL_BOUNDARY: usize = 8;
+
+/// Lanes of the vectorised distance loop; the coordinate columns are padded by this
+/// many entries so that every run is read in whole lanes.
+const LANES: usize = 4;
+
 /// The index over one model's points; the per-point data the evidence update reads is
 /// copied in slot order (grid order), so neighbours are close in memory.
 #[derive(Debug, Clone, Default)]
@@ -57,6 +68,9 @@ pub(crate) struct NeighbourIndex {
     starts: Vec<u32>,
     /// Locations in slot order.
     positions: Vec<[f64; 3]>,
+    /// The same locations by coordinate (x, y, z columns), each followed by `LANES`
+    /// padding entries, for the main grid's vectorised scan.
+    columns: [Vec<f64>; 3],
     /// The model's point index of each slot.
     index: Vec<u32>,
     normals: Vec<[f64; 3]>,
@@ -107,7 +121,9 @@ pub(crate) struct Neighbours {
     /// `(squared distance, slot)`; the first `len` are valid.
     found: Vec<(f64, u32)>,
     len: usize,
-    /// The boundary bucket in [`Self::select`].
+    /// The bucket of each found entry in [`Self::select`].
+    buckets: Vec<u8>,
+    /// The entries of the boundary bucket in [`Self::select`].
     boundary: Vec<(f64, u32)>,
 }
 
@@ -145,47 +161,67 @@ impl Neighbours {
     /// below the one that holds the k-th smallest is kept, and that bucket is
     /// selected exactly. Exact because the bucket is monotone in the distance.
     fn select(&mut self, k: usize, r2: f64, index: &[u32]) {
-        let found = &mut self.found[..self.len];
+        let n = self.len;
+        if self.buckets.len() < n {
+            self.buckets.resize(n, 0);
+            self.boundary.resize(n, (0.0, 0));
+        }
+        let found = &mut self.found[..n];
+        let buckets = &mut self.buckets[..n];
         let scale = BUCKETS as f64 / r2;
         // `d2 * scale` is in [0, BUCKETS]; adding 2^52 rounds it to an integer held in
         // the low mantissa bits. Both steps are monotone, which is all a bucket needs.
         const TWO_52: f64 = 4_503_599_627_370_496.0;
-        let bucket = |d2: f64| {
-            (((d2 * scale + TWO_52).to_bits() - TWO_52.to_bits()) as usize).min(BUCKETS - 1)
-        };
-        let mut counts = [0usize; BUCKETS];
-        for &(d2, _) in found.iter() {
-            counts[bucket(d2)] += 1;
+        for (b, &(d2, _)) in buckets.iter_mut().zip(found.iter()) {
+            let i = (d2 * scale + TWO_52).to_bits() - TWO_52.to_bits();
+            *b = i.min(BUCKETS as u64 - 1) as u8;
+        }
+        let mut counts = [0u32; BUCKETS];
+        for &b in buckets.iter() {
+            counts[usize::from(b)] += 1;
         }
         let mut below = 0;
         let mut boundary = 0;
-        while below + counts[boundary] < k {
-            below += counts[boundary];
+        while below + (counts[boundary] as usize) < k {
+            below += counts[boundary] as usize;
             boundary += 1;
         }
-        // Partition: entries below the boundary bucket are kept in place (branch-free);
-        // the few in the boundary bucket are collected and ordered by (distance,
-        // point index).
-        self.boundary.clear();
+        // Partition, branch-free: entries below the boundary bucket are kept in place,
+        // those in it are collected and ordered by (distance, point index).
+        let boundary = boundary as u8;
+        let candidates = &mut self.boundary[..n];
         let mut kept = 0;
-        for i in 0..found.len() {
-            let (d2, slot) = found[i];
-            let b = bucket(d2);
-            found[kept] = (d2, slot);
+        let mut tied = 0;
+        for (i, &b) in buckets.iter().enumerate() {
+            let e = found[i];
+            found[kept] = e;
             kept += usize::from(b < boundary);
-            if b == boundary {
-                self.boundary.push((d2, slot));
-            }
+            candidates[tied] = e;
+            tied += usize::from(b == boundary);
         }
         let need = k - kept;
+        let candidates = &mut candidates[..tied];
         let order = |a: &(f64, u32), b: &(f64, u32)| {
             a.0.total_cmp(&b.0)
                 .then(index[a.1 as usize].cmp(&index[b.1 as usize]))
         };
-        if need < self.boundary.len() {
-            self.boundary.select_nth_unstable_by(need - 1, order);
+        if need < tied {
+            if tied <= SMALL_BOUNDARY {
+                // The first `need` by selection: the boundary bucket holds a few entries.
+                for t in 0..need {
+                    let mut best = t;
+                    for u in t + 1..tied {
+                        if order(&candidates[u], &candidates[best]).is_lt() {
+                            best = u;
+                        }
+                    }
+                    candidates.swap(t, best);
+                }
+            } else {
+                candidates.select_nth_unstable_by(need - 1, order);
+            }
         }
-        found[kept..k].copy_from_slice(&self.boundary[..need]);
+        found[kept..k].copy_from_slice(&candidates[..need]);
         self.len = k;
     }
 }
@@ -262,9 +298,15 @@ impl NeighbourIndex {
         for &i in &order {
             let i = i as usize;
             grid.positions.push(locations[i]);
+            for (column, v) in grid.columns.iter_mut().zip(locations[i]) {
+                column.push(v);
+            }
             grid.normals.push(normals[i]);
             grid.dir1.push(dir1[i]);
             grid.pose_fully_defined.push(pose_fully_defined[i]);
+        }
+        for column in &mut grid.columns {
+            column.extend([0.0; LANES]);
         }
         grid.features = FeatureColumns::new(order.iter().map(|&i| {
             (
@@ -383,6 +425,7 @@ impl NeighbourIndex {
         };
         let m2 = m * m;
         let mut found = 0usize;
+        let mut d2s = [0.0f64; CHUNK];
         for ix in x0..=x1 {
             let gx = gap(0, ix, qx);
             for iy in y0..=y1 {
@@ -393,31 +436,42 @@ impl NeighbourIndex {
                 let column = (ix * self.dims[1] + iy) * self.dims[2];
                 let a = self.starts[column + z0] as usize;
                 let b = self.starts[column + z1 + 1] as usize;
-                for (c, chunk) in self.positions[a..b].chunks(CHUNK).enumerate() {
+                let [xs, ys, zs] = &self.columns;
+                let mut j = a;
+                while j < b {
+                    let len = (b - j).min(CHUNK);
                     if out.found.len() < found + CHUNK {
                         out.found.resize(found + 2 * CHUNK, (0.0, 0));
                     }
+                    // The distances first, in whole lanes over the padded columns (a
+                    // loop without a carried dependency, which vectorises); entries past
+                    // the run are computed and ignored.
+                    let lanes = len.div_ceil(LANES) * LANES;
+                    for (((d, x), y), z) in d2s[..lanes]
+                        .chunks_exact_mut(LANES)
+                        .zip(xs[j..j + lanes].chunks_exact(LANES))
+                        .zip(ys[j..j + lanes].chunks_exact(LANES))
+                        .zip(zs[j..j + lanes].chunks_exact(LANES))
+                    {
+                        for t in 0..LANES {
+                            let dx = x[t] - qx;
+                            let dy = y[t] - qy;
+                            let dz = z[t] - qz;
+                            d[t] = dx * dx + dy * dy + dz * dz;
+                        }
+                    }
+                    // Branch-free append: every candidate is written, the count advances
+                    // only for those in radius (n <= t < CHUNK).
                     let dst: &mut [(f64, u32); CHUNK] = (&mut out.found[found..found + CHUNK])
                         .try_into()
                         .expect("CHUNK entries");
-                    let first = (a + c * CHUNK) as u32;
-                    // Branch-free append: every candidate is written, the count advances
-                    // only for those in radius (n <= j < CHUNK).
-                    // The distances first (a loop without a carried dependency, which
-                    // vectorises), then the append.
-                    let mut d2s = [0.0f64; CHUNK];
-                    for (d2, p) in d2s.iter_mut().zip(chunk) {
-                        let dx = p[0] - qx;
-                        let dy = p[1] - qy;
-                        let dz = p[2] - qz;
-                        *d2 = dx * dx + dy * dy + dz * dz;
-                    }
                     let mut n = 0;
-                    for (j, &d2) in d2s[..chunk.len()].iter().enumerate() {
-                        dst[n % CHUNK] = (d2, first + j as u32);
+                    for (t, &d2) in d2s[..len].iter().enumerate() {
+                        dst[n % CHUNK] = (d2, (j + t) as u32);
                         n += usize::from(d2 < r2);
                     }
                     found += n;
+                    j += len;
                 }
             }
         }
@@ -693,18 +747,54 @@ mod tests {
         }
     }
 
-    /// Nanoseconds this thread has been on a CPU (Linux), 0 elsewhere.
-    fn thread_cpu_ns() -> u64 {
-        std::fs::read_to_string("/proc/thread-self/schedstat")
-            .ok()
-            .and_then(|s| s.split_whitespace().next()?.parse().ok())
-            .unwrap_or(0)
+    /// The boundary bucket is ordered by (distance, point index) whether it holds a few
+    /// entries (selection) or many (`select_nth_unstable_by`), with exact ties.
+    #[test]
+    fn select_orders_the_boundary_bucket_by_distance_then_index() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        for (n, k, distinct) in [
+            (30, 10, 3),
+            (30, 10, 30),
+            (12, 10, 1),
+            (64, 10, 2),
+            (200, 10, 5),
+        ] {
+            // Point index of slot s: a shuffled permutation, so slot and index orders differ.
+            let mut index: Vec<u32> = (0..n as u32).collect();
+            for i in (1..n).rev() {
+                index.swap(i, rng.gen_range(0..=i));
+            }
+            let r2 = 1.0;
+            let values: Vec<f64> = (0..distinct).map(|_| rng.gen_range(0.0..r2)).collect();
+            let mut out = Neighbours {
+                found: (0..n as u32)
+                    .map(|slot| (values[rng.gen_range(0..distinct)], slot))
+                    .collect(),
+                len: n,
+                ..Neighbours::default()
+            };
+            let mut expected: Vec<u128> = out
+                .found
+                .iter()
+                .map(|&(d2, s)| key(d2, index[s as usize], s))
+                .collect();
+            expected.sort_unstable();
+            expected.truncate(k);
+            out.select(k, r2, &index);
+            let mut got: Vec<u128> = out
+                .iter()
+                .map(|nb| key(nb.distance_sq, index[nb.slot as usize], nb.slot))
+                .collect();
+            got.sort_unstable();
+            assert_eq!(got, expected, "n {n} k {k} distinct {distinct}");
+        }
     }
 
     /// Not a test: `cargo test --release -p learning-module --lib neighbour_query_speed
     /// -- --ignored --nocapture` prints the cost of one query (k = 10, r = 1 cm) on a
-    /// 2000-point mug near its surface; with `LM_HALO=1` through the halo lists
-    /// (`LM_QUERIES`, `LM_CELLS` change the query count and the main-grid voxels).
+    /// 2000-point mug near its surface, through the main grid and through the halo
+    /// lists (`LM_QUERIES`, default 100000, and `LM_CELLS` change the query count and
+    /// the main-grid voxels).
     #[test]
     #[ignore]
     fn neighbour_query_speed() {
@@ -713,7 +803,8 @@ mod tests {
         let count: usize = std::env::var("LM_QUERIES")
             .ok()
             .and_then(|v| v.parse().ok())
-            .unwrap_or(400_000);
+            .unwrap_or(100_000);
+        const ROUNDS: usize = 15;
         let queries: Vec<[f64; 3]> = (0..count)
             .map(|_| {
                 let p = points[rng.gen_range(0..points.len())];
@@ -724,39 +815,44 @@ mod tests {
             .map_or(vec![0.005, 0.0067, 0.01, 0.02], |v| {
                 v.split(',').map(|c| c.parse().unwrap()).collect()
             });
+        // Both modes interleaved, the fastest of several rounds: steadier on a shared
+        // machine.
         for cell in cells {
             let index = test_index(&points, cell);
+            let halo = Halo::new(&index, 0.01).expect("small model");
+            println!(
+                "halo lists: {} slots ({:.0} per point), {} voxels",
+                halo.slots.len(),
+                halo.slots.len() as f64 / points.len() as f64,
+                halo.starts.len() - 1
+            );
             let mut out = Neighbours::default();
-            let t = std::time::Instant::now();
-            let cpu = thread_cpu_ns();
-            let mut found = 0usize;
-            let cached = std::env::var_os("LM_HALO").is_some();
-            if cached {
-                let t = std::time::Instant::now();
-                let halo = Halo::new(&index, 0.01).expect("small model");
+            index.nearest_within_cached(&queries[0], 10, 0.01, &mut out);
+            let modes = ["main grid", "halo lists"];
+            let mut best = [f64::INFINITY; 2];
+            let mut found = [0usize; 2];
+            for _ in 0..ROUNDS {
+                for (m, best) in best.iter_mut().enumerate() {
+                    found[m] = 0;
+                    let t = std::time::Instant::now();
+                    for q in &queries {
+                        if m == 0 {
+                            index.nearest_within(q, 10, 0.01, &mut out);
+                        } else {
+                            index.nearest_within_cached(q, 10, 0.01, &mut out);
+                        }
+                        found[m] += out.len();
+                    }
+                    *best = best.min(t.elapsed().as_secs_f64() * 1e9 / queries.len() as f64);
+                }
+            }
+            for (m, mode) in modes.iter().enumerate() {
                 println!(
-                    "halo build {:.2} ms, {} slots ({:.0} per point), {} voxels",
-                    t.elapsed().as_secs_f64() * 1e3,
-                    halo.slots.len(),
-                    halo.slots.len() as f64 / points.len() as f64,
-                    halo.starts.len() - 1
+                    "cell {cell}, {mode}: {:.0} ns/query (fastest of {ROUNDS}), {:.2} found",
+                    best[m],
+                    found[m] as f64 / queries.len() as f64
                 );
             }
-            for q in &queries {
-                if cached {
-                    index.nearest_within_cached(q, 10, 0.01, &mut out);
-                } else {
-                    index.nearest_within(q, 10, 0.01, &mut out);
-                }
-                found += out.len();
-            }
-            let per = |ns: f64| ns / queries.len() as f64;
-            println!(
-                "cell {cell}: {:.0} ns/query wall, {:.0} on cpu, {:.2} found",
-                per(t.elapsed().as_secs_f64() * 1e9),
-                per((thread_cpu_ns() - cpu) as f64),
-                found as f64 / queries.len() as f64
-            );
         }
     }
 }
