@@ -565,9 +565,21 @@ struct StepConstants {
     k: usize,
     max_match_distance: f64,
     bound: f64,
+    /// `1 / (|curvature| + 0.5)`, for the quick custom-distance test.
+    inverse_scale: f64,
+    /// `max_match_distance` times `1 - MATCH_MARGIN` and `1 + MATCH_MARGIN`: a custom
+    /// distance clearly below the first or above the second is decided without a
+    /// square root or a division.
+    pass_below: f64,
+    fail_above: f64,
     /// Query through the model's halo lists.
     halo: bool,
 }
+
+/// Relative margin of the quick custom-distance test, far above its rounding error
+/// (about 1e-16 relative): only distances within it of `max_match_distance` are
+/// computed exactly.
+const MATCH_MARGIN: f64 = 1e-9;
 
 impl StepConstants {
     fn new(query: &Query, config: &LmConfig) -> Self {
@@ -587,8 +599,32 @@ impl StepConstants {
             // The bound is widened by a relative 1e-9 so rounding never drops a point;
             // the exact test on D decides.
             bound: config.max_match_distance * (1.0 + 1e-9),
+            inverse_scale: 1.0 / (query.curvature.abs() + 0.5),
+            pass_below: config.max_match_distance * (1.0 - MATCH_MARGIN),
+            fail_above: config.max_match_distance * (1.0 + MATCH_MARGIN),
             halo: false,
         }
+    }
+
+    /// Whether the custom distance `sqrt(d2) + |along| / (|c| + 0.5)` is below
+    /// `max_match_distance`: the same answer as computing it (4.3 step 3), mostly
+    /// without the square root and the division. With `a = |along| / (|c| + 0.5)`
+    /// taken through the inverse (a few ulp off), the distance is clearly below when
+    /// `d2 < (max_match_distance (1 - MATCH_MARGIN) - a)^2` and clearly above when that
+    /// bound with `1 + MATCH_MARGIN` is negative or below `d2`. The margin exceeds the
+    /// rounding of both sides by orders of magnitude, so only distances within it of
+    /// the threshold are computed. NaN inputs fail either way.
+    #[inline]
+    fn matches(&self, d2: f64, along: f64) -> bool {
+        let a = along.abs() * self.inverse_scale;
+        let pass = self.pass_below - a;
+        if pass > 0.0 && d2 < pass * pass {
+            return true;
+        }
+        let fail = self.fail_above - a;
+        fail > 0.0
+            && d2 <= fail * fail
+            && custom_distance_parts(d2, along, self.curvature) < self.max_match_distance
     }
 
     /// ALGORITHM.md 4.3 steps 2 to 6 for one hypothesis at `x` with rotation `r`: the
@@ -619,8 +655,7 @@ impl StepConstants {
             // `distance_sq` is `|offset|^2` computed the same way as in
             // `custom_distance`, so this equals `custom_distance(offset, n_k, c)`.
             let along = dot(&offset, &n_k);
-            let distance = custom_distance_parts(nb.distance_sq, along, self.curvature);
-            let v = if distance < self.max_match_distance {
+            let v = if self.matches(nb.distance_sq, along) {
                 let mut pose = self.w_n * normal_evidence(dot(index.normal(nb.slot), &n_k));
                 if self.pose_fully_defined && index.pose_fully_defined(nb.slot) {
                     pose +=
@@ -744,6 +779,53 @@ mod tests {
     use crate::observation::Observation;
     use cmp_messages::geometry::from_euler_xyz_deg;
     use cmp_messages::PoseVectors;
+
+    /// The quick custom-distance test gives the exact comparison's answer, also for
+    /// distances a few ulp either side of `max_match_distance`, far off, and NaN.
+    #[test]
+    fn quick_match_test_equals_the_custom_distance() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let r: f64 = 0.01;
+        for curvature in [0.0, 0.3, -2.5, 10.0, f64::INFINITY, f64::NAN] {
+            let step = StepConstants {
+                normal: [0.0; 3],
+                dir1: [0.0; 3],
+                pose_fully_defined: true,
+                curvature,
+                w_n: 1.0,
+                w_d: 1.0,
+                k: 10,
+                max_match_distance: r,
+                bound: r,
+                inverse_scale: 1.0 / (curvature.abs() + 0.5),
+                pass_below: r * (1.0 - MATCH_MARGIN),
+                fail_above: r * (1.0 + MATCH_MARGIN),
+                halo: false,
+            };
+            let scale = curvature.abs() + 0.5;
+            for i in 0..200_000 {
+                let along: f64 = rng.gen_range(-0.02..0.02);
+                let d2 = match i % 3 {
+                    0 => rng.gen_range(0.0..r * r),
+                    // Exactly at the threshold, then a few ulp either side.
+                    _ => {
+                        let d = r - along.abs() / scale;
+                        let d = if d > 0.0 { d } else { rng.gen_range(0.0..r) };
+                        let ulps = rng.gen_range(-4i64..=4);
+                        let d = f64::from_bits((d.to_bits() as i64 + ulps) as u64);
+                        d * d
+                    }
+                };
+                let along = if i % 1000 == 7 { f64::NAN } else { along };
+                assert_eq!(
+                    step.matches(d2, along),
+                    custom_distance_parts(d2, along, curvature) < r,
+                    "d2 {d2:e} along {along:e} curvature {curvature}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn slope_tracker_keeps_a_window_and_deletion_moves_every_array() {
