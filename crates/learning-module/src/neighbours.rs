@@ -52,9 +52,9 @@ const BUCKETS: usize = 32;
 /// `select_nth_unstable_by`.
 const SMALL_BOUNDARY: usize = 8;
 
-/// Lanes of the vectorised distance loop; the coordinate columns are padded by this
-/// many entries so that every run is read in whole lanes.
-const LANES: usize = 4;
+/// Slots per block of the main grid's scan: the coordinate columns are padded by this
+/// many entries so that every run is read in whole blocks (one vector of distances).
+const BLOCK: usize = 4;
 
 /// The index over one model's points; the per-point data the evidence update reads is
 /// copied in slot order (grid order), so neighbours are close in memory.
@@ -68,7 +68,7 @@ pub(crate) struct NeighbourIndex {
     starts: Vec<u32>,
     /// Locations in slot order.
     positions: Vec<[f64; 3]>,
-    /// The same locations by coordinate (x, y, z columns), each followed by `LANES`
+    /// The same locations by coordinate (x, y, z columns), each followed by `BLOCK`
     /// padding entries, for the main grid's vectorised scan.
     columns: [Vec<f64>; 3],
     /// The model's point index of each slot.
@@ -306,7 +306,7 @@ impl NeighbourIndex {
             grid.pose_fully_defined.push(pose_fully_defined[i]);
         }
         for column in &mut grid.columns {
-            column.extend([0.0; LANES]);
+            column.extend([0.0; BLOCK]);
         }
         grid.features = FeatureColumns::new(order.iter().map(|&i| {
             (
@@ -425,7 +425,6 @@ impl NeighbourIndex {
         };
         let m2 = m * m;
         let mut found = 0usize;
-        let mut d2s = [0.0f64; CHUNK];
         for ix in x0..=x1 {
             let gx = gap(0, ix, qx);
             for iy in y0..=y1 {
@@ -437,41 +436,36 @@ impl NeighbourIndex {
                 let a = self.starts[column + z0] as usize;
                 let b = self.starts[column + z1 + 1] as usize;
                 let [xs, ys, zs] = &self.columns;
+                // Whole blocks of BLOCK slots over the padded columns, so that every
+                // loop but the one over blocks has a fixed trip count (runs are short
+                // and of varying length; data-dependent loop exits cost more than the
+                // distances past the run, which are computed and not counted).
                 let mut j = a;
                 while j < b {
-                    let len = (b - j).min(CHUNK);
-                    if out.found.len() < found + CHUNK {
+                    if out.found.len() < found + BLOCK {
                         out.found.resize(found + 2 * CHUNK, (0.0, 0));
                     }
-                    // The distances first, in whole lanes over the padded columns (a
-                    // loop without a carried dependency, which vectorises); entries past
-                    // the run are computed and ignored.
-                    let lanes = len.div_ceil(LANES) * LANES;
-                    for (((d, x), y), z) in d2s[..lanes]
-                        .chunks_exact_mut(LANES)
-                        .zip(xs[j..j + lanes].chunks_exact(LANES))
-                        .zip(ys[j..j + lanes].chunks_exact(LANES))
-                        .zip(zs[j..j + lanes].chunks_exact(LANES))
-                    {
-                        for t in 0..LANES {
-                            let dx = x[t] - qx;
-                            let dy = y[t] - qy;
-                            let dz = z[t] - qz;
-                            d[t] = dx * dx + dy * dy + dz * dz;
-                        }
+                    let valid = b - j;
+                    let mut d2s = [0.0f64; BLOCK];
+                    let (x, y, z) = (&xs[j..j + BLOCK], &ys[j..j + BLOCK], &zs[j..j + BLOCK]);
+                    for t in 0..BLOCK {
+                        let dx = x[t] - qx;
+                        let dy = y[t] - qy;
+                        let dz = z[t] - qz;
+                        d2s[t] = dx * dx + dy * dy + dz * dz;
                     }
-                    // Branch-free append: every candidate is written, the count advances
-                    // only for those in radius (n <= t < CHUNK).
-                    let dst: &mut [(f64, u32); CHUNK] = (&mut out.found[found..found + CHUNK])
+                    let dst: &mut [(f64, u32); BLOCK] = (&mut out.found[found..found + BLOCK])
                         .try_into()
-                        .expect("CHUNK entries");
+                        .expect("BLOCK entries");
+                    // Branch-free append: every candidate is written, the count advances
+                    // only for those in radius and in the run (n <= t < BLOCK).
                     let mut n = 0;
-                    for (t, &d2) in d2s[..len].iter().enumerate() {
-                        dst[n % CHUNK] = (d2, (j + t) as u32);
-                        n += usize::from(d2 < r2);
+                    for (t, &d2) in d2s.iter().enumerate() {
+                        dst[n % BLOCK] = (d2, (j + t) as u32);
+                        n += usize::from((d2 < r2) & (t < valid));
                     }
                     found += n;
-                    j += len;
+                    j += BLOCK;
                 }
             }
         }
