@@ -3,8 +3,9 @@
 //! updated per second, with the paper defaults (default updater, "80%" threshold,
 //! k = 10) and with Monty HEAD's burst sampling (4.6, "all").
 //!
-//! Prints a summary over steps 6..=35 of one noisy episode (median step time,
-//! hypotheses tested per second), then runs criterion on step 6.
+//! Prints a summary over steps 6..=36 of one noisy 36-step episode, every step after
+//! the warm-up (median step time, hypotheses tested per second), then runs criterion
+//! on step 6.
 //!
 //! Quicker: `cargo run --release -p learning-module --example lm_step_quick` runs the
 //! same episode and prints a result fingerprint, to check that an optimisation leaves
@@ -22,19 +23,18 @@ use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use learning_module::{EvidenceThreshold, HypothesesUpdater, LearningModule, LmConfig, ModelStore};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use support::bench_memory::WARM_UP_STEPS;
 use support::*;
 
 const OBJECTS: usize = 77;
 const POINTS: usize = 2000;
-const WARM_UP_STEPS: usize = 5;
-const MEASURED_STEPS: usize = 30;
 
 fn memory(rng: &mut ChaCha8Rng) -> (ModelStore, Vec<SurfacePoint>) {
     bench_memory::memory(OBJECTS, POINTS, rng)
 }
 
 fn states(cloud: &[SurfacePoint], rng: &mut ChaCha8Rng) -> Vec<State> {
-    bench_memory::noisy_walk(cloud, WARM_UP_STEPS + MEASURED_STEPS + 1, rng)
+    bench_memory::noisy_walk(cloud, bench_memory::EPISODE_STEPS, rng)
 }
 
 /// The paper default, or Monty HEAD's burst sampling (4.6) with "all".
@@ -68,7 +68,7 @@ fn summary(store: &Arc<ModelStore>, states: &[State], threads: usize, burst: boo
         let mut ms = Vec::new();
         let mut updated = 0usize;
         let mut total = 0usize;
-        for s in &states[WARM_UP_STEPS..WARM_UP_STEPS + MEASURED_STEPS] {
+        for s in &states[WARM_UP_STEPS..] {
             let t = Instant::now();
             let r = lm.step(s).unwrap();
             ms.push(t.elapsed().as_secs_f64() * 1e3);
@@ -76,16 +76,16 @@ fn summary(store: &Arc<ModelStore>, states: &[State], threads: usize, burst: boo
             total = r.hypotheses_total;
         }
         let secs: f64 = ms.iter().sum::<f64>() / 1e3;
-        ms.sort_by(f64::total_cmp);
+        let median = bench_memory::median(&mut ms);
         println!(
             "lm_step {} {threads} thread(s): median {:.2} ms, mean {:.2} ms, max {:.2} ms over steps {}..={}; \
              {:.0} hypotheses tested/step of {total}; {:.2e} hypotheses tested/s; MLH {:?}",
             if burst { "burst_sampling" } else { "paper default" },
-            ms[ms.len() / 2],
+            median,
             secs * 1e3 / ms.len() as f64,
             ms[ms.len() - 1],
             WARM_UP_STEPS + 1,
-            WARM_UP_STEPS + MEASURED_STEPS,
+            states.len(),
             updated as f64 / ms.len() as f64,
             updated as f64 / secs,
             lm.mlh().map(|m| m.object.clone()),

@@ -23,7 +23,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use support::*;
 
-const WARM_UP_STEPS: usize = 5;
+use support::bench_memory::{median, EPISODE_STEPS, WARM_UP_STEPS};
 
 /// Nanoseconds this thread has spent on a CPU (Linux `schedstat`), so that one-thread
 /// timings can be read on a machine shared with other work; `None` elsewhere. Only
@@ -122,7 +122,7 @@ fn run(store: &Arc<ModelStore>, states: &[cmp_messages::State], burst: bool, thr
             .zip(cpu_start)
             .map(|(b, a)| (b - a) as f64 / 1e6 / ms.len() as f64);
         let mut sorted = ms.clone();
-        sorted.sort_by(f64::total_cmp);
+        let median = median(&mut sorted);
         // With one thread all the work runs on this (pool) thread.
         let cpu = match cpu_ms {
             Some(c) if threads == 1 => format!(" (cpu mean {c:7.2})"),
@@ -132,7 +132,7 @@ fn run(store: &Arc<ModelStore>, states: &[cmp_messages::State], burst: bool, thr
             "{:>5} {threads}t: median {:7.2} ms  mean {:7.2} ms{cpu}  max {:7.2} ms  {:.2e} tested/s  \
              {:.0} tested/step  fingerprint {:016x}",
             if burst { "burst" } else { "paper" },
-            sorted[sorted.len() / 2],
+            median,
             secs * 1e3 / sorted.len() as f64,
             sorted[sorted.len() - 1],
             tested as f64 / secs,
@@ -164,14 +164,10 @@ fn repeat_late_steps(lm0: &LearningModule, states: &[cmp_messages::State], from:
     let mut total = 0.0;
     let mut fastest = 0.0;
     for (i, t) in times.iter_mut().enumerate() {
-        t.sort_by(f64::total_cmp);
-        total += t[t.len() / 2];
+        let m = median(t);
+        total += m;
         fastest += t[0];
-        println!(
-            "  repeated step {}: median {:.3} ms",
-            from + i,
-            t[t.len() / 2]
-        );
+        println!("  repeated step {}: median {m:.3} ms", from + i);
     }
     println!("  repeated steps {from}..: sum of medians {total:.2} ms, of minima {fastest:.2} ms");
 }
@@ -183,7 +179,7 @@ fn main() {
     let threads: Vec<usize> = args.get(2).map_or(vec![1, 2], |a| {
         a.split(',').map(|t| t.parse().unwrap()).collect()
     });
-    let steps: usize = args.get(3).map_or(36, |a| a.parse().unwrap());
+    let steps: usize = args.get(3).map_or(EPISODE_STEPS, |a| a.parse().unwrap());
     let mut rng = ChaCha8Rng::seed_from_u64(77);
     let (store, cloud) = bench_memory::memory(objects, points, &mut rng);
     let store = Arc::new(store);
