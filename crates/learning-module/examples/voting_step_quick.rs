@@ -26,9 +26,8 @@ use learning_module::voting::{VotingConfig, VotingLms};
 use learning_module::{EvidenceThreshold, HypothesesUpdater, LearningModule, LmConfig, ModelStore};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use support::bench_memory::WARM_UP_STEPS;
 use support::{bench_memory, noisy_surface_walk, SurfacePoint};
-
-const WARM_UP_STEPS: usize = 5;
 
 fn config() -> LmConfig {
     LmConfig {
@@ -100,15 +99,8 @@ fn run(store: &Arc<ModelStore>, walks: &[Vec<State>], threads: usize) {
             }
         }
         let mut sorted = ms.clone();
-        sorted.sort_by(f64::total_cmp);
-        let (median, mean) = if sorted.is_empty() {
-            (f64::NAN, f64::NAN)
-        } else {
-            (
-                sorted[sorted.len() / 2],
-                sorted.iter().sum::<f64>() / sorted.len() as f64,
-            )
-        };
+        let median = bench_memory::median(&mut sorted);
+        let mean = sorted.iter().sum::<f64>() / sorted.len() as f64;
         println!(
             "{n:>2} LMs {threads}t: median {median:8.2} ms  mean {mean:8.2} ms  ({steps} steps)  \
              fingerprint {hash:016x}"

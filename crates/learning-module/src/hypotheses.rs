@@ -576,6 +576,18 @@ struct StepConstants {
     halo: bool,
 }
 
+/// `pass_below` and `fail_above` of [`StepConstants`] for `max_match_distance` `r`.
+/// Where the margin is lost to rounding (`r` zero, subnormal, infinite or NaN), the
+/// bounds send every distance to the exact computation.
+fn match_bounds(r: f64) -> (f64, f64) {
+    let (pass_below, fail_above) = (r * (1.0 - MATCH_MARGIN), r * (1.0 + MATCH_MARGIN));
+    if pass_below < r && r < fail_above {
+        (pass_below, fail_above)
+    } else {
+        (f64::NEG_INFINITY, f64::INFINITY)
+    }
+}
+
 /// Relative margin of the quick custom-distance test, far above its rounding error
 /// (about 1e-16 relative): only distances within it of `max_match_distance` are
 /// computed exactly.
@@ -584,6 +596,7 @@ const MATCH_MARGIN: f64 = 1e-9;
 impl StepConstants {
     fn new(query: &Query, config: &LmConfig) -> Self {
         let [w_n, w_d, _] = config.feature_weights.pose_vectors;
+        let (pass_below, fail_above) = match_bounds(config.max_match_distance);
         Self {
             normal: query.normal,
             dir1: query.dir1,
@@ -600,8 +613,8 @@ impl StepConstants {
             // the exact test on D decides.
             bound: config.max_match_distance * (1.0 + 1e-9),
             inverse_scale: 1.0 / (query.curvature.abs() + 0.5),
-            pass_below: config.max_match_distance * (1.0 - MATCH_MARGIN),
-            fail_above: config.max_match_distance * (1.0 + MATCH_MARGIN),
+            pass_below,
+            fail_above,
             halo: false,
         }
     }
@@ -611,9 +624,10 @@ impl StepConstants {
     /// without the square root and the division. With `a = |along| / (|c| + 0.5)`
     /// taken through the inverse (a few ulp off), the distance is clearly below when
     /// `d2 < (max_match_distance (1 - MATCH_MARGIN) - a)^2` and clearly above when that
-    /// bound with `1 + MATCH_MARGIN` is negative or below `d2`. The margin exceeds the
-    /// rounding of both sides by orders of magnitude, so only distances within it of
-    /// the threshold are computed. NaN inputs fail either way.
+    /// bound with `1 + MATCH_MARGIN` is not positive or below `d2`. The margin exceeds
+    /// the rounding of both sides by orders of magnitude, so only distances within it
+    /// of the threshold are computed ([`match_bounds`] turns the quick test off where
+    /// it does not). NaN inputs fail either way.
     #[inline]
     fn matches(&self, d2: f64, along: f64) -> bool {
         let a = along.abs() * self.inverse_scale;
@@ -786,9 +800,9 @@ mod tests {
     fn quick_match_test_equals_the_custom_distance() {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
-        let r: f64 = 0.01;
-        for curvature in [0.0, 0.3, -2.5, 10.0, f64::INFINITY, f64::NAN] {
-            let step = StepConstants {
+        let step_for = |r: f64, curvature: f64| {
+            let (pass_below, fail_above) = match_bounds(r);
+            StepConstants {
                 normal: [0.0; 3],
                 dir1: [0.0; 3],
                 pose_fully_defined: true,
@@ -799,10 +813,22 @@ mod tests {
                 max_match_distance: r,
                 bound: r,
                 inverse_scale: 1.0 / (curvature.abs() + 0.5),
-                pass_below: r * (1.0 - MATCH_MARGIN),
-                fail_above: r * (1.0 + MATCH_MARGIN),
+                pass_below,
+                fail_above,
                 halo: false,
-            };
+            }
+        };
+        // A subnormal distance, where the margin is below the rounding: the inverse
+        // and the division round differently here.
+        let tiny = f64::from_bits(135_977);
+        let (along, curvature) = (f64::from_bits(492_028), 3.118478192923042);
+        assert_eq!(
+            step_for(tiny, curvature).matches(0.0, along),
+            custom_distance_parts(0.0, along, curvature) < tiny
+        );
+        let r: f64 = 0.01;
+        for curvature in [0.0, 0.3, -2.5, 10.0, f64::INFINITY, f64::NAN] {
+            let step = step_for(r, curvature);
             let scale = curvature.abs() + 0.5;
             for i in 0..200_000 {
                 let along: f64 = rng.gen_range(-0.02..0.02);

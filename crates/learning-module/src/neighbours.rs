@@ -16,8 +16,8 @@
 //!
 //! Among the candidates in radius, the `k` nearest are selected by a histogram of the
 //! squared distances (the bucket is monotone in the distance, so only the boundary
-//! bucket needs ordering), without sorting and without branches on the data except in
-//! the boundary bucket. The caller only takes a maximum over them,
+//! bucket needs ordering), without sorting; the partition has no data-dependent
+//! branches. The caller only takes a maximum over them,
 //! so their order does not matter.
 //!
 //! Exactness: the grid only chooses which points are *looked at*, always a superset of
@@ -42,7 +42,8 @@ pub(crate) const DEFAULT_CELL: f64 = 0.01;
 /// Widening of the scanned ranges, relative to the radius.
 const MARGIN: f64 = 1e-6;
 
-/// Candidates scanned per block of the branch-free append.
+/// Candidates scanned per block of the halo lists' branch-free append (and the growth
+/// step of the found buffer).
 const CHUNK: usize = 64;
 
 /// Buckets of the distance histogram that selects the `k` nearest.
