@@ -23,7 +23,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use support::*;
 
-use support::bench_memory::{median, EPISODE_STEPS, WARM_UP_STEPS};
+use learning_module::replay::median;
+use support::bench_memory::{EPISODE_STEPS, WARM_UP_STEPS};
 
 /// Nanoseconds this thread has spent on a CPU (Linux `schedstat`), so that one-thread
 /// timings can be read on a machine shared with other work; `None` elsewhere. Only
@@ -121,8 +122,9 @@ fn run(store: &Arc<ModelStore>, states: &[cmp_messages::State], burst: bool, thr
         let cpu_ms = cpu_end
             .zip(cpu_start)
             .map(|(b, a)| (b - a) as f64 / 1e6 / ms.len() as f64);
+        let median = median(&ms).unwrap_or(f64::NAN);
         let mut sorted = ms.clone();
-        let median = median(&mut sorted);
+        sorted.sort_by(f64::total_cmp);
         // With one thread all the work runs on this (pool) thread.
         let cpu = match cpu_ms {
             Some(c) if threads == 1 => format!(" (cpu mean {c:7.2})"),
@@ -163,10 +165,10 @@ fn repeat_late_steps(lm0: &LearningModule, states: &[cmp_messages::State], from:
     }
     let mut total = 0.0;
     let mut fastest = 0.0;
-    for (i, t) in times.iter_mut().enumerate() {
-        let m = median(t);
+    for (i, t) in times.iter().enumerate() {
+        let m = median(t).unwrap_or(f64::NAN);
         total += m;
-        fastest += t[0];
+        fastest += t.iter().copied().fold(f64::INFINITY, f64::min);
         println!("  repeated step {}: median {m:.3} ms", from + i);
     }
     println!("  repeated steps {from}..: sum of medians {total:.2} ms, of minima {fastest:.2} ms");

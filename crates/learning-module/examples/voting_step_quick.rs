@@ -98,9 +98,8 @@ fn run(store: &Arc<ModelStore>, walks: &[Vec<State>], threads: usize) {
                 break;
             }
         }
-        let mut sorted = ms.clone();
-        let median = bench_memory::median(&mut sorted);
-        let mean = sorted.iter().sum::<f64>() / sorted.len() as f64;
+        let median = learning_module::replay::median(&ms).unwrap_or(f64::NAN);
+        let mean = ms.iter().sum::<f64>() / ms.len() as f64;
         println!(
             "{n:>2} LMs {threads}t: median {median:8.2} ms  mean {mean:8.2} ms  ({steps} steps)  \
              fingerprint {hash:016x}"

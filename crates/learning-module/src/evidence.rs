@@ -52,7 +52,13 @@ pub fn custom_distance(offset: [f64; 3], normal_k: [f64; 3], curvature: f64) -> 
 /// [`custom_distance`] from `|offset|^2` and `offset . n_k`.
 #[inline]
 pub(crate) fn custom_distance_parts(dist_sq: f64, along: f64, curvature: f64) -> f64 {
-    dist_sq.sqrt() + along.abs() / (curvature.abs() + 0.5)
+    dist_sq.sqrt() + along.abs() / custom_distance_scale(curvature)
+}
+
+/// The divisor of the custom distance's normal offset: `|c| + 0.5`.
+#[inline]
+pub(crate) fn custom_distance_scale(curvature: f64) -> f64 {
+    curvature.abs() + 0.5
 }
 
 /// The sensed features one step compares against every stored point (4.3 step 5).

@@ -10,7 +10,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::LmConfig;
 use crate::evidence::{
-    curvature_direction_evidence, custom_distance_parts, normal_evidence, FeatureEvidence,
+    curvature_direction_evidence, custom_distance_parts, custom_distance_scale, normal_evidence,
+    FeatureEvidence,
 };
 use crate::model::ObjectModel;
 use crate::neighbours::{NeighbourIndex, Neighbours};
@@ -612,7 +613,7 @@ impl StepConstants {
             // The bound is widened by a relative 1e-9 so rounding never drops a point;
             // the exact test on D decides.
             bound: config.max_match_distance * (1.0 + 1e-9),
-            inverse_scale: 1.0 / (query.curvature.abs() + 0.5),
+            inverse_scale: 1.0 / custom_distance_scale(query.curvature),
             pass_below,
             fail_above,
             halo: false,
@@ -812,7 +813,7 @@ mod tests {
                 k: 10,
                 max_match_distance: r,
                 bound: r,
-                inverse_scale: 1.0 / (curvature.abs() + 0.5),
+                inverse_scale: 1.0 / custom_distance_scale(curvature),
                 pass_below,
                 fail_above,
                 halo: false,
@@ -829,7 +830,7 @@ mod tests {
         let r: f64 = 0.01;
         for curvature in [0.0, 0.3, -2.5, 10.0, f64::INFINITY, f64::NAN] {
             let step = step_for(r, curvature);
-            let scale = curvature.abs() + 0.5;
+            let scale = custom_distance_scale(curvature);
             for i in 0..200_000 {
                 let along: f64 = rng.gen_range(-0.02..0.02);
                 let d2 = match i % 3 {

@@ -750,6 +750,9 @@ mod tests {
         for (n, k, distinct) in [
             (30, 10, 3),
             (30, 10, 30),
+            // About 4 equal distances per value: small boundary buckets with exact ties.
+            (16, 10, 4),
+            (20, 10, 6),
             (12, 10, 1),
             (64, 10, 2),
             (200, 10, 5),

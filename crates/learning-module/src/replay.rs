@@ -189,7 +189,9 @@ pub struct ReplayReport {
     pub per_episode: Vec<EpisodeReport>,
 }
 
-fn median(values: &[f64]) -> Option<f64> {
+/// The median of `values` (the mean of the middle two for an even count); `None` if
+/// empty. The one median of the reports and benchmarks.
+pub fn median(values: &[f64]) -> Option<f64> {
     if values.is_empty() {
         return None;
     }

@@ -166,20 +166,9 @@ pub struct ExperimentSummary {
     pub options: String,
 }
 
-/// The median of `values` (mean of the middle two for an even count); `None` if empty.
-pub fn median(values: &[f64]) -> Option<f64> {
-    if values.is_empty() {
-        return None;
-    }
-    let mut sorted = values.to_vec();
-    sorted.sort_by(f64::total_cmp);
-    let n = sorted.len();
-    Some(if n % 2 == 1 {
-        sorted[n / 2]
-    } else {
-        0.5 * (sorted[n / 2 - 1] + sorted[n / 2])
-    })
-}
+/// The median of `values` (mean of the middle two for an even count); `None` if empty:
+/// the learning module's, so that the run and replay reports agree.
+pub use learning_module::replay::median;
 
 /// The mean of `values`; `None` if empty.
 pub fn mean(values: &[f64]) -> Option<f64> {

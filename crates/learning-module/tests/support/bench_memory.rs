@@ -74,18 +74,6 @@ pub const WARM_UP_STEPS: usize = 5;
 /// States of the benchmark episode: the warm-up, then the 31 timed steps.
 pub const EPISODE_STEPS: usize = 36;
 
-/// The median of `values` (the mean of the middle two for an even count), sorting
-/// them; NaN for none.
-pub fn median(values: &mut [f64]) -> f64 {
-    values.sort_by(f64::total_cmp);
-    let n = values.len();
-    match n {
-        0 => f64::NAN,
-        _ if n % 2 == 1 => values[n / 2],
-        _ => 0.5 * (values[n / 2 - 1] + values[n / 2]),
-    }
-}
-
 /// The benchmark walks' noise: 2 mm, 2 degrees.
 pub const WALK_NOISE: Noise = Noise {
     location_m: 0.002,
