@@ -46,8 +46,34 @@ const MARGIN: f64 = 1e-6;
 /// step of the found buffer).
 const CHUNK: usize = 64;
 
-/// Buckets of the distance histogram that selects the `k` nearest.
+/// Buckets of the squared distances that select the `k` nearest.
 const BUCKETS: usize = 32;
+
+/// Bucket entries compared at once in [`Neighbours::select`], and the padding value
+/// after the last entry (above every bucket).
+const MASK_LANES: usize = 32;
+const BUCKET_PAD: u8 = 127;
+
+/// Bit `i` set when `chunk[i] < v` (buckets and `v` at most 127).
+#[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+#[inline]
+fn lanes_below(chunk: &[u8; MASK_LANES], v: u8) -> u32 {
+    let mut mask = 0;
+    for (i, &b) in chunk.iter().enumerate() {
+        mask |= u32::from(b < v) << i;
+    }
+    mask
+}
+
+/// Bit `i` set when `chunk[i] < v` (buckets and `v` at most 127, so the signed byte
+/// comparison is the unsigned one).
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline]
+fn lanes_below(chunk: &[u8; MASK_LANES], v: u8) -> u32 {
+    use safe_arch::*;
+    let lanes = m256i::from(*chunk);
+    move_mask_i8_m256i(cmp_gt_mask_i8_m256i(set_splat_i8_m256i(v as i8), lanes)) as u32
+}
 
 /// Boundary buckets up to this size are ordered by selection, larger ones by
 /// `select_nth_unstable_by`.
@@ -119,8 +145,10 @@ pub(crate) struct PointColumns<'a> {
 /// neighbours, in no particular order.
 #[derive(Debug, Clone, Default)]
 pub(crate) struct Neighbours {
-    /// `(squared distance, slot)`; the first `len` are valid.
-    found: Vec<(f64, u32)>,
+    /// Squared distances and slots of the found (two columns, so that a scan appends
+    /// whole vectors); the first `len` are valid.
+    distance_sq: Vec<f64>,
+    slot: Vec<u32>,
     len: usize,
     /// The bucket of each found entry in [`Self::select`].
     buckets: Vec<u8>,
@@ -141,9 +169,22 @@ impl Neighbours {
     /// The neighbours found by the last query.
     #[inline]
     pub(crate) fn iter(&self) -> impl Iterator<Item = Neighbour> + '_ {
-        self.found[..self.len]
+        self.distance_sq[..self.len]
             .iter()
-            .map(|&(distance_sq, slot)| Neighbour { distance_sq, slot })
+            .zip(&self.slot[..self.len])
+            .map(|(&distance_sq, &slot)| Neighbour { distance_sq, slot })
+    }
+
+    /// Makes room for `extra` more entries after the first `found` (plus one vector
+    /// block of a scan's padding).
+    #[inline]
+    fn reserve(&mut self, found: usize, extra: usize) {
+        let need = found + extra + CHUNK;
+        if self.distance_sq.len() < need {
+            let len = need.max(2 * self.distance_sq.len());
+            self.distance_sq.resize(len, 0.0);
+            self.slot.resize(len, 0);
+        }
     }
 
     /// Number found by the last query.
@@ -157,48 +198,74 @@ impl Neighbours {
         self.len == 0
     }
 
-    /// Keeps the `k` smallest of the `len > k` found by (distance, point index), by a
-    /// histogram of the squared distances over `[0, r2)`: every neighbour in a bucket
+    /// Keeps the `k` smallest of the `len > k` found by (distance, point index), by
+    /// buckets of the squared distances over `[0, r2)`: every neighbour in a bucket
     /// below the one that holds the k-th smallest is kept, and that bucket is
-    /// selected exactly. Exact because the bucket is monotone in the distance.
+    /// selected exactly. Exact because the bucket is monotone in the distance. The
+    /// boundary bucket is found by a binary search on counts of buckets below a value,
+    /// each a byte comparison over 32 entries at a time.
     fn select(&mut self, k: usize, r2: f64, index: &[u32]) {
         let n = self.len;
-        if self.buckets.len() < n {
-            self.buckets.resize(n, 0);
-            self.boundary.resize(n, (0.0, 0));
+        let padded = n.div_ceil(MASK_LANES) * MASK_LANES;
+        if self.buckets.len() < padded {
+            self.buckets.resize(padded, 0);
+            self.boundary.resize(padded, (0.0, 0));
         }
-        let found = &mut self.found[..n];
-        let buckets = &mut self.buckets[..n];
+        let distances = &mut self.distance_sq[..n];
+        let slots = &mut self.slot[..n];
+        let buckets = &mut self.buckets[..padded];
         let scale = BUCKETS as f64 / r2;
         // `d2 * scale` is in [0, BUCKETS]; adding 2^52 rounds it to an integer held in
         // the low mantissa bits. Both steps are monotone, which is all a bucket needs.
         const TWO_52: f64 = 4_503_599_627_370_496.0;
-        for (b, &(d2, _)) in buckets.iter_mut().zip(found.iter()) {
+        for (b, &d2) in buckets.iter_mut().zip(distances.iter()) {
             let i = (d2 * scale + TWO_52).to_bits() - TWO_52.to_bits();
             *b = i.min(BUCKETS as u64 - 1) as u8;
         }
-        let mut counts = [0u32; BUCKETS];
-        for &b in buckets.iter() {
-            counts[usize::from(b)] += 1;
+        // Padding is above every bucket, so it is never counted below one.
+        buckets[n..].fill(BUCKET_PAD);
+        let chunks = || {
+            buckets
+                .chunks_exact(MASK_LANES)
+                .map(|c| <&[u8; MASK_LANES]>::try_from(c).expect("whole chunk"))
+        };
+        let below = |v: u8| -> usize {
+            chunks()
+                .map(|c| lanes_below(c, v).count_ones() as usize)
+                .sum()
+        };
+        // The boundary: the largest bucket `v` with fewer than `k` entries below it
+        // (so at least `k` up to it; bucket BUCKETS - 1 holds the rest, and n > k), by
+        // a branch-free binary search.
+        let mut boundary = 0u8;
+        let mut step = BUCKETS as u8 / 2;
+        while step > 0 {
+            boundary += step * u8::from(below(boundary + step) < k);
+            step /= 2;
         }
-        let mut below = 0;
-        let mut boundary = 0;
-        while below + (counts[boundary] as usize) < k {
-            below += counts[boundary] as usize;
-            boundary += 1;
-        }
-        // Partition, branch-free: entries below the boundary bucket are kept in place,
-        // those in it are collected and ordered by (distance, point index).
-        let boundary = boundary as u8;
-        let candidates = &mut self.boundary[..n];
+        // Partition by lane masks: per chunk, the boundary bucket's entries are
+        // collected first, then those below it are moved down in place (to positions
+        // never above their own, and past every entry still to be read).
+        let candidates = &mut self.boundary[..padded];
         let mut kept = 0;
         let mut tied = 0;
-        for (i, &b) in buckets.iter().enumerate() {
-            let e = found[i];
-            found[kept] = e;
-            kept += usize::from(b < boundary);
-            candidates[tied] = e;
-            tied += usize::from(b == boundary);
+        for (c, chunk) in chunks().enumerate() {
+            let base = c * MASK_LANES;
+            let mut tie = lanes_below(chunk, boundary + 1) & !lanes_below(chunk, boundary);
+            while tie != 0 {
+                let i = base + tie.trailing_zeros() as usize;
+                candidates[tied] = (distances[i], slots[i]);
+                tied += 1;
+                tie &= tie - 1;
+            }
+            let mut keep = lanes_below(chunk, boundary);
+            while keep != 0 {
+                let i = base + keep.trailing_zeros() as usize;
+                distances[kept] = distances[i];
+                slots[kept] = slots[i];
+                kept += 1;
+                keep &= keep - 1;
+            }
         }
         let need = k - kept;
         let candidates = &mut candidates[..tied];
@@ -222,7 +289,10 @@ impl Neighbours {
                 candidates.select_nth_unstable_by(need - 1, order);
             }
         }
-        found[kept..k].copy_from_slice(&candidates[..need]);
+        for (t, &(d2, slot)) in candidates[..need].iter().enumerate() {
+            distances[kept + t] = d2;
+            slots[kept + t] = slot;
+        }
         self.len = k;
     }
 }
@@ -425,6 +495,8 @@ impl NeighbourIndex {
             g * g
         };
         let m2 = m * m;
+        let [xs, ys, zs] = &self.columns;
+        let scan = BlockScan::new(query, r2);
         let mut found = 0usize;
         for ix in x0..=x1 {
             let gx = gap(0, ix, qx);
@@ -436,36 +508,23 @@ impl NeighbourIndex {
                 let column = (ix * self.dims[1] + iy) * self.dims[2];
                 let a = self.starts[column + z0] as usize;
                 let b = self.starts[column + z1 + 1] as usize;
-                let [xs, ys, zs] = &self.columns;
+                out.reserve(found, b - a);
                 // Whole blocks of BLOCK slots over the padded columns, so that every
                 // loop but the one over blocks has a fixed trip count (runs are short
                 // and of varying length; data-dependent loop exits cost more than the
                 // distances past the run, which are computed and not counted).
                 let mut j = a;
                 while j < b {
-                    if out.found.len() < found + BLOCK {
-                        out.found.resize(found + 2 * CHUNK, (0.0, 0));
-                    }
-                    let valid = b - j;
-                    let mut d2s = [0.0f64; BLOCK];
-                    let (x, y, z) = (&xs[j..j + BLOCK], &ys[j..j + BLOCK], &zs[j..j + BLOCK]);
-                    for t in 0..BLOCK {
-                        let dx = x[t] - qx;
-                        let dy = y[t] - qy;
-                        let dz = z[t] - qz;
-                        d2s[t] = dx * dx + dy * dy + dz * dz;
-                    }
-                    let dst: &mut [(f64, u32); BLOCK] = (&mut out.found[found..found + BLOCK])
+                    let block = |c: &[f64]| -> [f64; BLOCK] {
+                        c[j..j + BLOCK].try_into().expect("padded column")
+                    };
+                    let d: &mut [f64; BLOCK] = (&mut out.distance_sq[found..found + BLOCK])
                         .try_into()
-                        .expect("BLOCK entries");
-                    // Branch-free append: every candidate is written, the count advances
-                    // only for those in radius and in the run (n <= t < BLOCK).
-                    let mut n = 0;
-                    for (t, &d2) in d2s.iter().enumerate() {
-                        dst[n % BLOCK] = (d2, (j + t) as u32);
-                        n += usize::from((d2 < r2) & (t < valid));
-                    }
-                    found += n;
+                        .expect("reserved");
+                    let s: &mut [u32; BLOCK] = (&mut out.slot[found..found + BLOCK])
+                        .try_into()
+                        .expect("reserved");
+                    found += scan.append(&block(xs), &block(ys), &block(zs), j, b - j, d, s);
                     j += BLOCK;
                 }
             }
@@ -475,6 +534,127 @@ impl NeighbourIndex {
             out.select(k, r2, &self.index);
         }
     }
+}
+
+/// The distance test and append of one block of [`BLOCK`] consecutive slots of the
+/// main grid: `(dx^2 + dy^2) + dz^2` for each (`d = p - q`, as everywhere), and the
+/// slots with `d2 < r2` among the first `valid` moved to the front of `d` and `s`.
+/// Returns how many. Entries past the count are overwritten scratch.
+#[derive(Debug, Clone, Copy)]
+struct BlockScan {
+    query: [f64; 3],
+    r2: f64,
+}
+
+impl BlockScan {
+    fn new(query: &[f64; 3], r2: f64) -> Self {
+        Self { query: *query, r2 }
+    }
+
+    /// Portable version: a branch-free append, every candidate written, the count
+    /// advanced only for those in radius and in the run (`n <= t < BLOCK`).
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn append(
+        &self,
+        x: &[f64; BLOCK],
+        y: &[f64; BLOCK],
+        z: &[f64; BLOCK],
+        first: usize,
+        valid: usize,
+        d: &mut [f64; BLOCK],
+        s: &mut [u32; BLOCK],
+    ) -> usize {
+        let [qx, qy, qz] = self.query;
+        let mut n = 0;
+        for t in 0..BLOCK {
+            let dx = x[t] - qx;
+            let dy = y[t] - qy;
+            let dz = z[t] - qz;
+            let d2 = dx * dx + dy * dy + dz * dz;
+            d[n % BLOCK] = d2;
+            s[n % BLOCK] = (first + t) as u32;
+            n += usize::from((d2 < self.r2) & (t < valid));
+        }
+        n
+    }
+
+    /// AVX2 version: the four distances in one vector (the same operations, so the
+    /// same bits), the in-radius mask, and a table permutation that packs the selected
+    /// distances and slots to the front of one vector store each.
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn append(
+        &self,
+        x: &[f64; BLOCK],
+        y: &[f64; BLOCK],
+        z: &[f64; BLOCK],
+        first: usize,
+        valid: usize,
+        d: &mut [f64; BLOCK],
+        s: &mut [u32; BLOCK],
+    ) -> usize {
+        use safe_arch::*;
+        let [qx, qy, qz] = self.query;
+        let dx = sub_m256d(load_unaligned_m256d(x), set_splat_m256d(qx));
+        let dy = sub_m256d(load_unaligned_m256d(y), set_splat_m256d(qy));
+        let dz = sub_m256d(load_unaligned_m256d(z), set_splat_m256d(qz));
+        let d2 = add_m256d(
+            add_m256d(mul_m256d(dx, dx), mul_m256d(dy, dy)),
+            mul_m256d(dz, dz),
+        );
+        // Ordered, non-signalling `<`: NaN is never in radius, as with `d2 < r2`.
+        let inside =
+            cmp_op_mask_m256d::<{ cmp_op!(LessThanOrdered) }>(d2, set_splat_m256d(self.r2));
+        let mask = (move_mask_m256d(inside) as usize) & VALID_LANES[valid.min(BLOCK)];
+        let packed =
+            shuffle_av_i32_all_m256(cast_to_m256_from_m256d(d2), m256i::from(PACK_F64[mask]));
+        store_unaligned_m256d(d, cast_to_m256d_from_m256(packed));
+        // Slots as 32-bit lanes: the same bits for any slot below 2^32.
+        let slots = add_i32_m128i(
+            set_splat_i32_m128i(first as i32),
+            m128i::from([0i32, 1, 2, 3]),
+        );
+        let packed =
+            shuffle_av_f32_all_m128(cast_to_m128_from_m128i(slots), m128i::from(PACK_U32[mask]));
+        *s = <[u32; BLOCK]>::from(cast_to_m128i_from_m128(packed));
+        mask.count_ones() as usize
+    }
+}
+
+/// The lanes of a block that lie in the run, by the number that do (1 to 4).
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+const VALID_LANES: [usize; BLOCK + 1] = [0b0000, 0b0001, 0b0011, 0b0111, 0b1111];
+
+/// For each 4-bit lane mask, the 32-bit source lanes that move the selected f64 lanes
+/// to the front, in order (pairs of halves), and the same for 32-bit lanes.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+const PACK_F64: [[i32; 8]; 16] = pack_tables().0;
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+const PACK_U32: [[i32; 4]; 16] = pack_tables().1;
+
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+const fn pack_tables() -> ([[i32; 8]; 16], [[i32; 4]; 16]) {
+    let mut f64s = [[0i32; 8]; 16];
+    let mut u32s = [[0i32; 4]; 16];
+    let mut mask = 0usize;
+    while mask < 16 {
+        let mut out = 0;
+        let mut lane = 0i32;
+        while lane < 4 {
+            if mask & (1 << lane) != 0 {
+                f64s[mask][2 * out] = 2 * lane;
+                f64s[mask][2 * out + 1] = 2 * lane + 1;
+                u32s[mask][out] = lane;
+                out += 1;
+            }
+            lane += 1;
+        }
+        mask += 1;
+    }
+    (f64s, u32s)
 }
 
 impl Halo {
@@ -594,12 +774,13 @@ impl Halo {
         let [qx, qy, qz] = *query;
         let mut found = 0usize;
         for chunk in list.chunks(CHUNK) {
-            if out.found.len() < found + CHUNK {
-                out.found.resize(found + 2 * CHUNK, (0.0, 0));
-            }
-            let dst: &mut [(f64, u32); CHUNK] = (&mut out.found[found..found + CHUNK])
+            out.reserve(found, CHUNK);
+            let d: &mut [f64; CHUNK] = (&mut out.distance_sq[found..found + CHUNK])
                 .try_into()
-                .expect("CHUNK entries");
+                .expect("reserved");
+            let s: &mut [u32; CHUNK] = (&mut out.slot[found..found + CHUNK])
+                .try_into()
+                .expect("reserved");
             // As in the main grid: the same distance arithmetic, branch-free append.
             let mut n = 0;
             for &slot in chunk {
@@ -608,7 +789,8 @@ impl Halo {
                 let dy = p[1] - qy;
                 let dz = p[2] - qz;
                 let d2 = dx * dx + dy * dy + dz * dz;
-                dst[n % CHUNK] = (d2, u32::from(slot));
+                d[n % CHUNK] = d2;
+                s[n % CHUNK] = u32::from(slot);
                 n += usize::from(d2 < r2);
             }
             found += n;
@@ -765,16 +947,14 @@ mod tests {
             let r2 = 1.0;
             let values: Vec<f64> = (0..distinct).map(|_| rng.gen_range(0.0..r2)).collect();
             let mut out = Neighbours {
-                found: (0..n as u32)
-                    .map(|slot| (values[rng.gen_range(0..distinct)], slot))
-                    .collect(),
+                distance_sq: (0..n).map(|_| values[rng.gen_range(0..distinct)]).collect(),
+                slot: (0..n as u32).collect(),
                 len: n,
                 ..Neighbours::default()
             };
             let mut expected: Vec<u128> = out
-                .found
                 .iter()
-                .map(|&(d2, s)| key(d2, index[s as usize], s))
+                .map(|nb| key(nb.distance_sq, index[nb.slot as usize], nb.slot))
                 .collect();
             expected.sort_unstable();
             expected.truncate(k);
