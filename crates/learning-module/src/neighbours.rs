@@ -93,7 +93,8 @@ pub(crate) struct NeighbourIndex {
     dims: [usize; 3],
     /// Voxel `(ix * dims[1] + iy) * dims[2] + iz` holds slots `starts[v]..starts[v + 1]`.
     starts: Vec<u32>,
-    /// Locations in slot order.
+    /// Locations in slot order (the halo lists' gathers read these; the main grid and
+    /// the evidence update read the columns, which the scan has just brought in).
     positions: Vec<[f64; 3]>,
     /// The same locations by coordinate (x, y, z columns), each followed by `BLOCK`
     /// padding entries, for the main grid's vectorised scan.
@@ -401,7 +402,7 @@ impl NeighbourIndex {
     #[inline]
     pub(crate) fn location(&self, slot: u32) -> [f64; 3] {
         let s = slot as usize;
-        self.positions[s]
+        [self.columns[0][s], self.columns[1][s], self.columns[2][s]]
     }
 
     /// Normal of `slot`.
