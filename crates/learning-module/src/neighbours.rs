@@ -88,6 +88,8 @@ const BLOCK: usize = 4;
 #[derive(Debug, Clone, Default)]
 pub(crate) struct NeighbourIndex {
     cell: f64,
+    /// `1 / cell`, for the query ranges.
+    inverse_cell: f64,
     origin: [f64; 3],
     /// Voxels along x, y and z.
     dims: [usize; 3],
@@ -347,6 +349,7 @@ impl NeighbourIndex {
         };
         let mut grid = Self {
             cell,
+            inverse_cell: 1.0 / cell,
             origin: lo,
             dims,
             ..Self::default()
@@ -440,11 +443,13 @@ impl NeighbourIndex {
         let last = self.dims[axis] - 1;
         // Casts saturate: below the grid gives 0, so only an upper end below the
         // origin (or NaN) misses; the lower end is clamped by the cast itself.
-        let hi_raw = (q + m - self.origin[axis]) / self.cell;
+        // Through the inverse voxel edge: a relative error of a few ulp, far inside
+        // the margin `m` carries beyond the radius, so the range stays conservative.
+        let hi_raw = (q + m - self.origin[axis]) * self.inverse_cell;
         if hi_raw.is_nan() || hi_raw < 0.0 {
             return None;
         }
-        let lo = self.axis_cell(axis, q - m);
+        let lo = ((q - m - self.origin[axis]) * self.inverse_cell) as usize;
         let hi = (hi_raw as usize).min(last);
         (lo <= hi).then_some((lo, hi))
     }
@@ -490,9 +495,13 @@ impl NeighbourIndex {
             return;
         };
         // Squared distance from q to voxel i's interval along an axis.
+        // (`q` is finite here, so plain comparisons serve as max; voxel indices are
+        // far below 2^53, so the signed conversion gives the same value.)
         let gap = |axis: usize, i: usize, q: f64| {
-            let lo = self.origin[axis] + i as f64 * self.cell;
-            let g = (lo - q).max(q - (lo + self.cell)).max(0.0);
+            let lo = self.origin[axis] + i as i64 as f64 * self.cell;
+            let (below, above) = (lo - q, q - (lo + self.cell));
+            let g = if below > above { below } else { above };
+            let g = if g > 0.0 { g } else { 0.0 };
             g * g
         };
         let m2 = m * m;
