@@ -8,16 +8,19 @@
 //! scans and no allocation: points are stored sorted by voxel (x-major, z fastest), so
 //! the candidates of a query are, per `(x, y)` column of voxels near the query, one run
 //! of consecutive slots; the grid keeps the locations in x, y and z columns as well, so
-//! the distances of a run are computed in whole vector lanes. For objects with many
+//! the distances of a run are computed in whole vector lanes, and the in-radius ones
+//! packed into the found buffer by a table permutation (AVX2 through `safe_arch`; a
+//! portable loop elsewhere, tested to agree). For objects with many
 //! queries in a step, *halo lists* (built on
 //! first use, about 200 bytes per point) give per voxel of half the radius every point
 //! that can be in radius of a query inside it, in one list: about half the candidates
 //! of the 3 x 3 x 3 voxel block and no run bookkeeping.
 //!
-//! Among the candidates in radius, the `k` nearest are selected by a histogram of the
+//! Among the candidates in radius, the `k` nearest are selected by buckets of the
 //! squared distances (the bucket is monotone in the distance, so only the boundary
-//! bucket needs ordering), without sorting; the partition has no data-dependent
-//! branches. The caller only takes a maximum over them,
+//! bucket needs ordering), without sorting: the boundary bucket is found by a
+//! branch-free binary search over byte-comparison lane masks, and the partition
+//! follows the same masks. The caller only takes a maximum over them,
 //! so their order does not matter.
 //!
 //! Exactness: the grid only chooses which points are *looked at*, always a superset of
@@ -58,6 +61,13 @@ const BUCKET_PAD: u8 = 127;
 #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
 #[inline]
 fn lanes_below(chunk: &[u8; MASK_LANES], v: u8) -> u32 {
+    lanes_below_portable(chunk, v)
+}
+
+/// [`lanes_below`] without vector instructions.
+#[cfg(any(test, not(all(target_arch = "x86_64", target_feature = "avx2"))))]
+#[inline]
+fn lanes_below_portable(chunk: &[u8; MASK_LANES], v: u8) -> u32 {
     let mut mask = 0;
     for (i, &b) in chunk.iter().enumerate() {
         mask |= u32::from(b < v) << i;
@@ -561,12 +571,29 @@ impl BlockScan {
         Self { query: *query, r2 }
     }
 
-    /// Portable version: a branch-free append, every candidate written, the count
-    /// advanced only for those in radius and in the run (`n <= t < BLOCK`).
+    /// Without vector instructions: [`Self::append_portable`].
     #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
     #[allow(clippy::too_many_arguments)]
     #[inline]
     fn append(
+        &self,
+        x: &[f64; BLOCK],
+        y: &[f64; BLOCK],
+        z: &[f64; BLOCK],
+        first: usize,
+        valid: usize,
+        d: &mut [f64; BLOCK],
+        s: &mut [u32; BLOCK],
+    ) -> usize {
+        self.append_portable(x, y, z, first, valid, d, s)
+    }
+
+    /// Portable version: a branch-free append, every candidate written, the count
+    /// advanced only for those in radius and in the run (`n <= t < BLOCK`).
+    #[cfg(any(test, not(all(target_arch = "x86_64", target_feature = "avx2"))))]
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn append_portable(
         &self,
         x: &[f64; BLOCK],
         y: &[f64; BLOCK],
@@ -931,6 +958,39 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    /// The block append and the lane masks (vector versions in an AVX2 build) agree
+    /// with their portable versions, with exact ties at the radius, NaN coordinates
+    /// and every run length of a block.
+    #[test]
+    fn vector_paths_equal_the_portable_ones() {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        // Coordinates on a coarse lattice, so that squared distances equal r2 exactly.
+        let value = |rng: &mut ChaCha8Rng| match rng.gen_range(0..12) {
+            0 => f64::NAN,
+            v => f64::from(v - 6) * 0.25,
+        };
+        for trial in 0..20_000 {
+            let query = [0, 1, 2].map(|_| value(&mut rng));
+            let scan = BlockScan::new(&query, 1.0);
+            let [x, y, z] = [0, 1, 2].map(|_| [0, 1, 2, 3].map(|_| value(&mut rng)));
+            let first = rng.gen_range(0..1usize << 33) & (u32::MAX as usize);
+            let valid = rng.gen_range(1..=BLOCK + 2);
+            let (mut d, mut s) = ([0.0; BLOCK], [0u32; BLOCK]);
+            let (mut dp, mut sp) = ([0.0; BLOCK], [0u32; BLOCK]);
+            let n = scan.append(&x, &y, &z, first, valid, &mut d, &mut s);
+            let np = scan.append_portable(&x, &y, &z, first, valid, &mut dp, &mut sp);
+            assert_eq!(n, np, "trial {trial}");
+            let bits = |d: &[f64]| d.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&d[..n]), bits(&dp[..n]), "trial {trial}");
+            assert_eq!(s[..n], sp[..n], "trial {trial}");
+        }
+        for _ in 0..2_000 {
+            let chunk: [u8; MASK_LANES] = std::array::from_fn(|_| rng.gen_range(0..=BUCKETS as u8));
+            let v = rng.gen_range(0..=BUCKETS as u8 + 1);
+            assert_eq!(lanes_below(&chunk, v), lanes_below_portable(&chunk, v));
         }
     }
 
