@@ -24,8 +24,11 @@
 //! so their order does not matter.
 //!
 //! Exactness: the grid only chooses which points are *looked at*, always a superset of
-//! the points within the radius (the voxel ranges are widened by a relative 1e-6, far
-//! above rounding). Each candidate's squared distance is computed exactly as kiddo
+//! the points within the radius (the query interval is widened by a relative 1e-6,
+//! and points and interval ends are placed in voxels by one monotone map; the column
+//! gap test keeps a slack of 1e-12 of the coordinates' magnitude, far above
+//! rounding, so it holds for any radius and coordinate scale). Each candidate's
+//! squared distance is computed exactly as kiddo
 //! computes it (`(dx^2 + dy^2) + dz^2`, `d = p - q`) and tested with the same strict
 //! `<`, and the `k` smallest are kept. So the result is the same set as the k-d tree's,
 //! except for points at exactly equal distance at the `k`-th place, where kiddo keeps
@@ -44,6 +47,10 @@ pub(crate) const DEFAULT_CELL: f64 = 0.01;
 
 /// Widening of the scanned ranges, relative to the radius.
 const MARGIN: f64 = 1e-6;
+
+/// Slack of the column gap test, relative to the coordinates' magnitude (rounding is
+/// about 1e-16 of it).
+const GAP_SLACK: f64 = 1e-12;
 
 /// Candidates scanned per block of the halo lists' branch-free append (and the growth
 /// step of the found buffer).
@@ -98,8 +105,11 @@ const BLOCK: usize = 4;
 #[derive(Debug, Clone, Default)]
 pub(crate) struct NeighbourIndex {
     cell: f64,
-    /// `1 / cell`, for the query ranges.
+    /// `1 / cell`: points and query ranges are placed in voxels through it.
     inverse_cell: f64,
+    /// The largest `|origin| + dims * cell` over the axes, the magnitude the column
+    /// gaps' rounding slack is relative to.
+    extent: f64,
     origin: [f64; 3],
     /// Voxels along x, y and z.
     dims: [usize; 3],
@@ -188,8 +198,8 @@ impl Neighbours {
             .map(|(&distance_sq, &slot)| Neighbour { distance_sq, slot })
     }
 
-    /// Makes room for `extra` more entries after the first `found` (plus one vector
-    /// block of a scan's padding).
+    /// Makes room for `extra` more entries after the first `found`, plus `CHUNK` of
+    /// slack for a scan's last block or chunk.
     #[inline]
     fn reserve(&mut self, found: usize, extra: usize) {
         let need = found + extra + CHUNK;
@@ -336,6 +346,7 @@ impl NeighbourIndex {
         if n == 0 {
             return Self {
                 cell,
+                inverse_cell: 1.0 / cell,
                 starts: vec![0],
                 ..Self::default()
             };
@@ -351,7 +362,8 @@ impl NeighbourIndex {
         }
         let max_voxels = (16 * n).max(1 << 15);
         let dims = loop {
-            let d = [0, 1, 2].map(|a| ((hi[a] - lo[a]) / cell) as usize + 1);
+            // (Casts saturate; a span beyond usize doubles the voxel until it fits.)
+            let d = [0, 1, 2].map(|a| (((hi[a] - lo[a]) / cell) as usize).saturating_add(1));
             if d[0].saturating_mul(d[1]).saturating_mul(d[2]) <= max_voxels {
                 break d;
             }
@@ -362,6 +374,9 @@ impl NeighbourIndex {
             inverse_cell: 1.0 / cell,
             origin: lo,
             dims,
+            extent: (0..3)
+                .map(|a| lo[a].abs() + dims[a] as f64 * cell)
+                .fold(0.0, f64::max),
             ..Self::default()
         };
         let voxel = |p: &[f64; 3]| {
@@ -404,11 +419,19 @@ impl NeighbourIndex {
     }
 
     /// The voxel coordinate of `v` along `axis`, truncated toward zero (so at least 0
-    /// for points of the model, and for queries never above the exact floor, which
-    /// keeps the scanned ranges conservative after clamping).
+    /// for points of the model). Points and query ranges go through this one map,
+    /// `(v - origin) * inverse_cell` rounded, which is monotone in `v`: a point
+    /// between the rounded ends of a query's interval lies in the voxel range of those
+    /// ends, whatever the coordinates' magnitude.
     #[inline]
     fn axis_cell(&self, axis: usize, v: f64) -> usize {
-        ((v - self.origin[axis]) / self.cell) as usize
+        self.axis_position(axis, v) as usize
+    }
+
+    /// `(v - origin) * inverse_cell`, the unrounded voxel coordinate of [`Self::axis_cell`].
+    #[inline]
+    fn axis_position(&self, axis: usize, v: f64) -> f64 {
+        (v - self.origin[axis]) * self.inverse_cell
     }
 
     /// Location of `slot`.
@@ -453,13 +476,13 @@ impl NeighbourIndex {
         let last = self.dims[axis] - 1;
         // Casts saturate: below the grid gives 0, so only an upper end below the
         // origin (or NaN) misses; the lower end is clamped by the cast itself.
-        // Through the inverse voxel edge: a relative error of a few ulp, far inside
-        // the margin `m` carries beyond the radius, so the range stays conservative.
-        let hi_raw = (q + m - self.origin[axis]) * self.inverse_cell;
+        // The same map as the points' voxels (see `axis_cell`), at the rounded ends
+        // `q - m` and `q + m`, between which every point within the radius lies.
+        let hi_raw = self.axis_position(axis, q + m);
         if hi_raw.is_nan() || hi_raw < 0.0 {
             return None;
         }
-        let lo = ((q - m - self.origin[axis]) * self.inverse_cell) as usize;
+        let lo = self.axis_cell(axis, q - m);
         let hi = (hi_raw as usize).min(last);
         (lo <= hi).then_some((lo, hi))
     }
@@ -504,13 +527,16 @@ impl NeighbourIndex {
         ) else {
             return;
         };
-        // Squared distance from q to voxel i's interval along an axis.
-        // (`q` is finite here, so plain comparisons serve as max; voxel indices are
-        // far below 2^53, so the signed conversion gives the same value.)
+        // Squared distance from q to voxel i's interval along an axis, less a slack
+        // far above the rounding of the interval's ends and of the points' voxels
+        // (relative to the coordinates' magnitude), so that a column is skipped only
+        // when no point in it can be within the radius. (A NaN gap is not skipped;
+        // voxel indices are below 2^63, where the signed conversion is exact.)
+        let slack = GAP_SLACK * (qx.abs().max(qy.abs()).max(qz.abs()) + self.extent);
         let gap = |axis: usize, i: usize, q: f64| {
             let lo = self.origin[axis] + i as i64 as f64 * self.cell;
             let (below, above) = (lo - q, q - (lo + self.cell));
-            let g = if below > above { below } else { above };
+            let g = if below > above { below } else { above } - slack;
             let g = if g > 0.0 { g } else { 0.0 };
             g * g
         };
@@ -722,9 +748,15 @@ impl Halo {
             return None;
         }
         // A query in voxel v is within the half diagonal of its centre (up to rounding,
-        // covered by the relative margins), so a point within `radius` of the query is
-        // within `reach` of the centre.
-        let reach = radius * (1.0 + MARGIN) + cell * 3f64.sqrt() / 2.0 * (1.0 + 1e-9);
+        // covered by the relative margins and by a slack relative to the coordinates'
+        // magnitude, as in the main grid's gap test), so a point within `radius` of
+        // the query is within `reach` of the centre.
+        let magnitude = (0..3)
+            .map(|a| lo[a].abs().max(hi[a].abs()))
+            .fold(0.0, f64::max);
+        let reach = radius * (1.0 + MARGIN)
+            + cell * 3f64.sqrt() / 2.0 * (1.0 + 1e-9)
+            + GAP_SLACK * magnitude;
         let reach2 = reach * reach;
         // Voxel indices along `axis` whose centre is within `h` of `v` (floor and ceil
         // of the bounds, clamped: casts of non-negative values truncate, i.e. floor).
@@ -961,6 +993,71 @@ mod tests {
         }
     }
 
+    /// The grid query equals brute force at extreme scales: radii far below the
+    /// coordinates' rounding (where an inconsistent voxel map or an unslacked column
+    /// gap would skip a point at distance 0), coordinates near voxel edges, large
+    /// offsets, NaN queries and an empty model.
+    #[test]
+    fn grid_query_is_exact_at_extreme_scales() {
+        let mut rng = ChaCha8Rng::seed_from_u64(17);
+        let mut out = Neighbours::default();
+        for offset in [0.0, 1e3, 1e8, -1e10] {
+            // Coordinates on and next to the edges of 1 cm and 3.7 cm voxels.
+            let mut points: Vec<[f64; 3]> = Vec::new();
+            for i in 0..400 {
+                let edge = f64::from(i / 4) * if i % 4 < 2 { 0.01 } else { 0.037 };
+                let v = if i % 2 == 0 {
+                    edge
+                } else {
+                    edge * (1.0 - f64::EPSILON)
+                };
+                let c = [
+                    v,
+                    0.35 + rng.gen_range(-0.02..0.02),
+                    0.399_999_999_999_999_97,
+                ];
+                points.push(c.map(|x| x + offset));
+            }
+            for cell in [0.01, 0.037] {
+                let index = test_index(&points, cell);
+                for q in 0..points.len() {
+                    let query = if q % 5 == 4 {
+                        [f64::NAN, points[q][1], points[q][2]]
+                    } else {
+                        points[q]
+                    };
+                    for (k, r, cached) in [
+                        (3, 1e-17, false),
+                        (3, 1e-12, false),
+                        (10, 1e-3, false),
+                        (10, 0.02, false),
+                        (10, 0.02, true),
+                    ] {
+                        // The halo lists are built for (and used at) 0.02.
+                        if cached {
+                            index.nearest_within_cached(&query, k, r, &mut out);
+                        } else {
+                            index.nearest_within(&query, k, r, &mut out);
+                        }
+                        let mut got: Vec<u128> = out
+                            .iter()
+                            .map(|n| key(n.distance_sq, index.slot_index()[n.slot as usize], 0))
+                            .collect();
+                        got.sort_unstable();
+                        let expected = brute(&points, &query, k, r);
+                        assert_eq!(
+                            got, expected,
+                            "offset {offset} cell {cell} r {r} halo {cached} q {q}"
+                        );
+                    }
+                }
+            }
+        }
+        let empty = test_index(&[], 0.01);
+        empty.nearest_within(&[0.0; 3], 10, 0.01, &mut out);
+        assert!(out.is_empty());
+    }
+
     /// The block append and the lane masks (vector versions in an AVX2 build) agree
     /// with their portable versions, with exact ties at the radius, NaN coordinates
     /// and every run length of a block.
@@ -988,7 +1085,11 @@ mod tests {
             assert_eq!(s[..n], sp[..n], "trial {trial}");
         }
         for _ in 0..2_000 {
-            let chunk: [u8; MASK_LANES] = std::array::from_fn(|_| rng.gen_range(0..=BUCKETS as u8));
+            // Buckets and the padding after the last entry.
+            let chunk: [u8; MASK_LANES] = std::array::from_fn(|_| match rng.gen_range(0..8) {
+                0 => BUCKET_PAD,
+                _ => rng.gen_range(0..=BUCKETS as u8),
+            });
             let v = rng.gen_range(0..=BUCKETS as u8 + 1);
             assert_eq!(lanes_below(&chunk, v), lanes_below_portable(&chunk, v));
         }
