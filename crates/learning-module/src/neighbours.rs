@@ -1053,6 +1053,23 @@ mod tests {
                 }
             }
         }
+        // A span far beyond usize voxels (the voxel doubles until the grid fits).
+        let far = [
+            [0.0, 0.0, 0.0],
+            [1e300, 0.0, 0.0],
+            [-1e300, 1.0, 2.0],
+            [0.005, 0.0, 0.0],
+        ];
+        let index = test_index(&far, 0.01);
+        for query in far {
+            index.nearest_within(&query, 10, 0.01, &mut out);
+            let mut got: Vec<u128> = out
+                .iter()
+                .map(|n| key(n.distance_sq, index.slot_index()[n.slot as usize], 0))
+                .collect();
+            got.sort_unstable();
+            assert_eq!(got, brute(&far, &query, 10, 0.01));
+        }
         let empty = test_index(&[], 0.01);
         empty.nearest_within(&[0.0; 3], 10, 0.01, &mut out);
         assert!(out.is_empty());
