@@ -274,14 +274,15 @@ impl Neighbours {
         let mut tied = 0;
         for (c, chunk) in chunks().enumerate() {
             let base = c * MASK_LANES;
-            let mut tie = lanes_below(chunk, boundary + 1) & !lanes_below(chunk, boundary);
+            let below_boundary = lanes_below(chunk, boundary);
+            let mut tie = lanes_below(chunk, boundary + 1) & !below_boundary;
             while tie != 0 {
                 let i = base + tie.trailing_zeros() as usize;
                 candidates[tied] = (distances[i], slots[i]);
                 tied += 1;
                 tie &= tie - 1;
             }
-            let mut keep = lanes_below(chunk, boundary);
+            let mut keep = below_boundary;
             while keep != 0 {
                 let i = base + keep.trailing_zeros() as usize;
                 distances[kept] = distances[i];
@@ -561,16 +562,16 @@ impl NeighbourIndex {
                 // distances past the run, which are computed and not counted).
                 let mut j = a;
                 while j < b {
-                    let block = |c: &[f64]| -> [f64; BLOCK] {
-                        c[j..j + BLOCK].try_into().expect("padded column")
-                    };
+                    let xyz = [xs, ys, zs].map(|c| {
+                        <[f64; BLOCK]>::try_from(&c[j..j + BLOCK]).expect("padded column")
+                    });
                     let d: &mut [f64; BLOCK] = (&mut out.distance_sq[found..found + BLOCK])
                         .try_into()
                         .expect("reserved");
                     let s: &mut [u32; BLOCK] = (&mut out.slot[found..found + BLOCK])
                         .try_into()
                         .expect("reserved");
-                    found += scan.append(&block(xs), &block(ys), &block(zs), j, b - j, d, s);
+                    found += scan.append(&xyz, j, b - j, d, s);
                     j += BLOCK;
                 }
             }
@@ -583,7 +584,8 @@ impl NeighbourIndex {
 }
 
 /// The distance test and append of one block of [`BLOCK`] consecutive slots of the
-/// main grid: `(dx^2 + dy^2) + dz^2` for each (`d = p - q`, as everywhere), and the
+/// main grid (their x, y and z coordinates `xyz`, the first slot `first`):
+/// `(dx^2 + dy^2) + dz^2` for each (`d = p - q`, as everywhere), and the
 /// slots with `d2 < r2` among the first `valid` moved to the front of `d` and `s`.
 /// Returns how many. Entries past the count are overwritten scratch.
 #[derive(Debug, Clone, Copy)]
@@ -599,37 +601,32 @@ impl BlockScan {
 
     /// Without vector instructions: [`Self::append_portable`].
     #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
-    #[allow(clippy::too_many_arguments)]
     #[inline]
     fn append(
         &self,
-        x: &[f64; BLOCK],
-        y: &[f64; BLOCK],
-        z: &[f64; BLOCK],
+        xyz: &[[f64; BLOCK]; 3],
         first: usize,
         valid: usize,
         d: &mut [f64; BLOCK],
         s: &mut [u32; BLOCK],
     ) -> usize {
-        self.append_portable(x, y, z, first, valid, d, s)
+        self.append_portable(xyz, first, valid, d, s)
     }
 
     /// Portable version: a branch-free append, every candidate written, the count
     /// advanced only for those in radius and in the run (`n <= t < BLOCK`).
     #[cfg(any(test, not(all(target_arch = "x86_64", target_feature = "avx2"))))]
-    #[allow(clippy::too_many_arguments)]
     #[inline]
     fn append_portable(
         &self,
-        x: &[f64; BLOCK],
-        y: &[f64; BLOCK],
-        z: &[f64; BLOCK],
+        xyz: &[[f64; BLOCK]; 3],
         first: usize,
         valid: usize,
         d: &mut [f64; BLOCK],
         s: &mut [u32; BLOCK],
     ) -> usize {
         let [qx, qy, qz] = self.query;
+        let [x, y, z] = xyz;
         let mut n = 0;
         for t in 0..BLOCK {
             let dx = x[t] - qx;
@@ -647,13 +644,10 @@ impl BlockScan {
     /// same bits), the in-radius mask, and a table permutation that packs the selected
     /// distances and slots to the front of one vector store each.
     #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-    #[allow(clippy::too_many_arguments)]
     #[inline]
     fn append(
         &self,
-        x: &[f64; BLOCK],
-        y: &[f64; BLOCK],
-        z: &[f64; BLOCK],
+        xyz: &[[f64; BLOCK]; 3],
         first: usize,
         valid: usize,
         d: &mut [f64; BLOCK],
@@ -661,6 +655,7 @@ impl BlockScan {
     ) -> usize {
         use safe_arch::*;
         let [qx, qy, qz] = self.query;
+        let [x, y, z] = xyz;
         let dx = sub_m256d(load_unaligned_m256d(x), set_splat_m256d(qx));
         let dy = sub_m256d(load_unaligned_m256d(y), set_splat_m256d(qy));
         let dz = sub_m256d(load_unaligned_m256d(z), set_splat_m256d(qz));
@@ -927,6 +922,22 @@ mod tests {
         )
     }
 
+    /// The keys of a query's result in [`brute`]'s form, sorted, after checking that
+    /// each squared distance is the one brute force computes.
+    fn found_keys(index: &NeighbourIndex, out: &Neighbours, query: &[f64; 3]) -> Vec<u128> {
+        let mut keys: Vec<u128> = out
+            .iter()
+            .map(|n| {
+                let p = index.location(n.slot);
+                let d = [p[0] - query[0], p[1] - query[1], p[2] - query[2]];
+                assert_eq!(n.distance_sq, d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+                key(n.distance_sq, index.slot_index()[n.slot as usize], 0)
+            })
+            .collect();
+        keys.sort_unstable();
+        keys
+    }
+
     fn brute(points: &[[f64; 3]], q: &[f64; 3], k: usize, radius: f64) -> Vec<u128> {
         let mut keys: Vec<u128> = points
             .iter()
@@ -976,16 +987,7 @@ mod tests {
                         } else {
                             index.nearest_within(&query, k, r, &mut out);
                         }
-                        let mut got: Vec<u128> = out
-                            .iter()
-                            .map(|n| {
-                                let p = index.location(n.slot);
-                                let d = [p[0] - query[0], p[1] - query[1], p[2] - query[2]];
-                                assert_eq!(n.distance_sq, d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
-                                key(n.distance_sq, index.slot_index()[n.slot as usize], 0)
-                            })
-                            .collect();
-                        got.sort_unstable();
+                        let got = found_keys(&index, &out, &query);
                         assert_eq!(got, brute(&points, &query, k, r), "cell {cell} k {k} r {r}");
                     }
                 }
@@ -1039,11 +1041,7 @@ mod tests {
                         } else {
                             index.nearest_within(&query, k, r, &mut out);
                         }
-                        let mut got: Vec<u128> = out
-                            .iter()
-                            .map(|n| key(n.distance_sq, index.slot_index()[n.slot as usize], 0))
-                            .collect();
-                        got.sort_unstable();
+                        let got = found_keys(&index, &out, &query);
                         let expected = brute(&points, &query, k, r);
                         assert_eq!(
                             got, expected,
@@ -1063,11 +1061,7 @@ mod tests {
         let index = test_index(&far, 0.01);
         for query in far {
             index.nearest_within(&query, 10, 0.01, &mut out);
-            let mut got: Vec<u128> = out
-                .iter()
-                .map(|n| key(n.distance_sq, index.slot_index()[n.slot as usize], 0))
-                .collect();
-            got.sort_unstable();
+            let got = found_keys(&index, &out, &query);
             assert_eq!(got, brute(&far, &query, 10, 0.01));
         }
         let empty = test_index(&[], 0.01);
@@ -1089,13 +1083,13 @@ mod tests {
         for trial in 0..20_000 {
             let query = [0, 1, 2].map(|_| value(&mut rng));
             let scan = BlockScan::new(&query, 1.0);
-            let [x, y, z] = [0, 1, 2].map(|_| [0, 1, 2, 3].map(|_| value(&mut rng)));
+            let xyz = [0, 1, 2].map(|_| [0, 1, 2, 3].map(|_| value(&mut rng)));
             let first = rng.gen_range(0..1usize << 33) & (u32::MAX as usize);
             let valid = rng.gen_range(1..=BLOCK + 2);
             let (mut d, mut s) = ([0.0; BLOCK], [0u32; BLOCK]);
             let (mut dp, mut sp) = ([0.0; BLOCK], [0u32; BLOCK]);
-            let n = scan.append(&x, &y, &z, first, valid, &mut d, &mut s);
-            let np = scan.append_portable(&x, &y, &z, first, valid, &mut dp, &mut sp);
+            let n = scan.append(&xyz, first, valid, &mut d, &mut s);
+            let np = scan.append_portable(&xyz, first, valid, &mut dp, &mut sp);
             assert_eq!(n, np, "trial {trial}");
             let bits = |d: &[f64]| d.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&d[..n]), bits(&dp[..n]), "trial {trial}");
