@@ -95,6 +95,7 @@ fn summary(store: &Arc<ModelStore>, states: &[State], threads: usize, burst: boo
 }
 
 fn bench(c: &mut Criterion) {
+    println!("machine: {}", support::bench_memory::machine());
     let mut rng = ChaCha8Rng::seed_from_u64(77);
     let (store, walk_cloud) = memory(&mut rng);
     let store = Arc::new(store);

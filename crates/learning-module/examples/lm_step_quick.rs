@@ -182,6 +182,7 @@ fn main() {
         a.split(',').map(|t| t.parse().unwrap()).collect()
     });
     let steps: usize = args.get(3).map_or(EPISODE_STEPS, |a| a.parse().unwrap());
+    println!("machine: {}", bench_memory::machine());
     let mut rng = ChaCha8Rng::seed_from_u64(77);
     let (store, cloud) = bench_memory::memory(objects, points, &mut rng);
     let store = Arc::new(store);

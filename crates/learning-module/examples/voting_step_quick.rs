@@ -119,6 +119,7 @@ fn main() {
     let lm_counts = list(0, &[1, 2, 4, 8, 16]);
     let threads = list(1, &[1, 2]);
     let steps: usize = args.get(2).map_or(36, |a| a.parse().expect("a step count"));
+    println!("machine: {}", bench_memory::machine());
     let mut rng = ChaCha8Rng::seed_from_u64(77);
     let (store, cloud) = bench_memory::memory(77, 2000, &mut rng);
     let store = Arc::new(store);
