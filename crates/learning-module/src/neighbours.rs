@@ -64,14 +64,12 @@ const BUCKETS: usize = 32;
 const MASK_LANES: usize = 32;
 const BUCKET_PAD: u8 = 127;
 
-/// Bit `i` set when `chunk[i] < v` (buckets and `v` at most 127).
+/// Without vector instructions, [`lanes_below`] is the portable loop.
 #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
-#[inline]
-fn lanes_below(chunk: &[u8; MASK_LANES], v: u8) -> u32 {
-    lanes_below_portable(chunk, v)
-}
+use lanes_below_portable as lanes_below;
 
-/// [`lanes_below`] without vector instructions.
+/// Bit `i` set when `chunk[i] < v` (buckets and `v` at most 127), without vector
+/// instructions.
 #[cfg(any(test, not(all(target_arch = "x86_64", target_feature = "avx2"))))]
 #[inline]
 fn lanes_below_portable(chunk: &[u8; MASK_LANES], v: u8) -> u32 {
@@ -571,7 +569,7 @@ impl NeighbourIndex {
                     let s: &mut [u32; BLOCK] = (&mut out.slot[found..found + BLOCK])
                         .try_into()
                         .expect("reserved");
-                    found += scan.append(&xyz, j, b - j, d, s);
+                    found += append_block(&scan, &xyz, j, b - j, d, s);
                     j += BLOCK;
                 }
             }
@@ -583,11 +581,8 @@ impl NeighbourIndex {
     }
 }
 
-/// The distance test and append of one block of [`BLOCK`] consecutive slots of the
-/// main grid (their x, y and z coordinates `xyz`, the first slot `first`):
-/// `(dx^2 + dy^2) + dz^2` for each (`d = p - q`, as everywhere), and the
-/// slots with `d2 < r2` among the first `valid` moved to the front of `d` and `s`.
-/// Returns how many. Entries past the count are overwritten scratch.
+/// A query of the main grid's scan: the point and the squared radius that
+/// [`append_block`] tests each block against.
 #[derive(Debug, Clone, Copy)]
 struct BlockScan {
     query: [f64; 3],
@@ -598,88 +593,82 @@ impl BlockScan {
     fn new(query: &[f64; 3], r2: f64) -> Self {
         Self { query: *query, r2 }
     }
+}
 
-    /// Without vector instructions: [`Self::append_portable`].
-    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
-    #[inline]
-    fn append(
-        &self,
-        xyz: &[[f64; BLOCK]; 3],
-        first: usize,
-        valid: usize,
-        d: &mut [f64; BLOCK],
-        s: &mut [u32; BLOCK],
-    ) -> usize {
-        self.append_portable(xyz, first, valid, d, s)
-    }
+/// Without vector instructions, [`append_block`] is the portable loop.
+#[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+use append_block_portable as append_block;
 
-    /// Portable version: a branch-free append, every candidate written, the count
-    /// advanced only for those in radius and in the run (`n <= t < BLOCK`).
-    #[cfg(any(test, not(all(target_arch = "x86_64", target_feature = "avx2"))))]
-    #[inline]
-    fn append_portable(
-        &self,
-        xyz: &[[f64; BLOCK]; 3],
-        first: usize,
-        valid: usize,
-        d: &mut [f64; BLOCK],
-        s: &mut [u32; BLOCK],
-    ) -> usize {
-        let [qx, qy, qz] = self.query;
-        let [x, y, z] = xyz;
-        let mut n = 0;
-        for t in 0..BLOCK {
-            let dx = x[t] - qx;
-            let dy = y[t] - qy;
-            let dz = z[t] - qz;
-            let d2 = dx * dx + dy * dy + dz * dz;
-            d[n % BLOCK] = d2;
-            s[n % BLOCK] = (first + t) as u32;
-            n += usize::from((d2 < self.r2) & (t < valid));
-        }
-        n
+/// The distance test and append of one block of [`BLOCK`] consecutive slots of the
+/// main grid (their x, y and z coordinates `xyz`, the first slot `first`) for `scan`:
+/// `(dx^2 + dy^2) + dz^2` for each (`d = p - q`, as everywhere), and the slots with
+/// `d2 < r2` among the first `valid` moved to the front of `d` and `s`. Returns how
+/// many. Entries past the count are overwritten scratch.
+///
+/// Portable version: a branch-free append, every candidate written, the count
+/// advanced only for those in radius and in the run (`n <= t < BLOCK`).
+#[cfg(any(test, not(all(target_arch = "x86_64", target_feature = "avx2"))))]
+#[inline]
+fn append_block_portable(
+    scan: &BlockScan,
+    xyz: &[[f64; BLOCK]; 3],
+    first: usize,
+    valid: usize,
+    d: &mut [f64; BLOCK],
+    s: &mut [u32; BLOCK],
+) -> usize {
+    let [qx, qy, qz] = scan.query;
+    let [x, y, z] = xyz;
+    let mut n = 0;
+    for t in 0..BLOCK {
+        let dx = x[t] - qx;
+        let dy = y[t] - qy;
+        let dz = z[t] - qz;
+        let d2 = dx * dx + dy * dy + dz * dz;
+        d[n % BLOCK] = d2;
+        s[n % BLOCK] = (first + t) as u32;
+        n += usize::from((d2 < scan.r2) & (t < valid));
     }
+    n
+}
 
-    /// AVX2 version: the four distances in one vector (the same operations, so the
-    /// same bits), the in-radius mask, and a table permutation that packs the selected
-    /// distances and slots to the front of one vector store each.
-    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-    #[inline]
-    fn append(
-        &self,
-        xyz: &[[f64; BLOCK]; 3],
-        first: usize,
-        valid: usize,
-        d: &mut [f64; BLOCK],
-        s: &mut [u32; BLOCK],
-    ) -> usize {
-        use safe_arch::*;
-        let [qx, qy, qz] = self.query;
-        let [x, y, z] = xyz;
-        let dx = sub_m256d(load_unaligned_m256d(x), set_splat_m256d(qx));
-        let dy = sub_m256d(load_unaligned_m256d(y), set_splat_m256d(qy));
-        let dz = sub_m256d(load_unaligned_m256d(z), set_splat_m256d(qz));
-        let d2 = add_m256d(
-            add_m256d(mul_m256d(dx, dx), mul_m256d(dy, dy)),
-            mul_m256d(dz, dz),
-        );
-        // Ordered, non-signalling `<`: NaN is never in radius, as with `d2 < r2`.
-        let inside =
-            cmp_op_mask_m256d::<{ cmp_op!(LessThanOrdered) }>(d2, set_splat_m256d(self.r2));
-        let mask = (move_mask_m256d(inside) as usize) & VALID_LANES[valid.min(BLOCK)];
-        let packed =
-            shuffle_av_i32_all_m256(cast_to_m256_from_m256d(d2), m256i::from(PACK_F64[mask]));
-        store_unaligned_m256d(d, cast_to_m256d_from_m256(packed));
-        // Slots as 32-bit lanes: the same bits for any slot below 2^32.
-        let slots = add_i32_m128i(
-            set_splat_i32_m128i(first as i32),
-            m128i::from([0i32, 1, 2, 3]),
-        );
-        let packed =
-            shuffle_av_f32_all_m128(cast_to_m128_from_m128i(slots), m128i::from(PACK_U32[mask]));
-        *s = <[u32; BLOCK]>::from(cast_to_m128i_from_m128(packed));
-        mask.count_ones() as usize
-    }
+/// [`append_block_portable`]'s AVX2 version: the four distances in one vector (the
+/// same operations, so the same bits), the in-radius mask, and a table permutation
+/// that packs the selected distances and slots to the front of one vector store each.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline]
+fn append_block(
+    scan: &BlockScan,
+    xyz: &[[f64; BLOCK]; 3],
+    first: usize,
+    valid: usize,
+    d: &mut [f64; BLOCK],
+    s: &mut [u32; BLOCK],
+) -> usize {
+    use safe_arch::*;
+    let [qx, qy, qz] = scan.query;
+    let [x, y, z] = xyz;
+    let dx = sub_m256d(load_unaligned_m256d(x), set_splat_m256d(qx));
+    let dy = sub_m256d(load_unaligned_m256d(y), set_splat_m256d(qy));
+    let dz = sub_m256d(load_unaligned_m256d(z), set_splat_m256d(qz));
+    let d2 = add_m256d(
+        add_m256d(mul_m256d(dx, dx), mul_m256d(dy, dy)),
+        mul_m256d(dz, dz),
+    );
+    // Ordered, non-signalling `<`: NaN is never in radius, as with `d2 < r2`.
+    let inside = cmp_op_mask_m256d::<{ cmp_op!(LessThanOrdered) }>(d2, set_splat_m256d(scan.r2));
+    let mask = (move_mask_m256d(inside) as usize) & VALID_LANES[valid.min(BLOCK)];
+    let packed = shuffle_av_i32_all_m256(cast_to_m256_from_m256d(d2), m256i::from(PACK_F64[mask]));
+    store_unaligned_m256d(d, cast_to_m256d_from_m256(packed));
+    // Slots as 32-bit lanes: the same bits for any slot below 2^32.
+    let slots = add_i32_m128i(
+        set_splat_i32_m128i(first as i32),
+        m128i::from([0i32, 1, 2, 3]),
+    );
+    let packed =
+        shuffle_av_f32_all_m128(cast_to_m128_from_m128i(slots), m128i::from(PACK_U32[mask]));
+    *s = <[u32; BLOCK]>::from(cast_to_m128i_from_m128(packed));
+    mask.count_ones() as usize
 }
 
 /// The lanes of a block that lie in the run, by the number that do (1 to 4).
@@ -1088,8 +1077,8 @@ mod tests {
             let valid = rng.gen_range(1..=BLOCK + 2);
             let (mut d, mut s) = ([0.0; BLOCK], [0u32; BLOCK]);
             let (mut dp, mut sp) = ([0.0; BLOCK], [0u32; BLOCK]);
-            let n = scan.append(&xyz, first, valid, &mut d, &mut s);
-            let np = scan.append_portable(&xyz, first, valid, &mut dp, &mut sp);
+            let n = append_block(&scan, &xyz, first, valid, &mut d, &mut s);
+            let np = append_block_portable(&scan, &xyz, first, valid, &mut dp, &mut sp);
             assert_eq!(n, np, "trial {trial}");
             let bits = |d: &[f64]| d.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&d[..n]), bits(&dp[..n]), "trial {trial}");
