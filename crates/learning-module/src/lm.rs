@@ -135,6 +135,10 @@ pub struct LearningModule {
     possible_matches: Vec<usize>,
     no_match: bool,
     symmetry_evidence: usize,
+    /// Whether the last State delivered to this LM was processed for features (Monty's
+    /// `buffer.get_last_obs_processed()`): the symmetry counter moves only then (4.5).
+    /// A step that delivers nothing (`pass_message = false`) leaves it as it was.
+    last_processed: bool,
     detection: Option<Detection>,
     /// In a multi-LM episode, this LM's current terminal state (Monty's
     /// `terminal_state` before the episode ends; a `match` can fall back) and the
@@ -167,6 +171,7 @@ impl LearningModule {
             possible_matches: Vec::new(),
             no_match: false,
             symmetry_evidence: 0,
+            last_processed: false,
             detection: None,
             individual: None,
             burst_left: 0,
@@ -202,6 +207,17 @@ impl LearningModule {
     /// The current MLH.
     pub fn mlh(&self) -> Option<&Mlh> {
         self.mlh.as_ref()
+    }
+
+    /// The possible matches (indices in memory order) after the last update or votes.
+    pub fn possible_matches(&self) -> &[usize] {
+        &self.possible_matches
+    }
+
+    /// The symmetry counter of 4.5: consecutive checks whose possible poses overlapped
+    /// the previous check's by more than 90 %.
+    pub fn symmetry_evidence(&self) -> usize {
+        self.symmetry_evidence
     }
 
     /// The episode's result once it has ended.
@@ -242,6 +258,7 @@ impl LearningModule {
             .replace(location)
             .filter(|_| self.initialised)
             .map(|last| location - last);
+        self.last_processed = observation.is_some();
         let Some(observation) = observation else {
             if let Some(d) = displacement {
                 self.hypotheses.iter_mut().for_each(|h| h.displace(&d));
@@ -549,25 +566,32 @@ impl LearningModule {
         })
     }
 
-    /// ALGORITHM.md 4.5: compares this check's possible poses with the flagged ones of
-    /// the previous check, updates the counter and the flags.
+    /// ALGORITHM.md 4.5 (`_check_for_symmetry`): compares this check's possible poses
+    /// with the flagged ones of the previous check and updates the counter, but only
+    /// when this LM processed the step (an LM of several is checked on steps when only
+    /// others did); then flags this check's poses.
     fn update_symmetry(&mut self, m: usize, now: &[usize]) -> bool {
         let h = &mut self.hypotheses[m];
         let previous = h.possible().iter().filter(|p| **p).count();
-        if previous > 0 {
-            let overlap = now.iter().filter(|&&k| h.possible()[k]).count();
-            if overlap as f64 / now.len() as f64 > 0.9 {
-                self.symmetry_evidence += 1;
-            } else {
-                self.symmetry_evidence = 0;
+        let symmetric = if previous == 0 {
+            self.symmetry_evidence >= self.config.required_symmetry_evidence
+        } else {
+            if self.last_processed {
+                let overlap = now.iter().filter(|&&k| h.possible()[k]).count();
+                if overlap as f64 / now.len() as f64 > 0.9 {
+                    self.symmetry_evidence += 1;
+                } else {
+                    self.symmetry_evidence = 0;
+                }
             }
-        }
+            self.symmetry_evidence >= self.config.required_symmetry_evidence
+        };
         let flags = h.possible_mut();
         flags.fill(false);
         for &k in now {
             flags[k] = true;
         }
-        self.symmetry_evidence >= self.config.required_symmetry_evidence
+        symmetric
     }
 
     fn clear_possible_flags(&mut self) {

@@ -1,0 +1,136 @@
+//! Issue 19, items 2 and 3 (ALGORITHM.md 4.5, Monty's `_check_for_symmetry`): in a
+//! multi-LM episode the symmetry counter of an LM moves only on steps it processed, and
+//! a check without a previous possible set never declares symmetry.
+
+mod support;
+
+use std::sync::Arc;
+
+use cmp_messages::geometry::sample_uniform_rotation;
+use cmp_messages::State;
+use learning_module::voting::{VotingConfig, VotingLms};
+use learning_module::{LearnerConfig, LearningModule, LmConfig, ModelStore, TerminalState};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use support::*;
+
+fn memory(rng: &mut ChaCha8Rng) -> Arc<ModelStore> {
+    Arc::new(learn_objects(
+        &[mug(), rounded_box(), cylinder()],
+        &LearnerConfig::default(),
+        2,
+        1000,
+        rng,
+    ))
+}
+
+/// An LM that can match only by symmetry (a zero location spread is never "resolved",
+/// 4.4) after `min_eval_steps` = 5, with the given counter target.
+fn symmetry_only(required_symmetry_evidence: usize) -> LmConfig {
+    let mut c = LmConfig::default();
+    c.terminal.min_eval_steps = 5;
+    c.path_similarity_threshold = 0.0;
+    c.required_symmetry_evidence = required_symmetry_evidence;
+    c
+}
+
+/// The same location, nothing for the evidence update (an off-object or filtered patch).
+fn location_only(mut state: State) -> State {
+    state.process_features_in_lm = false;
+    state
+}
+
+/// Two LMs on one walk over the mug: LM 0 processes every step and can never match;
+/// LM 1 processes until it is checked with one possible match and flagged poses, then
+/// gets location-only States. Returns the episode and LM 1's counter at the switch.
+struct Run {
+    lms: VotingLms,
+    switched_at: usize,
+    counter_at_switch: usize,
+}
+
+fn run(lm1_required: usize, min_lms_match: usize, steps: usize, seed: u64) -> Run {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let store = memory(&mut rng);
+    let lms = vec![
+        LearningModule::new(symmetry_only(usize::MAX), store.clone()).unwrap(),
+        LearningModule::new(symmetry_only(lm1_required), store.clone()).unwrap(),
+    ];
+    let voting = VotingConfig {
+        min_lms_match,
+        ..VotingConfig::default()
+    };
+    let mut lms = VotingLms::new(lms, voting).unwrap();
+    let object = mug();
+    let cloud = object.sample(20_000, &mut rng);
+    let body_from_model = sample_uniform_rotation(&mut rng);
+    let path = surface_walk(&cloud, steps, &mut rng);
+    let mut switched: Option<(usize, usize)> = None;
+    for (t, p) in path.iter().enumerate() {
+        let state = state_of(p, &body_from_model, &object_position());
+        let second = if switched.is_some() {
+            location_only(state.clone())
+        } else {
+            state.clone()
+        };
+        let done = lms.step(&[state, second]).unwrap().done;
+        assert!(
+            !done || switched.is_some(),
+            "the episode ended at step {t} before LM 1 was switched"
+        );
+        if done {
+            break;
+        }
+        let lm1 = &lms.lms()[1];
+        let flagged = lm1
+            .possible_matches()
+            .first()
+            .is_some_and(|&m| lm1.hypotheses(m).possible().iter().any(|p| *p));
+        if switched.is_none() && lm1.possible_matches().len() == 1 && flagged {
+            switched = Some((t, lm1.symmetry_evidence()));
+        }
+    }
+    let (switched_at, counter_at_switch) = switched.expect("LM 1 reached one possible match");
+    Run {
+        lms,
+        switched_at,
+        counter_at_switch,
+    }
+}
+
+/// Location-only steps of an LM after `min_eval_steps` leave its counter where it was,
+/// while the other LM's processed steps keep the episode's checks running.
+#[test]
+fn location_only_steps_never_increment_the_symmetry_counter() {
+    let r = run(usize::MAX, 2, 60, 19);
+    let lm1 = &r.lms.lms()[1];
+    eprintln!(
+        "switched at step {} with counter {}; after 60 steps: counter {}, {} processed steps",
+        r.switched_at,
+        r.counter_at_switch,
+        lm1.symmetry_evidence(),
+        lm1.lm_steps()
+    );
+    assert!(r.switched_at + 30 < 60, "too few location-only steps");
+    assert_eq!(lm1.lm_steps(), r.switched_at + 1);
+    assert_eq!(lm1.symmetry_evidence(), r.counter_at_switch);
+}
+
+/// With one match enough to end the episode, an LM whose patch stops processing
+/// features cannot end it by symmetry: its counter never reaches 5.
+#[test]
+fn an_lm_that_stops_processing_cannot_end_the_episode_by_symmetry() {
+    let r = run(5, 1, 60, 19);
+    assert!(r.counter_at_switch < 5);
+    assert!(
+        !r.lms.is_done(),
+        "the episode ended with LM 1 in {:?}",
+        r.lms.lms()[1].detection().map(|d| d.terminal_state)
+    );
+    for lm in r.lms.lms() {
+        assert_ne!(
+            lm.detection().map(|d| d.terminal_state),
+            Some(TerminalState::Match)
+        );
+    }
+}
