@@ -569,12 +569,14 @@ impl LearningModule {
     /// ALGORITHM.md 4.5 (`_check_for_symmetry`): compares this check's possible poses
     /// with the flagged ones of the previous check and updates the counter, but only
     /// when this LM processed the step (an LM of several is checked on steps when only
-    /// others did); then flags this check's poses.
+    /// others did); then flags this check's poses. Without a previous set (the first
+    /// check, or flags cleared since) there is no symmetry this time, whatever the
+    /// counter says.
     fn update_symmetry(&mut self, m: usize, now: &[usize]) -> bool {
         let h = &mut self.hypotheses[m];
         let previous = h.possible().iter().filter(|p| **p).count();
         let symmetric = if previous == 0 {
-            self.symmetry_evidence >= self.config.required_symmetry_evidence
+            false
         } else {
             if self.last_processed {
                 let overlap = now.iter().filter(|&&k| h.possible()[k]).count();
@@ -724,6 +726,19 @@ pub fn possible_matches(g: &[(usize, f64)], x_percent_threshold: f64) -> Vec<usi
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Monty's `_check_for_symmetry` returns false while there is no previous possible
+    /// set (first check, or flags cleared since), and leaves the counter alone.
+    #[test]
+    fn no_symmetry_without_a_previous_possible_set() {
+        let mut lm = LearningModule::new(LmConfig::default(), Arc::new(ModelStore::new())).unwrap();
+        lm.hypotheses = vec![Hypotheses::default()];
+        lm.symmetry_evidence = 7;
+        lm.last_processed = true;
+        assert!(7 >= lm.config.required_symmetry_evidence);
+        assert!(!lm.update_symmetry(0, &[]));
+        assert_eq!(lm.symmetry_evidence, 7);
+    }
 
     #[test]
     fn eighty_percent_threshold_is_a_fifth_of_the_mlh() {
