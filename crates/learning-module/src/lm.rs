@@ -220,6 +220,12 @@ impl LearningModule {
         self.symmetry_evidence
     }
 
+    /// In a multi-LM episode, this LM's current terminal state before the episode ends
+    /// (ALGORITHM.md 5.4; `None` while undecided).
+    pub fn individual_state(&self) -> Option<TerminalState> {
+        self.individual.as_ref().map(|(t, _)| *t)
+    }
+
     /// The episode's result once it has ended.
     pub fn detection(&self) -> Option<&Detection> {
         self.detection.as_ref()

@@ -9,10 +9,10 @@
 //! terminal checks. Each phase reads only the results of the previous one, so the
 //! parallel and serial paths give bit-identical evidence.
 //!
-//! Differences from Monty, by construction of [`LearningModule`]: an LM that has reached
-//! a terminal state freezes its detection and neither votes nor receives votes any
-//! more, and `no_match` set by [`LearningModule::check_terminal`] is final (Monty lets
-//! later votes clear it, 5.3).
+//! After the votes, every LM's possible matches, MLH and `no_match` are refreshed, with
+//! or without votes received (Monty's `update_stats_after_vote`), so `no_match` clears
+//! as soon as something is possible again (5.3). Once the episode ends every LM's
+//! detection is frozen.
 
 use std::collections::BTreeMap;
 use std::num::NonZeroUsize;
@@ -442,22 +442,27 @@ impl VotingLms {
         for (r, gain) in gains.iter_mut().enumerate() {
             // A receiver that did not process features this step ignores votes (Monty
             // `receive_votes`: last observation processed, one on object).
-            let Some(location) = states[r].location.filter(|_| results[r].processed) else {
-                continue;
-            };
             let received: Vec<&Vote> = self
                 .config
                 .senders(r, n)
                 .into_iter()
                 .filter_map(|s| votes[s].as_ref())
                 .collect();
-            if !received.is_empty() {
-                *gain = apply_votes(
-                    &mut self.lms[r],
-                    &location,
-                    &received,
-                    self.config.vote_displacement,
-                );
+            match states[r].location.filter(|_| results[r].processed) {
+                Some(location) if !received.is_empty() => {
+                    *gain = apply_votes(
+                        &mut self.lms[r],
+                        &location,
+                        &received,
+                        self.config.vote_displacement,
+                    );
+                }
+                // Monty's `update_stats_after_vote` runs for every LM on every step,
+                // votes or not: the possible matches and MLH are recomputed, and
+                // `no_match` follows them (set when nothing is possible, cleared when
+                // something is again; 5.3).
+                _ if !self.lms[r].is_done() => self.lms[r].refresh_after_votes(),
+                _ => {}
             }
         }
         // 4.4 / 5.4 (Monty `_set_step_type_and_check_if_done`): only steps on which an

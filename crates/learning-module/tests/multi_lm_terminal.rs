@@ -1,6 +1,7 @@
-//! Issue 19, items 2 and 3 (ALGORITHM.md 4.5, Monty's `_check_for_symmetry`): in a
-//! multi-LM episode the symmetry counter of an LM moves only on steps it processed, and
-//! a check without a previous possible set never declares symmetry.
+//! Issue 19, items 2 and 4: in a multi-LM episode the symmetry counter of an LM moves
+//! only on steps it processed (ALGORITHM.md 4.5, Monty's `_check_for_symmetry`), and an
+//! LM leaves `no_match` as soon as something is possible again, with or without votes
+//! (5.3, Monty's `update_stats_after_vote`).
 
 mod support;
 
@@ -9,7 +10,9 @@ use std::sync::Arc;
 use cmp_messages::geometry::sample_uniform_rotation;
 use cmp_messages::State;
 use learning_module::voting::{VotingConfig, VotingLms};
-use learning_module::{LearnerConfig, LearningModule, LmConfig, ModelStore, TerminalState};
+use learning_module::{
+    EvidenceThreshold, LearnerConfig, LearningModule, LmConfig, ModelStore, TerminalState,
+};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use support::*;
@@ -133,4 +136,58 @@ fn an_lm_that_stops_processing_cannot_end_the_episode_by_symmetry() {
             Some(TerminalState::Match)
         );
     }
+}
+
+/// An LM whose patch is carried 1 m away for a while loses evidence everywhere until
+/// nothing is possible (`no_match`, checked after `min_eval_steps`); back on the object it
+/// regains evidence and leaves `no_match` although it receives no votes.
+#[test]
+fn no_match_clears_when_something_is_possible_again_without_votes() {
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let store = memory(&mut rng);
+    let mut config = symmetry_only(usize::MAX);
+    config.evidence_threshold_config = EvidenceThreshold::All;
+    let lms = (0..2)
+        .map(|_| LearningModule::new(config.clone(), store.clone()).unwrap())
+        .collect();
+    let mut lms = VotingLms::new(lms, VotingConfig::no_votes(2)).unwrap();
+    let object = mug();
+    let cloud = object.sample(20_000, &mut rng);
+    let body_from_model = sample_uniform_rotation(&mut rng);
+    let path = surface_walk(&cloud, 60, &mut rng);
+    let away = 1..16;
+    let (mut was_no_match, mut recovered_at) = (false, None);
+    for (t, p) in path.iter().enumerate() {
+        let state = state_of(p, &body_from_model, &object_position());
+        let mut second = state.clone();
+        if away.contains(&t) {
+            second.location = second
+                .location
+                .map(|x| x + cmp_messages::Vec3::new(1.0, 0.0, 0.0));
+        }
+        assert!(
+            !lms.step(&[state, second]).unwrap().done,
+            "ended at step {t}"
+        );
+        let lm1 = &lms.lms()[1];
+        let state = lm1.individual_state();
+        if state == Some(TerminalState::NoMatch) {
+            assert!(recovered_at.is_none(), "no_match again at step {t}");
+            was_no_match = true;
+        } else if was_no_match && recovered_at.is_none() {
+            recovered_at = Some(t);
+        }
+        if t >= away.end && !lm1.possible_matches().is_empty() {
+            assert_ne!(
+                state,
+                Some(TerminalState::NoMatch),
+                "step {t}: {:?} possible, still no_match",
+                lm1.possible_matches()
+            );
+        }
+    }
+    assert!(was_no_match, "LM 1 never reached no_match");
+    let recovered_at = recovered_at.expect("LM 1 left no_match");
+    eprintln!("LM 1 left no_match at step {recovered_at}");
+    assert!(recovered_at >= away.end);
 }
