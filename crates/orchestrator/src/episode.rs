@@ -15,7 +15,6 @@ use motor_system::positioning::{GetGoodView, Positioning};
 use motor_system::salience::{look_at, SalienceSaccades};
 use motor_system::surface::{SurfaceAction, SurfaceInput, SurfacePolicy, ViewFinderReading};
 use motor_system::DistantPolicy;
-use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sensor_module::{SensorModule, SensorModuleConfig};
 use thiserror::Error;
@@ -281,9 +280,13 @@ pub fn training_episode<E: Environment>(
     let seed = crate::seeds::training_seed(config.seed, object_index, epoch);
     let mut sms = ids
         .iter()
-        .map(|id| SensorModule::new(id.clone(), training_sm_config(training.agent), seed))
+        .enumerate()
+        .map(|(i, id)| {
+            let noise_seed = crate::seeds::sensor_noise_seed(seed, i);
+            SensorModule::new(id.clone(), training_sm_config(training.agent), noise_seed)
+        })
         .collect::<Result<Vec<_>, _>>()?;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut rng = crate::seeds::policy_rng(seed);
     let placement = placement(object, rotation);
     let mut obs = env.reset(&placement).map_err(env_err)?;
     let mut env_steps = 0usize;
@@ -477,8 +480,9 @@ pub fn evaluate_episode<E: Environment>(
     let eval = &config.evaluation[spec.condition];
     let agent_id = "agent_0";
     let started = Instant::now();
-    let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
-    let mut sm = SensorModule::new(PATCH, eval_sm_config(eval), spec.seed)?;
+    let mut rng = crate::seeds::policy_rng(spec.seed);
+    let noise_seed = crate::seeds::sensor_noise_seed(spec.seed, 0);
+    let mut sm = SensorModule::new(PATCH, eval_sm_config(eval), noise_seed)?;
     let mut lm_config = config.lm.clone();
     lm_config.terminal = eval.terminal.clone();
     let mut lm = LearningModule::new(lm_config, store.clone())?;

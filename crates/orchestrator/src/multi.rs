@@ -17,8 +17,6 @@ use learning_module::stream::Outcome;
 use learning_module::voting::VotingLms;
 use learning_module::{LearningModule, ModelStore};
 use motor_system::jump::{jump_actions, jump_succeeded, undo_actions};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use sensor_module::SensorModule;
 use serde::{Deserialize, Serialize};
 
@@ -134,7 +132,7 @@ pub fn evaluate_multi_episode<E: Environment>(
     let agent_id = "agent_0";
     let ids = config.patches.ids();
     let started = Instant::now();
-    let mut rng = ChaCha8Rng::seed_from_u64(spec.seed);
+    let mut rng = crate::seeds::policy_rng(spec.seed);
     let mut lm_config = config.lm.clone();
     lm_config.terminal = eval.terminal.clone();
     let mut sms = Vec::new();
@@ -144,7 +142,7 @@ pub fn evaluate_multi_episode<E: Environment>(
         sms.push(SensorModule::new(
             id.clone(),
             eval_sm_config(eval),
-            spec.seed.wrapping_add(i as u64),
+            crate::seeds::sensor_noise_seed(spec.seed, i),
         )?);
         let store = stores
             .get(i)

@@ -2,6 +2,8 @@
 //! 8.2): `s_k = int(sha256("{seed}-eval-{k}")) mod 2^32`, then NumPy's
 //! `RandomState(s_k).uniform(0, 360, 3)` (MT19937 with the 53-bit double).
 
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use sha2::{Digest, Sha256};
 
 /// Monty's per-episode seed for global evaluation episode `k`.
@@ -16,6 +18,22 @@ pub fn episode_seed(seed: u64, k: usize) -> u32 {
 pub fn training_seed(seed: u64, object_index: usize, epoch: usize) -> u64 {
     let digest = Sha256::digest(format!("{seed}-train-{object_index}-{epoch}").as_bytes());
     u64::from_be_bytes(digest[24..32].try_into().expect("8 bytes"))
+}
+
+/// The random stream of an episode's motor policy and goal-state generator: ChaCha8
+/// seeded with the episode seed (Monty's `s_k` for evaluation, [`training_seed`] for
+/// training).
+pub fn policy_rng(episode_seed: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(episode_seed)
+}
+
+/// The seed of patch `patch`'s sensor-noise stream in the episode seeded `episode_seed`
+/// (our own scheme): the first 8 bytes of `sha256("{episode_seed}-sensor-noise-{patch}")`,
+/// so that the noise of every patch is a stream of its own, independent of the
+/// policy's ([`policy_rng`]) and of the other patches'.
+pub fn sensor_noise_seed(episode_seed: u64, patch: usize) -> u64 {
+    let digest = Sha256::digest(format!("{episode_seed}-sensor-noise-{patch}").as_bytes());
+    u64::from_be_bytes(digest[..8].try_into().expect("8 bytes"))
 }
 
 /// MT19937, as NumPy's legacy `RandomState(int)`.
@@ -86,6 +104,32 @@ pub fn random_rotations(seed: u64, count: usize) -> Vec<[f64; 3]> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The policy and every patch's noise draw different sequences (issue 19 item 5:
+    /// the sensor module and the policy were both seeded with the episode seed).
+    #[test]
+    fn policy_and_sensor_noise_streams_differ() {
+        use rand::RngCore;
+        let first = |mut rng: ChaCha8Rng| (0..8).map(|_| rng.next_u64()).collect::<Vec<_>>();
+        for k in 0..20 {
+            let seed = u64::from(episode_seed(42, k));
+            let mut streams = vec![first(policy_rng(seed))];
+            streams.extend(
+                (0..16).map(|i| first(ChaCha8Rng::seed_from_u64(sensor_noise_seed(seed, i)))),
+            );
+            for (a, x) in streams.iter().enumerate() {
+                for y in &streams[a + 1..] {
+                    assert!(
+                        x.iter().zip(y).all(|(u, v)| u != v),
+                        "episode {k}: shared draws"
+                    );
+                }
+            }
+            // Deterministic: the same seed gives the same stream.
+            assert_eq!(first(policy_rng(seed)), streams[0]);
+            assert_eq!(sensor_noise_seed(seed, 3), sensor_noise_seed(seed, 3));
+        }
+    }
 
     #[test]
     fn seeds_and_rotations_match_monty_test_vectors() {
