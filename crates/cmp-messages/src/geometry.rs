@@ -86,6 +86,56 @@ pub fn to_euler_xyz_deg(rotation: &Rot3) -> [f64; 3] {
     [a.to_degrees(), b.to_degrees(), c.to_degrees()]
 }
 
+/// The rotation SciPy 1.10's `Rotation.from_matrix(m).as_matrix()` makes of a nearly
+/// orthonormal matrix `m` (the version Monty's environment resolves to): Markley's
+/// quaternion from the largest of the diagonal and the trace, normalised, then turned
+/// back into a matrix with SciPy's formula, operation for operation. For an exact
+/// rotation it returns the same rotation up to rounding. Monty forms the MLH rotation
+/// this way before its pose test and the reported pose (ALGORITHM.md 4.4).
+pub fn orthonormalised_like_scipy(m: &Mat3) -> Rot3 {
+    let trace = m[(0, 0)] + m[(1, 1)] + m[(2, 2)];
+    let decision = [m[(0, 0)], m[(1, 1)], m[(2, 2)], trace];
+    // numpy's argmax: the first maximum.
+    let choice = (1..4).fold(0, |best, c| {
+        if decision[c] > decision[best] {
+            c
+        } else {
+            best
+        }
+    });
+    // Scalar-last [x, y, z, w], as SciPy stores it.
+    let mut q = [0.0; 4];
+    if choice == 3 {
+        q[0] = m[(2, 1)] - m[(1, 2)];
+        q[1] = m[(0, 2)] - m[(2, 0)];
+        q[2] = m[(1, 0)] - m[(0, 1)];
+        q[3] = 1.0 + trace;
+    } else {
+        let i = choice;
+        let j = (i + 1) % 3;
+        let k = (j + 1) % 3;
+        q[i] = 1.0 - trace + 2.0 * m[(i, i)];
+        q[j] = m[(j, i)] + m[(i, j)];
+        q[k] = m[(k, i)] + m[(i, k)];
+        q[3] = m[(k, j)] - m[(j, k)];
+    }
+    let norm = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+    let [x, y, z, w] = q.map(|c| c / norm);
+    let (x2, y2, z2, w2) = (x * x, y * y, z * z, w * w);
+    let (xy, zw, xz, yw, yz, xw) = (x * y, z * w, x * z, y * w, y * z, x * w);
+    Rot3::from_matrix_unchecked(Mat3::new(
+        x2 - y2 - z2 + w2,
+        2.0 * (xy - zw),
+        2.0 * (xz + yw),
+        2.0 * (xy + zw),
+        -x2 + y2 - z2 + w2,
+        2.0 * (yz - xw),
+        2.0 * (xz - yw),
+        2.0 * (yz + xw),
+        -x2 - y2 + z2 + w2,
+    ))
+}
+
 /// Geodesic distance between two rotations: the angle of `a * b^-1`, in [0, pi].
 pub fn geodesic_angle(a: &Rot3, b: &Rot3) -> f64 {
     let qa = UnitQuaternion::from_rotation_matrix(a);
@@ -260,6 +310,92 @@ impl From<PoseVectors> for [[f64; 3]; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// SciPy 1.10.1's `Rotation.from_matrix(m).as_matrix()` of slightly non-orthogonal
+    /// matrices, one per branch of Markley's decision (trace, then diagonal 1, 0, 2;
+    /// reference values printed by SciPy 1.10.1), and exact rotations kept within
+    /// rounding.
+    #[test]
+    fn orthonormalised_like_scipy_matches_scipy() {
+        let cases: [([f64; 9], [f64; 9]); 4] = [
+            (
+                [0.99, 0.05, 0.0, -0.04, 1.01, 0.02, 0.0, -0.03, 0.98],
+                [
+                    0.9989779824616742,
+                    0.04519588669484574,
+                    0.0005677875212920319,
+                    -0.04519588669484574,
+                    0.9986625449498453,
+                    0.02510882594158097,
+                    0.0005677875212920319,
+                    -0.02510882594158097,
+                    0.999684562488171,
+                ],
+            ),
+            (
+                [-0.98, 0.1, 0.02, 0.12, 0.97, 0.05, 0.01, 0.04, -0.99],
+                [
+                    -0.9937741492407028,
+                    0.11115390046340867,
+                    0.00759938896804919,
+                    0.11138496296581557,
+                    0.992747204785561,
+                    0.04523690324899552,
+                    -0.002516013915097367,
+                    0.0458017226993235,
+                    -0.9989473819334795,
+                ],
+            ),
+            (
+                [0.97, 0.1, 0.05, 0.08, -0.96, 0.2, 0.02, -0.22, -0.98],
+                [
+                    0.9951876556270883,
+                    0.09459546633294197,
+                    0.02555832225935053,
+                    0.08700925053864711,
+                    -0.9730611928937284,
+                    0.21349778735372668,
+                    0.045065734301823014,
+                    -0.21024655201331457,
+                    -0.9766091679675909,
+                ],
+            ),
+            (
+                [-0.96, 0.2, 0.05, -0.22, -0.97, 0.03, 0.04, 0.05, 1.01],
+                [
+                    -0.976518502020427,
+                    0.21152438830379588,
+                    0.040853988354704246,
+                    -0.20969168602246335,
+                    -0.9767348627064176,
+                    0.044926660090998764,
+                    0.049406599000922716,
+                    0.035304973114003,
+                    0.9981545706194915,
+                ],
+            ),
+        ];
+        for (input, scipy) in cases {
+            let got = orthonormalised_like_scipy(&Mat3::from_row_slice(&input));
+            let want = Mat3::from_row_slice(&scipy);
+            assert!(
+                (got.matrix() - want).abs().max() < 4e-16,
+                "{input:?}: {got}"
+            );
+        }
+        for angles in [
+            [10.0, 20.0, 30.0],
+            [170.0, 5.0, -60.0],
+            [0.0, 179.0, 0.0],
+            [90.0, 90.0, 90.0],
+            [180.0, 0.0, 0.0],
+            [0.0, 0.0, 180.0],
+        ] {
+            let exact = from_euler_xyz_deg(angles);
+            let got = orthonormalised_like_scipy(exact.matrix());
+            assert!((got.matrix() - exact.matrix()).norm() < 1e-14, "{angles:?}");
+        }
+    }
     use approx::assert_relative_eq;
     use proptest::prelude::*;
 

@@ -703,7 +703,9 @@ pub fn row_major(m: &Mat3) -> RowMajor3 {
 
 /// ALGORITHM.md 4.1: the candidate sensed frames of an observation, as matrices with
 /// rows `[n; d1'; d2']`. Two (`S` and `S` turned 180 degrees about n) when the pose is
-/// fully defined, otherwise `umbilical_num_poses` frames around the normal.
+/// fully defined, otherwise `umbilical_num_poses` frames around the normal,
+/// `d1' = cos(a) d1 + sin(a) d2` and `d2' = n x d1'`, the first (a = 0) included: Monty's
+/// `get_more_directions_in_plane` replaces the sensed `d2` by `n x d1` there too.
 pub fn candidate_frames(observation: &Observation, umbilical_num_poses: usize) -> Vec<Mat3> {
     let p = &observation.pose_vectors;
     if observation.pose_fully_defined {
@@ -713,9 +715,6 @@ pub fn candidate_frames(observation: &Observation, umbilical_num_poses: usize) -
     (0..umbilical_num_poses)
         .map(|i| {
             let a = std::f64::consts::TAU * i as f64 / umbilical_num_poses as f64;
-            if i == 0 {
-                return p.as_matrix();
-            }
             let d1 = p.dir1 * a.cos() + p.dir2 * a.sin();
             cmp_messages::PoseVectors::new(p.normal, d1, p.normal.cross(&d1)).as_matrix()
         })
@@ -975,5 +974,33 @@ mod tests {
         }
         let a = rotation_angle_between(&row_major(&umbilical[0]), &row_major(&umbilical[1]));
         assert!((a - std::f64::consts::FRAC_PI_4).abs() < 1e-12);
+    }
+
+    /// Monty's `get_more_directions_in_plane`: the a = 0 umbilical candidate is
+    /// `[n; d1; n x d1]`, not the sensed frame, whose d2 need not be `n x d1` (here it
+    /// points the other way and is tilted, as a noisy or left-handed sensed frame can).
+    #[test]
+    fn first_umbilical_candidate_takes_n_cross_d1() {
+        let n = Vec3::new(0.0, 0.6, 0.8);
+        let d1 = Vec3::new(1.0, 0.0, 0.0);
+        let d2 = -n.cross(&d1) + Vec3::new(0.0, 0.01, 0.0);
+        let sensed = Observation {
+            location: Vec3::zeros(),
+            pose_vectors: PoseVectors::new(n, d1, d2),
+            pose_fully_defined: false,
+            hsv: None,
+            principal_curvatures_log: None,
+        };
+        let frames = candidate_frames(&sensed, 8);
+        let want = PoseVectors::new(n, d1, n.cross(&d1)).as_matrix();
+        assert_eq!(frames[0], want);
+        for (i, f) in frames.iter().enumerate() {
+            let (n_i, d1_i, d2_i) = (
+                f.row(0).transpose(),
+                f.row(1).transpose(),
+                f.row(2).transpose(),
+            );
+            assert!((n_i.cross(&d1_i) - d2_i).norm() < 1e-15, "candidate {i}");
+        }
     }
 }

@@ -8,7 +8,7 @@
 
 use std::sync::Arc;
 
-use cmp_messages::geometry::Mat3;
+use cmp_messages::geometry::{orthonormalised_like_scipy, Mat3};
 use cmp_messages::{Rot3, State, Vec3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -17,7 +17,7 @@ use crate::config::{EvidenceThreshold, HypothesesUpdater, LmConfig};
 use crate::evidence::{relevant_curvature, FeatureEvidence, QueryFeatures};
 use crate::hypotheses::{
     burst_sample_points, candidate_frames, feature_evidence_in_slots, feature_evidence_of,
-    point_order, rotation_angle_between, to_matrix, Hypotheses, Query, RowMajor3,
+    point_order, rotation_angle_between, row_major, to_matrix, Hypotheses, Query, RowMajor3,
 };
 use crate::observation::Observation;
 use crate::store::ModelStore;
@@ -61,7 +61,10 @@ pub struct Mlh {
     pub confidence: f64,
     /// Hypothesis location in the model frame.
     pub location: Vec3,
-    /// The hypothesised object pose `body_from_model = R_k^T`.
+    /// The hypothesised object pose `body_from_model = R_k^T`, with `R_k` made a
+    /// rotation as Monty's `Rotation.from_matrix` makes it (ALGORITHM.md 4.4): the pose
+    /// the pose test compares against, the reported pose and the one the goal-state
+    /// generator uses.
     pub body_from_model: Rot3,
 }
 
@@ -427,7 +430,8 @@ impl LearningModule {
                 evidence: e,
                 confidence: (e / self.lm_steps.max(1) as f64).clamp(0.0, 1.0),
                 location: h.locations()[k].into(),
-                body_from_model: body_from_model(&h.rotations()[k]),
+                body_from_model: orthonormalised_like_scipy(&to_matrix(&h.rotations()[k]))
+                    .inverse(),
             }
         });
     }
@@ -565,9 +569,11 @@ impl LearningModule {
         let near = now.iter().all(|&k| {
             (Vec3::from(h.locations()[k]) - mean).norm() < self.config.path_similarity_threshold
         });
-        let mlh_rotation = &h.rotations()[mlh.hypothesis];
+        // Monty compares the MLH rotation, made orthonormal by SciPy, with the possible
+        // poses' stored matrices as they are.
+        let mlh_rotation = row_major(mlh.body_from_model.inverse().matrix());
         near && now.iter().all(|&k| {
-            rotation_angle_between(mlh_rotation, &h.rotations()[k])
+            rotation_angle_between(&mlh_rotation, &h.rotations()[k])
                 <= self.config.pose_similarity_threshold
         })
     }
@@ -673,8 +679,8 @@ impl LearningModule {
     }
 }
 
-/// `body_from_model = R_k^T` of a stored `model_from_body` (not re-orthonormalised,
-/// ALGORITHM.md 4.1).
+/// `body_from_model = R_k^T` of a stored `model_from_body`, as stored (not
+/// re-orthonormalised, ALGORITHM.md 4.1): the symmetric pose set of a detection.
 fn body_from_model(model_from_body: &RowMajor3) -> Rot3 {
     Rot3::from_matrix_unchecked(to_matrix(model_from_body).transpose())
 }
