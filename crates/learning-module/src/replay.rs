@@ -175,8 +175,10 @@ pub struct ReplayReport {
     pub correct: usize,
     /// `100 * correct / episodes`.
     pub accuracy_pct: f64,
-    /// Median LM steps.
+    /// Median LM steps (the paper's figure).
     pub median_steps: Option<f64>,
+    /// Mean LM steps (Monty's "Match Steps" column).
+    pub mean_steps: Option<f64>,
     /// Median LM wall time per processed env-step group over all episodes, ms.
     pub lm_step_ms_median: Option<f64>,
     /// Mean of the same, ms.
@@ -274,7 +276,8 @@ impl ReplayReport {
         writeln!(w, "accuracy              {:.2} %", self.accuracy_pct)?;
         writeln!(
             w,
-            "median steps          {}",
+            "steps                 mean {}  median {}",
+            self.mean_steps.map_or("-".into(), |v| format!("{v:.2}")),
             self.median_steps.map_or("-".into(), |v| format!("{v}"))
         )?;
         writeln!(
@@ -992,6 +995,7 @@ fn summarise(
         correct,
         accuracy_pct: percent(correct, episodes).unwrap_or(0.0),
         median_steps: median(&steps),
+        mean_steps: mean(&steps),
         lm_step_ms_median: median(all_ms),
         lm_step_ms_mean: mean(all_ms),
         train_secs_per_object: (objects > 0).then(|| train_secs / objects as f64),

@@ -244,6 +244,7 @@ fn replay_reproduces_the_run_that_wrote_the_stream() {
         "correct",
         "accuracy_pct",
         "median_steps",
+        "mean_steps",
         "lm_step_ms_median",
         "lm_step_ms_mean",
         "train_secs_per_object",

@@ -67,14 +67,16 @@ pub enum ReportError {
 }
 
 /// The columns of [`markdown_table`], in order.
-const TABLE_COLUMNS: [&str; 12] = [
+const TABLE_COLUMNS: [&str; 14] = [
     "Experiment",
     "% Correct",
     "% Used MLH",
+    "Match Steps (mean)",
     "Match Steps (median)",
+    "LM Steps (mean)",
     "LM Steps (median)",
-    "Rot. Err median (deg)",
     "Rot. Err mean (deg)",
+    "Rot. Err median (deg)",
     "Run Time (min)",
     "Ep. Time (s)",
     "Episodes",
@@ -86,8 +88,9 @@ const TABLE_COLUMNS: [&str; 12] = [
 /// (ALGORITHM.md 9.1), one row per summary, followed by one line per experiment listing
 /// its options.
 ///
-/// Percentages and rotation errors have 2 decimals, match steps are rounded to an
-/// integer, run time is in minutes with 1 decimal; a rotation error is `n/a` when no
+/// Every steps and rotation-error figure comes as a mean (Monty's `benchmarks/*.csv`
+/// columns are means) and a median (the paper's figures). Percentages and rotation
+/// errors have 2 decimals, mean steps 1, median steps are rounded to an integer, run time is in minutes with 1 decimal; a rotation error is `n/a` when no
 /// episode was scored correct, and the run time when it is not known (0, an interim
 /// report).
 pub fn markdown_table(summaries: &[ExperimentSummary]) -> String {
@@ -112,16 +115,18 @@ pub fn markdown_table(summaries: &[ExperimentSummary]) -> String {
 }
 
 /// The cells of one table row, in [`TABLE_COLUMNS`] order.
-fn table_row(summary: &ExperimentSummary) -> [String; 12] {
+fn table_row(summary: &ExperimentSummary) -> [String; 14] {
     let rotation = |deg: Option<f64>| deg.map_or_else(|| "n/a".to_owned(), |d| format!("{d:.2}"));
     [
         summary.experiment.replace('|', "\\|"),
         format!("{:.2}", summary.accuracy_pct),
         format!("{:.2}", summary.used_mlh_pct),
+        format!("{:.1}", summary.mean_match_steps),
         format!("{:.0}", summary.median_match_steps.round()),
+        format!("{:.1}", summary.mean_lm_steps),
         format!("{:.0}", summary.median_lm_steps.round()),
-        rotation(summary.rotation_error_median_deg),
         rotation(summary.rotation_error_mean_deg),
+        rotation(summary.rotation_error_median_deg),
         // An interim report does not know the run time (recorded as 0).
         if summary.wall_secs > 0.0 {
             format!("{:.1}", summary.wall_secs / 60.0)
@@ -256,6 +261,7 @@ pub(crate) mod tests {
             median_match_steps: 28.5,
             mean_match_steps: 31.25,
             median_lm_steps: 24.0,
+            mean_lm_steps: 25.5,
             rotation_error_median_deg: rotation,
             rotation_error_mean_deg: rotation.map(|r| r + 1.0),
             wall_secs: 754.0,
@@ -284,20 +290,20 @@ pub(crate) mod tests {
         let lines: Vec<&str> = text.lines().collect();
         assert_eq!(
             lines[0],
-            "| Experiment | % Correct | % Used MLH | Match Steps (median) | LM Steps (median) \
-             | Rot. Err median (deg) | Rot. Err mean (deg) | Run Time (min) | Ep. Time (s) \
-             | Episodes | LM step (ms) | Render step (ms) |"
+            "| Experiment | % Correct | % Used MLH | Match Steps (mean) | Match Steps (median) \
+             | LM Steps (mean) | LM Steps (median) | Rot. Err mean (deg) | Rot. Err median (deg) \
+             | Run Time (min) | Ep. Time (s) | Episodes | LM step (ms) | Render step (ms) |"
         );
-        assert_eq!(lines[1], format!("|{}", "---|".repeat(12)));
+        assert_eq!(lines[1], format!("|{}", "---|".repeat(14)));
         assert_eq!(
             lines[2],
-            "| base_config_10distinctobj_dist_agent | 98.57 | 2.14 | 29 | 24 | 10.29 | 11.29 \
-             | 12.6 | 5.13 | 140 | 12.35 | 2.50 |"
+            "| base_config_10distinctobj_dist_agent | 98.57 | 2.14 | 31.2 | 29 | 25.5 | 24 | 11.29 \
+             | 10.29 | 12.6 | 5.13 | 140 | 12.35 | 2.50 |"
         );
         assert_eq!(
             lines[3],
-            "| randrot_noise_10simobj_surf_agent | 100.00 | 2.14 | 29 | 24 | n/a | n/a | 12.6 \
-             | 5.13 | 140 | 12.35 | 2.50 |"
+            "| randrot_noise_10simobj_surf_agent | 100.00 | 2.14 | 31.2 | 29 | 25.5 | 24 | n/a | n/a \
+             | 12.6 | 5.13 | 140 | 12.35 | 2.50 |"
         );
         let table_rows = lines.iter().filter(|l| l.starts_with('|')).count();
         assert_eq!(table_rows, 2 + 2);
@@ -321,7 +327,7 @@ pub(crate) mod tests {
         let mut interim = summaries().remove(0);
         interim.wall_secs = 0.0;
         let text = markdown_table(&[interim]);
-        assert!(text.contains("| 11.29 | n/a | 5.13 |"), "{text}");
+        assert!(text.contains("| 10.29 | n/a | 5.13 |"), "{text}");
     }
 
     #[test]
@@ -342,7 +348,9 @@ pub(crate) mod tests {
             "accuracy_pct",
             "used_mlh_pct",
             "median_match_steps",
+            "mean_match_steps",
             "median_lm_steps",
+            "mean_lm_steps",
             "rotation_error_median_deg",
             "rotation_error_mean_deg",
             "wall_secs",

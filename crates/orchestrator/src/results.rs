@@ -148,6 +148,10 @@ pub struct ExperimentSummary {
     /// Fig. 6 steps; equal to `median_match_steps` for one LM).
     #[serde(default)]
     pub median_lm_steps: f64,
+    /// Mean over every LM of every episode of its own processed steps (equal to
+    /// `mean_match_steps` for one LM).
+    #[serde(default)]
+    pub mean_lm_steps: f64,
     /// Median rotation error over correct episodes, degrees.
     pub rotation_error_median_deg: Option<f64>,
     /// Mean rotation error over correct episodes, degrees (Monty's CSV column).
@@ -223,6 +227,7 @@ impl ExperimentSummary {
             median_match_steps: median(&steps).unwrap_or(0.0),
             mean_match_steps: mean(&steps).unwrap_or(0.0),
             median_lm_steps: median(&lm_steps).unwrap_or(0.0),
+            mean_lm_steps: mean(&lm_steps).unwrap_or(0.0),
             rotation_error_median_deg: median(&errors),
             rotation_error_mean_deg: mean(&errors),
             wall_secs,
