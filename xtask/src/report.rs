@@ -20,7 +20,26 @@ pub fn write_all(
     summaries: &[ExperimentSummary],
     episodes: &[EpisodeResult],
 ) -> Result<()> {
-    let table = markdown_table(summaries);
+    // Every figure carries where it was measured (issue 19: provenance).
+    let (machine, commit, date) = (
+        provenance::machine(),
+        provenance::commit(Path::new(env!("CARGO_MANIFEST_DIR"))),
+        provenance::utc_date(),
+    );
+    let summaries: Vec<ExperimentSummary> = summaries
+        .iter()
+        .map(|s| ExperimentSummary {
+            machine: machine.clone(),
+            commit: commit.clone(),
+            date: date.clone(),
+            ..s.clone()
+        })
+        .collect();
+    let summaries = &summaries[..];
+    let table = format!(
+        "{}\nMeasured {date} at commit {commit} on {machine}.\n",
+        markdown_table(summaries)
+    );
     println!("{table}");
     write_markdown(&out.join("summary.md"), &table)?;
     write_summary_json(&out.join("summary.json"), summaries)?;

@@ -168,6 +168,16 @@ pub struct ExperimentSummary {
     pub render_step_ms_median: f64,
     /// Options the run used (agent, policy, noise, hypothesis testing, ...).
     pub options: String,
+    /// Where the figures were measured: the machine line (CPU, logical CPUs,
+    /// last-level cache), filled in by the tool that writes the summary.
+    #[serde(default)]
+    pub machine: String,
+    /// The source commit of that tool ("-dirty" with uncommitted changes).
+    #[serde(default)]
+    pub commit: String,
+    /// The UTC date the summary was written, `YYYY-MM-DD`.
+    #[serde(default)]
+    pub date: String,
 }
 
 /// The median of `values` (mean of the middle two for an even count); `None` if empty:
@@ -236,6 +246,9 @@ impl ExperimentSummary {
             lm_step_ms_median: median(&lm).unwrap_or(0.0),
             render_step_ms_median: median(&render).unwrap_or(0.0),
             options: options.to_owned(),
+            machine: String::new(),
+            commit: String::new(),
+            date: String::new(),
         }
     }
 }

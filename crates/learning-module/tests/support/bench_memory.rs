@@ -85,29 +85,5 @@ pub const WALK_NOISE: Noise = Noise {
 /// `/sys` (each part "unknown" where those are not readable, e.g. on other systems).
 /// Timings from different CPUs of the same core count differ by 2x and more.
 pub fn machine() -> String {
-    let model = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|info| {
-            info.lines()
-                .find_map(|line| line.strip_prefix("model name"))
-                .and_then(|rest| rest.split_once(':'))
-                .map(|(_, name)| name.trim().to_owned())
-        })
-        .unwrap_or_else(|| "unknown CPU".to_owned());
-    let cpus = std::thread::available_parallelism()
-        .map_or_else(|_| "unknown".to_owned(), |n| n.to_string());
-    // The highest cache level of CPU 0.
-    let cache = (0..8)
-        .filter_map(|i| {
-            let dir = format!("/sys/devices/system/cpu/cpu0/cache/index{i}");
-            let level = std::fs::read_to_string(format!("{dir}/level")).ok()?;
-            let size = std::fs::read_to_string(format!("{dir}/size")).ok()?;
-            Some((level.trim().parse::<u32>().ok()?, size.trim().to_owned()))
-        })
-        .max_by_key(|(level, _)| *level)
-        .map_or_else(
-            || "unknown".to_owned(),
-            |(level, size)| format!("L{level} {size}"),
-        );
-    format!("{model}, {cpus} logical CPUs, last-level cache {cache}")
+    provenance::machine()
 }
