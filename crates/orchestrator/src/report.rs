@@ -270,6 +270,9 @@ pub(crate) mod tests {
             lm_step_ms_median: 12.3456,
             render_step_ms_median: 2.5,
             options: "agent=dist, noise=none".to_owned(),
+            machine: "test CPU, 2 logical CPUs".to_owned(),
+            commit: "0123456789ab".to_owned(),
+            date: "2026-12-23".to_owned(),
         }
     }
 
@@ -357,6 +360,9 @@ pub(crate) mod tests {
             "episode_secs_mean",
             "lm_step_ms_median",
             "render_step_ms_median",
+            "machine",
+            "commit",
+            "date",
         ] {
             assert!(
                 objects.iter().all(|o| o.get(key).is_some()),
