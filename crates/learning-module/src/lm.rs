@@ -670,12 +670,14 @@ impl LearningModule {
     }
 
     /// ALGORITHM.md 5.3 after votes: recompute the MLH and the possible matches; the LM
-    /// is `no_match` exactly when nothing is possible (votes can clear it).
+    /// is `no_match` exactly when nothing is possible (votes can clear it). Before its
+    /// first processed observation it is never `no_match`: Monty starts every episode
+    /// with every object possible (`EvidenceGraphMemory.get_initial_hypotheses`).
     pub fn refresh_after_votes(&mut self) {
         self.best = self.hypotheses.par_iter().map(Hypotheses::best).collect();
         self.refresh_mlh();
         self.refresh_possible_matches();
-        self.no_match = self.possible_matches.is_empty();
+        self.no_match = self.lm_steps > 0 && self.possible_matches.is_empty();
     }
 }
 

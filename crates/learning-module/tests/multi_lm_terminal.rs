@@ -191,3 +191,32 @@ fn no_match_clears_when_something_is_possible_again_without_votes() {
     eprintln!("LM 1 left no_match at step {recovered_at}");
     assert!(recovered_at >= away.end);
 }
+
+/// An LM whose patch has not processed a feature yet is not `no_match` (Monty starts
+/// with every object possible), so it neither ends the episode as "all no_match" nor
+/// labels a timed-out episode `no_match`.
+#[test]
+fn an_lm_that_never_processed_is_not_no_match() {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let store = memory(&mut rng);
+    let lms = (0..2)
+        .map(|_| LearningModule::new(symmetry_only(usize::MAX), store.clone()).unwrap())
+        .collect();
+    let mut lms = VotingLms::new(lms, VotingConfig::default()).unwrap();
+    let object = mug();
+    let cloud = object.sample(20_000, &mut rng);
+    let body_from_model = sample_uniform_rotation(&mut rng);
+    for p in surface_walk(&cloud, 30, &mut rng) {
+        let state = state_of(&p, &body_from_model, &object_position());
+        let second = location_only(state.clone());
+        assert!(!lms.step(&[state, second]).unwrap().done);
+        assert_ne!(
+            lms.lms()[1].individual_state(),
+            Some(TerminalState::NoMatch)
+        );
+    }
+    assert!(lms.matching_steps() > 5);
+    let detections = lms.time_out();
+    assert_eq!(detections[1].terminal_state, TerminalState::TimeOut);
+    assert_eq!(lms.lms()[1].lm_steps(), 0);
+}
