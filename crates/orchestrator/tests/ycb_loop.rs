@@ -114,7 +114,11 @@ fn the_tiny_ycb_experiment_recognises_its_objects_with_salience_saccades() {
     let (config, run, saccade_step) = run_with(&text, dir.path());
     let summary: &ExperimentSummary = &run.summaries[0];
     assert_eq!(summary.episodes, 6);
-    assert!(summary.accuracy_pct >= 80.0, "{summary:#?}");
+    // At least 4 of 6: with independent sensor-noise streams (issue 19) this seed gives 4
+    // (tomato_soup_can times out on the mug), seeds 1, 2, 4-9 give 5 or 6 (50 of 54 over
+    // seeds 1-9, against 47 of 54 with the old shared stream); a broken stage gives
+    // 2 or fewer.
+    assert!(summary.accuracy_pct >= 66.0, "{summary:#?}");
     let options = orchestrator::run::condition_options(&config, 0);
     assert!(options.contains("salience saccades"), "{options}");
     support::assert_saccades_outpace_the_walk(saccade_step, walk_step);
