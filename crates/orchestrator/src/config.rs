@@ -324,6 +324,23 @@ fn default_traced() -> usize {
     3
 }
 
+/// Experiment and condition names become file names under `--out` (episodes,
+/// summaries, plots), so they are kept to a safe set: letters, digits, `_`, `-` and `.`,
+/// 1 to 100 of them, not starting with `.` (no `..`, no path separators).
+pub fn check_name(name: &str) -> Result<(), String> {
+    let safe = |c: char| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.');
+    if name.is_empty() || name.len() > 100 || name.starts_with('.') || !name.chars().all(safe) {
+        return Err(format!(
+            "'{name}' is not a usable name: expected 1 to 100 letters, digits, '_', '-' or '.', \
+             not starting with '.'"
+        ));
+    }
+    Ok(())
+}
+
+/// The most rotations a `random_N` list may ask for.
+pub const MAX_RANDOM_ROTATIONS: usize = 100_000;
+
 /// Resolves a rotation-list name.
 pub fn resolve_rotations(
     name: &str,
@@ -344,6 +361,11 @@ pub fn resolve_rotations(
                 .ok_or_else(|| {
                     format!("unknown rotation list '{other}': expected training_14, training_first_3, evaluation_5, random_N or custom")
                 })?;
+            if count > MAX_RANDOM_ROTATIONS {
+                return Err(format!(
+                    "'{other}' asks for {count} rotations: expected random_N with N at most {MAX_RANDOM_ROTATIONS}"
+                ));
+            }
             Ok(crate::seeds::random_rotations(seed, count))
         }
     }
@@ -392,6 +414,12 @@ impl ExperimentConfig {
                 .file_stem()
                 .map(|s| s.to_string_lossy().into_owned())
                 .unwrap_or_default();
+            check_name(&config.name).map_err(|message| ConfigError::Invalid {
+                path: path.to_owned(),
+                line: 0,
+                key: "name".into(),
+                message: format!("{message} (the default name is the file's stem; set `name`)"),
+            })?;
         }
         Ok(config)
     }
@@ -429,6 +457,41 @@ impl ExperimentConfig {
                 },
                 message,
             };
+        if !self.name.is_empty() {
+            check_name(&self.name).map_err(|m| invalid("", 0, "name", m))?;
+        }
+        if let Some(dup) = self
+            .objects
+            .names
+            .iter()
+            .enumerate()
+            .find_map(|(i, n)| self.objects.names[..i].contains(n).then_some(n))
+        {
+            return Err(invalid(
+                "objects",
+                0,
+                "names",
+                format!("object '{dup}' is listed twice"),
+            ));
+        }
+        let finite = |rotations: &[[f64; 3]]| {
+            rotations.iter().enumerate().find_map(|(i, r)| {
+                (!r.iter().all(|a| a.is_finite())).then(|| {
+                    format!(
+                        "rotation {i} ({r:?}) has an angle that is not a finite number of degrees"
+                    )
+                })
+            })
+        };
+        if let Some(m) = finite(&self.training.rotations_euler_xyz_deg) {
+            return Err(invalid("training", 0, "rotations_euler_xyz_deg", m));
+        }
+        for (i, eval) in self.evaluation.iter().enumerate() {
+            if let Some(m) = finite(&eval.rotations_euler_xyz_deg) {
+                return Err(invalid("evaluation", i, "rotations_euler_xyz_deg", m));
+            }
+            check_name(&eval.name).map_err(|m| invalid("evaluation", i, "name", m))?;
+        }
         match self.objects.list.as_str() {
             "all" | "distinct_10" | "similar_10" | "ycb_77" => {}
             "custom" if !self.objects.names.is_empty() => {}
@@ -667,6 +730,65 @@ rotations = "evaluation_5"
         let err = parse(&text).unwrap_err().to_string();
         assert!(err.contains("lm.max_nneighbors"), "{err}");
         assert!(err.contains(":8:"), "{err}");
+    }
+
+    /// Issue 22 items 4 and 6: names that would leave `--out`, angles that are not
+    /// numbers, an object listed twice and a rotation count that cannot be allocated
+    /// are config errors naming the line and key.
+    #[test]
+    fn unsafe_names_nan_angles_duplicate_objects_and_huge_lists_are_errors() {
+        for name in ["../../x", "a/b", ".hidden", "a b", "x\\y"] {
+            let text = MINIMAL.replace("name = \"t\"", &format!("name = {name:?}"));
+            let err = parse(&text).unwrap_err().to_string();
+            assert!(
+                err.contains("configs/t.toml:2: key 'name'") && err.contains("not a usable name"),
+                "{name}: {err}"
+            );
+        }
+        let text = MINIMAL.replace(
+            "rotations = \"evaluation_5\"",
+            "rotations = \"evaluation_5\"\nname = \"../up\"",
+        );
+        let err = parse(&text).unwrap_err().to_string();
+        assert!(err.contains(":10: key 'evaluation.name'"), "{err}");
+        for angle in ["nan", "inf", "-inf"] {
+            let text = MINIMAL.replace(
+                "rotations = \"evaluation_5\"",
+                &format!("rotations = \"custom\"\nrotations_euler_xyz_deg = [[0.0, {angle}, 0.0]]"),
+            );
+            let err = parse(&text).unwrap_err().to_string();
+            assert!(
+                err.contains(":10: key 'evaluation.rotations_euler_xyz_deg'"),
+                "{angle}: {err}"
+            );
+        }
+        let text = MINIMAL.replace(
+            "source = \"builtin\"",
+            "source = \"builtin\"\nlist = \"custom\"\nnames = [\"mug\", \"cube\", \"mug\"]",
+        );
+        let err = parse(&text).unwrap_err().to_string();
+        assert!(
+            err.contains(":6: key 'objects.names'") && err.contains("'mug' is listed twice"),
+            "{err}"
+        );
+        let text = MINIMAL.replace(
+            "rotations = \"evaluation_5\"",
+            "rotations = \"random_18446744073709551615\"",
+        );
+        let err = parse(&text).unwrap_err().to_string();
+        assert!(
+            err.contains("key 'evaluation.rotations'") && err.contains("at most 100000"),
+            "{err}"
+        );
+        // The default name is the file's stem, checked too.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("my config.toml");
+        std::fs::write(&path, MINIMAL.replace("name = \"t\"\n", "")).unwrap();
+        let err = ExperimentConfig::load(&path).unwrap_err().to_string();
+        assert!(
+            err.contains("key 'name'") && err.contains("file's stem"),
+            "{err}"
+        );
     }
 
     #[test]
