@@ -446,17 +446,37 @@ impl ExperimentConfig {
     }
 
     fn validate(&self, text: &str, path: &Path) -> Result<(), ConfigError> {
-        let invalid =
-            |table: &str, index: usize, key: &str, message: String| ConfigError::Invalid {
+        // `key` is relative to `table` (a leading "table." is dropped, as the modules'
+        // own errors name their keys in full); its line is that of its first segment in
+        // the table, or of the second in a `[table.first]` sub-table.
+        let invalid = |table: &str, index: usize, key: &str, message: String| {
+            let key = key
+                .strip_prefix(table)
+                .and_then(|k| k.strip_prefix('.'))
+                .filter(|_| !table.is_empty())
+                .unwrap_or(key);
+            let segment = |s: &str| s.split('[').next().unwrap_or(s).to_owned();
+            let segments: Vec<String> = key.split('.').map(segment).collect();
+            let sub_table = match table {
+                "" => segments[0].clone(),
+                _ => format!("{table}.{}", segments[0]),
+            };
+            let line = segments
+                .get(1)
+                .map(|second| locate(text, &sub_table, 0, second))
+                .filter(|line| *line > 0)
+                .unwrap_or_else(|| locate(text, table, index, &segments[0]));
+            ConfigError::Invalid {
                 path: path.to_owned(),
-                line: locate(text, table, index, key.rsplit('.').next().unwrap_or(key)),
+                line,
                 key: if table.is_empty() {
                     key.to_owned()
                 } else {
                     format!("{table}.{key}")
                 },
                 message,
-            };
+            }
+        };
         if !self.name.is_empty() {
             check_name(&self.name).map_err(|m| invalid("", 0, "name", m))?;
         }
@@ -638,6 +658,18 @@ impl ExperimentConfig {
         self.lm
             .validate()
             .map_err(|e| invalid("lm", 0, &e.key, e.to_string()))?;
+        // Each condition's step limits go into its LMs' config at evaluation time;
+        // checked here, before any training.
+        for (i, eval) in self.evaluation.iter().enumerate() {
+            let lm = LmConfig {
+                terminal: eval.terminal.clone(),
+                ..self.lm.clone()
+            };
+            lm.validate().map_err(|e| {
+                let key = e.key.strip_prefix("lm.").unwrap_or(&e.key).to_owned();
+                invalid("evaluation", i, &key, e.to_string())
+            })?;
+        }
         self.motor.validate().map_err(|e| {
             let key = match &e {
                 motor_system::MotorError::Config { key, .. } => *key,
@@ -789,6 +821,38 @@ rotations = "evaluation_5"
             err.contains("key 'name'") && err.contains("file's stem"),
             "{err}"
         );
+    }
+
+    /// Issue 22 item 5: a condition's `min_eval_steps` above its `max_eval_steps` is an
+    /// error at load (it was found only by the first evaluation episode, after
+    /// training), and the modules' own key errors name the line and the key once.
+    #[test]
+    fn cross_field_and_module_errors_name_line_and_key_at_load() {
+        let text = MINIMAL.replace(
+            "rotations = \"evaluation_5\"",
+            "rotations = \"evaluation_5\"\nterminal = { min_eval_steps = 50, max_eval_steps = 40, max_total_steps = 100 }",
+        );
+        let err = parse(&text).unwrap_err().to_string();
+        assert!(
+            err.contains(":10: key 'evaluation.terminal.max_eval_steps'"),
+            "{err}"
+        );
+        let text = format!("{MINIMAL}[lm]\nmax_match_distance = nan\n");
+        let err = parse(&text).unwrap_err().to_string();
+        assert!(err.contains(":11: key 'lm.max_match_distance'"), "{err}");
+        let text = format!(
+            "{MINIMAL}[lm]\nfeature_weights = {{ hsv = [1.0, -1.0, 0.5], pose_vectors = [1.0, 1.0, 1.0], principal_curvatures_log = [1.0, 1.0] }}\n"
+        );
+        let err = parse(&text).unwrap_err().to_string();
+        assert!(
+            err.contains(":11: key 'lm.feature_weights.hsv[1]'"),
+            "{err}"
+        );
+        let text = format!(
+            "{MINIMAL}[lm]\nupdater = \"burst_sampling\"\nevidence_threshold_config = \"all\"\n[lm.burst]\nwindow_size = 1\n"
+        );
+        let err = parse(&text).unwrap_err().to_string();
+        assert!(err.contains(":14: key 'lm.burst.window_size'"), "{err}");
     }
 
     #[test]
