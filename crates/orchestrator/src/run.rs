@@ -361,6 +361,22 @@ pub struct Trained {
     pub recorded: Vec<Vec<RecordedEpisode>>,
 }
 
+/// A model file (or checkpoint) must hold exactly the models of `objects`, in order:
+/// one found under this setup's name but trained on other objects is never used.
+fn check_objects(store: &ModelStore, objects: &[String], path: &Path) -> Result<(), RunError> {
+    let held: Vec<&str> = store.object_ids().collect();
+    if held.iter().copied().eq(objects.iter().map(String::as_str)) {
+        return Ok(());
+    }
+    Err(file_err(
+        path,
+        format!(
+            "holds the models of {held:?}, not of this experiment's objects {objects:?}: it was \
+             trained on other data; delete it (or pass another --models-dir) to retrain"
+        ),
+    ))
+}
+
 /// Trains (or loads from the cache) the models of `config`.
 pub fn train(
     config: &ExperimentConfig,
@@ -375,8 +391,12 @@ pub fn train(
     if model_files.iter().all(|p| p.is_file()) && !record {
         let stores = model_files
             .iter()
-            .map(|p| ModelStore::load(p).map(Arc::new))
-            .collect::<Result<Vec<_>, _>>()?;
+            .map(|p| {
+                let store = ModelStore::load(p)?;
+                check_objects(&store, &objects, p)?;
+                Ok(Arc::new(store))
+            })
+            .collect::<Result<Vec<_>, RunError>>()?;
         progress(Progress::ModelsCached { path });
         return Ok(Trained {
             stores,
@@ -414,8 +434,12 @@ pub fn train(
             if resumable(files) {
                 let stores = files
                     .iter()
-                    .map(|p| ModelStore::load(p))
-                    .collect::<Result<Vec<_>, _>>()?;
+                    .map(|p| {
+                        let store = ModelStore::load(p)?;
+                        check_objects(&store, std::slice::from_ref(object), p)?;
+                        Ok(store)
+                    })
+                    .collect::<Result<Vec<_>, RunError>>()?;
                 return Ok((stores, Vec::new()));
             }
             // The episodes of one object run in parallel too (they do not depend on

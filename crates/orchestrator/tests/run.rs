@@ -201,3 +201,42 @@ fn parallel_training_writes_the_serial_model_file() {
         );
     }
 }
+
+/// Issue 22 item 4: a model file found under this training setup's name but holding
+/// other objects' models is an error naming the file, never loaded as this setup's.
+#[test]
+fn a_model_file_of_other_objects_is_refused() {
+    let text = |names: &str| {
+        format!(
+            "name = \"t\"\n[objects]\nsource = \"builtin\"\nlist = \"custom\"\nnames = {names}\n\
+             [training]\nagent = \"distant\"\nrotations = \"custom\"\n\
+             rotations_euler_xyz_deg = [[0.0, 0.0, 0.0]]\n[[evaluation]]\nagent = \"distant\"\n\
+             rotations = \"evaluation_5\"\n"
+        )
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let p = paths(dir.path(), "out");
+    let file = |names: &str| {
+        let config = ExperimentConfig::parse(&text(names), Path::new("t.toml")).unwrap();
+        train(&config, &p, &|_| {}).unwrap();
+        let mut files: Vec<_> = std::fs::read_dir(&p.models_dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|f| f.extension().is_some_and(|x| x == "tbsm"))
+            .collect();
+        files.sort_by_key(|f| std::fs::metadata(f).unwrap().modified().unwrap());
+        (config, files.pop().unwrap())
+    };
+    let (_, mug_banana) = file(r#"["mug", "banana"]"#);
+    let (config, mug) = file(r#"["mug"]"#);
+    assert_ne!(mug, mug_banana);
+    std::fs::copy(&mug_banana, &mug).unwrap();
+    let err = train(&config, &p, &|_| {})
+        .err()
+        .expect("the wrong models are refused")
+        .to_string();
+    assert!(
+        err.contains(&mug.display().to_string()) && err.contains("trained on other data"),
+        "{err}"
+    );
+}
