@@ -500,6 +500,9 @@ pub struct StreamReader<R> {
     buffer: String,
     seen_eval: bool,
     open_episode: Option<(usize, Mode)>,
+    /// Every episode number so far: `episode` counts over the whole file, so a repeated
+    /// number is a duplicated episode, which would be counted twice.
+    seen_episodes: std::collections::HashSet<usize>,
 }
 
 impl<R: BufRead> StreamReader<R> {
@@ -511,6 +514,7 @@ impl<R: BufRead> StreamReader<R> {
             buffer: String::new(),
             seen_eval: false,
             open_episode: None,
+            seen_episodes: std::collections::HashSet::new(),
         };
         let header = this.read_header()?;
         if header.format != FORMAT {
@@ -598,6 +602,12 @@ impl<R: BufRead> StreamReader<R> {
                     return Err(
                         self.order(format!("train episode {} after an eval episode", s.episode))
                     );
+                }
+                if !self.seen_episodes.insert(s.episode) {
+                    return Err(self.order(format!(
+                        "episode {} appears a second time (episode numbers count over the whole file)",
+                        s.episode
+                    )));
                 }
                 self.seen_eval |= s.mode == Mode::Eval;
                 self.open_episode = Some((s.episode, s.mode));
@@ -731,6 +741,20 @@ mod tests {
             read_all(&unterminated),
             Err(StreamError::Order { line: 2, .. })
         ));
+        // Issue 22 item 4: a duplicated episode is an error, not counted twice.
+        let episode = concat!(
+            r#"{"t":"episode_start","episode":0,"mode":"eval","epoch":0,"object":"mug","position":[0.0,1.5,0.0]}"#,
+            "\n",
+            r#"{"t":"episode_end","episode":0,"mode":"eval","object":"mug"}"#
+        );
+        let twice = format!("{HEADER}\n{episode}\n{episode}");
+        let err = read_all(&twice).unwrap_err();
+        assert!(
+            matches!(err, StreamError::Order { line: 4, .. })
+                && err.to_string().contains("episode 0 appears a second time"),
+            "{err}"
+        );
+        assert!(read_all(&format!("{HEADER}\n{episode}")).is_ok());
     }
 
     #[test]
