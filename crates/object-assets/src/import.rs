@@ -275,6 +275,17 @@ fn appearance_of(obj_path: &Path, parsed: &ParsedObj) -> Result<Appearance, Asse
     })
 }
 
+/// True when a JPEG's last scan (after its last start-of-scan marker, FF DA) is
+/// followed by the end-of-image marker FF D9. Inside entropy-coded data every FF byte is
+/// stuffed (FF 00) or a restart marker (FF D0-D7), so FF D9 there is the real end.
+fn jpeg_is_complete(bytes: &[u8]) -> bool {
+    let last_scan = bytes
+        .windows(2)
+        .rposition(|w| w == [0xFF, 0xDA])
+        .unwrap_or(0);
+    bytes[last_scan..].windows(2).any(|w| w == [0xFF, 0xD9])
+}
+
 /// Decodes the texture (format guessed from its content), resizes it to `size`² with a
 /// triangle filter, and encodes it as an RGB PNG (MuJoCo 2.2 reads only PNG).
 fn convert_texture(
@@ -288,12 +299,22 @@ fn convert_texture(
         line: texture.line,
         source,
     };
-    let image = ImageReader::open(&texture.path)
-        .map_err(|e| decode_error(image::ImageError::IoError(e)))?
+    let bytes =
+        std::fs::read(&texture.path).map_err(|e| decode_error(image::ImageError::IoError(e)))?;
+    let reader = ImageReader::new(Cursor::new(&bytes[..]))
         .with_guessed_format()
-        .map_err(|e| decode_error(image::ImageError::IoError(e)))?
-        .decode()
-        .map_err(decode_error)?;
+        .map_err(|e| decode_error(image::ImageError::IoError(e)))?;
+    // The JPEG decoder fills a truncated scan with grey and reports no error; a whole
+    // file ends its last scan with the end-of-image marker.
+    if reader.format() == Some(image::ImageFormat::Jpeg) && !jpeg_is_complete(&bytes) {
+        return Err(decode_error(image::ImageError::Decoding(
+            image::error::DecodingError::new(
+                image::error::ImageFormatHint::Exact(image::ImageFormat::Jpeg),
+                "truncated JPEG: no end-of-image marker (FF D9) after the last scan",
+            ),
+        )));
+    }
+    let image = reader.decode().map_err(decode_error)?;
     // `DynamicImage` methods are compiled inside `image` (optimised even in dev builds);
     // the generic `imageops::resize` would be compiled here, several times slower.
     let image = if (image.width(), image.height()) == (size, size) {

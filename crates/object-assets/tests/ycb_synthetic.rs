@@ -161,6 +161,28 @@ fn corrupt_texture_names_the_texture_and_the_mtl_line() {
         matches!(err, AssetError::TextureDecode { line: 2, .. }),
         "{err:?}"
     );
+
+    // Issue 22 item 4: a truncated JPEG is an error too (the decoder fills the missing
+    // part with grey and reports none); the whole file imports.
+    let texture = image::RgbImage::from_fn(64, 64, |x, y| {
+        image::Rgb([(x * 4) as u8, (y * 4) as u8, ((x * y) % 251) as u8])
+    });
+    let mut jpeg = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 90)
+        .encode_image(&texture)
+        .unwrap();
+    f.write("001_cube/google_16k/t.jpg", &jpeg);
+    f.import("cube").expect("the whole JPEG imports");
+    let cut = f.root.path().join("cut");
+    f.write("001_cube/google_16k/t.jpg", &jpeg[..jpeg.len() * 2 / 3]);
+    let err =
+        object_assets::import_ycb(&f.ycb(), "cube", &cut, &ImportOptions { texture_size: 16 })
+            .unwrap_err();
+    assert!(
+        matches!(err, AssetError::TextureDecode { line: 2, .. })
+            && err.to_string().contains("truncated JPEG"),
+        "{err:?}"
+    );
 }
 
 #[test]
