@@ -126,7 +126,13 @@ pub fn run(options: Options) -> Result<()> {
     };
     let mut summaries = Vec::new();
     let mut episodes = Vec::new();
-    for config in &loaded {
+    let default_names = ["quick".to_string()];
+    let names = if options.configs.is_empty() {
+        &default_names[..]
+    } else {
+        &options.configs[..]
+    };
+    for (config, arg) in loaded.iter().zip(names) {
         let train_bar = Mutex::new(None::<ProgressBar>);
         let eval_bar = Mutex::new(None::<ProgressBar>);
         let name = config.name.clone();
@@ -186,8 +192,13 @@ pub fn run(options: Options) -> Result<()> {
                 }
             }
         };
-        let outcome = run_experiment(config, &paths, &progress)
-            .with_context(|| format!("running experiment '{}'", config.name))?;
+        let outcome = run_experiment(config, &paths, &progress).with_context(|| {
+            format!(
+                "running experiment '{}' of {}",
+                config.name,
+                config_path(arg).display()
+            )
+        })?;
         if let Some(bar) = eval_bar.lock().expect("progress lock").take() {
             bar.finish();
         }

@@ -338,6 +338,33 @@ pub fn check_name(name: &str) -> Result<(), String> {
     Ok(())
 }
 
+/// The candidate nearest to `name` by edit distance (ties to the first), for "did you
+/// mean" hints; `None` when nothing is within half of `name`'s length.
+pub fn closest<'a>(name: &str, candidates: impl IntoIterator<Item = &'a str>) -> Option<&'a str> {
+    let distance = |a: &str, b: &str| {
+        let b: Vec<char> = b.chars().collect();
+        let mut row: Vec<usize> = (0..=b.len()).collect();
+        for (i, ca) in a.chars().enumerate() {
+            let mut diagonal = row[0];
+            row[0] = i + 1;
+            for (j, cb) in b.iter().enumerate() {
+                let next = (diagonal + usize::from(ca != *cb))
+                    .min(row[j] + 1)
+                    .min(row[j + 1] + 1);
+                diagonal = row[j + 1];
+                row[j + 1] = next;
+            }
+        }
+        row[b.len()]
+    };
+    candidates
+        .into_iter()
+        .map(|c| (distance(name, c), c))
+        .filter(|(d, _)| *d <= name.chars().count().div_ceil(2))
+        .min_by_key(|(d, _)| *d)
+        .map(|(_, c)| c)
+}
+
 /// The most rotations a `random_N` list may ask for.
 pub const MAX_RANDOM_ROTATIONS: usize = 100_000;
 
@@ -493,6 +520,28 @@ impl ExperimentConfig {
                 "names",
                 format!("object '{dup}' is listed twice"),
             ));
+        }
+        if self.objects.source == ObjectSourceKind::Builtin && self.objects.list == "custom" {
+            let known = object_assets::builtin_object_names();
+            if let Some(unknown) = self
+                .objects
+                .names
+                .iter()
+                .find(|n| !known.contains(&n.as_str()))
+            {
+                let hint = closest(unknown, known.iter().copied())
+                    .map(|c| format!(" (did you mean '{c}'?)"))
+                    .unwrap_or_default();
+                return Err(invalid(
+                    "objects",
+                    0,
+                    "names",
+                    format!(
+                        "there is no built-in object '{unknown}'{hint}; the built-in objects are {}",
+                        known.join(", ")
+                    ),
+                ));
+            }
         }
         let finite = |rotations: &[[f64; 3]]| {
             rotations.iter().enumerate().find_map(|(i, r)| {
@@ -812,6 +861,21 @@ rotations = "evaluation_5"
             err.contains("key 'evaluation.rotations'") && err.contains("at most 100000"),
             "{err}"
         );
+        // An unknown built-in object, with the nearest name.
+        let text = MINIMAL.replace(
+            "source = \"builtin\"",
+            "source = \"builtin\"\nlist = \"custom\"\nnames = [\"mug\", \"bananna\"]",
+        );
+        let err = parse(&text).unwrap_err().to_string();
+        assert!(
+            err.contains(":6: key 'objects.names'") && err.contains("did you mean 'banana'?"),
+            "{err}"
+        );
+        assert_eq!(
+            closest("tomato_soup", ["mug", "tomato_soup_can"]),
+            Some("tomato_soup_can")
+        );
+        assert_eq!(closest("xyz", ["mug", "banana"]), None);
         // The default name is the file's stem, checked too.
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("my config.toml");

@@ -248,8 +248,21 @@ fn objects(config: &ExperimentConfig, env_config: &EnvConfig) -> Result<Vec<Stri
         .map(String::as_str)
         .collect();
     if !missing.is_empty() {
+        let missing: Vec<String> = missing
+            .iter()
+            .map(
+                |m| match crate::config::closest(m, available.iter().map(String::as_str)) {
+                    Some(c) => format!("'{m}' (did you mean '{c}'?)"),
+                    None => format!("'{m}'"),
+                },
+            )
+            .collect();
         return Err(RunError::MissingObjects {
-            source_name: format!("{:?}", config.objects.source),
+            source_name: format!(
+                "{:?} ({} objects there)",
+                config.objects.source,
+                available.len()
+            ),
             missing: missing.join(", "),
         });
     }
@@ -630,6 +643,9 @@ pub fn run_experiment(
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<ExperimentOutcome, RunError> {
     let started = Instant::now();
+    // Unknown objects are reported before anything is written, so that the corrected
+    // config can use the same results folder.
+    objects(config, &training_env_config(config, paths)?)?;
     std::fs::create_dir_all(&paths.out_dir).map_err(|e| file_err(&paths.out_dir, e))?;
     check_config_unchanged(config, &paths.out_dir)?;
     let results_path = paths.out_dir.join("episodes.jsonl");

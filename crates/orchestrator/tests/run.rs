@@ -231,10 +231,10 @@ fn a_model_file_of_other_objects_is_refused() {
     let (config, mug) = file(r#"["mug"]"#);
     assert_ne!(mug, mug_banana);
     std::fs::copy(&mug_banana, &mug).unwrap();
-    let err = train(&config, &p, &|_| {})
-        .err()
-        .expect("the wrong models are refused")
-        .to_string();
+    let Err(err) = train(&config, &p, &|_| {}) else {
+        panic!("the wrong models were loaded");
+    };
+    let err = err.to_string();
     assert!(
         err.contains(&mug.display().to_string()) && err.contains("trained on other data"),
         "{err}"
