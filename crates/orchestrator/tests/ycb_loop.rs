@@ -123,3 +123,23 @@ fn the_tiny_ycb_experiment_recognises_its_objects_with_salience_saccades() {
     assert!(options.contains("salience saccades"), "{options}");
     support::assert_saccades_outpace_the_walk(saccade_step, walk_step);
 }
+
+/// Issue 22 item 5: an object the YCB directory does not have is reported with the
+/// nearest name before anything is written, so the results folder stays free for the
+/// corrected config.
+#[test]
+fn an_unknown_ycb_object_is_named_before_the_results_folder_is_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = CONFIG.replace("\"banana\"", "\"bananna\"");
+    let config = ExperimentConfig::parse(&text, Path::new("ycb_tiny.toml")).unwrap();
+    let paths = RunPaths {
+        ycb_dir: Some(ycb_dir()),
+        ..run_paths(dir.path(), "out")
+    };
+    let Err(err) = run_experiment(&config, &paths, &|_| {}) else {
+        panic!("an unknown object ran");
+    };
+    let err = err.to_string();
+    assert!(err.contains("'bananna' (did you mean 'banana'?)"), "{err}");
+    assert!(!paths.out_dir.exists(), "the results folder was written");
+}
