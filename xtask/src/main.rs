@@ -192,14 +192,16 @@ fn replay(
     for assignment in overrides {
         options.set(assignment).map_err(anyhow::Error::msg)?;
     }
+    if let Some(path) = json {
+        safe_write::check_target(path).with_context(|| format!("--json {}", path.display()))?;
+    }
     let report = learning_module::replay::run(stream, &options)
         .with_context(|| format!("replaying {}", stream.display()))?;
     report.print_table(&mut std::io::stdout().lock())?;
     if let Some(path) = json {
         let bytes = serde_json::to_vec_pretty(&report).context("serialising the replay report")?;
-        let tmp = path.with_extension("tmp");
-        std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-        std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+        safe_write::write_atomic(path, &bytes)
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
 }

@@ -80,6 +80,11 @@ pub fn run(options: Options) -> Result<()> {
     if options.record.is_some() && loaded.len() != 1 {
         bail!("--record writes one stream: give exactly one config");
     }
+    // Checked before any work: the stream is written at the end of the run.
+    if let Some(record) = &options.record {
+        safe_write::check_target(record)
+            .with_context(|| format!("--record {}", record.display()))?;
+    }
     let defaults = default_paths(options.ycb_dir);
     let paths = RunPaths {
         cache_dir: options.cache_dir.unwrap_or(defaults.cache_dir.clone()),

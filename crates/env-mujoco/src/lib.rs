@@ -814,15 +814,10 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 /// Writes `path` through a temporary file unique to this process and call, so that
 /// environments on several threads (or processes) writing the same scene never collide.
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), EnvError> {
-    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-    let unique = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let tmp = path.with_extension(format!("tmp-{}-{unique}", std::process::id()));
-    let io = |source| EnvError::Io {
+    safe_write::write_atomic(path, bytes).map_err(|source| EnvError::Io {
         path: path.to_owned(),
         source,
-    };
-    std::fs::write(&tmp, bytes).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(io)
+    })
 }
 
 /// The default cache directory: `$TBS_CACHE_DIR`, else `target/tbs-assets` in the

@@ -23,7 +23,6 @@
 //! Saving writes a temporary file in the target directory, syncs it and renames it over
 //! the target, so a crash never leaves a half-written model file.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use cmp_messages::{PoseVectors, Rot3, Vec3};
@@ -322,15 +321,7 @@ impl ModelStore {
             path: path.to_path_buf(),
             source,
         };
-        let dir = match path.parent() {
-            Some(d) if !d.as_os_str().is_empty() => d,
-            _ => Path::new("."),
-        };
-        let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(io)?;
-        tmp.write_all(&self.to_bytes()).map_err(io)?;
-        tmp.as_file().sync_all().map_err(io)?;
-        tmp.persist(path).map_err(|e| io(e.error))?;
-        Ok(())
+        safe_write::write_atomic(path, &self.to_bytes()).map_err(io)
     }
 
     /// Loads a file written by [`Self::save`]; truncated, corrupt and wrong-version files

@@ -6,7 +6,6 @@
 //! a complete file, and since the content is a pure function of the sources, either wins.
 
 use std::fs;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::UNIX_EPOCH;
 
@@ -21,21 +20,7 @@ pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), AssetError> 
         _ => Path::new("."),
     };
     fs::create_dir_all(dir).map_err(|e| AssetError::io("create directory", dir, e))?;
-    let file_name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let mut tmp = tempfile::Builder::new()
-        .prefix(&format!(".{file_name}."))
-        .suffix(".tmp")
-        .tempfile_in(dir)
-        .map_err(|e| AssetError::io("create a temporary file in", dir, e))?;
-    tmp.write_all(bytes)
-        .and_then(|()| tmp.as_file().sync_all())
-        .map_err(|e| AssetError::io("write", tmp.path().to_path_buf(), e))?;
-    tmp.persist(path)
-        .map_err(|e| AssetError::io("rename a temporary file onto", path, e.error))?;
-    Ok(())
+    safe_write::write_atomic(path, bytes).map_err(|e| AssetError::io("write", path, e))
 }
 
 /// Creates `dir` (and its parents) if needed.

@@ -2,7 +2,7 @@
 //! stream (`../shared/docs/STREAM.md`, format version 1), so the run can be replayed
 //! through the learning module alone (`cargo xtask replay`).
 
-use std::io::BufWriter;
+use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use cmp_messages::geometry::{from_euler_xyz_deg, quat_to_wxyz};
@@ -45,8 +45,23 @@ pub fn write_stream(
     };
     let n_lms = config.patches.count.max(1);
     let shared_training = n_lms > 1 && config.training_patch_ids().len() == 1;
-    let tmp = path.with_extension("jsonl.tmp");
-    let file = std::fs::File::create(&tmp).map_err(|e| err(&e))?;
+    safe_write::write_atomic_with(path, |file| {
+        write_lines(file, config, objects, train, eval, n_lms, shared_training)
+            .map_err(|e| std::io::Error::other(e.to_string()))
+    })
+    .map_err(|e| err(&e))
+}
+
+/// The stream's lines into `file`.
+fn write_lines(
+    file: &mut std::fs::File,
+    config: &ExperimentConfig,
+    objects: &[String],
+    train: &[Vec<RecordedEpisode>],
+    eval: &[RecordedEpisode],
+    n_lms: usize,
+    shared_training: bool,
+) -> Result<(), learning_module::stream::StreamError> {
     let mut writer = StreamWriter::new(BufWriter::new(file));
     // The LM as the evaluation runs it: the condition's terminal limits; with several
     // LMs also the vote transform and `terminal.match_count`.
@@ -102,7 +117,7 @@ pub fn write_stream(
     header.vote_matrix = vote_matrix;
     header.seed = Some(config.seed);
     header.body_frame = Some("mujoco: y up, -z forward".into());
-    writer.write(&Line::Header(header)).map_err(|e| err(&e))?;
+    writer.write(&Line::Header(header))?;
     let mut number = 0usize;
     let mut write_episode =
         |writer: &mut StreamWriter<_>, mode: Mode, epoch: usize, episode: &RecordedEpisode| {
@@ -160,20 +175,17 @@ pub fn write_stream(
     for round in 0..rounds {
         for per_object in train {
             if let Some(episode) = per_object.get(round) {
-                write_episode(&mut writer, Mode::Train, train_epoch, episode)
-                    .map_err(|e| err(&e))?;
+                write_episode(&mut writer, Mode::Train, train_epoch, episode)?;
                 train_epoch += 1;
             }
         }
     }
     for (epoch, episode) in eval.iter().enumerate() {
-        write_episode(&mut writer, Mode::Eval, epoch, episode).map_err(|e| err(&e))?;
+        write_episode(&mut writer, Mode::Eval, epoch, episode)?;
     }
-    let inner = writer.finish().map_err(|e| err(&e))?;
+    let mut inner = writer.finish()?;
     inner
-        .into_inner()
-        .map_err(|e| err(&e.to_string()))?
-        .sync_all()
-        .map_err(|e| err(&e))?;
-    std::fs::rename(&tmp, path).map_err(|e| err(&e))
+        .flush()
+        .map_err(|source| learning_module::stream::StreamError::Io { line: 0, source })?;
+    Ok(())
 }

@@ -890,10 +890,7 @@ fn check_config_unchanged(config: &ExperimentConfig, out_dir: &Path) -> Result<(
             &path,
             "the config changed since this results folder was written; use another --out or delete the folder",
         )),
-        Err(_) => {
-            let tmp = path.with_extension("tmp");
-            std::fs::write(&tmp, &json).and_then(|_| std::fs::rename(&tmp, &path)).map_err(|e| file_err(&path, e))
-        }
+        Err(_) => safe_write::write_atomic(&path, json.as_bytes()).map_err(|e| file_err(&path, e)),
     }
 }
 
