@@ -374,6 +374,42 @@ pub struct Trained {
     pub recorded: Vec<Vec<RecordedEpisode>>,
 }
 
+/// Loads a cached model file or checkpoint. One that is damaged or of another format
+/// version (anything but an IO error) is moved aside as `NAME.corrupt` (`.corrupt.1`, ...
+/// when that exists) with a warning naming both files, and `None` says to train again.
+fn load_or_set_aside(path: &Path) -> Result<Option<ModelStore>, RunError> {
+    let error = match ModelStore::load(path) {
+        Ok(store) => return Ok(Some(store)),
+        Err(e @ learning_module::StoreError::Io { .. }) => return Err(e.into()),
+        Err(e) => e,
+    };
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let aside = (0..)
+        .map(|i| match i {
+            0 => path.with_file_name(format!("{name}.corrupt")),
+            i => path.with_file_name(format!("{name}.corrupt.{i}")),
+        })
+        .find(|p| !p.exists())
+        .expect("some name is free");
+    std::fs::rename(path, &aside).map_err(|e| {
+        file_err(
+            path,
+            format!(
+                "{error}; moving it aside to {} failed: {e}",
+                aside.display()
+            ),
+        )
+    })?;
+    tracing::warn!(
+        "{error}: moved it aside to {} and training these models again",
+        aside.display()
+    );
+    Ok(None)
+}
+
 /// A model file (or checkpoint) must hold exactly the models of `objects`, in order:
 /// one found under this setup's name but trained on other objects is never used.
 fn check_objects(store: &ModelStore, objects: &[String], path: &Path) -> Result<(), RunError> {
@@ -402,20 +438,22 @@ pub fn train(
     let path = model_files[0].clone();
     let record = paths.record.is_some();
     if model_files.iter().all(|p| p.is_file()) && !record {
-        let stores = model_files
+        let loaded = model_files
             .iter()
-            .map(|p| {
-                let store = ModelStore::load(p)?;
-                check_objects(&store, &objects, p)?;
-                Ok(Arc::new(store))
-            })
+            .map(|p| load_or_set_aside(p))
             .collect::<Result<Vec<_>, RunError>>()?;
-        progress(Progress::ModelsCached { path });
-        return Ok(Trained {
-            stores,
-            secs: 0.0,
-            recorded: Vec::new(),
-        });
+        // A damaged file was moved aside: train again.
+        if let Some(stores) = loaded.into_iter().collect::<Option<Vec<_>>>() {
+            for (store, p) in stores.iter().zip(&model_files) {
+                check_objects(store, &objects, p)?;
+            }
+            progress(Progress::ModelsCached { path });
+            return Ok(Trained {
+                stores: stores.into_iter().map(Arc::new).collect(),
+                secs: 0.0,
+                recorded: Vec::new(),
+            });
+        }
     }
     let rotations = resolve_rotations(
         &config.training.rotations,
@@ -445,15 +483,16 @@ pub fn train(
         .map(|(i, object)| {
             let files = &checkpoints[i];
             if resumable(files) {
-                let stores = files
+                let loaded = files
                     .iter()
-                    .map(|p| {
-                        let store = ModelStore::load(p)?;
-                        check_objects(&store, std::slice::from_ref(object), p)?;
-                        Ok(store)
-                    })
+                    .map(|p| load_or_set_aside(p))
                     .collect::<Result<Vec<_>, RunError>>()?;
-                return Ok((stores, Vec::new()));
+                if let Some(stores) = loaded.into_iter().collect::<Option<Vec<_>>>() {
+                    for (store, p) in stores.iter().zip(files) {
+                        check_objects(store, std::slice::from_ref(object), p)?;
+                    }
+                    return Ok((stores, Vec::new()));
+                }
             }
             // The episodes of one object run in parallel too (they do not depend on
             // each other), so no worker idles while the last objects finish; they are

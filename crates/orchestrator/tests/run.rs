@@ -240,3 +240,47 @@ fn a_model_file_of_other_objects_is_refused() {
         "{err}"
     );
 }
+
+/// Issue 22 item 8: a damaged model file is moved aside as `NAME.corrupt` (named in a
+/// warning) and the models are trained again, instead of an error that asks for the
+/// file to be deleted by hand.
+#[test]
+fn a_damaged_model_file_is_moved_aside_and_retrained() {
+    let text =
+        "name = \"t\"\n[objects]\nsource = \"builtin\"\nlist = \"custom\"\nnames = [\"mug\"]\n\
+                [training]\nagent = \"distant\"\nrotations = \"custom\"\n\
+                rotations_euler_xyz_deg = [[0.0, 0.0, 0.0]]\n[[evaluation]]\nagent = \"distant\"\n\
+                rotations = \"evaluation_5\"\n";
+    let config = ExperimentConfig::parse(text, Path::new("t.toml")).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let p = paths(dir.path(), "out");
+    train(&config, &p, &|_| {}).unwrap();
+    let model = std::fs::read_dir(&p.models_dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|f| f.extension().is_some_and(|x| x == "tbsm"))
+        .unwrap();
+    let good = std::fs::read(&model).unwrap();
+    let mut bad = good.clone();
+    let middle = bad.len() / 2;
+    bad[middle] ^= 0x55;
+    std::fs::write(&model, &bad).unwrap();
+    let cached = std::sync::atomic::AtomicBool::new(false);
+    train(&config, &p, &|e| {
+        if matches!(e, Progress::ModelsCached { .. }) {
+            cached.store(true, std::sync::atomic::Ordering::Relaxed);
+        }
+    })
+    .unwrap();
+    assert!(!cached.into_inner(), "the damaged file was used");
+    let aside = model.with_file_name(format!(
+        "{}.corrupt",
+        model.file_name().unwrap().to_string_lossy()
+    ));
+    assert_eq!(std::fs::read(&aside).unwrap(), bad);
+    assert_eq!(
+        std::fs::read(&model).unwrap(),
+        good,
+        "retraining gives the same file"
+    );
+}
