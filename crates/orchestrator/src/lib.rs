@@ -8,6 +8,7 @@
 
 pub mod config;
 pub mod episode;
+pub mod lock;
 pub mod multi;
 pub mod record;
 pub mod report;

@@ -62,6 +62,9 @@ pub enum RunError {
     /// A YCB experiment without a YCB directory.
     #[error("experiment '{0}' uses YCB objects: pass --ycb-dir DIR")]
     NoYcbDir(String),
+    /// Another run holds the results folder or the model being trained.
+    #[error(transparent)]
+    Lock(#[from] crate::lock::LockError),
 }
 
 /// Where a run reads and writes.
@@ -286,7 +289,10 @@ struct TrainingKey<'a> {
 }
 
 /// The training environment: the central patch, or with per-LM models one patch per LM.
-fn training_env_config(config: &ExperimentConfig, paths: &RunPaths) -> Result<EnvConfig, RunError> {
+pub fn training_env_config(
+    config: &ExperimentConfig,
+    paths: &RunPaths,
+) -> Result<EnvConfig, RunError> {
     if config.training_patch_ids().len() > 1 {
         eval_env_config(config, config.training.agent, paths)
     } else {
@@ -461,6 +467,9 @@ pub fn train(
         config.seed,
     )
     .map_err(|m| file_err(&path, m))?;
+    // Held while this setup's checkpoints and model files are written.
+    std::fs::create_dir_all(&paths.models_dir).map_err(|e| file_err(&paths.models_dir, e))?;
+    let _model = crate::lock::lock_model(&path)?;
     // Each object's models are checkpointed as soon as they are finished, so a killed
     // run trains only the objects it had not finished. Recording needs every episode's
     // States, so it trains every object again.
@@ -686,6 +695,7 @@ pub fn run_experiment(
     // config can use the same results folder.
     objects(config, &training_env_config(config, paths)?)?;
     std::fs::create_dir_all(&paths.out_dir).map_err(|e| file_err(&paths.out_dir, e))?;
+    let _folder = crate::lock::lock_results_folder(&paths.out_dir)?;
     check_config_unchanged(config, &paths.out_dir)?;
     let results_path = paths.out_dir.join("episodes.jsonl");
     let previous = finished_episodes(&results_path, &config.name)?;
@@ -794,12 +804,14 @@ pub fn run_experiment(
                         .expect("the record lock is never poisoned")
                         .push((index, spec.episode, recorded));
                 }
-                let line = serde_json::to_string(&result).expect("results serialise");
+                // One line, newline included, in one write to the append-only file.
+                let mut line = serde_json::to_vec(&result).expect("results serialise");
+                line.push(b'\n');
                 {
                     let mut file = writer
                         .lock()
                         .expect("the results file lock is never poisoned");
-                    writeln!(file, "{line}")
+                    file.write_all(&line)
                         .and_then(|_| file.flush())
                         .map_err(|e| file_err(&results_path, e))?;
                 }

@@ -284,3 +284,39 @@ fn a_damaged_model_file_is_moved_aside_and_retrained() {
         "retraining gives the same file"
     );
 }
+
+/// Issue 22 item 3: a second run on the same results folder, or training the same model
+/// file, is refused at once with the holder's process id and what to do.
+#[test]
+fn a_second_run_on_a_held_folder_or_model_is_refused() {
+    let text =
+        "name = \"t\"\n[objects]\nsource = \"builtin\"\nlist = \"custom\"\nnames = [\"mug\"]\n\
+                [training]\nagent = \"distant\"\nrotations = \"custom\"\n\
+                rotations_euler_xyz_deg = [[0.0, 0.0, 0.0]]\n[[evaluation]]\nagent = \"distant\"\n\
+                rotations = \"custom\"\nrotations_euler_xyz_deg = [[0.0, 10.0, 0.0]]\n";
+    let config = ExperimentConfig::parse(text, Path::new("t.toml")).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let p = paths(dir.path(), "out");
+    std::fs::create_dir_all(&p.out_dir).unwrap();
+    let pid = format!("process {}", std::process::id());
+    let held = orchestrator::lock::lock_results_folder(&p.out_dir).unwrap();
+    let Err(err) = run_experiment(&config, &p, &|_| {}) else {
+        panic!("a second run used a held results folder");
+    };
+    let err = err.to_string();
+    assert!(err.contains(&pid) && err.contains("--out"), "{err}");
+    drop(held);
+    // The model file: held as while another run trains it.
+    let objects = vec!["mug".to_owned()];
+    let env = orchestrator::run::training_env_config(&config, &p).unwrap();
+    let model = orchestrator::run::model_path(&config, &objects, &env, &p.models_dir);
+    std::fs::create_dir_all(&p.models_dir).unwrap();
+    let held = orchestrator::lock::lock_model(&model).unwrap();
+    let Err(err) = train(&config, &p, &|_| {}) else {
+        panic!("a second training wrote a held model");
+    };
+    let err = err.to_string();
+    assert!(err.contains(&pid) && err.contains("--models-dir"), "{err}");
+    drop(held);
+    run_experiment(&config, &p, &|_| {}).expect("free once released");
+}

@@ -1,0 +1,129 @@
+//! Advisory locks that keep two runs out of each other's way (issue 22 item 3): a run
+//! holds its results folder, and a training holds the model file it is writing, for as
+//! long as it works on them. A second run is refused at once with the holder's process id
+//! and what to do. The locks are the operating system's (`File::try_lock`, `flock` on
+//! Linux): they go with the process, so a killed run leaves nothing to clean up.
+
+use std::fs::{File, OpenOptions, TryLockError};
+use std::io::{Read, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+
+/// A held lock; dropping it releases the lock.
+#[derive(Debug)]
+pub struct Lock {
+    _file: File,
+    /// The lock file.
+    pub path: PathBuf,
+}
+
+/// Why a lock was not taken.
+#[derive(Debug, thiserror::Error)]
+pub enum LockError {
+    /// Another process holds it.
+    #[error(
+        "{what} {target} is in use by another run (process {holder}); wait for it to \
+         finish, or use another {option}"
+    )]
+    Held {
+        /// What is locked ("results folder", "model file").
+        what: &'static str,
+        /// The folder or file.
+        target: PathBuf,
+        /// The holder's process id, as it wrote it ("unknown" if unreadable).
+        holder: String,
+        /// The command-line option that picks another one.
+        option: &'static str,
+    },
+    /// The lock file cannot be opened or written.
+    #[error("lock file {path}: {source}")]
+    Io {
+        /// The lock file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+}
+
+/// Takes the lock of `target` through the lock file `lock_path`, writing this process's
+/// id into it.
+pub fn try_lock(
+    lock_path: &Path,
+    target: &Path,
+    what: &'static str,
+    option: &'static str,
+) -> Result<Lock, LockError> {
+    let io = |source| LockError::Io {
+        path: lock_path.to_owned(),
+        source,
+    };
+    let mut file = OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(lock_path)
+        .map_err(io)?;
+    match file.try_lock() {
+        Ok(()) => {}
+        Err(TryLockError::WouldBlock) => {
+            let mut holder = String::new();
+            let _ = file.read_to_string(&mut holder);
+            let holder = match holder.trim() {
+                "" => "unknown".to_owned(),
+                pid => pid.to_owned(),
+            };
+            return Err(LockError::Held {
+                what,
+                target: target.to_owned(),
+                holder,
+                option,
+            });
+        }
+        Err(TryLockError::Error(e)) => return Err(io(e)),
+    }
+    file.set_len(0).map_err(io)?;
+    file.seek(SeekFrom::Start(0)).map_err(io)?;
+    write!(file, "{}", std::process::id()).map_err(io)?;
+    file.flush().map_err(io)?;
+    Ok(Lock {
+        _file: file,
+        path: lock_path.to_owned(),
+    })
+}
+
+/// The lock of a results folder (`DIR/.lock`).
+pub fn lock_results_folder(dir: &Path) -> Result<Lock, LockError> {
+    try_lock(&dir.join(".lock"), dir, "results folder", "--out")
+}
+
+/// The lock of a model file being trained (`NAME.tbsm.lock` beside it).
+pub fn lock_model(model: &Path) -> Result<Lock, LockError> {
+    let name = model
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    try_lock(
+        &model.with_file_name(format!("{name}.lock")),
+        model,
+        "model file",
+        "--models-dir",
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_second_holder_is_refused_with_the_first_ones_pid() {
+        let dir = tempfile::tempdir().unwrap();
+        let first = lock_results_folder(dir.path()).unwrap();
+        let err = lock_results_folder(dir.path()).unwrap_err().to_string();
+        assert!(
+            err.contains(&format!("process {}", std::process::id())) && err.contains("--out"),
+            "{err}"
+        );
+        drop(first);
+        lock_results_folder(dir.path()).expect("free again once released");
+    }
+}
