@@ -11,7 +11,14 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 #[derive(Debug, Parser)]
-#[command(name = "cargo xtask", about = "Thousand-brains system tasks")]
+#[command(
+    name = "cargo xtask",
+    about = "Thousand-brains system tasks",
+    after_help = "Relative defaults (configs/, models/, out/, target/tbs-assets, ../shared/ycb) \
+                  resolve against the workspace root found from the current directory (the \
+                  nearest folder above it with a [workspace] Cargo.toml and configs/), else \
+                  against the current directory."
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

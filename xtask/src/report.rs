@@ -23,7 +23,7 @@ pub fn write_all(
     // Every figure carries where it was measured (issue 19: provenance).
     let (machine, commit, date) = (
         provenance::machine(),
-        provenance::commit(Path::new(env!("CARGO_MANIFEST_DIR"))),
+        provenance::commit(&crate::run_benchmark::workspace_root()),
         provenance::utc_date(),
     );
     let summaries: Vec<ExperimentSummary> = summaries

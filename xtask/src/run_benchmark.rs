@@ -11,11 +11,26 @@ use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use orchestrator::config::ExperimentConfig;
 use orchestrator::run::{run_experiment, Progress, RunPaths};
 
-/// The workspace root (xtask lives one level below it).
+/// The folder that relative defaults (`configs/`, `models/`, `out/`, `target/tbs-assets`,
+/// `../shared/ycb`) resolve against: the workspace root found from the current
+/// directory, else the current directory itself; never the tree the binary was built
+/// in (issue 22 item 7).
 pub fn workspace_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("xtask is inside the workspace")
+    let here = std::env::current_dir().unwrap_or_else(|_| PathBuf::from("."));
+    find_root(&here)
+}
+
+/// The nearest folder at or above `start` holding a `Cargo.toml` with a `[workspace]`
+/// table and a `configs/` folder; `start` when there is none.
+fn find_root(start: &Path) -> PathBuf {
+    start
+        .ancestors()
+        .find(|dir| {
+            dir.join("configs").is_dir()
+                && std::fs::read_to_string(dir.join("Cargo.toml"))
+                    .is_ok_and(|text| text.lines().any(|l| l.trim() == "[workspace]"))
+        })
+        .unwrap_or(start)
         .to_owned()
 }
 
@@ -54,7 +69,9 @@ pub fn default_paths(ycb_dir: Option<PathBuf>) -> RunPaths {
     let default_ycb = root.join("../shared/ycb");
     RunPaths {
         ycb_dir: ycb_dir.or_else(|| default_ycb.is_dir().then_some(default_ycb)),
-        cache_dir: env_mujoco::default_cache_dir(),
+        cache_dir: std::env::var_os("TBS_CACHE_DIR")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| root.join("target").join("tbs-assets")),
         models_dir: root.join("models"),
         out_dir: root.join("out").join("benchmark"),
         record: None,
@@ -236,4 +253,30 @@ pub fn interim_report(configs: &[String], out: Option<PathBuf>) -> Result<()> {
     crate::report::write_all(&dir, &summaries, &episodes)?;
     eprintln!("interim report in {}", dir.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Issue 22 item 7: defaults resolve against the workspace found from the current
+    /// directory, or the current directory, not the build tree.
+    #[test]
+    fn the_root_is_found_from_the_current_directory() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().join("checkout");
+        std::fs::create_dir_all(root.join("configs")).unwrap();
+        std::fs::create_dir_all(root.join("crates/a/src")).unwrap();
+        std::fs::write(root.join("Cargo.toml"), "[workspace]\nmembers = []\n").unwrap();
+        std::fs::write(
+            root.join("crates/a/Cargo.toml"),
+            "[package]\nname = \"a\"\n",
+        )
+        .unwrap();
+        assert_eq!(find_root(&root.join("crates/a/src")), root);
+        assert_eq!(find_root(&root), root);
+        let elsewhere = dir.path().join("elsewhere");
+        std::fs::create_dir_all(&elsewhere).unwrap();
+        assert_eq!(find_root(&elsewhere), elsewhere);
+    }
 }
