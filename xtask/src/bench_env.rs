@@ -6,7 +6,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use cmp_messages::geometry::transform;
 use cmp_messages::{Action, Rot3, Vec3};
-use env_mujoco::{default_cache_dir, EnvConfig, MujocoEnv, ObjectSource};
+use env_mujoco::{EnvConfig, MujocoEnv, ObjectSource};
 use environment::{Environment, ObjectPlacement};
 
 pub fn run(
@@ -23,7 +23,9 @@ pub fn run(
         ObjectSource::Builtin => "built-in".to_string(),
         ObjectSource::Ycb { dir } => format!("YCB {}", dir.display()),
     };
-    let config = EnvConfig::distant(source, cache_dir.unwrap_or_else(default_cache_dir));
+    let cache_dir =
+        cache_dir.unwrap_or_else(|| crate::run_benchmark::default_paths(None).cache_dir);
+    let config = EnvConfig::distant(source, cache_dir);
     let started = Instant::now();
     let mut env = MujocoEnv::new(config).context("creating the MuJoCo environment")?;
     let placement = ObjectPlacement {
