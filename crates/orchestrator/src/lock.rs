@@ -96,18 +96,16 @@ pub fn lock_results_folder(dir: &Path) -> Result<Lock, LockError> {
     try_lock(&dir.join(".lock"), dir, "results folder", "--out")
 }
 
-/// The lock of a model file being trained (`NAME.tbsm.lock` beside it).
+/// The lock of a model file being trained: `.lock` in its checkpoint folder
+/// (`NAME.partial/`, created here), which goes when the model file is written, so the
+/// models folder holds only model files.
 pub fn lock_model(model: &Path) -> Result<Lock, LockError> {
-    let name = model
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    try_lock(
-        &model.with_file_name(format!("{name}.lock")),
-        model,
-        "model file",
-        "--models-dir",
-    )
+    let dir = crate::run::checkpoint_dir(model);
+    std::fs::create_dir_all(&dir).map_err(|source| LockError::Io {
+        path: dir.clone(),
+        source,
+    })?;
+    try_lock(&dir.join(".lock"), model, "model file", "--models-dir")
 }
 
 #[cfg(test)]

@@ -468,7 +468,6 @@ pub fn train(
     )
     .map_err(|m| file_err(&path, m))?;
     // Held while this setup's checkpoints and model files are written.
-    std::fs::create_dir_all(&paths.models_dir).map_err(|e| file_err(&paths.models_dir, e))?;
     let _model = crate::lock::lock_model(&path)?;
     // Each object's models are checkpointed as soon as they are finished, so a killed
     // run trains only the objects it had not finished. Recording needs every episode's
