@@ -10,21 +10,13 @@ use std::sync::Arc;
 use cmp_messages::geometry::sample_uniform_rotation;
 use cmp_messages::State;
 use learning_module::voting::{VotingConfig, VotingLms};
-use learning_module::{
-    EvidenceThreshold, LearnerConfig, LearningModule, LmConfig, ModelStore, TerminalState,
-};
+use learning_module::{EvidenceThreshold, LearningModule, LmConfig, ModelStore, TerminalState};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use support::*;
 
 fn memory(rng: &mut ChaCha8Rng) -> Arc<ModelStore> {
-    Arc::new(learn_objects(
-        &[mug(), rounded_box(), cylinder()],
-        &LearnerConfig::default(),
-        2,
-        1000,
-        rng,
-    ))
+    three_object_memory(rng)
 }
 
 /// An LM that can match only by symmetry (a zero location spread is never "resolved",

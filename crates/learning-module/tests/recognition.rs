@@ -7,21 +7,15 @@ use std::sync::Arc;
 
 use cmp_messages::geometry::{sample_uniform_rotation, Rot3};
 use learning_module::{
-    Detection, EvidenceThreshold, HypothesesUpdater, LearnerConfig, LearningModule, LmConfig,
-    ModelStore, TerminalState,
+    Detection, EvidenceThreshold, HypothesesUpdater, LearningModule, LmConfig, ModelStore,
+    TerminalState,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use support::*;
 
 fn memory(rng: &mut ChaCha8Rng) -> Arc<ModelStore> {
-    Arc::new(learn_objects(
-        &[mug(), rounded_box(), cylinder()],
-        &LearnerConfig::default(),
-        2,
-        1000,
-        rng,
-    ))
+    three_object_memory(rng)
 }
 
 /// Runs one episode along `walk` and returns the detection (a time-out if the walk ends).

@@ -13,7 +13,7 @@ use learning_module::hypotheses::to_matrix;
 use learning_module::voting::{
     apply_votes, build_vote, episode_outcome, Outcome, VoteDisplacement, VotingConfig, VotingLms,
 };
-use learning_module::{LearnerConfig, LearningModule, LmConfig, ModelStore};
+use learning_module::{LearningModule, LmConfig, ModelStore};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use support::*;
@@ -22,13 +22,7 @@ use support::*;
 const PATCH_OFFSET_M: [f64; 3] = [0.01, 0.0, 0.0];
 
 fn memory(rng: &mut ChaCha8Rng) -> Arc<ModelStore> {
-    Arc::new(learn_objects(
-        &[mug(), rounded_box(), cylinder()],
-        &LearnerConfig::default(),
-        2,
-        1000,
-        rng,
-    ))
+    three_object_memory(rng)
 }
 
 /// An LM config whose earliest match comes after 5 processed steps, so that the speed

@@ -202,22 +202,26 @@ fn parallel_training_writes_the_serial_model_file() {
     }
 }
 
+/// A quick experiment on the built-in objects `names` (a TOML array): one training
+/// rotation, one evaluation rotation near it.
+fn one_rotation_config(names: &str) -> ExperimentConfig {
+    let text = format!(
+        "name = \"t\"\n[objects]\nsource = \"builtin\"\nlist = \"custom\"\nnames = {names}\n\
+         [training]\nagent = \"distant\"\nrotations = \"custom\"\n\
+         rotations_euler_xyz_deg = [[0.0, 0.0, 0.0]]\n[[evaluation]]\nagent = \"distant\"\n\
+         rotations = \"custom\"\nrotations_euler_xyz_deg = [[0.0, 10.0, 0.0]]\n"
+    );
+    ExperimentConfig::parse(&text, Path::new("t.toml")).unwrap()
+}
+
 /// Issue 22 item 4: a model file found under this training setup's name but holding
 /// other objects' models is an error naming the file, never loaded as this setup's.
 #[test]
 fn a_model_file_of_other_objects_is_refused() {
-    let text = |names: &str| {
-        format!(
-            "name = \"t\"\n[objects]\nsource = \"builtin\"\nlist = \"custom\"\nnames = {names}\n\
-             [training]\nagent = \"distant\"\nrotations = \"custom\"\n\
-             rotations_euler_xyz_deg = [[0.0, 0.0, 0.0]]\n[[evaluation]]\nagent = \"distant\"\n\
-             rotations = \"evaluation_5\"\n"
-        )
-    };
     let dir = tempfile::tempdir().unwrap();
     let p = paths(dir.path(), "out");
     let file = |names: &str| {
-        let config = ExperimentConfig::parse(&text(names), Path::new("t.toml")).unwrap();
+        let config = one_rotation_config(names);
         train(&config, &p, &|_| {}).unwrap();
         let mut files: Vec<_> = std::fs::read_dir(&p.models_dir)
             .unwrap()
@@ -246,12 +250,7 @@ fn a_model_file_of_other_objects_is_refused() {
 /// file to be deleted by hand.
 #[test]
 fn a_damaged_model_file_is_moved_aside_and_retrained() {
-    let text =
-        "name = \"t\"\n[objects]\nsource = \"builtin\"\nlist = \"custom\"\nnames = [\"mug\"]\n\
-                [training]\nagent = \"distant\"\nrotations = \"custom\"\n\
-                rotations_euler_xyz_deg = [[0.0, 0.0, 0.0]]\n[[evaluation]]\nagent = \"distant\"\n\
-                rotations = \"evaluation_5\"\n";
-    let config = ExperimentConfig::parse(text, Path::new("t.toml")).unwrap();
+    let config = one_rotation_config(r#"["mug"]"#);
     let dir = tempfile::tempdir().unwrap();
     let p = paths(dir.path(), "out");
     train(&config, &p, &|_| {}).unwrap();
@@ -289,12 +288,7 @@ fn a_damaged_model_file_is_moved_aside_and_retrained() {
 /// file, is refused at once with the holder's process id and what to do.
 #[test]
 fn a_second_run_on_a_held_folder_or_model_is_refused() {
-    let text =
-        "name = \"t\"\n[objects]\nsource = \"builtin\"\nlist = \"custom\"\nnames = [\"mug\"]\n\
-                [training]\nagent = \"distant\"\nrotations = \"custom\"\n\
-                rotations_euler_xyz_deg = [[0.0, 0.0, 0.0]]\n[[evaluation]]\nagent = \"distant\"\n\
-                rotations = \"custom\"\nrotations_euler_xyz_deg = [[0.0, 10.0, 0.0]]\n";
-    let config = ExperimentConfig::parse(text, Path::new("t.toml")).unwrap();
+    let config = one_rotation_config(r#"["mug"]"#);
     let dir = tempfile::tempdir().unwrap();
     let p = paths(dir.path(), "out");
     std::fs::create_dir_all(&p.out_dir).unwrap();

@@ -583,3 +583,15 @@ pub fn learn_objects(
     }
     store
 }
+
+/// The mug, the rounded box and the cylinder, learned at 2 rotations from 1000 points
+/// each: the small memory of the recognition, voting and terminal-rule tests.
+pub fn three_object_memory(rng: &mut impl Rng) -> std::sync::Arc<ModelStore> {
+    std::sync::Arc::new(learn_objects(
+        &[mug(), rounded_box(), cylinder()],
+        &LearnerConfig::default(),
+        2,
+        1000,
+        rng,
+    ))
+}
