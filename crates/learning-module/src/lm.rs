@@ -480,6 +480,12 @@ impl LearningModule {
         self.best = self.hypotheses.par_iter().map(Hypotheses::best).collect();
         self.refresh_mlh();
         self.refresh_possible_matches();
+        self.refresh_no_match();
+    }
+
+    /// [`Self::refresh_after_votes`] for an LM whose possible matches are current (it
+    /// processed this step and received no votes): only `no_match` follows them.
+    pub fn refresh_no_match(&mut self) {
         self.no_match = self.lm_steps > 0 && self.possible_matches.is_empty();
     }
 }

@@ -461,6 +461,8 @@ impl VotingLms {
                 // votes or not: the possible matches and MLH are recomputed, and
                 // `no_match` follows them (set when nothing is possible, cleared when
                 // something is again; 5.3).
+                // Its update has just computed all of them from this evidence.
+                Some(_) if !self.lms[r].is_done() => self.lms[r].refresh_no_match(),
                 _ if !self.lms[r].is_done() => self.lms[r].refresh_after_votes(),
                 _ => {}
             }
