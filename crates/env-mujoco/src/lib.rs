@@ -462,21 +462,7 @@ impl MujocoEnv {
                 known: known.join(", "),
             });
         }
-        let asset = match &self.config.objects {
-            ObjectSource::Builtin => object_assets::builtin_objects(&self.config.cache_dir)?
-                .into_iter()
-                .find(|a| a.name == name)
-                .ok_or_else(|| EnvError::UnknownObject {
-                    name: name.into(),
-                    known: String::new(),
-                })?,
-            ObjectSource::Ycb { dir } => {
-                let options = ImportOptions {
-                    texture_size: self.config.texture_size,
-                };
-                object_assets::import_ycb(dir, name, &self.config.cache_dir, &options)?
-            }
-        };
+        let asset = object_asset(&self.config, name)?;
         self.assets.insert(name.to_owned(), asset.clone());
         Ok(asset)
     }
@@ -822,6 +808,20 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), EnvError> {
 
 /// The default cache directory: `$TBS_CACHE_DIR`, else `target/tbs-assets` in the
 /// workspace this crate was built from.
+/// Object `name` from the configured source, imported into (or found in) the asset
+/// cache; no renderer is needed. Its `source_digest` identifies what it was made from.
+pub fn object_asset(config: &EnvConfig, name: &str) -> Result<ObjectAsset, EnvError> {
+    Ok(match &config.objects {
+        ObjectSource::Builtin => object_assets::builtin_object(&config.cache_dir, name)?,
+        ObjectSource::Ycb { dir } => {
+            let options = ImportOptions {
+                texture_size: config.texture_size,
+            };
+            object_assets::import_ycb(dir, name, &config.cache_dir, &options)?
+        }
+    })
+}
+
 pub fn default_cache_dir() -> PathBuf {
     std::env::var_os("TBS_CACHE_DIR")
         .map(PathBuf::from)

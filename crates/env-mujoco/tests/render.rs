@@ -64,6 +64,7 @@ fn flat_asset(name: &str, mesh_obj: PathBuf, rgba: [f32; 4], half: [f64; 3]) -> 
         texture_png: None,
         rgba,
         bbox_half_extents_m: half,
+        source_digest: format!("test-{name}"),
     }
 }
 

@@ -9,7 +9,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::cache::{self, FileStamp};
+use crate::cache;
 use crate::mesh::{self, Mesh, SweepRing};
 use crate::{AssetError, ObjectAsset};
 
@@ -98,7 +98,7 @@ pub fn builtin_object(cache_dir: &Path, name: &str) -> Result<ObjectAsset, Asset
         obj_size: text.len() as u64,
     };
     let current = cache::read_manifest::<Marker>(&marker_path).as_ref() == Some(&marker)
-        && FileStamp::of(&model_path).is_some_and(|s| s.size == marker.obj_size);
+        && cache::file_size(&model_path) == Some(marker.obj_size);
     if !current {
         tracing::debug!("{name}: writing {}", model_path.display());
         cache::write_atomic(&model_path, text.as_bytes())?;
@@ -110,6 +110,14 @@ pub fn builtin_object(cache_dir: &Path, name: &str) -> Result<ObjectAsset, Asset
         texture_png: None,
         rgba: object.rgba,
         bbox_half_extents_m: mesh.bbox().map(|b| b.half_extents()).unwrap_or_default(),
+        source_digest: cache::digest([
+            text.as_bytes(),
+            object
+                .rgba
+                .map(f32::to_bits)
+                .map(u32::to_le_bytes)
+                .as_flattened(),
+        ]),
     })
 }
 

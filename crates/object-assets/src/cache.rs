@@ -1,4 +1,4 @@
-//! Cache plumbing: atomic file writes and source-file stamps.
+//! Cache plumbing: atomic file writes and source-file contents.
 //!
 //! Every file in the cache is written to a uniquely named temporary file in its final
 //! folder and then renamed over the target. A run killed mid-write leaves at most a stray
@@ -7,9 +7,9 @@
 
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::time::UNIX_EPOCH;
 
 use serde::{Deserialize, Serialize};
+use xxhash_rust::xxh3::xxh3_128;
 
 use crate::AssetError;
 
@@ -33,56 +33,80 @@ pub(crate) fn absolute(path: &Path) -> Result<PathBuf, AssetError> {
     std::path::absolute(path).map_err(|e| AssetError::io("make absolute", path, e))
 }
 
-/// Size and modification time of a file: enough to notice that a source changed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub(crate) struct FileStamp {
+/// What a source file holds: its size and a fast 128-bit hash of its bytes (XXH3), so a
+/// changed, missing or different file is noticed whatever its path or modification time.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct Content {
     /// Size in bytes.
     pub size: u64,
-    /// Modification time, whole seconds since the Unix epoch.
-    pub modified_s: u64,
-    /// Modification time, nanoseconds within the second.
-    pub modified_ns: u32,
+    /// XXH3-128 of the bytes, 32 hex digits.
+    pub xxh3_128: String,
 }
 
-impl FileStamp {
-    /// The stamp of `path`, or `None` when it does not exist or is not a file.
+impl Content {
+    /// The content of `path`, or `None` when it does not exist, is not a file or cannot
+    /// be read (an import then reads it again and reports why).
     pub fn of(path: &Path) -> Option<Self> {
-        let meta = fs::metadata(path).ok().filter(fs::Metadata::is_file)?;
-        let since_epoch = meta
-            .modified()
-            .ok()
-            .and_then(|t| t.duration_since(UNIX_EPOCH).ok())
-            .unwrap_or_default();
-        Some(Self {
-            size: meta.len(),
-            modified_s: since_epoch.as_secs(),
-            modified_ns: since_epoch.subsec_nanos(),
-        })
+        if !fs::metadata(path).ok()?.is_file() {
+            return None;
+        }
+        let bytes = fs::read(path).ok()?;
+        Some(Self::of_bytes(&bytes))
+    }
+
+    /// The content of `bytes`.
+    pub fn of_bytes(bytes: &[u8]) -> Self {
+        Self {
+            size: bytes.len() as u64,
+            xxh3_128: format!("{:032x}", xxh3_128(bytes)),
+        }
     }
 }
 
-/// A source file as recorded in a manifest: its path and stamp (`None`: it did not exist).
+/// A source file as recorded in a manifest: where it is, relative to the source folder
+/// when it lies under it (so a copy of the folder elsewhere is the same source), and its
+/// content (`None`: it did not exist, which is recorded too: a file appearing is a change).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub(crate) struct SourceFile {
-    /// Absolute path.
+    /// Path relative to the source folder, or absolute when outside it.
     pub path: PathBuf,
-    /// The stamp when the import read it.
-    pub stamp: Option<FileStamp>,
+    /// What it held when the import read it.
+    pub content: Option<Content>,
 }
 
 impl SourceFile {
-    /// Records `path` as it is now.
-    pub fn now(path: &Path) -> Self {
+    /// Records `path` (absolute) as it is now, relative to `root` when under it.
+    pub fn now(root: &Path, path: &Path) -> Self {
         Self {
-            path: path.to_path_buf(),
-            stamp: FileStamp::of(path),
+            path: path.strip_prefix(root).unwrap_or(path).to_path_buf(),
+            content: Content::of(path),
         }
     }
 
-    /// Whether the file is still as recorded.
-    pub fn unchanged(&self) -> bool {
-        FileStamp::of(&self.path) == self.stamp
+    /// Whether the file at the recorded path under `root` holds what was recorded.
+    pub fn unchanged(&self, root: &Path) -> bool {
+        Content::of(&root.join(&self.path)) == self.content
     }
+}
+
+/// The size of the file at `path`, or `None` when it does not exist or is not a file.
+pub(crate) fn file_size(path: &Path) -> Option<u64> {
+    fs::metadata(path)
+        .ok()
+        .filter(fs::Metadata::is_file)
+        .map(|m| m.len())
+}
+
+/// A digest of `parts`, 32 hex digits (XXH3-128 over each part's length and bytes).
+pub(crate) fn digest<'a>(parts: impl IntoIterator<Item = &'a [u8]>) -> String {
+    let mut bytes = Vec::new();
+    for part in parts {
+        bytes.extend_from_slice(&(part.len() as u64).to_le_bytes());
+        bytes.extend_from_slice(part);
+    }
+    format!("{:032x}", xxh3_128(&bytes))
 }
 
 /// An output file as recorded in a manifest: its name in the object's cache folder and size.
@@ -97,7 +121,7 @@ pub(crate) struct OutputFile {
 impl OutputFile {
     /// Whether `dir/file` exists with the recorded size.
     pub fn present_in(&self, dir: &Path) -> bool {
-        FileStamp::of(&dir.join(&self.file)).is_some_and(|s| s.size == self.size)
+        file_size(&dir.join(&self.file)) == Some(self.size)
     }
 }
 
@@ -140,16 +164,27 @@ mod tests {
     }
 
     #[test]
-    fn stamps_notice_changes_and_absence() {
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("f");
-        let absent = SourceFile::now(&path);
-        assert!(absent.stamp.is_none() && absent.unchanged());
+    fn sources_are_compared_by_content_under_the_current_root() {
+        let a = tempfile::tempdir().unwrap();
+        let b = tempfile::tempdir().unwrap();
+        let path = a.path().join("f");
+        let absent = SourceFile::now(a.path(), &path);
+        assert_eq!(absent.path, Path::new("f"), "recorded relative to its root");
+        assert!(absent.content.is_none() && absent.unchanged(a.path()));
         fs::write(&path, b"abc").unwrap();
-        assert!(!absent.unchanged(), "a file appearing is a change");
-        let present = SourceFile::now(&path);
-        assert!(present.unchanged());
-        fs::write(&path, b"abcd").unwrap();
-        assert!(!present.unchanged(), "a size change is a change");
+        assert!(!absent.unchanged(a.path()), "a file appearing is a change");
+        let present = SourceFile::now(a.path(), &path);
+        assert!(present.unchanged(a.path()));
+        assert!(!present.unchanged(b.path()), "missing under another root");
+        fs::write(b.path().join("f"), b"abc").unwrap();
+        assert!(
+            present.unchanged(b.path()),
+            "a copy elsewhere is the same source"
+        );
+        fs::write(b.path().join("f"), b"abd").unwrap();
+        assert!(
+            !present.unchanged(b.path()),
+            "same size, other bytes: a change"
+        );
     }
 }

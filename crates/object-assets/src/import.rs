@@ -17,7 +17,7 @@ use crate::ycb::{resolve_ycb_name, YcbEntry};
 use crate::{AssetError, ImportOptions, ObjectAsset};
 
 /// Bump when the importer's output for the same sources changes.
-const FORMAT_VERSION: u32 = 1;
+const FORMAT_VERSION: u32 = 2;
 const MODEL_FILE: &str = "model.obj";
 const TEXTURE_FILE: &str = "texture.png";
 const MANIFEST_FILE: &str = "manifest.json";
@@ -33,7 +33,8 @@ struct Manifest {
     format_version: u32,
     entry: YcbEntry,
     options: ImportOptions,
-    /// The OBJ, the MTL (if any) and the texture (if any), as read.
+    /// The OBJ, the MTL (if any) and the texture (if any), as read, relative to the YCB
+    /// folder: a cache hit needs the same contents under the current folder.
     sources: Vec<SourceFile>,
     /// `model.obj` and, if textured, `texture.png`.
     outputs: Vec<OutputFile>,
@@ -81,7 +82,7 @@ pub fn import_ycb(
     let manifest_path = out_dir.join(MANIFEST_FILE);
 
     if let Some(manifest) = cache::read_manifest::<Manifest>(&manifest_path) {
-        if is_current(&manifest, &entry, options, &out_dir) {
+        if is_current(&manifest, &entry, options, &ycb_dir, &out_dir) {
             tracing::debug!("{}: cache hit in {}", entry.name, out_dir.display());
             return Ok(asset_from(&manifest, &out_dir));
         }
@@ -90,16 +91,21 @@ pub fn import_ycb(
     if !obj_path.is_file() {
         return Err(AssetError::MeshNotFound { path: obj_path });
     }
-    let obj_source = SourceFile::now(&obj_path);
+    let obj_source = SourceFile::now(&ycb_dir, &obj_path);
     let parsed = obj::read(&obj_path)?;
     let appearance = appearance_of(&obj_path, &parsed)?;
     let mut sources = vec![obj_source];
-    sources.extend(appearance.mtl.as_deref().map(SourceFile::now));
+    sources.extend(
+        appearance
+            .mtl
+            .as_deref()
+            .map(|mtl| SourceFile::now(&ycb_dir, mtl)),
+    );
     let texture_png = appearance
         .texture
         .as_ref()
         .map(|t| {
-            sources.push(SourceFile::now(&t.path));
+            sources.push(SourceFile::now(&ycb_dir, &t.path));
             convert_texture(t, options.texture_size, &out_dir.join(TEXTURE_FILE))
         })
         .transpose()?;
@@ -171,12 +177,13 @@ fn is_current(
     manifest: &Manifest,
     entry: &YcbEntry,
     options: &ImportOptions,
+    ycb_dir: &Path,
     out_dir: &Path,
 ) -> bool {
     manifest.format_version == FORMAT_VERSION
         && manifest.entry == *entry
         && manifest.options == *options
-        && manifest.sources.iter().all(SourceFile::unchanged)
+        && manifest.sources.iter().all(|s| s.unchanged(ycb_dir))
         && manifest.outputs.iter().all(|o| o.present_in(out_dir))
 }
 
@@ -188,7 +195,21 @@ fn asset_from(manifest: &Manifest, out_dir: &Path) -> ObjectAsset {
         texture_png: textured.then(|| out_dir.join(TEXTURE_FILE)),
         rgba: manifest.rgba,
         bbox_half_extents_m: manifest.bbox_half_extents_m,
+        source_digest: source_digest(manifest),
     }
+}
+
+/// The digest of what an import was made from: the importer's format version, its
+/// options and each source's relative path and content (see [`ObjectAsset::source_digest`]).
+fn source_digest(manifest: &Manifest) -> String {
+    let head = serde_json::to_vec(&(
+        manifest.format_version,
+        &manifest.options,
+        &manifest.entry,
+        &manifest.sources,
+    ))
+    .expect("a manifest serialises");
+    cache::digest([head.as_slice()])
 }
 
 /// The object's appearance. The MTL is the OBJ's first `mtllib`, or `textured.mtl` beside it when it names none.

@@ -7,7 +7,9 @@
 //! in a cache. It knows nothing of MuJoCo or MJCF (`env-mujoco` composes those from an
 //! [`ObjectAsset`]), and it never writes outside the cache directory it is given.
 //!
-//! Cache layout: `<cache_dir>/ycb/<name>/{model.obj, texture.png, manifest.json}` and
+//! Cache layout: `<cache_dir>/ycb/<name>/{model.obj, texture.png, manifest.json}` (the
+//! manifest records each source's path relative to the YCB folder and its content, and a
+//! cached import is used only when the sources under the folder given now match) and
 //! `<cache_dir>/builtin/<name>/{model.obj, manifest.json}`. Every file is written
 //! atomically, and the manifest last, so a killed run or two concurrent imports of one
 //! object never leave a half-written file that a later run would trust.
@@ -45,6 +47,11 @@ pub struct ObjectAsset {
     pub rgba: [f32; 4],
     /// Half extents of the normalised mesh's bounding box, metres, in the model frame.
     pub bbox_half_extents_m: [f64; 3],
+    /// What the object was made from, 32 hex digits: for a YCB object a digest of its
+    /// source files' contents (OBJ, MTL, texture), the importer's format version and
+    /// options; for a built-in one, of its generated mesh and colour. Equal digests mean
+    /// equal assets, so a model trained on one is valid for the other.
+    pub source_digest: String,
 }
 
 /// Options of [`import_ycb`]. Changing them invalidates cached imports.

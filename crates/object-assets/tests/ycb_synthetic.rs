@@ -308,6 +308,70 @@ fn the_cache_follows_sources_options_and_damage() {
     );
 }
 
+/// Copies every file under `from` to `to`, except those named in `skip`.
+fn copy_tree(from: &Path, to: &Path, skip: &[&str]) {
+    for entry in fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let name = entry.file_name().into_string().unwrap();
+        let target = to.join(&name);
+        if entry.file_type().unwrap().is_dir() {
+            fs::create_dir_all(&target).unwrap();
+            copy_tree(&entry.path(), &target, skip);
+        } else if !skip.contains(&name.as_str()) {
+            fs::copy(entry.path(), target).unwrap();
+        }
+    }
+}
+
+/// Issue 22, item 1: the cache is keyed by the content of the sources under the folder
+/// given now, not by the files recorded at the first import.
+#[test]
+fn the_cache_checks_the_sources_under_the_current_folder_by_content() {
+    let f = Fixture::new();
+    let options = ImportOptions { texture_size: 16 };
+    let first = f.import("cube").unwrap();
+
+    // An identical copy elsewhere is the same data: a hit with the same digest.
+    let copy = f.root.path().join("copy");
+    copy_tree(&f.ycb(), &copy, &[]);
+    let same = import_ycb(&copy, "cube", &f.cache(), &options).unwrap();
+    assert_eq!(same, first);
+
+    // A copy lacking the texture is reported, not served from the first folder's import.
+    let lacking = f.root.path().join("lacking");
+    copy_tree(&f.ycb(), &lacking, &["texture_map.png"]);
+    let err = import_ycb(&lacking, "cube", &f.cache(), &options).unwrap_err();
+    assert!(matches!(err, AssetError::TextureNotFound { .. }), "{err:?}");
+    contains_all(
+        &err,
+        &[
+            "texture_map.png",
+            &display(&lacking.join("001_cube/google_16k")),
+        ],
+    );
+
+    // A texture with other pixels is other data: re-imported, with
+    // another digest (so models trained on the first are not reused).
+    let other = f.root.path().join("other");
+    copy_tree(&f.ycb(), &other, &["texture_map.png"]);
+    image::RgbImage::from_fn(8, 4, |x, y| image::Rgb([y as u8 * 60, x as u8 * 30, 7]))
+        .save(other.join("001_cube/google_16k/texture_map.png"))
+        .unwrap();
+    let recoloured = import_ycb(&other, "cube", &f.cache(), &options).unwrap();
+    assert_ne!(recoloured.source_digest, first.source_digest);
+    let pixels = |a: &object_assets::ObjectAsset| {
+        image::open(a.texture_png.as_ref().unwrap())
+            .unwrap()
+            .to_rgb8()
+            .into_raw()
+    };
+    let recoloured_pixels = pixels(&recoloured);
+    // Back on the first folder: re-imported again, its own digest and pixels.
+    let again = f.import("cube").unwrap();
+    assert_eq!(again.source_digest, first.source_digest);
+    assert_ne!(pixels(&again), recoloured_pixels);
+}
+
 #[test]
 fn concurrent_imports_of_one_object_agree() {
     let f = Fixture::new();

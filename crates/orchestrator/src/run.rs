@@ -272,11 +272,22 @@ fn objects(config: &ExperimentConfig, env_config: &EnvConfig) -> Result<Vec<Stri
     Ok(names)
 }
 
+/// Each object's `source_digest`, importing it into the asset cache first if needed (in
+/// parallel): a missing or damaged source file is reported here, before any training.
+pub fn object_digests(env_config: &EnvConfig, objects: &[String]) -> Result<Vec<String>, RunError> {
+    objects
+        .par_iter()
+        .map(|o| Ok(env_mujoco::object_asset(env_config, o)?.source_digest))
+        .collect()
+}
+
 #[derive(Serialize)]
 struct TrainingKey<'a> {
     format: u32,
     source: ObjectSourceKind,
     objects: &'a [String],
+    /// Each object's `source_digest`: models trained on other data get other keys.
+    data: &'a [String],
     training: &'a crate::config::TrainingConfig,
     motor: &'a motor_system::MotorConfig,
     sm: sensor_module::SensorModuleConfig,
@@ -306,10 +317,11 @@ pub fn training_env_config(
 pub fn model_paths(
     config: &ExperimentConfig,
     objects: &[String],
+    data: &[String],
     env_config: &EnvConfig,
     models_dir: &Path,
 ) -> Vec<PathBuf> {
-    let base = model_path(config, objects, env_config, models_dir);
+    let base = model_path(config, objects, data, env_config, models_dir);
     let n = config.training_patch_ids().len();
     if n == 1 {
         return vec![base];
@@ -323,11 +335,13 @@ pub fn model_paths(
         .collect()
 }
 
-/// The model file for the experiment's training setup: the same setup in any config
-/// maps to the same file.
+/// The model file for the experiment's training setup: the same setup in any config, on
+/// the same data (`data`: each object's `source_digest`, see [`object_digests`]), maps to
+/// the same file.
 pub fn model_path(
     config: &ExperimentConfig,
     objects: &[String],
+    data: &[String],
     env_config: &EnvConfig,
     models_dir: &Path,
 ) -> PathBuf {
@@ -338,9 +352,10 @@ pub fn model_path(
         ..config.motor.clone()
     };
     let key = TrainingKey {
-        format: 1,
+        format: 2,
         source: config.objects.source,
         objects,
+        data,
         training: &config.training,
         motor: &motor,
         sm: training_sm_config(config.training.agent),
@@ -440,7 +455,8 @@ pub fn train(
 ) -> Result<Trained, RunError> {
     let env_config = training_env_config(config, paths)?;
     let objects = objects(config, &env_config)?;
-    let model_files = model_paths(config, &objects, &env_config, &paths.models_dir);
+    let data = object_digests(&env_config, &objects)?;
+    let model_files = model_paths(config, &objects, &data, &env_config, &paths.models_dir);
     let path = model_files[0].clone();
     let record = paths.record.is_some();
     if model_files.iter().all(|p| p.is_file()) && !record {
@@ -1006,8 +1022,20 @@ mod tests {
         .unwrap();
         let env = EnvConfig::distant(ObjectSource::Builtin, "cache");
         let objects = vec!["mug".to_owned()];
-        let key = |c: &ExperimentConfig| model_path(c, &objects, &env, Path::new("models"));
+        let data = vec!["d".to_owned()];
+        let key = |c: &ExperimentConfig| model_path(c, &objects, &data, &env, Path::new("models"));
         assert_eq!(key(&plain), key(&saccades));
+        // Other data (another source digest) gives another key.
+        assert_ne!(
+            key(&plain),
+            model_path(
+                &plain,
+                &objects,
+                &["e".to_owned()],
+                &env,
+                Path::new("models")
+            )
+        );
         // A training setting does change it.
         let mut scan = plain.clone();
         scan.motor.rotation_degrees = 4.0;
@@ -1019,7 +1047,7 @@ mod tests {
         };
         assert_ne!(
             key(&plain),
-            model_path(&plain, &objects, &whole, Path::new("models"))
+            model_path(&plain, &objects, &data, &whole, Path::new("models"))
         );
     }
 
@@ -1063,9 +1091,10 @@ mod tests {
             .iter_mut()
             .for_each(|s| s.max_depth_m = None);
         let objects = vec!["mug".to_owned()];
+        let data = vec!["d".to_owned()];
         assert_eq!(
-            model_path(&config, &objects, &limited, Path::new("models")),
-            model_path(&config, &objects, &unlimited, Path::new("models"))
+            model_path(&config, &objects, &data, &limited, Path::new("models")),
+            model_path(&config, &objects, &data, &unlimited, Path::new("models"))
         );
     }
 }

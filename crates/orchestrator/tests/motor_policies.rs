@@ -516,6 +516,7 @@ fn red_cup(cache: &Path) -> ObjectAsset {
     ObjectAsset {
         name: "red_cup".into(),
         rgba: mug.rgba,
+        source_digest: format!("{}-coloured-like-the-mug", cup.source_digest),
         ..cup
     }
 }

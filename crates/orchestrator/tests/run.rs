@@ -303,7 +303,8 @@ fn a_second_run_on_a_held_folder_or_model_is_refused() {
     // The model file: held as while another run trains it.
     let objects = vec!["mug".to_owned()];
     let env = orchestrator::run::training_env_config(&config, &p).unwrap();
-    let model = orchestrator::run::model_path(&config, &objects, &env, &p.models_dir);
+    let data = orchestrator::run::object_digests(&env, &objects).unwrap();
+    let model = orchestrator::run::model_path(&config, &objects, &data, &env, &p.models_dir);
     std::fs::create_dir_all(&p.models_dir).unwrap();
     let held = orchestrator::lock::lock_model(&model).unwrap();
     let Err(err) = train(&config, &p, &|_| {}) else {
@@ -313,4 +314,83 @@ fn a_second_run_on_a_held_folder_or_model_is_refused() {
     assert!(err.contains(&pid) && err.contains("--models-dir"), "{err}");
     drop(held);
     run_experiment(&config, &p, &|_| {}).expect("free once released");
+}
+
+/// A copy of the real YCB mug under `root/name/025_mug`, without the files in `skip`.
+fn mug_copy(root: &Path, name: &str, skip: &[&str]) -> std::path::PathBuf {
+    let from = support::ycb_dir().join("025_mug/google_16k");
+    let to = root.join(name).join("025_mug/google_16k");
+    std::fs::create_dir_all(&to).unwrap();
+    for entry in std::fs::read_dir(&from).unwrap() {
+        let entry = entry.unwrap();
+        if !skip.contains(&entry.file_name().to_str().unwrap()) {
+            std::fs::copy(entry.path(), to.join(entry.file_name())).unwrap();
+        }
+    }
+    root.join(name)
+}
+
+fn model_files(dir: &Path) -> Vec<std::path::PathBuf> {
+    let mut files: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|f| f.extension().is_some_and(|x| x == "tbsm"))
+        .collect();
+    files.sort();
+    files
+}
+
+/// Issue 22 item 1: the asset and model caches follow the content of the YCB files under
+/// the `--ycb-dir` given now. A copy lacking the mug's texture is reported (it used to be
+/// served from the first folder's import); a copy with another texture trains models of
+/// its own; an identical copy elsewhere reuses the first models.
+#[test]
+fn the_caches_follow_the_ycb_data_not_the_folder_first_imported() {
+    let text = "name = \"t\"\n[objects]\nsource = \"ycb\"\nlist = \"custom\"\n\
+                names = [\"mug\"]\n[training]\nagent = \"distant\"\nrotations = \"custom\"\n\
+                rotations_euler_xyz_deg = [[0.0, 0.0, 0.0]]\n[[evaluation]]\n\
+                agent = \"distant\"\nrotations = \"custom\"\n\
+                rotations_euler_xyz_deg = [[0.0, 10.0, 0.0]]\n";
+    let config = ExperimentConfig::parse(text, Path::new("t.toml")).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let mut p = paths(dir.path(), "out");
+    let train_on = |p: &orchestrator::run::RunPaths| {
+        let cached = std::sync::atomic::AtomicBool::new(false);
+        let result = train(&config, p, &|e| {
+            if matches!(e, Progress::ModelsCached { .. }) {
+                cached.store(true, std::sync::atomic::Ordering::Relaxed);
+            }
+        });
+        result.map(|_| cached.into_inner())
+    };
+    p.ycb_dir = Some(mug_copy(dir.path(), "a", &[]));
+    assert!(!train_on(&p).unwrap());
+    let first = model_files(&p.models_dir);
+    assert_eq!(first.len(), 1);
+
+    let lacking = mug_copy(dir.path(), "b", &["texture_map.jpg"]);
+    p.ycb_dir = Some(lacking.clone());
+    let Err(err) = train_on(&p) else {
+        panic!("a folder without the mug's texture was served from the cache");
+    };
+    let err = format!("{err:#}");
+    assert!(
+        err.contains("texture_map.jpg") && err.contains(&lacking.display().to_string()),
+        "{err}"
+    );
+    assert_eq!(model_files(&p.models_dir), first);
+
+    let other = mug_copy(dir.path(), "c", &["texture_map.jpg"]);
+    std::fs::copy(
+        support::ycb_dir().join("029_plate/google_16k/texture_map.jpg"),
+        other.join("025_mug/google_16k/texture_map.jpg"),
+    )
+    .unwrap();
+    p.ycb_dir = Some(other);
+    assert!(!train_on(&p).unwrap(), "other data: trained, not loaded");
+    assert_eq!(model_files(&p.models_dir).len(), 2);
+
+    p.ycb_dir = Some(mug_copy(dir.path(), "d", &[]));
+    assert!(train_on(&p).unwrap(), "the same data elsewhere: loaded");
+    assert_eq!(model_files(&p.models_dir).len(), 2);
 }

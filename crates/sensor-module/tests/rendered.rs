@@ -22,6 +22,7 @@ fn asset(dir: &Path, name: &str, mesh: &Mesh) -> ObjectAsset {
         texture_png: None,
         rgba: [0.6, 0.6, 0.6, 1.0],
         bbox_half_extents_m: [0.1; 3],
+        source_digest: format!("test-{name}"),
     }
 }
 
