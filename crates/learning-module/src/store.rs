@@ -379,10 +379,15 @@ impl<'a> Reader<'a> {
     fn f64s<const N: usize>(&mut self) -> Result<[f64; N], StoreError> {
         let mut out = [0.0; N];
         for v in &mut out {
+            let offset = self.pos;
             let b = self.take(8)?;
             let mut a = [0u8; 8];
             a.copy_from_slice(b);
             *v = f64::from_le_bytes(a);
+            // Learning never stores NaN or infinity: such a value is damage.
+            if !v.is_finite() {
+                return Err(self.malformed_at(offset, &format!("{v} is not a finite number")));
+            }
         }
         Ok(out)
     }
@@ -468,5 +473,67 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("missing.lmm"));
+    }
+
+    /// `payload` framed as a whole file (magic, version, length, the right checksum), so
+    /// that damage inside it reaches the decoder.
+    fn framed(payload: &[u8]) -> Vec<u8> {
+        let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
+        out.extend_from_slice(MAGIC);
+        put_u32(&mut out, FORMAT_VERSION);
+        out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+        put_u32(&mut out, crc32fast::hash(payload));
+        out.extend_from_slice(payload);
+        out
+    }
+
+    /// A checkpoint: the models of one object, as training writes after each object.
+    fn checkpoint() -> ModelStore {
+        let mut s = store();
+        s.models.truncate(1);
+        assert_eq!(s.len(), 1);
+        s
+    }
+
+    fn finite(store: &ModelStore) -> bool {
+        store.models().iter().all(|m| {
+            m.first_position().iter().all(|x| x.is_finite())
+                && (0..m.len()).map(|i| m.point(i)).all(|p| {
+                    p.location.iter().all(|x| x.is_finite())
+                        && p.hsv.is_none_or(|h| h.iter().all(|x| x.is_finite()))
+                        && p.principal_curvatures_log
+                            .is_none_or(|c| c.iter().all(|x| x.is_finite()))
+                })
+        })
+    }
+
+    proptest::proptest! {
+        #![proptest_config(byte_mutations::config())]
+
+        /// Issue 22: model files and training checkpoints (the same format) on arbitrary
+        /// bytes and damaged valid files: an error or a store of finite values, no panic.
+        #[test]
+        fn model_files_and_checkpoints_never_panic(
+            bytes in byte_mutations::damaged(vec![store().to_bytes(), checkpoint().to_bytes()])
+        ) {
+            if let Ok(loaded) = ModelStore::from_bytes(&bytes, Path::new("m.tbsm")) {
+                proptest::prop_assert!(finite(&loaded));
+            }
+        }
+
+        /// The same past the checksum: damage inside a correctly framed payload.
+        #[test]
+        fn damaged_payloads_never_panic(
+            payload in byte_mutations::damaged(vec![
+                store().to_bytes()[HEADER_LEN..].to_vec(),
+                checkpoint().to_bytes()[HEADER_LEN..].to_vec(),
+            ])
+        ) {
+            if let Ok(loaded) = ModelStore::from_bytes(&framed(&payload), Path::new("m.tbsm")) {
+                proptest::prop_assert!(finite(&loaded));
+                // What loads saves to the same bytes.
+                proptest::prop_assert_eq!(loaded.to_bytes(), framed(&payload));
+            }
+        }
     }
 }

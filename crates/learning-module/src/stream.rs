@@ -661,6 +661,13 @@ impl<W: Write> StreamWriter<W> {
         self.writer.write_all(b"\n").map_err(io)
     }
 
+    /// Flushes what is buffered to the inner writer.
+    pub fn flush(&mut self) -> Result<(), StreamError> {
+        self.writer
+            .flush()
+            .map_err(|source| StreamError::Io { line: 0, source })
+    }
+
     /// Flushes and returns the inner writer.
     pub fn finish(mut self) -> Result<W, StreamError> {
         self.writer

@@ -55,10 +55,10 @@ struct Appearance {
 }
 
 /// The diffuse texture chosen for an object: the file and the MTL line naming it.
-struct TextureSource {
-    path: PathBuf,
-    mtl: PathBuf,
-    line: usize,
+pub(crate) struct TextureSource {
+    pub(crate) path: PathBuf,
+    pub(crate) mtl: PathBuf,
+    pub(crate) line: usize,
 }
 
 /// Imports YCB object `name` (a Monty name such as `"mug"` or a directory name such as
@@ -322,12 +322,28 @@ fn convert_texture(
     };
     let bytes =
         std::fs::read(&texture.path).map_err(|e| decode_error(image::ImageError::IoError(e)))?;
-    let reader = ImageReader::new(Cursor::new(&bytes[..]))
+    texture_png(&bytes, texture, size, png_path)
+}
+
+/// [`convert_texture`] on the texture file's bytes.
+pub(crate) fn texture_png(
+    bytes: &[u8],
+    texture: &TextureSource,
+    size: u32,
+    png_path: &Path,
+) -> Result<Vec<u8>, AssetError> {
+    let decode_error = |source| AssetError::TextureDecode {
+        path: texture.path.clone(),
+        mtl: texture.mtl.clone(),
+        line: texture.line,
+        source,
+    };
+    let reader = ImageReader::new(Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| decode_error(image::ImageError::IoError(e)))?;
     // The JPEG decoder fills a truncated scan with grey and reports no error; a whole
     // file ends its last scan with the end-of-image marker.
-    if reader.format() == Some(image::ImageFormat::Jpeg) && !jpeg_is_complete(&bytes) {
+    if reader.format() == Some(image::ImageFormat::Jpeg) && !jpeg_is_complete(bytes) {
         return Err(decode_error(image::ImageError::Decoding(
             image::error::DecodingError::new(
                 image::error::ImageFormatHint::Exact(image::ImageFormat::Jpeg),

@@ -21,6 +21,8 @@ mod import;
 pub mod mesh;
 mod mtl;
 mod obj;
+#[cfg(test)]
+mod parser_properties;
 mod ycb;
 
 use std::path::PathBuf;

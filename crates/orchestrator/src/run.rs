@@ -708,7 +708,17 @@ pub fn run_experiment(
     let started = Instant::now();
     // Unknown objects are reported before anything is written, so that the corrected
     // config can use the same results folder.
-    objects(config, &training_env_config(config, paths)?)?;
+    let training_objects = objects(config, &training_env_config(config, paths)?)?;
+    // The stream is written as the run goes, into a temporary file beside its target
+    // (checked here, before anything is written).
+    let recorder = paths
+        .record
+        .as_deref()
+        .map(|path| {
+            crate::record::StreamRecorder::create(path, &config.for_condition(0), &training_objects)
+        })
+        .transpose()?
+        .map(Mutex::new);
     std::fs::create_dir_all(&paths.out_dir).map_err(|e| file_err(&paths.out_dir, e))?;
     let _folder = crate::lock::lock_results_folder(&paths.out_dir)?;
     check_config_unchanged(config, &paths.out_dir)?;
@@ -729,7 +739,6 @@ pub fn run_experiment(
             "--record needs a results folder without earlier episodes of this experiment",
         ));
     }
-    let recorded_eval = Mutex::new(Vec::new());
     let mut file = OpenOptions::new()
         .create(true)
         .append(true)
@@ -749,8 +758,6 @@ pub fn run_experiment(
     let base_config = config;
     // Conditions with the same training setup share one training (and its models).
     let mut trainings: Vec<(Vec<String>, Trained)> = Vec::new();
-    let mut recorded_train = Vec::new();
-    let mut store_ids: Vec<String> = Vec::new();
     for index in 0..base_config.evaluation.len() {
         let condition_started = Instant::now();
         let condition_config = base_config.for_condition(index);
@@ -760,8 +767,13 @@ pub fn run_experiment(
             Some(slot) => (slot, 0.0),
             None => {
                 let mut trained = train(config, paths, progress)?;
-                if recorded_train.is_empty() {
-                    recorded_train = std::mem::take(&mut trained.recorded);
+                // The stream holds the first training (all of it comes before any
+                // evaluation episode).
+                if let (Some(recorder), true) = (&recorder, trainings.is_empty()) {
+                    recorder
+                        .lock()
+                        .expect("the recorder lock is never poisoned")
+                        .training(&std::mem::take(&mut trained.recorded))?;
                 }
                 let secs = trained.secs;
                 trainings.push((ids, trained));
@@ -769,9 +781,6 @@ pub fn run_experiment(
             }
         };
         let stores = &trainings[slot].1.stores;
-        if store_ids.is_empty() {
-            store_ids = stores[0].object_ids().map(str::to_owned).collect();
-        }
         let eval = &config.evaluation[index];
         let env_config = eval_env_config(config, eval.agent, paths)?;
         let objects = objects(config, &env_config)?;
@@ -794,46 +803,65 @@ pub fn run_experiment(
         // epoch-major order all the same): a worker then loads each object's scene once
         // rather than once per epoch, as its scene cache holds fewer than 77 objects.
         // Every episode is seeded by its index, so the order changes no result.
-        todo.sort_by(|a, b| (&a.object, a.episode).cmp(&(&b.object, b.episode)));
-        let fresh: Vec<EpisodeResult> = todo
-            .par_iter()
-            .map(|spec| {
-                let (result, recorded) = with_env(&env_config, |env| {
-                    let record = paths.record.is_some();
-                    let run = if config.patches.count > 1 {
-                        crate::multi::evaluate_multi_episode(env, config, stores, spec, record)
-                    } else {
-                        evaluate_episode(env, config, &stores[0], spec, record)
-                    };
-                    run.map_err(|source| RunError::Episode {
-                        context: format!(
-                            "episode {} ({} at {:?})",
-                            spec.episode, spec.object, spec.rotation_deg
-                        ),
-                        source,
-                    })
-                })?;
-                if let Some(recorded) = recorded {
-                    recorded_eval
-                        .lock()
-                        .expect("the record lock is never poisoned")
-                        .push((index, spec.episode, recorded));
-                }
-                // One line, newline included, in one write to the append-only file.
-                let mut line = serde_json::to_vec(&result).expect("results serialise");
-                line.push(b'\n');
-                {
-                    let mut file = writer
-                        .lock()
-                        .expect("the results file lock is never poisoned");
-                    file.write_all(&line)
-                        .and_then(|_| file.flush())
-                        .map_err(|e| file_err(&results_path, e))?;
-                }
-                progress(Progress::EpisodeFinished(Box::new(result.clone())));
-                Ok(result)
-            })
-            .collect::<Result<_, RunError>>()?;
+        // When recording, they run in episode order instead, so that each is written to
+        // the stream soon after it finishes.
+        if let Some(recorder) = &recorder {
+            todo.sort_by_key(|s| s.episode);
+            recorder
+                .lock()
+                .expect("the recorder lock is never poisoned")
+                .expect(index, todo.iter().map(|s| s.episode));
+        } else {
+            todo.sort_by(|a, b| (&a.object, a.episode).cmp(&(&b.object, b.episode)));
+        }
+        let run_one = |spec: &&EpisodeSpec| {
+            let (result, recorded) = with_env(&env_config, |env| {
+                let record = paths.record.is_some();
+                let run = if config.patches.count > 1 {
+                    crate::multi::evaluate_multi_episode(env, config, stores, spec, record)
+                } else {
+                    evaluate_episode(env, config, &stores[0], spec, record)
+                };
+                run.map_err(|source| RunError::Episode {
+                    context: format!(
+                        "episode {} ({} at {:?})",
+                        spec.episode, spec.object, spec.rotation_deg
+                    ),
+                    source,
+                })
+            })?;
+            if let (Some(recorder), Some(recorded)) = (&recorder, recorded) {
+                recorder
+                    .lock()
+                    .expect("the recorder lock is never poisoned")
+                    .evaluated(index, spec.episode, recorded)?;
+            }
+            // One line, newline included, in one write to the append-only file.
+            let mut line = serde_json::to_vec(&result).expect("results serialise");
+            line.push(b'\n');
+            {
+                let mut file = writer
+                    .lock()
+                    .expect("the results file lock is never poisoned");
+                file.write_all(&line)
+                    .and_then(|_| file.flush())
+                    .map_err(|e| file_err(&results_path, e))?;
+            }
+            progress(Progress::EpisodeFinished(Box::new(result.clone())));
+            Ok(result)
+        };
+        // Recording hands the episodes to the workers in order (a split range would
+        // leave the second half waiting for the first); results are ordered below.
+        let fresh: Vec<EpisodeResult> = if recorder.is_some() {
+            todo.iter()
+                .par_bridge()
+                .map(&run_one)
+                .collect::<Result<_, RunError>>()?
+        } else {
+            todo.par_iter()
+                .map(run_one)
+                .collect::<Result<_, RunError>>()?
+        };
         let episodes = in_episode_order(
             previous
                 .iter()
@@ -861,14 +889,11 @@ pub fn run_experiment(
         ));
         all.extend(episodes);
     }
-    if let Some(path) = &paths.record {
-        let mut eval = recorded_eval
+    if let Some(recorder) = recorder {
+        recorder
             .into_inner()
-            .expect("the record lock is never poisoned");
-        eval.sort_by_key(|(condition, episode, _)| (*condition, *episode));
-        let eval: Vec<RecordedEpisode> = eval.into_iter().map(|(_, _, r)| r).collect();
-        let recording_config = config.for_condition(0);
-        crate::record::write_stream(path, &recording_config, &store_ids, &recorded_train, &eval)?;
+            .expect("the recorder lock is never poisoned")
+            .finish()?;
     }
     tracing::info!(experiment = %config.name, secs = started.elapsed().as_secs_f64(), "experiment finished");
     Ok(ExperimentOutcome {

@@ -394,3 +394,81 @@ fn the_caches_follow_the_ycb_data_not_the_folder_first_imported() {
     assert!(train_on(&p).unwrap(), "the same data elsewhere: loaded");
     assert_eq!(model_files(&p.models_dir).len(), 2);
 }
+
+/// Counts the `episode_end` lines of each mode in the stream being written beside
+/// `target` (its temporary file `.NAME.XXXXXX.tmp`), or `None` if there is none.
+fn episodes_in_partial_stream(target: &Path) -> Option<(usize, usize)> {
+    let name = target.file_name()?.to_str()?;
+    let tmp = std::fs::read_dir(target.parent()?)
+        .ok()?
+        .map(|e| e.unwrap().path())
+        .find(|p| {
+            let n = p.file_name().unwrap().to_str().unwrap();
+            n.starts_with(&format!(".{name}.")) && n.ends_with(".tmp")
+        })?;
+    let text = std::fs::read_to_string(tmp).ok()?;
+    let count = |mode: &str| {
+        text.lines()
+            .filter(|l| l.contains("\"t\":\"episode_end\"") && l.contains(mode))
+            .count()
+    };
+    Some((count("\"mode\":\"train\""), count("\"mode\":\"eval\"")))
+}
+
+/// Issue 22 item 2: `--record` is checked before any work and the stream is written as
+/// the run goes: the training episodes when training ends, each evaluation episode by
+/// the time it is reported; the target appears, whole, only at the end.
+#[test]
+fn the_stream_is_written_as_the_run_goes() {
+    let config = ExperimentConfig::parse(CONFIG, Path::new("tiny.toml")).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let target = dir.path().join("run.jsonl");
+
+    // A target in a missing folder is refused before anything is trained or written.
+    let mut p = paths(dir.path(), "out");
+    p.record = Some(dir.path().join("no/such/run.jsonl"));
+    let trained = std::sync::atomic::AtomicBool::new(false);
+    let Err(err) = run_experiment(&config, &p, &|e| {
+        if matches!(e, Progress::TrainingStarted { .. }) {
+            trained.store(true, std::sync::atomic::Ordering::Relaxed);
+        }
+    }) else {
+        panic!("a stream into a missing folder was accepted");
+    };
+    assert!(err.to_string().contains("no/such"), "{err}");
+    assert!(!trained.into_inner(), "training started before the check");
+    assert!(!p.models_dir.exists());
+
+    p.record = Some(target.clone());
+    let seen = std::sync::Mutex::new(Vec::new());
+    // One worker: the k-th reported episode is the k-th in the file.
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    let run = pool
+        .install(|| {
+            run_experiment(&config, &p, &|e| {
+                if matches!(e, Progress::EpisodeFinished(_)) {
+                    assert!(!target.exists(), "the target appeared before the end");
+                    seen.lock()
+                        .unwrap()
+                        .push(episodes_in_partial_stream(&target));
+                }
+            })
+        })
+        .unwrap();
+    let seen = seen.into_inner().unwrap();
+    let evaluated = run.episodes.len();
+    assert_eq!(
+        seen,
+        (1..=evaluated).map(|k| Some((4, k))).collect::<Vec<_>>(),
+        "2 objects x 2 training rotations, then one more evaluation episode each time"
+    );
+    assert!(target.is_file());
+    assert_eq!(
+        episodes_in_partial_stream(&target),
+        None,
+        "no temporary file left"
+    );
+}

@@ -7,7 +7,7 @@
 
 use std::fs::File;
 use std::io::{self, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Checks, before any work, that `path` can be written atomically: its folder exists and
 /// is a folder, and `path` is absent or a regular file. The error says which and why.
@@ -51,24 +51,72 @@ pub fn write_atomic_with(
     path: &Path,
     write: impl FnOnce(&mut File) -> io::Result<()>,
 ) -> io::Result<()> {
-    check_target(path)?;
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let mut builder = tempfile::Builder::new();
-    let prefix = format!(".{name}.");
-    builder.prefix(&prefix).suffix(".tmp");
-    #[cfg(unix)]
-    builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o644));
-    let mut tmp = builder.tempfile_in(folder(path))?;
-    write(tmp.as_file_mut())?;
-    tmp.as_file_mut().flush()?;
-    tmp.as_file().sync_all()?;
-    // Checked again just before the rename: the target may have appeared meanwhile.
-    check_target(path)?;
-    tmp.persist(path).map_err(|e| e.error)?;
-    Ok(())
+    let mut file = AtomicFile::create(path)?;
+    write(file.as_file_mut())?;
+    file.commit()
+}
+
+/// A file written over time and put in place at the end, atomically: the content goes
+/// to a temporary file with a unique name in the target's folder, and [`commit`]
+/// renames it over the target (checked, like [`check_target`], at creation and again
+/// just before the rename). Dropped without a commit, the temporary file is removed and
+/// the target is left as it was.
+///
+/// [`commit`]: AtomicFile::commit
+#[derive(Debug)]
+pub struct AtomicFile {
+    target: PathBuf,
+    tmp: tempfile::NamedTempFile,
+}
+
+impl AtomicFile {
+    /// Checks `path` and opens a temporary file beside it.
+    pub fn create(path: &Path) -> io::Result<Self> {
+        check_target(path)?;
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let mut builder = tempfile::Builder::new();
+        let prefix = format!(".{name}.");
+        builder.prefix(&prefix).suffix(".tmp");
+        #[cfg(unix)]
+        builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o644));
+        Ok(Self {
+            target: path.to_path_buf(),
+            tmp: builder.tempfile_in(folder(path))?,
+        })
+    }
+
+    /// The temporary file.
+    pub fn as_file_mut(&mut self) -> &mut File {
+        self.tmp.as_file_mut()
+    }
+
+    /// The path the file is committed to.
+    pub fn target(&self) -> &Path {
+        &self.target
+    }
+
+    /// Flushes and syncs the content and renames it over the target.
+    pub fn commit(mut self) -> io::Result<()> {
+        self.tmp.as_file_mut().flush()?;
+        self.tmp.as_file().sync_all()?;
+        // Checked again just before the rename: the target may have appeared meanwhile.
+        check_target(&self.target)?;
+        self.tmp.persist(&self.target).map_err(|e| e.error)?;
+        Ok(())
+    }
+}
+
+impl Write for AtomicFile {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        self.tmp.as_file_mut().write(buf)
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        self.tmp.as_file_mut().flush()
+    }
 }
 
 fn folder(path: &Path) -> &Path {
@@ -158,5 +206,32 @@ mod tests {
         assert!(err.to_string().contains("disk full"));
         assert_eq!(std::fs::read(&path).unwrap(), b"kept");
         assert!(leftovers(dir.path()).is_empty());
+    }
+
+    #[test]
+    fn a_file_written_over_time_appears_only_when_committed() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("s.jsonl");
+        write_atomic(&path, b"old").unwrap();
+        let mut file = AtomicFile::create(&path).unwrap();
+        file.write_all(b"line 1\n").unwrap();
+        file.flush().unwrap();
+        assert_eq!(
+            std::fs::read(&path).unwrap(),
+            b"old",
+            "not before the commit"
+        );
+        assert_eq!(leftovers(dir.path()).len(), 1);
+        file.write_all(b"line 2\n").unwrap();
+        file.commit().unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"line 1\nline 2\n");
+        assert!(leftovers(dir.path()).is_empty());
+        // Dropped uncommitted (a failed run): the target stays, the temporary file goes.
+        let mut file = AtomicFile::create(&path).unwrap();
+        file.write_all(b"partial").unwrap();
+        drop(file);
+        assert_eq!(std::fs::read(&path).unwrap(), b"line 1\nline 2\n");
+        assert!(leftovers(dir.path()).is_empty());
+        assert!(AtomicFile::create(Path::new("/dev/null")).is_err());
     }
 }
