@@ -858,3 +858,90 @@ fn multi_lm_stream_errors_name_the_line() {
         "{err}"
     );
 }
+
+// Damaged streams (issue 22).
+
+/// The header and the lines of the episodes numbered in `keep`, as written, with at
+/// most 24 `state` lines each (a valid stream, short enough to parse 10,000 times).
+fn episodes_of(stream: &[u8], keep: &[usize]) -> Vec<u8> {
+    let text = std::str::from_utf8(stream).unwrap();
+    let mut out = String::new();
+    let mut states = 0;
+    for (i, line) in text.lines().enumerate() {
+        let value: serde_json::Value = serde_json::from_str(line).unwrap();
+        let episode = value["episode"].as_u64().map(|e| e as usize);
+        if value["t"] == "episode_start" {
+            states = 0;
+        }
+        if value["t"] == "state" {
+            states += 1;
+            if states > 24 {
+                continue;
+            }
+        }
+        if i == 0 || episode.is_some_and(|e| keep.contains(&e)) {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    out.into_bytes()
+}
+
+/// Short valid streams: one LM (three objects learned once, one evaluation episode) and
+/// several voting LMs (one object learned, one evaluation episode).
+fn short_streams() -> Vec<Vec<u8>> {
+    let single = episodes_of(&produce().0, &[0, 1, 2, 6]);
+    let (multi, ..) = produce_multi();
+    let multi_lines = std::str::from_utf8(&multi).unwrap();
+    let first_eval = multi_lines
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|v| v["t"] == "episode_start" && v["mode"] == "eval")
+        .and_then(|v| v["episode"].as_u64())
+        .unwrap() as usize;
+    let multi = episodes_of(&multi, &[0, first_eval]);
+    vec![single, multi]
+}
+
+proptest::proptest! {
+    #![proptest_config(byte_mutations::config())]
+
+    /// The stream parser on arbitrary bytes and damaged valid streams: every line is a
+    /// line or an error naming its number; never a panic.
+    #[test]
+    fn stream_reading_never_panics(bytes in byte_mutations::damaged(short_streams())) {
+        if let Ok((_, mut reader)) =
+            learning_module::stream::StreamReader::new(std::io::BufReader::new(&bytes[..]))
+        {
+            loop {
+                match reader.next_line() {
+                    Ok(Some(_)) => {}
+                    Ok(None) => break,
+                    Err(e) => {
+                        proptest::prop_assert!(e.to_string().contains("line"), "{e}");
+                        break;
+                    }
+                }
+            }
+        }
+    }
+}
+
+proptest::proptest! {
+    // Each case trains three objects and evaluates one episode: fewer cases.
+    #![proptest_config(proptest::test_runner::Config {
+        cases: 300,
+        ..byte_mutations::config()
+    })]
+
+    /// The replay on damaged streams: a report or an error, never a panic.
+    #[test]
+    fn replaying_a_damaged_stream_never_panics(bytes in byte_mutations::damaged(short_streams())) {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("run.jsonl");
+        std::fs::write(&path, &bytes).unwrap();
+        if let Ok(report) = replay::run(&path, &ReplayOptions::default()) {
+            proptest::prop_assert!(report.per_episode.len() <= 2);
+        }
+    }
+}

@@ -671,7 +671,8 @@ pub fn condition_options(config: &ExperimentConfig, index: usize) -> String {
     )
 }
 
-/// Episodes of `experiment` already in `results_path`.
+/// The episodes of `experiment` that `OUT/episodes.jsonl` at `results_path` holds (none
+/// when the file does not exist); see [`read_finished_episodes`].
 fn finished_episodes(
     results_path: &Path,
     experiment: &str,
@@ -679,20 +680,56 @@ fn finished_episodes(
     let Ok(file) = std::fs::File::open(results_path) else {
         return Ok(Vec::new());
     };
-    let mut done = Vec::new();
-    for (i, line) in BufReader::new(file).lines().enumerate() {
-        let line = line.map_err(|e| file_err(results_path, e))?;
-        if line.trim().is_empty() {
+    read_finished_episodes(BufReader::new(file), results_path, experiment)
+}
+
+/// Reads a results file (`episodes.jsonl`, one JSON result per line) and returns the
+/// episodes of `experiment`. A line that is not a result (a line cut off by a killed
+/// run) is skipped with a warning and its episode runs again; an episode written twice
+/// is an error naming both lines, since it would be counted twice. `path` names the file
+/// in messages.
+pub fn read_finished_episodes(
+    reader: impl BufRead,
+    path: &Path,
+    experiment: &str,
+) -> Result<Vec<EpisodeResult>, RunError> {
+    let mut done: Vec<EpisodeResult> = Vec::new();
+    let mut first_line: std::collections::HashMap<(String, usize), usize> =
+        std::collections::HashMap::new();
+    for (i, line) in reader.split(b'\n').enumerate() {
+        let line = line.map_err(|e| file_err(path, e))?;
+        let number = i + 1;
+        let Ok(text) = std::str::from_utf8(&line) else {
+            tracing::warn!(
+                "{}:{number}: skipping a result line that is not UTF-8",
+                path.display()
+            );
+            continue;
+        };
+        if text.trim().is_empty() {
             continue;
         }
-        match serde_json::from_str::<EpisodeResult>(&line) {
-            Ok(r) if r.experiment == experiment => done.push(r),
+        match serde_json::from_str::<EpisodeResult>(text) {
+            Ok(r) if r.experiment == experiment => {
+                let key = (r.condition.clone(), r.episode);
+                if let Some(first) = first_line.insert(key, number) {
+                    return Err(file_err(
+                        path,
+                        format!(
+                            "line {number} repeats episode {} of condition '{}' (first at line \
+                             {first}); a results file has one line per episode: remove one \
+                             or use another --out",
+                            r.episode, r.condition
+                        ),
+                    ));
+                }
+                done.push(r);
+            }
             Ok(_) => {}
             // A line cut off by a kill is dropped; its episode runs again.
             Err(e) => tracing::warn!(
-                "{}:{}: skipping an unreadable result line: {e}",
-                results_path.display(),
-                i + 1
+                "{}:{number}: skipping an unreadable result line: {e}",
+                path.display()
             ),
         }
     }
@@ -785,6 +822,35 @@ pub fn run_experiment(
         let env_config = eval_env_config(config, eval.agent, paths)?;
         let objects = objects(config, &env_config)?;
         let specs = episode_specs(config, index, &objects);
+        // An earlier result must be one of these episodes (same object and rotation):
+        // anything else is another experiment's result under this name, which would
+        // be counted in this summary.
+        for r in previous.iter().filter(|r| r.condition == eval.name) {
+            let expected = specs.iter().find(|s| s.episode == r.episode);
+            if !expected.is_some_and(|s| {
+                s.object == r.object
+                    && s.rotation_deg
+                        .iter()
+                        .zip(&r.rotation_euler_xyz_deg)
+                        .all(|(a, b)| (a - b).abs() <= 1e-9)
+            }) {
+                return Err(file_err(
+                    &results_path,
+                    format!(
+                        "holds episode {} of condition '{}' ({} at {:?}), which is not an \
+                         episode of this experiment{}: use another --out",
+                        r.episode,
+                        r.condition,
+                        r.object,
+                        r.rotation_euler_xyz_deg,
+                        expected.map_or(String::new(), |s| format!(
+                            " (its episode {} is {} at {:?})",
+                            s.episode, s.object, s.rotation_deg
+                        ))
+                    ),
+                ));
+            }
+        }
         let done: BTreeSet<usize> = previous
             .iter()
             .filter(|r| r.condition == eval.name)
