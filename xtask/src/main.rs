@@ -4,6 +4,7 @@ mod bench_env;
 mod report;
 mod run_benchmark;
 mod run_episode;
+mod soak;
 
 use std::path::PathBuf;
 
@@ -94,6 +95,32 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Run an experiment uninterrupted, then again killed by SIGKILL at seeded points of
+    /// its training and evaluation and resumed each time; check that the resumed run's
+    /// episodes and model files equal the uninterrupted run's. Writes DIR/soak.json.
+    KillSoak {
+        /// Config name or path (default `quick`).
+        #[arg(long, default_value = "quick")]
+        config: String,
+        /// Kills (half in training, half in evaluation).
+        #[arg(long, default_value_t = 10)]
+        kills: usize,
+        /// Seed of the kill points.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Scratch folder, cleared first (default target/kill-soak/CONFIG-seedN).
+        #[arg(long)]
+        dir: Option<PathBuf>,
+        /// Worker threads of each run (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// YCB directory; default ../shared/ycb if present.
+        #[arg(long)]
+        ycb_dir: Option<PathBuf>,
+        /// Converted-asset cache (default target/tbs-assets).
+        #[arg(long)]
+        cache_dir: Option<PathBuf>,
+    },
     /// Train and evaluate experiments (configs/NAME.toml), writing OUT/episodes.jsonl,
     /// OUT/summary.md, OUT/summary.json and plots. A killed run resumes.
     RunBenchmark {
@@ -163,6 +190,23 @@ fn main() -> Result<()> {
             overrides,
         } => replay(&stream, json.as_deref(), &overrides),
         Command::Report { configs, out } => run_benchmark::interim_report(&configs, out),
+        Command::KillSoak {
+            config,
+            kills,
+            seed,
+            dir,
+            threads,
+            ycb_dir,
+            cache_dir,
+        } => soak::run(soak::Options {
+            config,
+            kills,
+            seed,
+            dir,
+            threads,
+            ycb_dir,
+            cache_dir,
+        }),
         Command::RunBenchmark {
             configs,
             ycb_dir,

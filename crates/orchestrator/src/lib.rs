@@ -13,5 +13,7 @@ pub mod multi;
 pub mod record;
 pub mod report;
 pub mod results;
+pub mod results_folder;
 pub mod run;
 pub mod seeds;
+pub mod training;

@@ -5,26 +5,25 @@
 use std::cell::RefCell;
 use std::collections::BTreeSet;
 use std::fs::OpenOptions;
-use std::io::{BufRead, BufReader, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
+use std::sync::Mutex;
 use std::time::Instant;
 
 use env_mujoco::{EnvConfig, MujocoEnv, ObjectSource};
 use environment::{AgentKind, Environment};
-use learning_module::ModelStore;
 use rayon::prelude::*;
-use serde::Serialize;
-use sha2::{Digest, Sha256};
 use thiserror::Error;
 
 use crate::config::{resolve_rotations, ExperimentConfig, ObjectSourceKind};
-use crate::episode::{
-    evaluate_episode, learn_episodes, training_episode, training_sm_config, EpisodeError,
-    EpisodeSpec, RecordedEpisode, VIEW_FINDER,
-};
+use crate::episode::{evaluate_episode, EpisodeError, EpisodeSpec, VIEW_FINDER};
 use crate::results::{EpisodeResult, ExperimentSummary};
+use crate::results_folder::{check_config_unchanged, finished_episodes, in_episode_order};
+pub use crate::results_folder::{interim_summaries, read_finished_episodes};
 use crate::seeds::{episode_seed, monty_random_rotation};
+pub use crate::training::{
+    checkpoint_dir, model_path, model_paths, object_digests, train, training_env_config, Trained,
+};
 
 /// Errors of a run.
 #[derive(Debug, Error)]
@@ -123,14 +122,14 @@ pub struct ExperimentOutcome {
     pub episodes: Vec<EpisodeResult>,
 }
 
-fn file_err(path: &Path, e: impl std::fmt::Display) -> RunError {
+pub(crate) fn file_err(path: &Path, e: impl std::fmt::Display) -> RunError {
     RunError::File {
         path: path.to_owned(),
         message: e.to_string(),
     }
 }
 
-fn env_config(
+pub(crate) fn env_config(
     config: &ExperimentConfig,
     agent: AgentKind,
     paths: &RunPaths,
@@ -158,7 +157,7 @@ fn env_config(
 /// off the object at the clip depth whatever they show (ALGORITHM.md 2.2), so its patches
 /// get the clip as `max_depth_m` and the renderer leaves out what lies wholly beyond it.
 /// The view finder keeps its full depth (the policy reads its centre depth, 7.6.1).
-fn limit_patch_depth(env: &mut EnvConfig) {
+pub(crate) fn limit_patch_depth(env: &mut EnvConfig) {
     let clip = surface_clip_m();
     for sensor in env.sensors.iter_mut().filter(|s| s.id != VIEW_FINDER) {
         sensor.max_depth_m = Some(clip);
@@ -166,14 +165,14 @@ fn limit_patch_depth(env: &mut EnvConfig) {
 }
 
 /// The surface agent's depth clip, the same in training and evaluation.
-fn surface_clip_m() -> f64 {
+pub(crate) fn surface_clip_m() -> f64 {
     sensor_module::SensorModuleConfig::training_surface().clip_value_m
 }
 
 /// The evaluation environment: the training one plus, with several patches, one patch
 /// camera per LM at the layout's offsets (the view finder last), each a copy of the
 /// central patch (so with its depth limit, if any).
-fn eval_env_config(
+pub(crate) fn eval_env_config(
     config: &ExperimentConfig,
     agent: AgentKind,
     paths: &RunPaths,
@@ -217,7 +216,7 @@ const IDLE_ENVS_PER_THREAD: usize = 2;
 /// is idle. The environment is taken out of the thread's pool while `f` runs: a rayon
 /// job this thread steals while it waits inside `f` (the learning module's own parallel
 /// loops) may be another episode, which then gets an environment of its own.
-fn with_env<T>(
+pub(crate) fn with_env<T>(
     config: &EnvConfig,
     f: impl FnOnce(&mut MujocoEnv) -> Result<T, RunError>,
 ) -> Result<T, RunError> {
@@ -242,7 +241,10 @@ fn with_env<T>(
 }
 
 /// The experiment's object names, checked against the environment's.
-fn objects(config: &ExperimentConfig, env_config: &EnvConfig) -> Result<Vec<String>, RunError> {
+pub(crate) fn objects(
+    config: &ExperimentConfig,
+    env_config: &EnvConfig,
+) -> Result<Vec<String>, RunError> {
     let available = with_env(env_config, |env| Ok(env.object_names()))?;
     let names = config.object_names(&available);
     let missing: Vec<&str> = names
@@ -270,327 +272,6 @@ fn objects(config: &ExperimentConfig, env_config: &EnvConfig) -> Result<Vec<Stri
         });
     }
     Ok(names)
-}
-
-/// Each object's `source_digest`, importing it into the asset cache first if needed (in
-/// parallel): a missing or damaged source file is reported here, before any training.
-pub fn object_digests(env_config: &EnvConfig, objects: &[String]) -> Result<Vec<String>, RunError> {
-    objects
-        .par_iter()
-        .map(|o| Ok(env_mujoco::object_asset(env_config, o)?.source_digest))
-        .collect()
-}
-
-#[derive(Serialize)]
-struct TrainingKey<'a> {
-    format: u32,
-    source: ObjectSourceKind,
-    objects: &'a [String],
-    /// Each object's `source_digest`: models trained on other data get other keys.
-    data: &'a [String],
-    training: &'a crate::config::TrainingConfig,
-    motor: &'a motor_system::MotorConfig,
-    sm: sensor_module::SensorModuleConfig,
-    /// Without `max_depth_m`: it changes no pixel the sensor modules read.
-    sensors: Vec<env_mujoco::SensorSpec>,
-    /// Chunked and whole meshes can differ at rare exact depth ties, so models trained
-    /// with chunks get keys of their own (whole-mesh keys are as they were).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    render_chunk_m: Option<f64>,
-}
-
-/// The training environment: the central patch, or with per-LM models one patch per LM.
-pub fn training_env_config(
-    config: &ExperimentConfig,
-    paths: &RunPaths,
-) -> Result<EnvConfig, RunError> {
-    if config.training_patch_ids().len() > 1 {
-        eval_env_config(config, config.training.agent, paths)
-    } else {
-        env_config(config, config.training.agent, paths)
-    }
-}
-
-/// The model files for the experiment's training setup, one per LM that learns
-/// (`-lm{i}` suffixes when there are several): the same setup in any config maps to the
-/// same files.
-pub fn model_paths(
-    config: &ExperimentConfig,
-    objects: &[String],
-    data: &[String],
-    env_config: &EnvConfig,
-    models_dir: &Path,
-) -> Vec<PathBuf> {
-    let base = model_path(config, objects, data, env_config, models_dir);
-    let n = config.training_patch_ids().len();
-    if n == 1 {
-        return vec![base];
-    }
-    let stem = base
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    (0..n)
-        .map(|i| base.with_file_name(format!("{stem}-lm{i}.tbsm")))
-        .collect()
-}
-
-/// The model file for the experiment's training setup: the same setup in any config, on
-/// the same data (`data`: each object's `source_digest`, see [`object_digests`]), maps to
-/// the same file.
-pub fn model_path(
-    config: &ExperimentConfig,
-    objects: &[String],
-    data: &[String],
-    env_config: &EnvConfig,
-    models_dir: &Path,
-) -> PathBuf {
-    // The saccade parameters act at evaluation only; at their defaults they are not
-    // serialised, so leaving them out keeps every key as it was.
-    let motor = motor_system::MotorConfig {
-        salience: Default::default(),
-        ..config.motor.clone()
-    };
-    let key = TrainingKey {
-        format: 2,
-        source: config.objects.source,
-        objects,
-        data,
-        training: &config.training,
-        motor: &motor,
-        sm: training_sm_config(config.training.agent),
-        sensors: env_config
-            .sensors
-            .iter()
-            .map(|s| env_mujoco::SensorSpec {
-                max_depth_m: None,
-                ..s.clone()
-            })
-            .collect(),
-        render_chunk_m: env_config.render_chunk_m,
-    };
-    let json = serde_json::to_vec(&key).expect("training keys serialise");
-    let digest = Sha256::digest(&json);
-    let hex: String = digest[..8].iter().map(|b| format!("{b:02x}")).collect();
-    models_dir.join(
-        format!(
-            "{:?}-{:?}-{}obj-{hex}.tbsm",
-            config.objects.source,
-            config.training.agent,
-            objects.len()
-        )
-        .to_lowercase(),
-    )
-}
-
-/// Trained models, with the training episodes' States when recording.
-#[derive(Debug)]
-pub struct Trained {
-    /// The models, one store per LM (one for all LMs when they share the central
-    /// patch's models).
-    pub stores: Vec<Arc<ModelStore>>,
-    /// Training wall time, seconds (0 for a cache hit).
-    pub secs: f64,
-    /// Per object (in order), its recorded training episodes.
-    pub recorded: Vec<Vec<RecordedEpisode>>,
-}
-
-/// Loads a cached model file or checkpoint. One that is damaged or of another format
-/// version (anything but an IO error) is moved aside as `NAME.corrupt` (`.corrupt.1`, ...
-/// when that exists) with a warning naming both files, and `None` says to train again.
-fn load_or_set_aside(path: &Path) -> Result<Option<ModelStore>, RunError> {
-    let error = match ModelStore::load(path) {
-        Ok(store) => return Ok(Some(store)),
-        Err(e @ learning_module::StoreError::Io { .. }) => return Err(e.into()),
-        Err(e) => e,
-    };
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let aside = (0..)
-        .map(|i| match i {
-            0 => path.with_file_name(format!("{name}.corrupt")),
-            i => path.with_file_name(format!("{name}.corrupt.{i}")),
-        })
-        .find(|p| !p.exists())
-        .expect("some name is free");
-    std::fs::rename(path, &aside).map_err(|e| {
-        file_err(
-            path,
-            format!(
-                "{error}; moving it aside to {} failed: {e}",
-                aside.display()
-            ),
-        )
-    })?;
-    tracing::warn!(
-        "{error}: moved it aside to {} and training these models again",
-        aside.display()
-    );
-    Ok(None)
-}
-
-/// A model file (or checkpoint) must hold exactly the models of `objects`, in order:
-/// one found under this setup's name but trained on other objects is never used.
-fn check_objects(store: &ModelStore, objects: &[String], path: &Path) -> Result<(), RunError> {
-    let held: Vec<&str> = store.object_ids().collect();
-    if held.iter().copied().eq(objects.iter().map(String::as_str)) {
-        return Ok(());
-    }
-    Err(file_err(
-        path,
-        format!(
-            "holds the models of {held:?}, not of this experiment's objects {objects:?}: it was \
-             trained on other data; delete it (or pass another --models-dir) to retrain"
-        ),
-    ))
-}
-
-/// Trains (or loads from the cache) the models of `config`.
-pub fn train(
-    config: &ExperimentConfig,
-    paths: &RunPaths,
-    progress: &(dyn Fn(Progress) + Sync),
-) -> Result<Trained, RunError> {
-    let env_config = training_env_config(config, paths)?;
-    let objects = objects(config, &env_config)?;
-    let data = object_digests(&env_config, &objects)?;
-    let model_files = model_paths(config, &objects, &data, &env_config, &paths.models_dir);
-    let path = model_files[0].clone();
-    let record = paths.record.is_some();
-    if model_files.iter().all(|p| p.is_file()) && !record {
-        let loaded = model_files
-            .iter()
-            .map(|p| load_or_set_aside(p))
-            .collect::<Result<Vec<_>, RunError>>()?;
-        // A damaged file was moved aside: train again.
-        if let Some(stores) = loaded.into_iter().collect::<Option<Vec<_>>>() {
-            for (store, p) in stores.iter().zip(&model_files) {
-                check_objects(store, &objects, p)?;
-            }
-            progress(Progress::ModelsCached { path });
-            return Ok(Trained {
-                stores: stores.into_iter().map(Arc::new).collect(),
-                secs: 0.0,
-                recorded: Vec::new(),
-            });
-        }
-    }
-    let rotations = resolve_rotations(
-        &config.training.rotations,
-        &config.training.rotations_euler_xyz_deg,
-        config.seed,
-    )
-    .map_err(|m| file_err(&path, m))?;
-    // Held while this setup's checkpoints and model files are written.
-    let _model = crate::lock::lock_model(&path)?;
-    // Each object's models are checkpointed as soon as they are finished, so a killed
-    // run trains only the objects it had not finished. Recording needs every episode's
-    // States, so it trains every object again.
-    let checkpoint_dir = checkpoint_dir(&path);
-    let checkpoints: Vec<Vec<PathBuf>> = objects
-        .iter()
-        .enumerate()
-        .map(|(i, object)| object_checkpoints(&checkpoint_dir, i, object, model_files.len()))
-        .collect();
-    let resumable = |files: &[PathBuf]| !record && files.iter().all(|p| p.is_file());
-    progress(Progress::TrainingStarted {
-        objects: objects.len(),
-        done: checkpoints.iter().filter(|f| resumable(f)).count(),
-    });
-    std::fs::create_dir_all(&checkpoint_dir).map_err(|e| file_err(&checkpoint_dir, e))?;
-    let started = Instant::now();
-    let per_object: Vec<(Vec<ModelStore>, Vec<RecordedEpisode>)> = objects
-        .par_iter()
-        .enumerate()
-        .map(|(i, object)| {
-            let files = &checkpoints[i];
-            if resumable(files) {
-                let loaded = files
-                    .iter()
-                    .map(|p| load_or_set_aside(p))
-                    .collect::<Result<Vec<_>, RunError>>()?;
-                if let Some(stores) = loaded.into_iter().collect::<Option<Vec<_>>>() {
-                    for (store, p) in stores.iter().zip(files) {
-                        check_objects(store, std::slice::from_ref(object), p)?;
-                    }
-                    return Ok((stores, Vec::new()));
-                }
-            }
-            // The episodes of one object run in parallel too (they do not depend on
-            // each other), so no worker idles while the last objects finish; they are
-            // learned in epoch order.
-            let episodes = rotations
-                .par_iter()
-                .enumerate()
-                .map(|(epoch, rotation)| {
-                    with_env(&env_config, |env| {
-                        training_episode(env, config, object, i, epoch, *rotation, record).map_err(
-                            |source| RunError::Episode {
-                                context: format!("training '{object}', epoch {epoch}"),
-                                source,
-                            },
-                        )
-                    })
-                })
-                .collect::<Result<Vec<_>, RunError>>()?;
-            let trained = learn_episodes(object, episodes);
-            for (store, file) in trained.0.iter().zip(files) {
-                store.save(file)?;
-            }
-            progress(Progress::ObjectTrained);
-            Ok(trained)
-        })
-        .collect::<Result<_, RunError>>()?;
-    let mut stores: Vec<ModelStore> = model_files.iter().map(|_| ModelStore::new()).collect();
-    let mut recorded = Vec::new();
-    for (singles, episodes) in per_object {
-        for (store, single) in stores.iter_mut().zip(singles) {
-            for model in single.models() {
-                store.insert(model.clone());
-            }
-        }
-        recorded.push(episodes);
-    }
-    std::fs::create_dir_all(&paths.models_dir).map_err(|e| file_err(&paths.models_dir, e))?;
-    for (store, path) in stores.iter().zip(&model_files) {
-        store.save(path)?;
-    }
-    // The finished model files make the checkpoints redundant; a failure to remove them
-    // costs disk space only.
-    let _ = std::fs::remove_dir_all(&checkpoint_dir);
-    Ok(Trained {
-        stores: stores.into_iter().map(Arc::new).collect(),
-        secs: started.elapsed().as_secs_f64(),
-        recorded,
-    })
-}
-
-/// The folder of the per-object checkpoints of the training that writes `model_file`.
-pub fn checkpoint_dir(model_file: &Path) -> PathBuf {
-    let stem = model_file
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    model_file.with_file_name(format!("{stem}.partial"))
-}
-
-/// The checkpoint files of object `index` (one per training LM).
-fn object_checkpoints(dir: &Path, index: usize, object: &str, lms: usize) -> Vec<PathBuf> {
-    let name: String = object
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect();
-    (0..lms)
-        .map(|lm| dir.join(format!("{index:03}-{name}-lm{lm}.tbsm")))
-        .collect()
 }
 
 /// The episodes of condition `index`, in Monty's order (epoch-major).
@@ -669,71 +350,6 @@ pub fn condition_options(config: &ExperimentConfig, index: usize) -> String {
         config.lm.evidence_threshold_config,
         config.lm.feature_weights.hsv,
     )
-}
-
-/// The episodes of `experiment` that `OUT/episodes.jsonl` at `results_path` holds (none
-/// when the file does not exist); see [`read_finished_episodes`].
-fn finished_episodes(
-    results_path: &Path,
-    experiment: &str,
-) -> Result<Vec<EpisodeResult>, RunError> {
-    let Ok(file) = std::fs::File::open(results_path) else {
-        return Ok(Vec::new());
-    };
-    read_finished_episodes(BufReader::new(file), results_path, experiment)
-}
-
-/// Reads a results file (`episodes.jsonl`, one JSON result per line) and returns the
-/// episodes of `experiment`. A line that is not a result (a line cut off by a killed
-/// run) is skipped with a warning and its episode runs again; an episode written twice
-/// is an error naming both lines, since it would be counted twice. `path` names the file
-/// in messages.
-pub fn read_finished_episodes(
-    reader: impl BufRead,
-    path: &Path,
-    experiment: &str,
-) -> Result<Vec<EpisodeResult>, RunError> {
-    let mut done: Vec<EpisodeResult> = Vec::new();
-    let mut first_line: std::collections::HashMap<(String, usize), usize> =
-        std::collections::HashMap::new();
-    for (i, line) in reader.split(b'\n').enumerate() {
-        let line = line.map_err(|e| file_err(path, e))?;
-        let number = i + 1;
-        let Ok(text) = std::str::from_utf8(&line) else {
-            tracing::warn!(
-                "{}:{number}: skipping a result line that is not UTF-8",
-                path.display()
-            );
-            continue;
-        };
-        if text.trim().is_empty() {
-            continue;
-        }
-        match serde_json::from_str::<EpisodeResult>(text) {
-            Ok(r) if r.experiment == experiment => {
-                let key = (r.condition.clone(), r.episode);
-                if let Some(first) = first_line.insert(key, number) {
-                    return Err(file_err(
-                        path,
-                        format!(
-                            "line {number} repeats episode {} of condition '{}' (first at line \
-                             {first}); a results file has one line per episode: remove one \
-                             or use another --out",
-                            r.episode, r.condition
-                        ),
-                    ));
-                }
-                done.push(r);
-            }
-            Ok(_) => {}
-            // A line cut off by a kill is dropped; its episode runs again.
-            Err(e) => tracing::warn!(
-                "{}:{number}: skipping an unreadable result line: {e}",
-                path.display()
-            ),
-        }
-    }
-    Ok(done)
 }
 
 /// Runs every condition of `config`, resuming from `OUT/episodes.jsonl`.
@@ -966,89 +582,6 @@ pub fn run_experiment(
         summaries,
         episodes: all,
     })
-}
-
-/// The summaries of the episodes a run of `config` has finished so far in `out_dir`, one
-/// per condition with at least one finished episode, and those episodes: a report on a
-/// run that is still going or was killed. Run and training times are not known there
-/// (0 in the summaries; their options say so).
-pub fn interim_summaries(
-    config: &ExperimentConfig,
-    out_dir: &Path,
-) -> Result<(Vec<ExperimentSummary>, Vec<EpisodeResult>), RunError> {
-    let (config_path, json, stored) = stored_config(config, out_dir);
-    match stored {
-        Ok(previous) if previous == json => {}
-        Ok(_) => {
-            return Err(file_err(
-                &config_path,
-                "these results were written by another version of the config",
-            ))
-        }
-        Err(e) => return Err(file_err(&config_path, e)),
-    }
-    let finished = finished_episodes(&out_dir.join("episodes.jsonl"), &config.name)?;
-    let mut summaries = Vec::new();
-    let mut all = Vec::new();
-    for (index, eval) in config.evaluation.iter().enumerate() {
-        let episodes = in_episode_order(
-            finished
-                .iter()
-                .filter(|r| r.condition == eval.name)
-                .cloned()
-                .collect(),
-        );
-        if episodes.is_empty() {
-            continue;
-        }
-        let options = format!(
-            "{}; interim report of the {} episodes finished so far (run time not known)",
-            condition_options(config, index),
-            episodes.len()
-        );
-        summaries.push(ExperimentSummary::from_episodes(
-            &condition_label(config, index),
-            &episodes,
-            0.0,
-            0.0,
-            &options,
-        ));
-        all.extend(episodes);
-    }
-    Ok((summaries, all))
-}
-
-/// The results folder's record of `config` (`NAME.config.json`): its path, `config` as
-/// it is stored there, and the stored text (an error when there is none).
-fn stored_config(
-    config: &ExperimentConfig,
-    out_dir: &Path,
-) -> (PathBuf, String, std::io::Result<String>) {
-    let path = out_dir.join(format!("{}.config.json", config.name));
-    let json = serde_json::to_string_pretty(config).expect("configs serialise");
-    let stored = std::fs::read_to_string(&path);
-    (path, json, stored)
-}
-
-/// A condition's episodes in episode order, each once.
-fn in_episode_order(mut episodes: Vec<EpisodeResult>) -> Vec<EpisodeResult> {
-    episodes.sort_by_key(|r| r.episode);
-    episodes.dedup_by_key(|r| r.episode);
-    episodes
-}
-
-/// A results folder belongs to one version of each experiment's config: resuming with a
-/// changed config would mix incomparable episodes.
-fn check_config_unchanged(config: &ExperimentConfig, out_dir: &Path) -> Result<(), RunError> {
-    let (path, json, stored) = stored_config(config, out_dir);
-    match stored {
-        Ok(previous) if previous == json => Ok(()),
-        Ok(_) => Err(file_err(
-            &path,
-            "the config changed since this results folder was written; use another --out or delete the folder",
-        )),
-        Err(_) => safe_write::write_atomic(&path, json.as_bytes()).map_err(|e| file_err(&path, e)),
-    }
 }
 
 /// Trains (or loads) `config`'s models and runs one evaluation episode of condition
