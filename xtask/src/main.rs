@@ -5,6 +5,7 @@ mod report;
 mod run_benchmark;
 mod run_episode;
 mod soak;
+mod tidy;
 
 use std::path::PathBuf;
 
@@ -121,6 +122,9 @@ enum Command {
         #[arg(long)]
         cache_dir: Option<PathBuf>,
     },
+    /// Check the code map of docs/ARCHITECTURE.md: forbidden dependency edges, `unsafe`
+    /// outside the MuJoCo crates, crates missing from the map. Run by `cargo test`.
+    Tidy,
     /// Train and evaluate experiments (configs/NAME.toml), writing OUT/episodes.jsonl,
     /// OUT/summary.md, OUT/summary.json and plots. A killed run resumes.
     RunBenchmark {
@@ -190,6 +194,7 @@ fn main() -> Result<()> {
             overrides,
         } => replay(&stream, json.as_deref(), &overrides),
         Command::Report { configs, out } => run_benchmark::interim_report(&configs, out),
+        Command::Tidy => tidy::run(&run_benchmark::workspace_root()),
         Command::KillSoak {
             config,
             kills,

@@ -24,6 +24,7 @@ pub mod lm;
 pub mod model;
 mod neighbours;
 pub mod observation;
+pub mod outcome;
 pub mod replay;
 pub mod store;
 pub mod stream;

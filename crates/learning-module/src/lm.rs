@@ -88,6 +88,21 @@ pub struct Detection {
     pub symmetric_locations: Vec<Vec3>,
     /// Processed steps at termination.
     pub lm_steps: usize,
+    /// Whether the LM received an on-object observation this episode (else the episode
+    /// is `patch_off_object` for it, ALGORITHM.md 8.9).
+    #[serde(default = "yes")]
+    pub saw_object: bool,
+    /// The MLH object at termination, whatever its evidence: a time-out is scored by it
+    /// (8.9).
+    #[serde(default)]
+    pub mlh_object: Option<String>,
+    /// The MLH pose `body_from_model` at termination.
+    #[serde(default)]
+    pub mlh_body_from_model: Option<Rot3>,
+}
+
+fn yes() -> bool {
+    true
 }
 
 impl Detection {
@@ -153,6 +168,8 @@ pub struct LearningModule {
     burst_left: usize,
     /// `Hypotheses::best` of every object, refreshed whenever evidence changes.
     best: Vec<Option<(usize, f64)>>,
+    /// Whether an on-object State was delivered this episode.
+    saw_object: bool,
 }
 
 impl LearningModule {
@@ -181,6 +198,7 @@ impl LearningModule {
             individual: None,
             burst_left: 0,
             best: vec![None; n],
+            saw_object: false,
         }
     }
 
@@ -258,6 +276,7 @@ impl LearningModule {
         if !state.pass_message || self.is_done() {
             return Ok(self.result(false, 0));
         }
+        self.saw_object |= state.on_object();
         let location = state.location.ok_or_else(|| LmError::MissingLocation {
             sender: state.sender_id.clone(),
         })?;

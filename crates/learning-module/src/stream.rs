@@ -8,9 +8,7 @@
 
 use std::io::{BufRead, Write};
 
-use cmp_messages::geometry::{
-    from_euler_xyz_deg, geodesic_angle, quat_from_wxyz, quat_to_wxyz, to_euler_xyz_deg,
-};
+use cmp_messages::geometry::{from_euler_xyz_deg, quat_from_wxyz, quat_to_wxyz, to_euler_xyz_deg};
 use cmp_messages::{
     Features, MorphologicalFeatures, PoseVectors, Quat, Rot3, SenderType, State, Vec3,
 };
@@ -18,7 +16,9 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::lm::{Detection, TerminalState};
-use crate::voting::{episode_outcome, mean_rotation_error, Outcome as LmOutcome};
+use crate::outcome::{
+    episode_performance, episode_rotation_error, reported_object, reported_pose, rotation_error,
+};
 
 /// The `format` value of the header.
 pub const FORMAT: &str = "tbs-observation-stream";
@@ -304,40 +304,10 @@ impl StateLine {
     }
 }
 
-/// Performance label of an episode (ALGORITHM.md 4.4).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Performance {
-    /// `match` on the right object.
-    Correct,
-    /// `match` on a wrong object.
-    Confused,
-    /// `time_out` with the right MLH object.
-    CorrectMlh,
-    /// `time_out` with a wrong or no MLH object.
-    ConfusedMlh,
-    /// `no_match`.
-    NoMatch,
-}
-
-impl Performance {
-    /// The label of a detection of an episode showing `object`.
-    pub fn of(detection: &Detection, object: &str) -> Self {
-        let right = detection.object.as_deref() == Some(object);
-        match (detection.terminal_state, right) {
-            (TerminalState::Match, true) => Self::Correct,
-            (TerminalState::Match, false) => Self::Confused,
-            (TerminalState::TimeOut, true) => Self::CorrectMlh,
-            (TerminalState::TimeOut, false) => Self::ConfusedMlh,
-            (TerminalState::NoMatch, _) => Self::NoMatch,
-        }
-    }
-
-    /// True for `correct` and `correct_mlh` (accuracy, 4.4).
-    pub fn is_correct(self) -> bool {
-        matches!(self, Self::Correct | Self::CorrectMlh)
-    }
-}
+/// The performance class of `outcome.performance` (ALGORITHM.md 8.9): the one type of
+/// [`crate::outcome`]. Besides STREAM.md's five values, an eval episode whose LMs never
+/// saw the object is written as `patch_off_object`.
+pub use crate::outcome::Performance;
 
 /// The `outcome` of an eval `episode_end`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -376,7 +346,9 @@ fn rounded_euler_xyz_deg(r: &Rot3) -> [f64; 3] {
 }
 
 impl Outcome {
-    /// The outcome of `detection` for an episode showing `object` at `true_rotation`.
+    /// The outcome of `detection` for an episode showing `object` at `true_rotation`,
+    /// scored by [`Performance::of`]: the reported object and pose are the match's, or on
+    /// a time-out the MLH's.
     pub fn from_detection(
         detection: &Detection,
         object: &str,
@@ -384,38 +356,33 @@ impl Outcome {
         env_steps: usize,
     ) -> Self {
         let performance = Performance::of(detection, object);
-        let rotation_error_deg = if performance.is_correct() {
-            true_rotation
-                .and_then(|t| detection.rotation_error(t))
-                .map(f64::to_degrees)
-        } else {
-            None
-        };
+        let pose = reported_pose(detection, performance);
         Self {
             terminal_state: detection.terminal_state,
-            detected_object: detection.object.clone(),
+            detected_object: reported_object(detection, performance).map(str::to_owned),
             performance,
-            rotation_quat_wxyz: detection.body_from_model.as_ref().map(wxyz),
-            rotation_euler_xyz_deg: detection
-                .body_from_model
-                .as_ref()
-                .map(rounded_euler_xyz_deg),
-            symmetric_rotations_quat_wxyz: (!detection.symmetric_rotations.is_empty())
-                .then(|| detection.symmetric_rotations.iter().map(wxyz).collect()),
-            rotation_error_deg,
+            rotation_quat_wxyz: pose.as_ref().map(wxyz),
+            rotation_euler_xyz_deg: pose.as_ref().map(rounded_euler_xyz_deg),
+            symmetric_rotations_quat_wxyz: (performance == Performance::Correct
+                || performance == Performance::Confused)
+                .then_some(&detection.symmetric_rotations)
+                .filter(|s| !s.is_empty())
+                .map(|s| s.iter().map(wxyz).collect()),
+            rotation_error_deg: true_rotation
+                .and_then(|t| rotation_error(detection, performance, t))
+                .map(f64::to_degrees),
             lm_steps: detection.lm_steps,
             env_steps,
         }
     }
 
-    /// The combined outcome of several LMs' detections (ALGORITHM.md 5.4), as the
-    /// multi-LM evaluation episode reports it: the strongest LM label
-    /// ([`episode_outcome`], first LM on ties) with that LM's terminal state, object and
-    /// pose (`time_out` and `confused_mlh` without detections). The rotation error is the
-    /// mean over the LMs labelled `correct` for a `correct` episode
-    /// ([`mean_rotation_error`]) and the chosen LM's MLH pose error for `correct_mlh`.
-    /// `lm_steps` is the episode's matching steps: the env steps at which at least one
-    /// LM processed features.
+    /// The combined outcome of several LMs' detections (ALGORITHM.md 5.4, 8.9), as the
+    /// multi-LM evaluation episode reports it: the strongest LM class
+    /// ([`episode_performance`], first LM on ties) with that LM's terminal state, object
+    /// and pose (`time_out` and `confused_mlh` without detections); the rotation error is
+    /// the mean over the LMs that have one ([`episode_rotation_error`]). `lm_steps` is
+    /// the episode's matching steps: the env steps at which at least one LM processed
+    /// features.
     pub fn from_detections(
         detections: &[&Detection],
         object: &str,
@@ -423,37 +390,31 @@ impl Outcome {
         lm_steps: usize,
         env_steps: usize,
     ) -> Self {
-        let (index, label) = episode_outcome(detections, object).unwrap_or((0, LmOutcome::TimeOut));
-        let chosen = detections.get(index).copied();
-        let performance = match label {
-            LmOutcome::Correct => Performance::Correct,
-            LmOutcome::Confused => Performance::Confused,
-            LmOutcome::NoMatch => Performance::NoMatch,
-            LmOutcome::CorrectMlh => Performance::CorrectMlh,
-            LmOutcome::ConfusedMlh | LmOutcome::TimeOut => Performance::ConfusedMlh,
+        let Some((index, performance)) = episode_performance(detections, object) else {
+            return Self {
+                terminal_state: TerminalState::TimeOut,
+                detected_object: None,
+                performance: Performance::ConfusedMlh,
+                rotation_quat_wxyz: None,
+                rotation_euler_xyz_deg: None,
+                symmetric_rotations_quat_wxyz: None,
+                rotation_error_deg: None,
+                lm_steps,
+                env_steps,
+            };
         };
-        let body_from_model = chosen.and_then(|d| d.body_from_model);
-        let rotation_error = match performance {
-            Performance::Correct => {
-                true_rotation.and_then(|t| mean_rotation_error(detections, object, t))
-            }
-            Performance::CorrectMlh => body_from_model
-                .zip(true_rotation)
-                .map(|(r, t)| geodesic_angle(&r, t)),
-            _ => None,
-        };
+        let chosen = detections[index];
+        let one = Self::from_detection(chosen, object, None, env_steps);
         Self {
-            terminal_state: chosen.map_or(TerminalState::TimeOut, |d| d.terminal_state),
-            detected_object: chosen.and_then(|d| d.object.clone()),
-            performance,
-            rotation_quat_wxyz: body_from_model.as_ref().map(wxyz),
-            rotation_euler_xyz_deg: body_from_model.as_ref().map(rounded_euler_xyz_deg),
-            symmetric_rotations_quat_wxyz: chosen
-                .filter(|d| !d.symmetric_rotations.is_empty())
-                .map(|d| d.symmetric_rotations.iter().map(wxyz).collect()),
-            rotation_error_deg: rotation_error.map(f64::to_degrees),
+            rotation_error_deg: if performance.is_correct() {
+                true_rotation
+                    .and_then(|t| episode_rotation_error(detections, object, t))
+                    .map(f64::to_degrees)
+            } else {
+                None
+            },
             lm_steps,
-            env_steps,
+            ..one
         }
     }
 }

@@ -277,66 +277,6 @@ pub fn apply_votes(
     gain
 }
 
-/// The outcome class of one LM's detection, strongest first (ALGORITHM.md 5.4,
-/// `performance_options`); the derived order is the strength order.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Outcome {
-    /// `match` on the target.
-    Correct,
-    /// `match` on another object.
-    Confused,
-    /// No object possible.
-    NoMatch,
-    /// Time-out, the MLH object is the target.
-    CorrectMlh,
-    /// Time-out, the MLH object is another one.
-    ConfusedMlh,
-    /// Time-out without an MLH object.
-    TimeOut,
-}
-
-impl Outcome {
-    /// The class of `detection` for the true object `target`.
-    pub fn of(detection: &Detection, target: &str) -> Self {
-        let right = detection.object.as_deref() == Some(target);
-        match (detection.terminal_state, &detection.object) {
-            (TerminalState::Match, _) if right => Outcome::Correct,
-            (TerminalState::Match, _) => Outcome::Confused,
-            (TerminalState::NoMatch, _) => Outcome::NoMatch,
-            (TerminalState::TimeOut, Some(_)) if right => Outcome::CorrectMlh,
-            (TerminalState::TimeOut, Some(_)) => Outcome::ConfusedMlh,
-            (TerminalState::TimeOut, None) => Outcome::TimeOut,
-        }
-    }
-}
-
-/// ALGORITHM.md 5.4: the episode's label is the strongest LM label; returns it with the
-/// first LM that has it (whose object and pose the episode reports). `None` without
-/// detections.
-pub fn episode_outcome(detections: &[&Detection], target: &str) -> Option<(usize, Outcome)> {
-    detections
-        .iter()
-        .enumerate()
-        .map(|(i, d)| (i, Outcome::of(d, target)))
-        .min_by_key(|&(i, o)| (o, i))
-}
-
-/// The episode's rotation error for several LMs (ALGORITHM.md 4.5): the mean over the
-/// LMs whose label is `correct`, radians.
-pub fn mean_rotation_error(
-    detections: &[&Detection],
-    target: &str,
-    true_body_from_model: &Rot3,
-) -> Option<f64> {
-    let errors: Vec<f64> = detections
-        .iter()
-        .filter(|d| Outcome::of(d, target) == Outcome::Correct)
-        .filter_map(|d| d.rotation_error(true_body_from_model))
-        .collect();
-    (!errors.is_empty()).then(|| errors.iter().sum::<f64>() / errors.len() as f64)
-}
-
 /// What one multi-LM step did.
 #[derive(Debug, Clone, PartialEq)]
 pub struct VotingStep {

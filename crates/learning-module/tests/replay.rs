@@ -16,9 +16,7 @@ use learning_module::stream::{
     EpisodeEnd, EpisodeStart, GroundTruth, Header, Line, LmEntry, Mode, Outcome, Performance,
     Producer, StateLine, StreamWriter,
 };
-use learning_module::voting::{
-    episode_outcome, Outcome as LmOutcome, VoteDisplacement, VotingConfig, VotingLms,
-};
+use learning_module::voting::{VoteDisplacement, VotingConfig, VotingLms};
 use learning_module::{
     Detection, Learner, LearnerConfig, LearningModule, LmConfig, ModelStore, TerminalConfig,
     TerminalState,
@@ -478,39 +476,23 @@ fn produce_episode(
     }
     let per_lm = voting.time_out();
     let refs: Vec<&Detection> = per_lm.iter().collect();
-    let (best, label) = episode_outcome(&refs, object).unwrap();
-    let performance = match label {
-        LmOutcome::Correct => Performance::Correct,
-        LmOutcome::Confused => Performance::Confused,
-        LmOutcome::NoMatch => Performance::NoMatch,
-        LmOutcome::CorrectMlh => Performance::CorrectMlh,
-        LmOutcome::ConfusedMlh | LmOutcome::TimeOut => Performance::ConfusedMlh,
-    };
-    let rotation_error_deg = match performance {
-        Performance::Correct => {
-            let errors: Vec<f64> = per_lm
-                .iter()
-                .filter(|d| {
-                    d.terminal_state == TerminalState::Match && d.object.as_deref() == Some(object)
-                })
-                .filter_map(|d| d.rotation_error(truth))
-                .collect();
-            Some(errors.iter().sum::<f64>() / errors.len() as f64)
-        }
-        Performance::CorrectMlh => per_lm[best]
-            .body_from_model
-            .map(|r| cmp_messages::geometry::geodesic_angle(&r, truth)),
-        _ => None,
-    }
-    .map(f64::to_degrees);
+    // The producer scores with the one outcome rule; what is tested is the replay's
+    // driving of the LMs from the stream.
+    let outcome = learning_module::stream::Outcome::from_detections(
+        &refs,
+        object,
+        Some(truth),
+        matching_steps,
+        env_steps,
+    );
     Produced {
-        detected_object: per_lm[best].object.clone(),
-        terminal_state: per_lm[best].terminal_state,
-        performance,
+        detected_object: outcome.detected_object,
+        terminal_state: outcome.terminal_state,
+        performance: outcome.performance,
         matching_steps,
         env_steps,
         exhausted,
-        rotation_error_deg,
+        rotation_error_deg: outcome.rotation_error_deg,
         per_lm,
     }
 }

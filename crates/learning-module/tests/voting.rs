@@ -10,9 +10,8 @@ use std::sync::Arc;
 use cmp_messages::geometry::{geodesic_angle, sample_uniform_rotation, Rot3};
 use cmp_messages::{State, Vec3};
 use learning_module::hypotheses::to_matrix;
-use learning_module::voting::{
-    apply_votes, build_vote, episode_outcome, Outcome, VoteDisplacement, VotingConfig, VotingLms,
-};
+use learning_module::outcome::{episode_performance, Performance};
+use learning_module::voting::{apply_votes, build_vote, VoteDisplacement, VotingConfig, VotingLms};
 use learning_module::{LearningModule, LmConfig, ModelStore};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -78,7 +77,7 @@ fn states(
 
 struct EpisodeEnd {
     steps: usize,
-    outcome: Outcome,
+    outcome: Performance,
     error_deg: f64,
 }
 
@@ -104,7 +103,7 @@ fn run_episode(
     }
     let detections = lms.time_out();
     let refs: Vec<_> = detections.iter().collect();
-    let (best, outcome) = episode_outcome(&refs, target).unwrap();
+    let (best, outcome) = episode_performance(&refs, target).unwrap();
     let error_deg = detections[best]
         .rotation_error(body_from_model)
         .map_or(180.0, f64::to_degrees);
@@ -165,7 +164,7 @@ fn two_lms_converge_in_fewer_steps_with_votes() {
             "{}: with votes {:?} after {} steps ({:.1} deg); without {:?} after {} steps ({:.1} deg)",
             object.name, a.outcome, a.steps, a.error_deg, b.outcome, b.steps, b.error_deg
         );
-        assert_eq!(a.outcome, Outcome::Correct, "{}", object.name);
+        assert_eq!(a.outcome, Performance::Correct, "{}", object.name);
         // The default updater keeps the rotations of the first observation (4.1), so
         // the error is that observation's pose noise: 10 degrees per Euler axis, about
         // 17 degrees typical, rarely above 35.

@@ -8,7 +8,8 @@ use cmp_messages::geometry::{from_euler_xyz_deg, quat_to_wxyz, transform, Rot3, 
 use cmp_messages::Action;
 use environment::{AgentKind, CameraImage, Environment, ObjectPlacement, Observation};
 use goal_state_generator::GoalStateGenerator;
-use learning_module::{Learner, LearningModule, ModelStore, TerminalState};
+use learning_module::outcome::{self, Performance};
+use learning_module::{Learner, LearningModule, ModelStore};
 use motor_system::distant::{RandomWalk, SpiralScan};
 use motor_system::jump::{jump_actions, jump_succeeded, undo_actions};
 use motor_system::positioning::{GetGoodView, Positioning};
@@ -20,7 +21,7 @@ use sensor_module::{SensorModule, SensorModuleConfig};
 use thiserror::Error;
 
 use crate::config::{EvaluationConfig, ExperimentConfig, NoiseKind};
-use crate::results::{mean, median, EpisodeResult, Performance, TraceStep};
+use crate::results::{mean, median, EpisodeResult, TraceStep};
 
 /// The object's position in B for every episode (ALGORITHM.md 8.4).
 pub const OBJECT_POSITION: [f64; 3] = [0.0, 1.5, 0.0];
@@ -45,15 +46,16 @@ pub enum EpisodeError {
     SensorConfig(#[from] sensor_module::config::ConfigError),
     /// The observation lacks a sensor.
     #[error("the observation has no '{0}' image")]
-    MissingSensor(&'static str),
+    MissingSensor(String),
 }
 
 fn env_err<E: std::fmt::Display>(e: E) -> EpisodeError {
     EpisodeError::Env(e.to_string())
 }
 
-fn image<'a>(obs: &'a Observation, id: &'static str) -> Result<&'a CameraImage, EpisodeError> {
-    obs.image(id).ok_or(EpisodeError::MissingSensor(id))
+pub(crate) fn image<'a>(obs: &'a Observation, id: &str) -> Result<&'a CameraImage, EpisodeError> {
+    obs.image(id)
+        .ok_or_else(|| EpisodeError::MissingSensor(id.to_owned()))
 }
 
 /// The view finder's image, rendered now at the observation's poses if the step that
@@ -302,9 +304,7 @@ pub fn training_episode<E: Environment>(
                 for (lm, ((sm, learner), id)) in
                     sms.iter_mut().zip(&mut learners).zip(&ids).enumerate()
                 {
-                    let image = obs
-                        .image(id)
-                        .ok_or(EpisodeError::MissingSensor("patch_i"))?;
+                    let image = image(&obs, id)?;
                     let state = sm.step(image, false);
                     any |= learner.observe(&state)?;
                     if record && state.pass_message {
@@ -505,7 +505,6 @@ pub fn evaluate_episode<E: Environment>(
     let (mut lm_ms, mut sm_ms, mut hypotheses) = (Vec::new(), Vec::new(), Vec::new());
     let mut trace = Vec::new();
     let (mut env_steps, mut jumps, mut jumps_succeeded) = (0usize, 0usize, 0usize);
-    let mut seen_object = false;
     // The surface agent's first observation is motor-only (ALGORITHM.md 7.6.1).
     let mut motor_only = eval.agent == AgentKind::Surface;
     loop {
@@ -517,7 +516,6 @@ pub fn evaluate_episode<E: Environment>(
             states.push((env_steps, 0, state.clone()));
         }
         if state.pass_message {
-            seen_object |= state.on_object();
             let t = Instant::now();
             let result = lm.step(&state)?;
             if result.processed {
@@ -597,38 +595,11 @@ pub fn evaluate_episode<E: Environment>(
         .cloned()
         .expect("the loop ends with a detection");
     let true_rotation: Rot3 = from_euler_xyz_deg(spec.rotation_deg);
-    let mlh = lm.mlh().cloned();
-    let (performance, detected, rotation_error) = match detection.terminal_state {
-        _ if !seen_object => (Performance::PatchOffObject, None, None),
-        TerminalState::Match => {
-            let detected = detection.object.clone();
-            if detected.as_deref() == Some(spec.object.as_str()) {
-                (
-                    Performance::Correct,
-                    detected,
-                    detection.rotation_error(&true_rotation),
-                )
-            } else {
-                (Performance::Confused, detected, None)
-            }
-        }
-        TerminalState::NoMatch => (Performance::NoMatch, None, None),
-        TerminalState::TimeOut => match &mlh {
-            Some(m) if m.object == spec.object => (
-                Performance::CorrectMlh,
-                Some(m.object.clone()),
-                Some(cmp_messages::geometry::geodesic_angle(
-                    &m.body_from_model,
-                    &true_rotation,
-                )),
-            ),
-            Some(m) => (Performance::ConfusedMlh, Some(m.object.clone()), None),
-            None => (Performance::ConfusedMlh, None, None),
-        },
-    };
-    let detected_rotation = detection
-        .body_from_model
-        .or(mlh.as_ref().map(|m| m.body_from_model));
+    // One rule for every producer (ALGORITHM.md 8.9; learning_module::outcome).
+    let performance = Performance::of(&detection, &spec.object);
+    let detected = outcome::reported_object(&detection, performance).map(str::to_owned);
+    let rotation_error = outcome::rotation_error(&detection, performance, &true_rotation);
+    let detected_rotation = outcome::reported_pose(&detection, performance);
     let recorded = record.then(|| RecordedEpisode {
         object: spec.object.clone(),
         rotation_deg: spec.rotation_deg,

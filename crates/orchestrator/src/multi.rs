@@ -180,9 +180,7 @@ pub fn evaluate_multi_episode<E: Environment>(
         // All patches' SMs of the step, as the render time covers all patches.
         let t = Instant::now();
         for (i, (sm, id)) in sms.iter_mut().zip(&ids).enumerate() {
-            let image = obs
-                .image(id)
-                .ok_or(EpisodeError::MissingSensor("patch_i"))?;
+            let image = crate::episode::image(&obs, id)?;
             let (state, percept) = sm.step_with_percept(image, motor_only);
             if i == 0 {
                 centre_on_object = percept.on_object;
@@ -300,7 +298,7 @@ pub fn evaluate_multi_episode<E: Environment>(
         object: spec.object.clone(),
         rotation_euler_xyz_deg: spec.rotation_deg,
         terminal_state: outcome.terminal_state.as_str().to_owned(),
-        performance: outcome.performance.into(),
+        performance: outcome.performance,
         detected_object: outcome.detected_object,
         detected_rotation_quat_wxyz: outcome.rotation_quat_wxyz,
         symmetric_poses: outcome.symmetric_rotations_quat_wxyz.map_or(0, |s| s.len()),

@@ -3,60 +3,9 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Outcome class of an episode (ALGORITHM.md 8.9).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Performance {
-    /// `match` on the right object.
-    Correct,
-    /// `match` on a wrong object.
-    Confused,
-    /// Time-out; the MLH object is the right one.
-    CorrectMlh,
-    /// Time-out; the MLH object is wrong (or there is none).
-    ConfusedMlh,
-    /// No object was possible.
-    NoMatch,
-    /// The patch never saw the object.
-    PatchOffObject,
-}
-
-impl From<learning_module::stream::Performance> for Performance {
-    fn from(p: learning_module::stream::Performance) -> Self {
-        use learning_module::stream::Performance as S;
-        match p {
-            S::Correct => Self::Correct,
-            S::Confused => Self::Confused,
-            S::CorrectMlh => Self::CorrectMlh,
-            S::ConfusedMlh => Self::ConfusedMlh,
-            S::NoMatch => Self::NoMatch,
-        }
-    }
-}
-
-impl Performance {
-    /// Counts towards "% Correct" (correct + correct_mlh).
-    pub fn is_correct(self) -> bool {
-        matches!(self, Performance::Correct | Performance::CorrectMlh)
-    }
-
-    /// Counts towards "% Used MLH".
-    pub fn used_mlh(self) -> bool {
-        matches!(self, Performance::CorrectMlh | Performance::ConfusedMlh)
-    }
-
-    /// The report name.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Performance::Correct => "correct",
-            Performance::Confused => "confused",
-            Performance::CorrectMlh => "correct_mlh",
-            Performance::ConfusedMlh => "confused_mlh",
-            Performance::NoMatch => "no_match",
-            Performance::PatchOffObject => "patch_off_object",
-        }
-    }
-}
+/// Outcome class of an episode (ALGORITHM.md 8.9): the one type and rule of
+/// `learning_module::outcome`.
+pub use learning_module::outcome::Performance;
 
 /// One step of an episode's evidence trace (for the evidence plots).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

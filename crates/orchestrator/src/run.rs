@@ -172,7 +172,7 @@ pub(crate) fn surface_clip_m() -> f64 {
 /// The evaluation environment: the training one plus, with several patches, one patch
 /// camera per LM at the layout's offsets (the view finder last), each a copy of the
 /// central patch (so with its depth limit, if any).
-pub(crate) fn eval_env_config(
+pub fn eval_env_config(
     config: &ExperimentConfig,
     agent: AgentKind,
     paths: &RunPaths,

@@ -144,3 +144,93 @@ fn voting_lms_recognise_the_objects_with_salience_saccades() {
     let saccade_step = support::median_lm0_step_m(&dir.path().join("run.jsonl"));
     support::assert_saccades_outpace_the_walk(saccade_step, walk_step);
 }
+
+/// The environment with every patch blind (its depth image all "missing", so nothing
+/// is on the object); the view finder still sees the object, so positioning works.
+struct BlindPatches(env_mujoco::MujocoEnv);
+
+impl BlindPatches {
+    fn blind(mut obs: environment::Observation) -> environment::Observation {
+        for image in obs
+            .images
+            .iter_mut()
+            .filter(|i| i.sensor_id.starts_with("patch"))
+        {
+            image.depth_m.iter_mut().for_each(|d| *d = 0.0);
+        }
+        obs
+    }
+}
+
+impl environment::Environment for BlindPatches {
+    type Error = env_mujoco::EnvError;
+
+    fn object_names(&self) -> Vec<String> {
+        self.0.object_names()
+    }
+
+    fn reset(
+        &mut self,
+        placement: &environment::ObjectPlacement,
+    ) -> Result<environment::Observation, Self::Error> {
+        self.0.reset(placement).map(Self::blind)
+    }
+
+    fn step(
+        &mut self,
+        actions: &[cmp_messages::Action],
+    ) -> Result<environment::Observation, Self::Error> {
+        self.0.step(actions).map(Self::blind)
+    }
+
+    fn step_rendering(
+        &mut self,
+        actions: &[cmp_messages::Action],
+        sensor_ids: &[&str],
+    ) -> Result<environment::Observation, Self::Error> {
+        self.0.step_rendering(actions, sensor_ids).map(Self::blind)
+    }
+
+    fn render_sensor(&mut self, sensor_id: &str) -> Result<environment::CameraImage, Self::Error> {
+        let mut image = self.0.render_sensor(sensor_id)?;
+        if sensor_id.starts_with("patch") {
+            image.depth_m.iter_mut().for_each(|d| *d = 0.0);
+        }
+        Ok(image)
+    }
+
+    fn agent_state(&self) -> cmp_messages::AgentState {
+        self.0.agent_state()
+    }
+}
+
+/// ALGORITHM.md 8.9 with several LMs: when no LM ever receives an on-object observation
+/// the episode is `patch_off_object` (it used to be a `confused_mlh` time-out).
+#[test]
+fn a_multi_lm_episode_whose_patches_never_see_the_object_is_patch_off_object() {
+    use environment::AgentKind;
+    let dir = tempfile::tempdir().unwrap();
+    let config = ExperimentConfig::parse(CONFIG, Path::new("tiny_2lms.toml")).unwrap();
+    let config = config.for_condition(0);
+    let p = paths(dir.path(), false);
+    let trained = orchestrator::run::train(&config, &p, &|_| {}).unwrap();
+    let env_config = orchestrator::run::eval_env_config(&config, AgentKind::Distant, &p).unwrap();
+    let mut env = BlindPatches(env_mujoco::MujocoEnv::new(env_config).unwrap());
+    let objects = vec!["mug".to_owned(), "banana".to_owned()];
+    let spec = &orchestrator::run::episode_specs(&config, 0, &objects)[0];
+    let (result, _) = orchestrator::multi::evaluate_multi_episode(
+        &mut env,
+        &config,
+        &trained.stores,
+        spec,
+        false,
+    )
+    .unwrap();
+    assert_eq!(
+        result.performance,
+        orchestrator::results::Performance::PatchOffObject,
+        "{result:?}"
+    );
+    assert_eq!(result.detected_object, None);
+    assert_eq!(result.matching_steps, 0);
+}

@@ -201,6 +201,9 @@ impl LearningModule {
             symmetric_rotations,
             symmetric_locations,
             lm_steps: self.lm_steps,
+            saw_object: self.saw_object,
+            mlh_object: self.mlh.as_ref().map(|m| m.object.clone()),
+            mlh_body_from_model: self.mlh.as_ref().map(|m| m.body_from_model),
         });
     }
 }

@@ -1,0 +1,264 @@
+//! `cargo xtask tidy`: the code map of `docs/ARCHITECTURE.md`, checked (run by
+//! `cargo test` through `xtask/tests/tidy.rs`).
+//!
+//! - **Dependency edges** (from `cargo metadata`, normal dependencies only: a test may
+//!   render with MuJoCo): no core crate depends on the simulator (`env-mujoco`,
+//!   `mujoco-sys`) or on the terminal and plotting crates (`indicatif`, `plotters`).
+//! - **`unsafe`** only in the MuJoCo crates: no other crate's sources use the keyword or
+//!   allow `unsafe_code`.
+//! - **The map is complete**: every workspace crate has its entry (`` **`name`** ``) in
+//!   ARCHITECTURE.md, and every entry names a crate that exists.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::{bail, Context, Result};
+use serde_json::Value;
+
+/// The crates that hold the system's logic and messages: none may depend on the
+/// simulator or on terminal or plotting crates.
+pub const CORE: [&str; 6] = [
+    "cmp-messages",
+    "environment",
+    "sensor-module",
+    "learning-module",
+    "motor-system",
+    "goal-state-generator",
+];
+
+/// What no core crate may depend on.
+pub const FORBIDDEN_FOR_CORE: [&str; 4] = ["env-mujoco", "mujoco-sys", "indicatif", "plotters"];
+
+/// The only crates whose sources may use `unsafe`.
+pub const UNSAFE_ALLOWED: [&str; 2] = ["mujoco-sys", "env-mujoco"];
+
+/// One workspace crate as `cargo metadata` describes it.
+#[derive(Debug)]
+struct Crate {
+    name: String,
+    dir: PathBuf,
+    /// Names of its normal (not dev, not build) dependencies.
+    normal_deps: BTreeSet<String>,
+}
+
+/// Runs every check on the workspace at `root`; the error lists every violation.
+pub fn run(root: &Path) -> Result<()> {
+    let crates = workspace_crates(root)?;
+    let architecture = root.join("docs/ARCHITECTURE.md");
+    let map = std::fs::read_to_string(&architecture)
+        .with_context(|| format!("reading {}", architecture.display()))?;
+    let mut problems = Vec::new();
+    problems.extend(edge_problems(&crates));
+    for c in &crates {
+        if !UNSAFE_ALLOWED.contains(&c.name.as_str()) {
+            problems.extend(unsafe_problems(&c.name, &c.dir.join("src"))?);
+        }
+    }
+    problems.extend(map_problems(&crates, &map));
+    if problems.is_empty() {
+        println!(
+            "tidy: {} crates; dependency edges, unsafe and ARCHITECTURE.md entries are as the map says",
+            crates.len()
+        );
+        return Ok(());
+    }
+    for p in &problems {
+        eprintln!("tidy: {p}");
+    }
+    bail!(
+        "{} tidy problem(s); see docs/ARCHITECTURE.md",
+        problems.len()
+    )
+}
+
+fn workspace_crates(root: &Path) -> Result<Vec<Crate>> {
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let output = Command::new(cargo)
+        .args([
+            "metadata",
+            "--format-version",
+            "1",
+            "--no-deps",
+            "--offline",
+        ])
+        .current_dir(root)
+        .output()
+        .context("running cargo metadata")?;
+    if !output.status.success() {
+        bail!(
+            "cargo metadata failed: {}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+    }
+    let metadata: Value =
+        serde_json::from_slice(&output.stdout).context("parsing cargo metadata's output")?;
+    let packages = metadata["packages"]
+        .as_array()
+        .context("cargo metadata lists no packages")?;
+    packages
+        .iter()
+        .map(|p| {
+            let name = p["name"].as_str().context("a package without a name")?;
+            let manifest = p["manifest_path"]
+                .as_str()
+                .context("a package without a manifest path")?;
+            let normal_deps = p["dependencies"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter(|d| d["kind"].is_null())
+                .filter_map(|d| d["name"].as_str().map(str::to_owned))
+                .collect();
+            Ok(Crate {
+                name: name.to_owned(),
+                dir: Path::new(manifest)
+                    .parent()
+                    .context("a manifest path without a folder")?
+                    .to_owned(),
+                normal_deps,
+            })
+        })
+        .collect()
+}
+
+fn edge_problems(crates: &[Crate]) -> Vec<String> {
+    let mut problems = Vec::new();
+    for c in crates.iter().filter(|c| CORE.contains(&c.name.as_str())) {
+        for dep in FORBIDDEN_FOR_CORE {
+            if c.normal_deps.contains(dep) {
+                problems.push(format!(
+                    "{} depends on {dep}: a core crate never depends on the simulator or on \
+                     terminal or plotting crates",
+                    c.name
+                ));
+            }
+        }
+    }
+    problems
+}
+
+/// The `unsafe` keyword (outside comments and string literals, roughly: the text before
+/// a `//` on the line, without quoted parts) or an `allow(unsafe_code)` in `src`.
+fn unsafe_problems(name: &str, src: &Path) -> Result<Vec<String>> {
+    let mut problems = Vec::new();
+    let mut files = Vec::new();
+    collect_rs(src, &mut files)?;
+    for file in files {
+        let text = std::fs::read_to_string(&file)
+            .with_context(|| format!("reading {}", file.display()))?;
+        for (i, line) in text.lines().enumerate() {
+            let code = strip_strings(line.split("//").next().unwrap_or(""));
+            let has_keyword = code
+                .split(|c: char| !(c.is_alphanumeric() || c == '_'))
+                .any(|w| w == "unsafe");
+            if has_keyword || code.contains("allow(unsafe_code)") {
+                problems.push(format!(
+                    "{}:{}: `unsafe` in {name}; only {} may use it",
+                    file.display(),
+                    i + 1,
+                    UNSAFE_ALLOWED.join(" and ")
+                ));
+            }
+        }
+    }
+    Ok(problems)
+}
+
+fn strip_strings(code: &str) -> String {
+    let mut out = String::new();
+    let mut in_string = false;
+    let mut escaped = false;
+    for c in code.chars() {
+        match (in_string, c) {
+            (true, '\\') if !escaped => escaped = true,
+            (true, '"') if !escaped => in_string = false,
+            (true, _) => escaped = false,
+            (false, '"') => in_string = true,
+            (false, c) => out.push(c),
+        }
+    }
+    out
+}
+
+fn collect_rs(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(());
+    };
+    for entry in entries {
+        let path = entry?.path();
+        if path.is_dir() {
+            collect_rs(&path, out)?;
+        } else if path.extension().is_some_and(|e| e == "rs") {
+            out.push(path);
+        }
+    }
+    out.sort();
+    Ok(())
+}
+
+/// Crates without an ARCHITECTURE.md entry, and entries that name no crate.
+fn map_problems(crates: &[Crate], map: &str) -> Vec<String> {
+    let entries: BTreeSet<&str> = map
+        .split("**`")
+        .skip(1)
+        .filter_map(|rest| rest.split_once("`**").map(|(name, _)| name))
+        .collect();
+    let names: BTreeSet<&str> = crates.iter().map(|c| c.name.as_str()).collect();
+    let mut problems: Vec<String> = names
+        .difference(&entries)
+        .map(|n| format!("crate {n} has no entry (**`{n}`**) in docs/ARCHITECTURE.md"))
+        .collect();
+    problems.extend(
+        entries
+            .difference(&names)
+            .map(|n| format!("docs/ARCHITECTURE.md has an entry for {n}, which is not a crate")),
+    );
+    problems
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn krate(name: &str, deps: &[&str]) -> Crate {
+        Crate {
+            name: name.into(),
+            dir: PathBuf::from(name),
+            normal_deps: deps.iter().map(|d| d.to_string()).collect(),
+        }
+    }
+
+    #[test]
+    fn a_core_crate_on_the_simulator_is_a_problem() {
+        let crates = [
+            krate("learning-module", &["cmp-messages", "env-mujoco"]),
+            krate("orchestrator", &["env-mujoco"]),
+        ];
+        let problems = edge_problems(&crates);
+        assert_eq!(problems.len(), 1, "{problems:?}");
+        assert!(problems[0].starts_with("learning-module depends on env-mujoco"));
+    }
+
+    #[test]
+    fn unsafe_is_found_in_code_not_in_comments_or_strings() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(
+            dir.path().join("a.rs"),
+            "// unsafe in a comment\nlet s = \"unsafe\";\nfn f() { unsafe { g() } }\n",
+        )
+        .unwrap();
+        let problems = unsafe_problems("x", dir.path()).unwrap();
+        assert_eq!(problems.len(), 1, "{problems:?}");
+        assert!(problems[0].contains("a.rs:3"), "{problems:?}");
+    }
+
+    #[test]
+    fn every_crate_needs_an_entry_and_every_entry_a_crate() {
+        let crates = [krate("a", &[]), krate("b", &[])];
+        let problems = map_problems(&crates, "- **`a`**: one\n- **`c`**: gone\n");
+        assert_eq!(problems.len(), 2, "{problems:?}");
+        assert!(problems[0].contains("crate b has no entry"));
+        assert!(problems[1].contains("entry for c"));
+    }
+}
