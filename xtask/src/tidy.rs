@@ -3,7 +3,9 @@
 //!
 //! - **Dependency edges** (from `cargo metadata`, normal dependencies only: a test may
 //!   render with MuJoCo): no core crate depends on the simulator (`env-mujoco`,
-//!   `mujoco-sys`) or on the terminal and plotting crates (`indicatif`, `plotters`).
+//!   `mujoco-sys`) or on the terminal and plotting crates (`indicatif`, `plotters`), and
+//!   the motor system reads messages, not the sensor module (`motor-system` does not
+//!   depend on `sensor-module`).
 //! - **`unsafe`** only in the MuJoCo crates: no other crate's sources use the keyword or
 //!   allow `unsafe_code`.
 //! - **The map is complete**: every workspace crate has its entry (`` **`name`** ``) in
@@ -29,6 +31,13 @@ pub const CORE: [&str; 6] = [
 
 /// What no core crate may depend on.
 pub const FORBIDDEN_FOR_CORE: [&str; 4] = ["env-mujoco", "mujoco-sys", "indicatif", "plotters"];
+
+/// Edges forbidden besides those of [`FORBIDDEN_FOR_CORE`]: (crate, dependency, why).
+pub const FORBIDDEN_EDGES: [(&str, &str, &str); 1] = [(
+    "motor-system",
+    "sensor-module",
+    "the motor policies read CMP messages (PatchReading) and the environment's on-object mask",
+)];
 
 /// The only crates whose sources may use `unsafe`.
 pub const UNSAFE_ALLOWED: [&str; 2] = ["mujoco-sys", "env-mujoco"];
@@ -135,6 +144,14 @@ fn edge_problems(crates: &[Crate]) -> Vec<String> {
             }
         }
     }
+    for (from, to, why) in FORBIDDEN_EDGES {
+        if crates
+            .iter()
+            .any(|c| c.name == from && c.normal_deps.contains(to))
+        {
+            problems.push(format!("{from} depends on {to}: {why}"));
+        }
+    }
     problems
 }
 
@@ -234,10 +251,12 @@ mod tests {
         let crates = [
             krate("learning-module", &["cmp-messages", "env-mujoco"]),
             krate("orchestrator", &["env-mujoco"]),
+            krate("motor-system", &["sensor-module"]),
         ];
         let problems = edge_problems(&crates);
-        assert_eq!(problems.len(), 1, "{problems:?}");
+        assert_eq!(problems.len(), 2, "{problems:?}");
         assert!(problems[0].starts_with("learning-module depends on env-mujoco"));
+        assert!(problems[1].starts_with("motor-system depends on sensor-module"));
     }
 
     #[test]

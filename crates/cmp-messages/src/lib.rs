@@ -410,6 +410,23 @@ pub struct AgentState {
     pub sensors: Vec<SensorState>,
 }
 
+/// What a motor policy reads of a patch besides its State: the sensor module's raw
+/// percept before noise (the surface policy's distance keeping, re-finding and
+/// curvature-informed headings, ALGORITHM.md 7.6).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PatchReading {
+    /// Whether the centre pixel is on the object.
+    pub on_object: bool,
+    /// Fraction of the patch on the object.
+    pub object_coverage: f64,
+    /// `(min_depth, mean_depth)` over on-object pixels, metres; `None` for none.
+    pub min_mean_depth_m: Option<(f64, f64)>,
+    /// The surface normal at the centre, when surface features were extracted.
+    pub normal: Option<Vec3>,
+    /// The principal curvatures `[k1, k2]` without noise, when extracted.
+    pub curvatures: Option<[f64; 2]>,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

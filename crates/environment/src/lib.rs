@@ -1,9 +1,12 @@
 //! The environment seam: what an environment returns each step (RGB-D images with camera
 //! poses, and the agent's proprioceptive state) and the [`Environment`] trait that the
-//! orchestrator drives.
+//! orchestrator drives, and the on-object mask of an image ([`mask`], ALGORITHM.md 2.2),
+//! which the sensor modules and the motor policies both read.
 //!
 //! Invariant: no simulator types appear here. `env-mujoco` implements the trait; nothing
 //! else needs to know MuJoCo exists.
+
+pub mod mask;
 
 use cmp_messages::geometry::{Transform, Vec3};
 use cmp_messages::{Action, AgentState};

@@ -4,9 +4,9 @@
 //! patch. These environment steps reach no sensor or learning module.
 
 use cmp_messages::Action;
+use environment::mask::ObjectMask;
 use environment::{CameraImage, Observation};
 use nalgebra::Point3;
-use sensor_module::mask::ObjectMask;
 
 use crate::{MotorConfig, MotorError};
 

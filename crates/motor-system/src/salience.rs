@@ -7,11 +7,11 @@
 
 use cmp_messages::geometry::Vec3;
 use cmp_messages::{Action, AgentState};
+use environment::mask::ObjectMask;
 use environment::CameraImage;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
-use sensor_module::mask::ObjectMask;
 use serde::{Deserialize, Serialize};
 
 use crate::{require, MotorError};

@@ -7,10 +7,9 @@
 use std::f64::consts::{FRAC_PI_4, PI};
 
 use cmp_messages::geometry::{angle_between, rot_z, Vec3};
-use cmp_messages::{Action, AgentState, State};
+use cmp_messages::{Action, AgentState, PatchReading, State};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
-use sensor_module::percept::Percept;
 
 use crate::MotorConfig;
 
@@ -39,8 +38,8 @@ pub enum SurfaceAction {
 /// What the policy sees each step.
 #[derive(Debug, Clone, Copy)]
 pub struct SurfaceInput<'a> {
-    /// The patch's raw percept (coverage, depths, curvatures).
-    pub percept: &'a Percept,
+    /// The patch's raw percept (coverage, depths, normal, curvatures).
+    pub percept: &'a PatchReading,
     /// The patch's State after noise (location, pose vectors).
     pub state: &'a State,
     /// The agent's proprioceptive state.
@@ -111,7 +110,7 @@ impl SurfacePolicy {
 
     /// Whether the next decision, for a step that sensed `percept`, reads the view finder
     /// (it re-finds the object: too little of it in the patch, or a search under way).
-    pub fn needs_view_finder(&self, percept: &Percept) -> bool {
+    pub fn needs_view_finder(&self, percept: &PatchReading) -> bool {
         percept.object_coverage < self.config.min_object_coverage || self.attempting_to_find_object
     }
 
@@ -153,7 +152,7 @@ impl SurfacePolicy {
             .morphological_features
             .pose_vectors
             .map(|p| p.normal)
-            .or_else(|| input.percept.surface.map(|s| s.normal.normal))
+            .or(input.percept.normal)
             .filter(|n| n.norm() > 1e-9)
     }
 
@@ -397,12 +396,7 @@ impl Heading {
             .state
             .non_morphological_features
             .principal_curvatures
-            .or_else(|| {
-                input
-                    .percept
-                    .surface
-                    .map(|s| [s.curvatures.k1, s.curvatures.k2])
-            });
+            .or(input.percept.curvatures);
         let (Some(curvatures), Some(pose)) =
             (curvatures, input.state.morphological_features.pose_vectors)
         else {
@@ -587,8 +581,9 @@ mod tests {
             body_from_camera,
         };
         let config = SensorModuleConfig::training_surface();
-        let percept = Percept::extract(&image, &config);
-        let state = percept.to_state("patch", &config);
+        let raw = sensor_module::percept::Percept::extract(&image, &config);
+        let state = raw.to_state("patch", &config);
+        let percept = raw.reading();
         let agent = AgentState {
             agent_id: "agent_0".into(),
             body_from_agent: body_from_camera,
@@ -639,8 +634,9 @@ mod tests {
             body_from_camera,
         };
         let config = SensorModuleConfig::training_surface();
-        let on = Percept::extract(&image(0.025), &config);
-        let off = Percept::extract(&image(10.0), &config);
+        let on = sensor_module::percept::Percept::extract(&image(0.025), &config);
+        let off_raw = sensor_module::percept::Percept::extract(&image(10.0), &config);
+        let (on, off) = (on.reading(), off_raw.reading());
         let agent = AgentState {
             agent_id: "agent_0".into(),
             body_from_agent: body_from_camera,
@@ -652,7 +648,7 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         assert!(!policy.needs_view_finder(&on));
         assert!(policy.needs_view_finder(&off));
-        let state = off.to_state("patch", &config);
+        let state = off_raw.to_state("patch", &config);
         let input = |view_finder| SurfaceInput {
             percept: &off,
             state: &state,

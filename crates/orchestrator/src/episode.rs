@@ -336,6 +336,7 @@ pub fn training_episode<E: Environment>(
                 let reads_curvatures = policy.last_action() == Some(SurfaceAction::OrientVertical);
                 let (state, percept) =
                     sm.step_with_percept_reading(image(&obs, PATCH)?, motor_only, reads_curvatures);
+                let reading = percept.reading();
                 if learner.observe(&state)? {
                     processed += 1;
                 }
@@ -348,9 +349,9 @@ pub fn training_episode<E: Environment>(
                     break;
                 }
                 let finder =
-                    surface_view_finder(env, &mut obs, policy.needs_view_finder(&percept))?;
+                    surface_view_finder(env, &mut obs, policy.needs_view_finder(&reading))?;
                 let decision =
-                    policy.next(&surface_input(&obs, &state, &percept, finder), &mut rng);
+                    policy.next(&surface_input(&obs, &state, &reading, finder), &mut rng);
                 motor_only = decision.motor_only;
                 obs = env
                     .step_rendering(&decision.actions, &[PATCH])
@@ -438,7 +439,7 @@ fn surface_view_finder<E: Environment>(
 fn surface_input<'a>(
     obs: &'a Observation,
     state: &'a cmp_messages::State,
-    percept: &'a sensor_module::Percept,
+    percept: &'a cmp_messages::PatchReading,
     view_finder: Option<ViewFinderReading>,
 ) -> SurfaceInput<'a> {
     SurfaceInput {
@@ -572,10 +573,11 @@ pub fn evaluate_episode<E: Environment>(
                     distant.next(&obs, percept.on_object, &mut rng)
                 }
                 AgentKind::Surface => {
+                    let reading = percept.reading();
                     let finder =
-                        surface_view_finder(env, &mut obs, surface.needs_view_finder(&percept))?;
+                        surface_view_finder(env, &mut obs, surface.needs_view_finder(&reading))?;
                     let decision =
-                        surface.next(&surface_input(&obs, &state, &percept, finder), &mut rng);
+                        surface.next(&surface_input(&obs, &state, &reading, finder), &mut rng);
                     motor_only = decision.motor_only;
                     decision.actions
                 }

@@ -365,8 +365,9 @@ fn surface_run(
     for _ in 0..steps {
         let (state, percept) = sm.step_with_percept(image(&obs, PATCH), motor_only);
         let (finder, patch) = (image(&obs, VIEW_FINDER), image(&obs, PATCH));
+        let reading = percept.reading();
         let input = SurfaceInput {
-            percept: &percept,
+            percept: &reading,
             state: &state,
             agent: &obs.agent,
             view_finder: Some(ViewFinderReading {

@@ -13,7 +13,9 @@ pub mod colour;
 pub mod config;
 pub mod curvature;
 pub mod filter;
-pub mod mask;
+/// The on-object mask (ALGORITHM.md 2.2), which the motor policies read too: it lives in
+/// `environment` beside the image it is computed from.
+pub use environment::mask;
 pub mod noise;
 pub mod normal;
 pub mod percept;

@@ -27,6 +27,20 @@ pub struct Percept {
     pub surface: Option<SurfaceFeatures>,
 }
 
+impl Percept {
+    /// What the motor policies read of this percept (a CMP message, so that they need
+    /// not know the sensor module's types).
+    pub fn reading(&self) -> cmp_messages::PatchReading {
+        cmp_messages::PatchReading {
+            on_object: self.on_object,
+            object_coverage: self.object_coverage,
+            min_mean_depth_m: self.min_mean_depth_m,
+            normal: self.surface.map(|s| s.normal.normal),
+            curvatures: self.surface.map(|s| [s.curvatures.k1, s.curvatures.k2]),
+        }
+    }
+}
+
 /// The features extracted at the patch centre.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SurfaceFeatures {

@@ -1,7 +1,7 @@
-//! The on-object mask of one patch (ALGORITHM.md 2.2): depth test, the surface agent's
+//! The on-object mask of a camera image (ALGORITHM.md 2.2): depth test, the surface agent's
 //! clip, and the 8-bin depth-histogram split.
 
-use environment::CameraImage;
+use crate::CameraImage;
 
 /// `MissingToMaxDepth(max_depth = 1)` and the depth test `d < 1` (ALGORITHM.md 2.1, 2.2).
 pub const MAX_DEPTH_M: f64 = 1.0;
