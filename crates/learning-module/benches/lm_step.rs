@@ -76,7 +76,7 @@ fn summary(store: &Arc<ModelStore>, states: &[State], threads: usize, burst: boo
             total = r.hypotheses_total;
         }
         let secs: f64 = ms.iter().sum::<f64>() / 1e3;
-        let median = learning_module::replay::median(&ms).unwrap_or(f64::NAN);
+        let median = learning_module::stats::median(&ms).unwrap_or(f64::NAN);
         ms.sort_by(f64::total_cmp);
         println!(
             "lm_step {} {threads} thread(s): median {:.2} ms, mean {:.2} ms, max {:.2} ms over steps {}..={}; \

@@ -23,7 +23,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use support::*;
 
-use learning_module::replay::median;
+use learning_module::stats::median;
 use support::bench_memory::{EPISODE_STEPS, WARM_UP_STEPS};
 
 /// Nanoseconds this thread has spent on a CPU (Linux `schedstat`), so that one-thread

@@ -98,7 +98,7 @@ fn run(store: &Arc<ModelStore>, walks: &[Vec<State>], threads: usize) {
                 break;
             }
         }
-        let median = learning_module::replay::median(&ms).unwrap_or(f64::NAN);
+        let median = learning_module::stats::median(&ms).unwrap_or(f64::NAN);
         let mean = ms.iter().sum::<f64>() / ms.len() as f64;
         println!(
             "{n:>2} LMs {threads}t: median {median:8.2} ms  mean {mean:8.2} ms  ({steps} steps)  \

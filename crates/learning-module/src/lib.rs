@@ -26,6 +26,7 @@ mod neighbours;
 pub mod observation;
 pub mod outcome;
 pub mod replay;
+pub mod stats;
 pub mod store;
 pub mod stream;
 pub mod voting;

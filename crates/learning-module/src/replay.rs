@@ -191,25 +191,7 @@ pub struct ReplayReport {
     pub per_episode: Vec<EpisodeReport>,
 }
 
-/// The median of `values` (the mean of the middle two for an even count); `None` if
-/// empty. The one median of the reports and benchmarks.
-pub fn median(values: &[f64]) -> Option<f64> {
-    if values.is_empty() {
-        return None;
-    }
-    let mut v = values.to_vec();
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    Some(if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    })
-}
-
-fn mean(values: &[f64]) -> Option<f64> {
-    (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64)
-}
+use crate::stats::{mean, median};
 
 fn percent(count: usize, total: usize) -> Option<f64> {
     (total > 0).then(|| 100.0 * count as f64 / total as f64)

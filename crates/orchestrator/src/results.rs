@@ -129,14 +129,9 @@ pub struct ExperimentSummary {
     pub date: String,
 }
 
-/// The median of `values` (mean of the middle two for an even count); `None` if empty:
-/// the learning module's, so that the run and replay reports agree.
-pub use learning_module::replay::median;
-
-/// The mean of `values`; `None` if empty.
-pub fn mean(values: &[f64]) -> Option<f64> {
-    (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64)
-}
+/// The mean and median of every summary: the learning module's, so that the run and
+/// replay reports agree.
+pub use learning_module::stats::{mean, median};
 
 impl ExperimentSummary {
     /// Summarises the episodes of one condition.

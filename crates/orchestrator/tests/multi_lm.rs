@@ -53,14 +53,7 @@ fn every_lm_learns_its_own_models_and_a_recorded_run_replays_the_same() {
     assert_eq!(run.episodes.len(), 2);
     // Per-step timings cover every part of the step.
     for e in &run.episodes {
-        assert!(
-            e.render_step_ms_median > 0.0 && e.sm_step_ms_median > 0.0 && e.lm_step_ms_median > 0.0,
-            "episode {}: render {} sm {} lm {} ms",
-            e.episode,
-            e.render_step_ms_median,
-            e.sm_step_ms_median,
-            e.lm_step_ms_median
-        );
+        support::assert_timings_fit_the_episode(e);
     }
 
     // Two model files, one per LM, each with both objects; the patches are 1 cm apart,
@@ -139,7 +132,7 @@ fn voting_lms_recognise_the_objects_with_salience_saccades() {
     assert_eq!(run.episodes.len(), 2);
     for e in &run.episodes {
         assert!(e.performance.is_correct(), "{e:#?}");
-        assert!(e.render_step_ms_median > 0.0 && e.lm_step_ms_median > 0.0);
+        support::assert_timings_fit_the_episode(e);
     }
     let saccade_step = support::median_lm0_step_m(&dir.path().join("run.jsonl"));
     support::assert_saccades_outpace_the_walk(saccade_step, walk_step);

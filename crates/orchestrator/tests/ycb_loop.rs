@@ -64,15 +64,27 @@ fn a_tiny_ycb_experiment_runs_end_to_end_and_writes_its_outcome_file() {
         assert!(r.matching_steps > 0 && r.matching_steps <= 60, "{r:?}");
         assert!(r.env_steps <= 600, "{r:?}");
         assert_eq!(r.lm_steps, vec![r.matching_steps]);
-        assert!(
-            r.lm_step_ms_median > 0.0 && r.render_step_ms_median > 0.0,
-            "{r:?}"
-        );
+        support::assert_timings_fit_the_episode(r);
         if r.performance.is_correct() {
-            let error = r
-                .rotation_error_deg
-                .expect("a correct episode has an error");
-            assert!((0.0..=180.0).contains(&error), "{r:?}");
+            assert!(
+                r.rotation_error_deg.is_some(),
+                "a correct episode has an error"
+            );
+        }
+    }
+    // The pose is found too, up to a half turn: measured at this seed, the tomato soup
+    // can 3.0 and 8.0 degrees, the mug 0.3 and 171.7, the banana 179.8 and 179.0 (both
+    // near-symmetric under a half turn, which the noisy patch cannot tell apart). So
+    // every error is within 15 degrees of 0 or 180; a wrong rotation convention or
+    // frame gives errors near 90.
+    for r in &lines {
+        if let Some(e) = r.rotation_error_deg {
+            assert!(
+                e.min(180.0 - e) < 15.0,
+                "{} at epoch {}: {e} deg",
+                r.object,
+                r.epoch
+            );
         }
     }
     // The loop recognises these three distinct objects (near the training rotations,
@@ -84,7 +96,11 @@ fn a_tiny_ycb_experiment_runs_end_to_end_and_writes_its_outcome_file() {
     let summary: &ExperimentSummary = &run.summaries[0];
     assert_eq!(summary.episodes, 6);
     assert!((summary.accuracy_pct - 100.0 * correct as f64 / 6.0).abs() < 1e-9);
-    assert!(summary.train_secs > 0.0);
+    // Training ran here (no cached models) and took at most the whole run's time.
+    assert!(
+        summary.train_secs > 0.0 && summary.train_secs <= summary.wall_secs,
+        "{summary:#?}"
+    );
 }
 
 /// The same loop with Monty HEAD's salience saccades (ALGORITHM.md 7.4b) instead of the

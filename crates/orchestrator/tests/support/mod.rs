@@ -25,6 +25,33 @@ pub fn outcome(r: &EpisodeResult) -> String {
     )
 }
 
+/// The per-step timings of `r` were measured and fit in the episode: every median is
+/// positive, at least half of the steps take the median or longer (so half the count
+/// times the median is at most the episode's wall time), and the LM's mean times its
+/// processed steps is at most the wall time. Fails on a unit slip (seconds for
+/// milliseconds), a step timed twice or a part not timed.
+pub fn assert_timings_fit_the_episode(r: &EpisodeResult) {
+    let wall_ms = r.episode_secs * 1e3;
+    let parts = [
+        ("render", r.render_step_ms_median, r.env_steps),
+        ("sensor module", r.sm_step_ms_median, r.env_steps),
+        ("learning module", r.lm_step_ms_median, r.matching_steps),
+    ];
+    for (name, median_ms, steps) in parts {
+        assert!(median_ms > 0.0, "{name}: no time measured: {r:?}");
+        assert!(
+            median_ms * steps as f64 / 2.0 <= wall_ms,
+            "{name}: median {median_ms} ms x {steps} steps / 2 exceeds the episode's {wall_ms} ms"
+        );
+    }
+    assert!(
+        r.lm_step_ms_mean * r.matching_steps as f64 <= wall_ms,
+        "LM mean {} ms x {} steps exceeds the episode's {wall_ms} ms",
+        r.lm_step_ms_mean,
+        r.matching_steps
+    );
+}
+
 /// The read-only YCB objects beside the checkout (`../shared/ycb`).
 pub fn ycb_dir() -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/ycb"))
