@@ -1,9 +1,9 @@
 //! The hypothesis space of one object, structure of arrays (ALGORITHM.md 4.1, 4.7), and
 //! the per-object parts of one step: displacement (4.2) and the evidence update (4.3).
 
+use crate::par::*;
 use cmp_messages::geometry::Mat3;
 use cmp_messages::Vec3;
-use rayon::prelude::*;
 use std::sync::OnceLock;
 
 use serde::{Deserialize, Serialize};
@@ -537,7 +537,10 @@ impl Hypotheses {
                 }
                 (tested, min)
             })
-            .reduce(|| (0, f64::INFINITY), |a, b| (a.0 + b.0, a.1.min(b.1)));
+            // Collected, then combined in order: the same with or without rayon.
+            .collect::<Vec<(usize, f64)>>()
+            .into_iter()
+            .fold((0, f64::INFINITY), |a, b| (a.0 + b.0, a.1.min(b.1)));
         if tested == 0 {
             return 0;
         }

@@ -25,6 +25,7 @@ pub mod model;
 mod neighbours;
 pub mod observation;
 pub mod outcome;
+mod par;
 pub mod replay;
 pub mod stats;
 pub mod store;

@@ -8,9 +8,9 @@
 
 use std::sync::Arc;
 
+use crate::par::*;
 use cmp_messages::geometry::{orthonormalised_like_scipy, Mat3};
 use cmp_messages::{Rot3, State, Vec3};
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{EvidenceThreshold, HypothesesUpdater, LmConfig};

@@ -17,9 +17,9 @@
 use std::collections::BTreeMap;
 use std::num::NonZeroUsize;
 
+use crate::par::*;
 use cmp_messages::{Rot3, State, Vec3, Vote, VoteHypothesis};
 use kiddo::SquaredEuclidean;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::config::ConfigError;
