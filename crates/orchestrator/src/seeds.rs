@@ -36,49 +36,20 @@ pub fn sensor_noise_seed(episode_seed: u64, patch: usize) -> u64 {
     u64::from_be_bytes(digest[..8].try_into().expect("8 bytes"))
 }
 
-/// MT19937, as NumPy's legacy `RandomState(int)`.
+/// MT19937 as NumPy's legacy `RandomState(int)` seeds it (`init_genrand`), from the
+/// `rand_mt` crate, with NumPy's 53-bit double.
 #[derive(Debug, Clone)]
-pub struct Mt19937 {
-    state: [u32; 624],
-    index: usize,
-}
+pub struct Mt19937(rand_mt::Mt);
 
 impl Mt19937 {
     /// `init_genrand(seed)`.
     pub fn new(seed: u32) -> Self {
-        let mut state = [0u32; 624];
-        state[0] = seed;
-        for i in 1..624 {
-            state[i] = 1_812_433_253u32
-                .wrapping_mul(state[i - 1] ^ (state[i - 1] >> 30))
-                .wrapping_add(i as u32);
-        }
-        Self { state, index: 624 }
-    }
-
-    fn twist(&mut self) {
-        for i in 0..624 {
-            let y = (self.state[i] & 0x8000_0000) | (self.state[(i + 1) % 624] & 0x7fff_ffff);
-            let mut next = self.state[(i + 397) % 624] ^ (y >> 1);
-            if y & 1 != 0 {
-                next ^= 0x9908_b0df;
-            }
-            self.state[i] = next;
-        }
-        self.index = 0;
+        Self(rand_mt::Mt::new(seed))
     }
 
     /// The next 32-bit output.
     pub fn next_u32(&mut self) -> u32 {
-        if self.index >= 624 {
-            self.twist();
-        }
-        let mut y = self.state[self.index];
-        self.index += 1;
-        y ^= y >> 11;
-        y ^= (y << 7) & 0x9d2c_5680;
-        y ^= (y << 15) & 0xefc6_0000;
-        y ^ (y >> 18)
+        self.0.next_u32()
     }
 
     /// NumPy's `random_sample`: `((a >> 5) * 2^26 + (b >> 6)) / 2^53`.
