@@ -41,7 +41,7 @@ fn states(cloud: &[SurfacePoint], rng: &mut ChaCha8Rng) -> Vec<State> {
 fn config(burst: bool) -> LmConfig {
     if burst {
         LmConfig {
-            updater: HypothesesUpdater::BurstSampling,
+            hypotheses_updater: HypothesesUpdater::BurstSampling,
             evidence_threshold_config: EvidenceThreshold::All,
             ..LmConfig::default()
         }

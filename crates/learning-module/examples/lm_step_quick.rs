@@ -53,7 +53,7 @@ impl Fnv {
 fn config(burst: bool) -> LmConfig {
     if burst {
         LmConfig {
-            updater: HypothesesUpdater::BurstSampling,
+            hypotheses_updater: HypothesesUpdater::BurstSampling,
             evidence_threshold_config: EvidenceThreshold::All,
             ..LmConfig::default()
         }

@@ -31,7 +31,7 @@ use support::{bench_memory, noisy_surface_walk, SurfacePoint};
 
 fn config() -> LmConfig {
     LmConfig {
-        updater: HypothesesUpdater::BurstSampling,
+        hypotheses_updater: HypothesesUpdater::BurstSampling,
         evidence_threshold_config: EvidenceThreshold::All,
         ..LmConfig::default()
     }

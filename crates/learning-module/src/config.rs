@@ -134,8 +134,10 @@ pub struct LearnerConfig {
     pub graph_delta_thresholds: GraphDeltaThresholds,
     /// Optional cap on the points of one model. ALGORITHM.md 3.7: Monty's benchmark
     /// models have no cap (issue 4 says 2000), so the default is `None`. When set, points
-    /// beyond the cap are not accepted: old points are never removed (3.5).
-    pub max_nodes: Option<usize>,
+    /// beyond the cap are not accepted: old points are never removed (3.5). Monty's and
+    /// the specification's `max_nodes_per_graph`; `max_nodes` is read too.
+    #[serde(alias = "max_nodes")]
+    pub max_nodes_per_graph: Option<usize>,
 }
 
 impl LearnerConfig {
@@ -143,8 +145,13 @@ impl LearnerConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.graph_delta_thresholds
             .validate("learning.graph_delta_thresholds")?;
-        if let Some(n) = self.max_nodes {
-            check(n > 0, "learning.max_nodes", n, "null or an integer > 0")?;
+        if let Some(n) = self.max_nodes_per_graph {
+            check(
+                n > 0,
+                "learning.max_nodes_per_graph",
+                n,
+                "null or an integer > 0",
+            )?;
         }
         Ok(())
     }
@@ -358,9 +365,12 @@ pub struct LmConfig {
     pub vote_weight: f64,
     /// Episode end conditions.
     pub terminal: TerminalConfig,
-    /// The hypotheses updater (paper: `default`; HEAD benchmarks: `burst_sampling`).
-    pub updater: HypothesesUpdater,
-    /// Burst-sampling parameters (used with `updater = "burst_sampling"`).
+    /// The hypotheses updater (paper: `default`; HEAD benchmarks: `burst_sampling`);
+    /// Monty's `hypotheses_updater_class`, the specification's `hypotheses_updater`;
+    /// `updater` is read too.
+    #[serde(alias = "updater")]
+    pub hypotheses_updater: HypothesesUpdater,
+    /// Burst-sampling parameters (used with `hypotheses_updater = "burst_sampling"`).
     pub burst: BurstConfig,
 }
 
@@ -384,7 +394,7 @@ impl Default for LmConfig {
             vote_evidence_threshold: 0.8,
             vote_weight: 1.0,
             terminal: TerminalConfig::default(),
-            updater: HypothesesUpdater::Default,
+            hypotheses_updater: HypothesesUpdater::Default,
             burst: BurstConfig::default(),
         }
     }
@@ -478,13 +488,13 @@ impl LmConfig {
             "a finite number",
         )?;
         non_negative("lm.vote_weight", self.vote_weight)?;
-        if self.updater == HypothesesUpdater::BurstSampling {
+        if self.hypotheses_updater == HypothesesUpdater::BurstSampling {
             // ALGORITHM.md 4.6: burst sampling requires "all".
             check(
                 self.evidence_threshold_config == EvidenceThreshold::All,
                 "lm.evidence_threshold_config",
                 self.evidence_threshold_config,
-                "\"all\" with updater = burst_sampling",
+                "\"all\" with hypotheses_updater = burst_sampling",
             )?;
             let b = &self.burst;
             check(
@@ -580,7 +590,7 @@ mod tests {
                 hsv: Some([0.1, 0.5, 1.0]),
                 ..Default::default()
             },
-            max_nodes: None,
+            max_nodes_per_graph: None,
         };
         assert_eq!(
             learner.validate().unwrap_err().key,

@@ -296,7 +296,7 @@ impl LearningModule {
             return Ok(self.result(false, 0));
         };
         self.lm_steps += 1;
-        let updated = match self.config.updater {
+        let updated = match self.config.hypotheses_updater {
             HypothesesUpdater::BurstSampling => {
                 self.burst_step(&observation, displacement.as_ref())
             }

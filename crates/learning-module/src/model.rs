@@ -203,7 +203,7 @@ impl ObjectModel {
 
     /// ALGORITHM.md 3.4/3.5: appends the model-frame `points` that are not redundant
     /// with an accepted point (old points first, never re-checked), in order, then
-    /// rebuilds the k-d tree. Returns the number of points accepted. With `max_nodes`,
+    /// rebuilds the k-d tree. Returns the number of points accepted. With `max_nodes_per_graph`,
     /// points past the cap are not accepted.
     pub fn extend(&mut self, points: &[Observation], config: &LearnerConfig) -> usize {
         let t = &config.graph_delta_thresholds;
@@ -215,7 +215,10 @@ impl ObjectModel {
             grid.insert(loc, i);
         }
         for q in points {
-            if config.max_nodes.is_some_and(|cap| self.len() >= cap) {
+            if config
+                .max_nodes_per_graph
+                .is_some_and(|cap| self.len() >= cap)
+            {
                 break;
             }
             let loc: [f64; 3] = q.location.into();
@@ -586,7 +589,7 @@ mod tests {
         assert_eq!(model, before);
         // The cap stops accepting points.
         let capped = LearnerConfig {
-            max_nodes: Some(2),
+            max_nodes_per_graph: Some(2),
             ..LearnerConfig::default()
         };
         let mut m2 = ObjectModel::new("m2", Vec3::zeros());

@@ -102,7 +102,7 @@ fn burst_sampling_serial_and_parallel_are_bit_identical() {
     let (store, states) = fixture();
     let store = Arc::new(store);
     let config = LmConfig {
-        updater: learning_module::HypothesesUpdater::BurstSampling,
+        hypotheses_updater: learning_module::HypothesesUpdater::BurstSampling,
         evidence_threshold_config: learning_module::EvidenceThreshold::All,
         ..LmConfig::default()
     };

@@ -162,7 +162,7 @@ fn burst_sampling_recognises_the_three_objects() {
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let store = memory(&mut rng);
     let config = LmConfig {
-        updater: HypothesesUpdater::BurstSampling,
+        hypotheses_updater: HypothesesUpdater::BurstSampling,
         evidence_threshold_config: EvidenceThreshold::All,
         ..LmConfig::default()
     };

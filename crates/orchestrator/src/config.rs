@@ -399,6 +399,36 @@ pub fn resolve_rotations(
 }
 
 /// The byte offset of `key` under `[table]` (or `[[table]]` number `index`) in `text`.
+/// Keys renamed to the specification's terms, as (table, old name, new name). A config
+/// with an old name still loads (with a warning naming the file, line and new name);
+/// one with both names is refused as a duplicate key.
+pub const RENAMED_KEYS: [(&str, &str, &str); 2] = [
+    ("lm", "updater", "hypotheses_updater"),
+    ("training.learning", "max_nodes", "max_nodes_per_graph"),
+];
+
+/// The old key names in `text` (see [`RENAMED_KEYS`]): (line, old path, new path).
+pub fn renamed_keys(text: &str) -> Vec<(usize, String, String)> {
+    let Ok(table) = text.parse::<toml::Table>() else {
+        return Vec::new();
+    };
+    RENAMED_KEYS
+        .iter()
+        .filter(|(path, old, _)| {
+            path.split('.')
+                .try_fold(&table, |t, key| t.get(key).and_then(toml::Value::as_table))
+                .is_some_and(|t| t.contains_key(*old))
+        })
+        .map(|(path, old, new)| {
+            (
+                locate(text, path, 0, old),
+                format!("{path}.{old}"),
+                format!("{path}.{new}"),
+            )
+        })
+        .collect()
+}
+
 fn locate(text: &str, table: &str, index: usize, key: &str) -> usize {
     let mut current = String::new();
     let mut seen = 0usize;
@@ -469,6 +499,12 @@ impl ExperimentConfig {
             }
         })?;
         config.validate(text, path)?;
+        for (line, old, new) in renamed_keys(text) {
+            tracing::warn!(
+                "{}:{line}: `{old}` is an old name, read as `{new}`; please rename it",
+                path.display()
+            );
+        }
         Ok(config)
     }
 
@@ -1012,5 +1048,50 @@ rotations = "evaluation_5"
             }
         }
         assert!(count >= 1);
+    }
+
+    /// Issue 20: keys renamed to the specification's terms still load under their old
+    /// names, reported with line and new name; both names at once are refused.
+    #[test]
+    fn old_key_names_load_with_a_note_and_both_names_are_refused() {
+        let text = "name = \"t\"\n[objects]\nsource = \"builtin\"\n[training]\n\
+                    agent = \"distant\"\n[training.learning]\nmax_nodes = 50\n\
+                    [[evaluation]]\nagent = \"distant\"\nrotations = \"evaluation_5\"\n\
+                    [lm]\nupdater = \"burst_sampling\"\nevidence_threshold_config = \"all\"\n";
+        let path = Path::new("configs/t.toml");
+        let config = ExperimentConfig::parse(text, path).unwrap();
+        assert_eq!(
+            config.lm.hypotheses_updater,
+            learning_module::HypothesesUpdater::BurstSampling
+        );
+        assert_eq!(config.training.learning.max_nodes_per_graph, Some(50));
+        assert_eq!(
+            renamed_keys(text),
+            vec![
+                (
+                    12,
+                    "lm.updater".to_owned(),
+                    "lm.hypotheses_updater".to_owned()
+                ),
+                (
+                    7,
+                    "training.learning.max_nodes".to_owned(),
+                    "training.learning.max_nodes_per_graph".to_owned()
+                ),
+            ]
+        );
+        let new = text
+            .replace("updater =", "hypotheses_updater =")
+            .replace("max_nodes =", "max_nodes_per_graph =");
+        assert!(renamed_keys(&new).is_empty());
+        assert_eq!(ExperimentConfig::parse(&new, path).unwrap(), config);
+        let both = text.replace(
+            "updater = \"burst_sampling\"",
+            "updater = \"burst_sampling\"\nhypotheses_updater = \"default\"",
+        );
+        let err = ExperimentConfig::parse(&both, path)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("duplicate") && err.contains("t.toml"), "{err}");
     }
 }

@@ -346,7 +346,7 @@ pub fn condition_options(config: &ExperimentConfig, index: usize) -> String {
             }
             _ => "",
         },
-        config.lm.updater,
+        config.lm.hypotheses_updater,
         config.lm.evidence_threshold_config,
         config.lm.feature_weights.hsv,
     )
