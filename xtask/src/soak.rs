@@ -52,45 +52,33 @@ struct Kill {
     secs: f64,
 }
 
-pub fn run(options: Options) -> Result<()> {
-    let root = crate::run_benchmark::workspace_root();
-    let config_path = crate::run_benchmark::config_path(&options.config);
-    let name = config_path
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let dir = options.dir.clone().unwrap_or_else(|| {
-        root.join("target")
-            .join("kill-soak")
-            .join(format!("{name}-seed{}", options.seed))
-    });
-    // The soak's own scratch folders: cleared so that both runs start from nothing.
-    for sub in ["reference", "killed"] {
-        let path = dir.join(sub);
-        if path.exists() {
-            std::fs::remove_dir_all(&path)
-                .with_context(|| format!("clearing {}", path.display()))?;
-        }
-        std::fs::create_dir_all(&path).with_context(|| format!("creating {}", path.display()))?;
-    }
-    let exe = std::env::current_exe().context("finding this program")?;
-    let spawn = |sub: &str, log: &str| -> Result<Child> {
-        let run_dir = dir.join(sub);
-        let mut command = Command::new(&exe);
+/// The runs of one soak: the program, the config and where each run writes.
+struct Runner<'a> {
+    exe: PathBuf,
+    config: PathBuf,
+    dir: PathBuf,
+    options: &'a Options,
+}
+
+impl Runner<'_> {
+    /// Starts `run-benchmark` with `sub/out` and `sub/models`, logging to `sub/log`.
+    fn spawn(&self, sub: &str, log: &str) -> Result<Child> {
+        let run_dir = self.dir.join(sub);
+        let mut command = Command::new(&self.exe);
         command
             .arg("run-benchmark")
-            .arg(&config_path)
+            .arg(&self.config)
             .arg("--out")
             .arg(run_dir.join("out"))
             .arg("--models-dir")
             .arg(run_dir.join("models"));
-        if let Some(threads) = options.threads {
+        if let Some(threads) = self.options.threads {
             command.arg("--threads").arg(threads.to_string());
         }
-        if let Some(ycb) = &options.ycb_dir {
+        if let Some(ycb) = &self.options.ycb_dir {
             command.arg("--ycb-dir").arg(ycb);
         }
-        if let Some(cache) = &options.cache_dir {
+        if let Some(cache) = &self.options.cache_dir {
             command.arg("--cache-dir").arg(cache);
         }
         let log_path = run_dir.join(log);
@@ -102,41 +90,126 @@ pub fn run(options: Options) -> Result<()> {
             .stderr(log_file);
         command
             .spawn()
-            .with_context(|| format!("starting {}", exe.display()))
-    };
+            .with_context(|| format!("starting {}", self.exe.display()))
+    }
 
+    /// Runs `sub` to the end; its time in seconds.
+    fn run_to_end(&self, sub: &str, log: &str, what: &str) -> Result<f64> {
+        let started = Instant::now();
+        let status = self.spawn(sub, log)?.wait()?;
+        if !status.success() {
+            bail!(
+                "the {what} run failed ({status}); see {}",
+                self.dir.join(sub).join(log).display()
+            );
+        }
+        Ok(started.elapsed().as_secs_f64())
+    }
+}
+
+pub fn run(options: Options) -> Result<()> {
+    let root = crate::run_benchmark::workspace_root();
+    let config = crate::run_benchmark::config_path(&options.config);
+    let name = config
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let dir = options.dir.clone().unwrap_or_else(|| {
+        root.join("target")
+            .join("kill-soak")
+            .join(format!("{name}-seed{}", options.seed))
+    });
+    fresh_scratch(&dir)?;
+    let runner = Runner {
+        exe: std::env::current_exe().context("finding this program")?,
+        config,
+        dir: dir.clone(),
+        options: &options,
+    };
     eprintln!(
         "kill-soak: uninterrupted run of {name} in {}",
         dir.display()
     );
-    let started = Instant::now();
-    let status = spawn("reference", "run.log")?.wait()?;
-    if !status.success() {
-        bail!(
-            "the uninterrupted run failed ({status}); see {}",
-            dir.join("reference/run.log").display()
-        );
-    }
-    let reference_secs = started.elapsed().as_secs_f64();
+    let reference_secs = runner.run_to_end("reference", "run.log", "uninterrupted")?;
     let reference = episodes(&dir.join("reference/out"))?;
     let objects: std::collections::BTreeSet<&str> = reference
         .iter()
         .filter_map(|e| e["object"].as_str())
         .collect();
     let points = kill_points(options.kills, options.seed, objects.len(), reference.len());
-    let (per_object, per_episode) = unit_times(&dir.join("reference/out"), objects.len())?;
+    let units = unit_times(&dir.join("reference/out"), objects.len())?;
+    let kills = killed_runs(&runner, &points, units)?;
+    let final_secs = runner.run_to_end("killed", "run-final.log", "resumed")?;
 
+    let resumed = episodes(&dir.join("killed/out"))?;
+    let episodes_equal = reference == resumed;
+    let models = compare_models(&dir.join("reference/models"), &dir.join("killed/models"))?;
+    let models_equal = models.iter().all(|(_, same)| *same);
+    let report = json!({
+        "config": runner.config.display().to_string(),
+        "seed": options.seed,
+        "machine": provenance::machine(),
+        "reference_secs": reference_secs,
+        "final_run_secs": final_secs,
+        "episodes": reference.len(),
+        "episodes_equal": episodes_equal,
+        "model_files": models.iter().map(|(n, same)| json!({"file": n, "equal": same})).collect::<Vec<_>>(),
+        "models_equal": models_equal,
+        "kills": kills.iter().map(kill_json).collect::<Vec<_>>(),
+    });
+    let report_path = dir.join("soak.json");
+    safe_write::write_atomic(
+        &report_path,
+        format!("{}\n", serde_json::to_string_pretty(&report)?).as_bytes(),
+    )
+    .with_context(|| format!("writing {}", report_path.display()))?;
+    print_table(&kills);
+    let verdict = |equal: bool| if equal { "equal" } else { "DIFFER" };
+    println!(
+        "\n{} episodes {}; {} model file(s) {}; uninterrupted {reference_secs:.1} s, \
+         final resumed run {final_secs:.1} s. Report: {}",
+        reference.len(),
+        verdict(episodes_equal),
+        models.len(),
+        verdict(models_equal),
+        report_path.display()
+    );
+    if !episodes_equal || !models_equal {
+        bail!(
+            "the resumed run differs from the uninterrupted one (see {})",
+            report_path.display()
+        );
+    }
+    Ok(())
+}
+
+/// The soak's own scratch folders, cleared so that both runs start from nothing.
+fn fresh_scratch(dir: &Path) -> Result<()> {
+    for sub in ["reference", "killed"] {
+        let path = dir.join(sub);
+        if path.exists() {
+            std::fs::remove_dir_all(&path)
+                .with_context(|| format!("clearing {}", path.display()))?;
+        }
+        std::fs::create_dir_all(&path).with_context(|| format!("creating {}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// Starts the run once per kill point and kills it there (each resumes the last).
+fn killed_runs(runner: &Runner, points: &[KillPoint], units: (f64, f64)) -> Result<Vec<Kill>> {
+    let (per_object, per_episode) = units;
     let mut kills = Vec::new();
     for (i, point) in points.iter().enumerate() {
         let started = Instant::now();
-        let mut child = spawn("killed", &format!("run-{i}.log"))?;
+        let mut child = runner.spawn("killed", &format!("run-{i}.log"))?;
         let unit = if point.training {
             per_object
         } else {
             per_episode
         };
         let delay = Duration::from_secs_f64(point.fraction * unit);
-        let kill = kill_at(&mut child, *point, delay, &dir.join("killed"))?;
+        let kill = kill_at(&mut child, *point, delay, &runner.dir.join("killed"))?;
         eprintln!(
             "kill-soak: run {} {} ({} checkpoints, {} results)",
             i + 1,
@@ -153,58 +226,37 @@ pub fn run(options: Options) -> Result<()> {
             ..kill
         });
     }
-    let started = Instant::now();
-    let status = spawn("killed", "run-final.log")?.wait()?;
-    if !status.success() {
-        bail!(
-            "the resumed run failed ({status}); see {}",
-            dir.join("killed/run-final.log").display()
-        );
+    Ok(kills)
+}
+
+fn phase_name(training: bool) -> &'static str {
+    if training {
+        "training"
+    } else {
+        "evaluation"
     }
-    let final_secs = started.elapsed().as_secs_f64();
+}
 
-    let resumed = episodes(&dir.join("killed/out"))?;
-    let episodes_equal = reference == resumed;
-    let models = compare_models(&dir.join("reference/models"), &dir.join("killed/models"))?;
-    let models_equal = models.iter().all(|(_, same)| *same);
-    let report = json!({
-        "config": config_path.display().to_string(),
-        "seed": options.seed,
-        "machine": provenance::machine(),
-        "reference_secs": reference_secs,
-        "final_run_secs": final_secs,
-        "episodes": reference.len(),
-        "episodes_equal": episodes_equal,
-        "model_files": models.iter().map(|(n, same)| json!({"file": n, "equal": same})).collect::<Vec<_>>(),
-        "models_equal": models_equal,
-        "kills": kills.iter().map(|k| json!({
-            "aimed_at": if k.point.training { "training" } else { "evaluation" },
-            "after": k.point.after,
-            "delay_fraction": k.point.fraction,
-            "phase": if k.finished { "finished" } else { k.phase },
-            "checkpoints_at_kill": k.checkpoints,
-            "results_at_kill": k.results,
-            "secs": k.secs,
-        })).collect::<Vec<_>>(),
-    });
-    let report_path = dir.join("soak.json");
-    safe_write::write_atomic(
-        &report_path,
-        format!("{}\n", serde_json::to_string_pretty(&report)?).as_bytes(),
-    )
-    .with_context(|| format!("writing {}", report_path.display()))?;
+fn kill_json(k: &Kill) -> Value {
+    json!({
+        "aimed_at": phase_name(k.point.training),
+        "after": k.point.after,
+        "delay_fraction": k.point.fraction,
+        "phase": if k.finished { "finished" } else { k.phase },
+        "checkpoints_at_kill": k.checkpoints,
+        "results_at_kill": k.results,
+        "secs": k.secs,
+    })
+}
 
+fn print_table(kills: &[Kill]) {
     println!("| run | aimed at | killed in | checkpoints | results | secs |");
     println!("|---|---|---|---|---|---|");
     for (i, k) in kills.iter().enumerate() {
         println!(
             "| {} | {} after {} (+{:.2}) | {} | {} | {} | {:.1} |",
             i + 1,
-            if k.point.training {
-                "training"
-            } else {
-                "evaluation"
-            },
+            phase_name(k.point.training),
             k.point.after,
             k.point.fraction,
             if k.finished { "(finished)" } else { k.phase },
@@ -213,22 +265,6 @@ pub fn run(options: Options) -> Result<()> {
             k.secs
         );
     }
-    println!(
-        "\n{} episodes {}; {} model file(s) {}; uninterrupted {reference_secs:.1} s, \
-         final resumed run {final_secs:.1} s. Report: {}",
-        reference.len(),
-        if episodes_equal { "equal" } else { "DIFFER" },
-        models.len(),
-        if models_equal { "equal" } else { "DIFFER" },
-        report_path.display()
-    );
-    if !episodes_equal || !models_equal {
-        bail!(
-            "the resumed run differs from the uninterrupted one (see {})",
-            report_path.display()
-        );
-    }
-    Ok(())
 }
 
 /// `kills` seeded kill points, the first half in training (after 0 to `objects - 1`

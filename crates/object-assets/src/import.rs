@@ -314,15 +314,21 @@ fn convert_texture(
     size: u32,
     png_path: &Path,
 ) -> Result<Vec<u8>, AssetError> {
-    let decode_error = |source| AssetError::TextureDecode {
-        path: texture.path.clone(),
-        mtl: texture.mtl.clone(),
-        line: texture.line,
-        source,
-    };
-    let bytes =
-        std::fs::read(&texture.path).map_err(|e| decode_error(image::ImageError::IoError(e)))?;
+    let bytes = std::fs::read(&texture.path)
+        .map_err(|e| texture.decode_error(image::ImageError::IoError(e)))?;
     texture_png(&bytes, texture, size, png_path)
+}
+
+impl TextureSource {
+    /// A decoding error naming the texture and the MTL line that chose it.
+    fn decode_error(&self, source: image::ImageError) -> AssetError {
+        AssetError::TextureDecode {
+            path: self.path.clone(),
+            mtl: self.mtl.clone(),
+            line: self.line,
+            source,
+        }
+    }
 }
 
 /// [`convert_texture`] on the texture file's bytes.
@@ -332,12 +338,7 @@ pub(crate) fn texture_png(
     size: u32,
     png_path: &Path,
 ) -> Result<Vec<u8>, AssetError> {
-    let decode_error = |source| AssetError::TextureDecode {
-        path: texture.path.clone(),
-        mtl: texture.mtl.clone(),
-        line: texture.line,
-        source,
-    };
+    let decode_error = |source| texture.decode_error(source);
     let reader = ImageReader::new(Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| decode_error(image::ImageError::IoError(e)))?;
