@@ -403,6 +403,15 @@ impl Default for LmConfig {
 impl LmConfig {
     /// Checks every value, naming the first bad key.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        self.check_matching()?;
+        self.check_thresholds()?;
+        self.check_evidence_and_votes()?;
+        self.check_burst()?;
+        self.check_terminal()
+    }
+
+    /// Neighbours, distances, tolerances and feature weights (4.3).
+    fn check_matching(&self) -> Result<(), ConfigError> {
         check(
             self.max_nneighbors > 0,
             "lm.max_nneighbors",
@@ -437,6 +446,11 @@ impl LmConfig {
             "lm.feature_evidence_increment",
             self.feature_evidence_increment,
         )?;
+        Ok(())
+    }
+
+    /// The evidence thresholds, symmetry and pose-similarity settings (4.3 to 4.5).
+    fn check_thresholds(&self) -> Result<(), ConfigError> {
         match self.evidence_threshold_config {
             EvidenceThreshold::Percent(p) => check(
                 p.is_finite() && (0.0..=100.0).contains(&p),
@@ -479,6 +493,11 @@ impl LmConfig {
             self.umbilical_num_poses,
             "an integer > 0",
         )?;
+        Ok(())
+    }
+
+    /// The evidence update's weights and the vote settings (4.3, 5.1 to 5.3).
+    fn check_evidence_and_votes(&self) -> Result<(), ConfigError> {
         non_negative("lm.past_weight", self.past_weight)?;
         non_negative("lm.present_weight", self.present_weight)?;
         check(
@@ -488,6 +507,11 @@ impl LmConfig {
             "a finite number",
         )?;
         non_negative("lm.vote_weight", self.vote_weight)?;
+        Ok(())
+    }
+
+    /// Burst sampling's own settings, when it is the updater (4.6).
+    fn check_burst(&self) -> Result<(), ConfigError> {
         if self.hypotheses_updater == HypothesesUpdater::BurstSampling {
             // ALGORITHM.md 4.6: burst sampling requires "all".
             check(
@@ -522,6 +546,11 @@ impl LmConfig {
                 "an integer >= 2",
             )?;
         }
+        Ok(())
+    }
+
+    /// The episode's step limits (4.4).
+    fn check_terminal(&self) -> Result<(), ConfigError> {
         let t = &self.terminal;
         check(
             t.max_eval_steps > t.min_eval_steps,
