@@ -2,10 +2,13 @@
 //! (read for resuming and for interim reports) and the record of each experiment's
 //! config (`NAME.config.json`), which a resumed run must match.
 
-use std::io::{BufRead, BufReader};
+use std::fs::{File, OpenOptions};
+use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 
 use crate::config::ExperimentConfig;
+use crate::episode::EpisodeSpec;
 use crate::results::{EpisodeResult, ExperimentSummary};
 use crate::run::{condition_label, condition_options, file_err, RunError};
 
@@ -158,4 +161,91 @@ pub(crate) fn check_config_unchanged(
         )),
         Err(_) => safe_write::write_atomic(&path, json.as_bytes()).map_err(|e| file_err(&path, e)),
     }
+}
+
+/// `OUT/episodes.jsonl` opened for appending: every result is one line written with one
+/// `write` call, so results of parallel episodes never interleave.
+#[derive(Debug)]
+pub(crate) struct ResultsFile {
+    path: PathBuf,
+    file: Mutex<File>,
+}
+
+impl ResultsFile {
+    /// Opens (or creates) the file. A run killed mid-write leaves a cut-off last line:
+    /// a newline is added first, so the next result stays readable (the cut-off line is
+    /// skipped when read, and its episode runs again).
+    pub(crate) fn open(path: &Path) -> Result<Self, RunError> {
+        let mut file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .map_err(|e| file_err(path, e))?;
+        let ends_cut = std::fs::read(path)
+            .map(|bytes| bytes.last().is_some_and(|b| *b != b'\n'))
+            .unwrap_or(false);
+        if ends_cut {
+            writeln!(file).map_err(|e| file_err(path, e))?;
+        }
+        Ok(Self {
+            path: path.to_owned(),
+            file: Mutex::new(file),
+        })
+    }
+
+    /// The file's path.
+    pub(crate) fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Appends `result` as one line, newline included, in one write.
+    pub(crate) fn append(&self, result: &EpisodeResult) -> Result<(), RunError> {
+        let mut line = serde_json::to_vec(result).expect("results serialise");
+        line.push(b'\n');
+        let mut file = self
+            .file
+            .lock()
+            .expect("the results file lock is never poisoned");
+        file.write_all(&line)
+            .and_then(|_| file.flush())
+            .map_err(|e| file_err(&self.path, e))
+    }
+}
+
+/// An earlier result must be one of the condition's episodes (same object and
+/// rotation): anything else is another experiment's result under this name, which
+/// would be counted in the summary.
+pub(crate) fn check_earlier_episodes(
+    earlier: &[EpisodeResult],
+    specs: &[EpisodeSpec],
+    results_path: &Path,
+) -> Result<(), RunError> {
+    for r in earlier {
+        let expected = specs.iter().find(|s| s.episode == r.episode);
+        let same = expected.is_some_and(|s| {
+            s.object == r.object
+                && s.rotation_deg
+                    .iter()
+                    .zip(&r.rotation_euler_xyz_deg)
+                    .all(|(a, b)| (a - b).abs() <= 1e-9)
+        });
+        if !same {
+            return Err(file_err(
+                results_path,
+                format!(
+                    "holds episode {} of condition '{}' ({} at {:?}), which is not an episode \
+                     of this experiment{}: use another --out",
+                    r.episode,
+                    r.condition,
+                    r.object,
+                    r.rotation_euler_xyz_deg,
+                    expected.map_or(String::new(), |s| format!(
+                        " (its episode {} is {} at {:?})",
+                        s.episode, s.object, s.rotation_deg
+                    ))
+                ),
+            ));
+        }
+    }
+    Ok(())
 }

@@ -4,21 +4,23 @@
 
 use std::cell::RefCell;
 use std::collections::BTreeSet;
-use std::fs::OpenOptions;
-use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use env_mujoco::{EnvConfig, MujocoEnv, ObjectSource};
 use environment::{AgentKind, Environment};
+use learning_module::ModelStore;
 use rayon::prelude::*;
 use thiserror::Error;
 
 use crate::config::{resolve_rotations, ExperimentConfig, ObjectSourceKind};
 use crate::episode::{evaluate_episode, EpisodeError, EpisodeSpec, VIEW_FINDER};
 use crate::results::{EpisodeResult, ExperimentSummary};
-use crate::results_folder::{check_config_unchanged, finished_episodes, in_episode_order};
+use crate::results_folder::{
+    check_config_unchanged, check_earlier_episodes, finished_episodes, in_episode_order,
+    ResultsFile,
+};
 pub use crate::results_folder::{interim_summaries, read_finished_episodes};
 use crate::seeds::{episode_seed, monty_random_rotation};
 pub use crate::training::{
@@ -377,52 +379,28 @@ pub fn run_experiment(
     check_config_unchanged(config, &paths.out_dir)?;
     let results_path = paths.out_dir.join("episodes.jsonl");
     let previous = finished_episodes(&results_path, &config.name)?;
-    let lm_counts: BTreeSet<usize> = (0..config.evaluation.len())
-        .map(|i| config.for_condition(i).patches.count)
-        .collect();
-    if paths.record.is_some() && lm_counts.len() > 1 {
-        return Err(file_err(
-            &results_path,
-            "--record needs every condition to have the same number of LMs (one stream header)",
-        ));
-    }
-    if paths.record.is_some() && !previous.is_empty() {
-        return Err(file_err(
-            &results_path,
-            "--record needs a results folder without earlier episodes of this experiment",
-        ));
-    }
-    let mut file = OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&results_path)
-        .map_err(|e| file_err(&results_path, e))?;
-    // A run killed mid-write leaves a cut-off last line: start on a fresh line, so the
-    // next result stays readable (the cut-off one is skipped and its episode re-run).
-    let ends_cut = std::fs::read(&results_path)
-        .map(|bytes| bytes.last().is_some_and(|b| *b != b'\n'))
-        .unwrap_or(false);
-    if ends_cut {
-        writeln!(file).map_err(|e| file_err(&results_path, e))?;
-    }
-    let writer = Mutex::new(file);
-    let mut summaries = Vec::new();
-    let mut all = Vec::new();
-    let base_config = config;
+    check_recording(config, paths, &results_path, &previous)?;
+    let run = Run {
+        paths,
+        progress,
+        recorder,
+        results: ResultsFile::open(&results_path)?,
+        previous,
+    };
+    let (mut summaries, mut all) = (Vec::new(), Vec::new());
     // Conditions with the same training setup share one training (and its models).
     let mut trainings: Vec<(Vec<String>, Trained)> = Vec::new();
-    for index in 0..base_config.evaluation.len() {
+    for index in 0..config.evaluation.len() {
         let condition_started = Instant::now();
-        let condition_config = base_config.for_condition(index);
-        let config = &condition_config;
-        let ids = config.training_patch_ids();
+        let condition_config = config.for_condition(index);
+        let ids = condition_config.training_patch_ids();
         let (slot, train_secs) = match trainings.iter().position(|(k, _)| *k == ids) {
             Some(slot) => (slot, 0.0),
             None => {
-                let mut trained = train(config, paths, progress)?;
+                let mut trained = train(&condition_config, paths, progress)?;
                 // The stream holds the first training (all of it comes before any
                 // evaluation episode).
-                if let (Some(recorder), true) = (&recorder, trainings.is_empty()) {
+                if let (Some(recorder), true) = (&run.recorder, trainings.is_empty()) {
                     recorder
                         .lock()
                         .expect("the recorder lock is never poisoned")
@@ -433,61 +411,139 @@ pub fn run_experiment(
                 (trainings.len() - 1, secs)
             }
         };
-        let stores = &trainings[slot].1.stores;
+        let (summary, episodes) = run.condition(
+            &condition_config,
+            index,
+            &trainings[slot].1.stores,
+            (condition_started, train_secs),
+        )?;
+        summaries.push(summary);
+        all.extend(episodes);
+    }
+    if let Some(recorder) = run.recorder {
+        recorder
+            .into_inner()
+            .expect("the recorder lock is never poisoned")
+            .finish()?;
+    }
+    tracing::info!(experiment = %config.name, secs = started.elapsed().as_secs_f64(), "experiment finished");
+    Ok(ExperimentOutcome {
+        summaries,
+        episodes: all,
+    })
+}
+
+/// `--record` writes one stream: every condition needs the same number of LMs (one
+/// header), and the results folder no earlier episodes of this experiment.
+fn check_recording(
+    config: &ExperimentConfig,
+    paths: &RunPaths,
+    results_path: &Path,
+    previous: &[EpisodeResult],
+) -> Result<(), RunError> {
+    if paths.record.is_none() {
+        return Ok(());
+    }
+    let lm_counts: BTreeSet<usize> = (0..config.evaluation.len())
+        .map(|i| config.for_condition(i).patches.count)
+        .collect();
+    if lm_counts.len() > 1 {
+        return Err(file_err(
+            results_path,
+            "--record needs every condition to have the same number of LMs (one stream header)",
+        ));
+    }
+    if !previous.is_empty() {
+        return Err(file_err(
+            results_path,
+            "--record needs a results folder without earlier episodes of this experiment",
+        ));
+    }
+    Ok(())
+}
+
+/// What the conditions of one run share: where results and the stream go, and the
+/// episodes an earlier run finished.
+struct Run<'a> {
+    paths: &'a RunPaths,
+    progress: &'a (dyn Fn(Progress) + Sync),
+    recorder: Option<Mutex<crate::record::StreamRecorder>>,
+    results: ResultsFile,
+    previous: Vec<EpisodeResult>,
+}
+
+impl Run<'_> {
+    /// Runs condition `index` of `config` (already `for_condition(index)`) on `stores`,
+    /// resuming its finished episodes; `timing` is the condition's start and its
+    /// training time.
+    fn condition(
+        &self,
+        config: &ExperimentConfig,
+        index: usize,
+        stores: &[Arc<ModelStore>],
+        timing: (Instant, f64),
+    ) -> Result<(ExperimentSummary, Vec<EpisodeResult>), RunError> {
         let eval = &config.evaluation[index];
-        let env_config = eval_env_config(config, eval.agent, paths)?;
+        let env_config = eval_env_config(config, eval.agent, self.paths)?;
         let objects = objects(config, &env_config)?;
         let specs = episode_specs(config, index, &objects);
-        // An earlier result must be one of these episodes (same object and rotation):
-        // anything else is another experiment's result under this name, which would
-        // be counted in this summary.
-        for r in previous.iter().filter(|r| r.condition == eval.name) {
-            let expected = specs.iter().find(|s| s.episode == r.episode);
-            if !expected.is_some_and(|s| {
-                s.object == r.object
-                    && s.rotation_deg
-                        .iter()
-                        .zip(&r.rotation_euler_xyz_deg)
-                        .all(|(a, b)| (a - b).abs() <= 1e-9)
-            }) {
-                return Err(file_err(
-                    &results_path,
-                    format!(
-                        "holds episode {} of condition '{}' ({} at {:?}), which is not an \
-                         episode of this experiment{}: use another --out",
-                        r.episode,
-                        r.condition,
-                        r.object,
-                        r.rotation_euler_xyz_deg,
-                        expected.map_or(String::new(), |s| format!(
-                            " (its episode {} is {} at {:?})",
-                            s.episode, s.object, s.rotation_deg
-                        ))
-                    ),
-                ));
-            }
-        }
-        let done: BTreeSet<usize> = previous
+        let earlier: Vec<EpisodeResult> = self
+            .previous
             .iter()
             .filter(|r| r.condition == eval.name)
-            .map(|r| r.episode)
+            .cloned()
             .collect();
-        progress(Progress::ConditionStarted {
+        check_earlier_episodes(&earlier, &specs, self.results.path())?;
+        let done: BTreeSet<usize> = earlier.iter().map(|r| r.episode).collect();
+        (self.progress)(Progress::ConditionStarted {
             name: condition_label(config, index),
             episodes: specs.len(),
             done: done.len(),
         });
-        let mut todo: Vec<&EpisodeSpec> = specs
+        let todo: Vec<&EpisodeSpec> = specs
             .iter()
             .filter(|s| !done.contains(&s.episode))
             .collect();
+        let fresh = self.episodes(config, index, stores, &env_config, todo)?;
+        let episodes = in_episode_order(earlier.into_iter().chain(fresh).collect());
+        // The wall time includes this condition's training (none when shared).
+        let (started, train_secs) = timing;
+        let wall = started.elapsed().as_secs_f64();
+        let mut options = condition_options(config, index);
+        if !done.is_empty() {
+            options.push_str(&format!(
+                "; resumed with {} of {} episodes finished by an earlier run: run time and training time cover this run only",
+                done.len(),
+                specs.len()
+            ));
+        }
+        let summary = ExperimentSummary::from_episodes(
+            &condition_label(config, index),
+            &episodes,
+            wall,
+            train_secs,
+            &options,
+        );
+        Ok((summary, episodes))
+    }
+
+    /// Runs the episodes `todo` of condition `index` in parallel, appending each result
+    /// (and recording it) as it finishes.
+    fn episodes(
+        &self,
+        config: &ExperimentConfig,
+        index: usize,
+        stores: &[Arc<ModelStore>],
+        env_config: &EnvConfig,
+        mut todo: Vec<&EpisodeSpec>,
+    ) -> Result<Vec<EpisodeResult>, RunError> {
         // Run an object's episodes one after the other (results are reported in Monty's
         // epoch-major order all the same): a worker then loads each object's scene once
         // rather than once per epoch, as its scene cache holds fewer than 77 objects.
         // Every episode is seeded by its index, so the order changes no result.
         // When recording, they run in episode order instead, so that each is written to
         // the stream soon after it finishes.
-        if let Some(recorder) = &recorder {
+        if let Some(recorder) = &self.recorder {
             todo.sort_by_key(|s| s.episode);
             recorder
                 .lock()
@@ -496,9 +552,9 @@ pub fn run_experiment(
         } else {
             todo.sort_by(|a, b| (&a.object, a.episode).cmp(&(&b.object, b.episode)));
         }
+        let record = self.paths.record.is_some();
         let run_one = |spec: &&EpisodeSpec| {
-            let (result, recorded) = with_env(&env_config, |env| {
-                let record = paths.record.is_some();
+            let (result, recorded) = with_env(env_config, |env| {
                 let run = if config.patches.count > 1 {
                     crate::multi::evaluate_multi_episode(env, config, stores, spec, record)
                 } else {
@@ -512,76 +568,24 @@ pub fn run_experiment(
                     source,
                 })
             })?;
-            if let (Some(recorder), Some(recorded)) = (&recorder, recorded) {
+            if let (Some(recorder), Some(recorded)) = (&self.recorder, recorded) {
                 recorder
                     .lock()
                     .expect("the recorder lock is never poisoned")
                     .evaluated(index, spec.episode, recorded)?;
             }
-            // One line, newline included, in one write to the append-only file.
-            let mut line = serde_json::to_vec(&result).expect("results serialise");
-            line.push(b'\n');
-            {
-                let mut file = writer
-                    .lock()
-                    .expect("the results file lock is never poisoned");
-                file.write_all(&line)
-                    .and_then(|_| file.flush())
-                    .map_err(|e| file_err(&results_path, e))?;
-            }
-            progress(Progress::EpisodeFinished(Box::new(result.clone())));
+            self.results.append(&result)?;
+            (self.progress)(Progress::EpisodeFinished(Box::new(result.clone())));
             Ok(result)
         };
         // Recording hands the episodes to the workers in order (a split range would
-        // leave the second half waiting for the first); results are ordered below.
-        let fresh: Vec<EpisodeResult> = if recorder.is_some() {
-            todo.iter()
-                .par_bridge()
-                .map(&run_one)
-                .collect::<Result<_, RunError>>()?
+        // leave the second half waiting for the first); results are ordered later.
+        if self.recorder.is_some() {
+            todo.iter().par_bridge().map(&run_one).collect()
         } else {
-            todo.par_iter()
-                .map(run_one)
-                .collect::<Result<_, RunError>>()?
-        };
-        let episodes = in_episode_order(
-            previous
-                .iter()
-                .filter(|r| r.condition == eval.name)
-                .cloned()
-                .chain(fresh)
-                .collect(),
-        );
-        // The wall time includes this condition's training (none when shared).
-        let wall = condition_started.elapsed().as_secs_f64();
-        let mut options = condition_options(config, index);
-        if !done.is_empty() {
-            options.push_str(&format!(
-                "; resumed with {} of {} episodes finished by an earlier run: run time and training time cover this run only",
-                done.len(),
-                specs.len()
-            ));
+            todo.par_iter().map(run_one).collect()
         }
-        summaries.push(ExperimentSummary::from_episodes(
-            &condition_label(config, index),
-            &episodes,
-            wall,
-            train_secs,
-            &options,
-        ));
-        all.extend(episodes);
     }
-    if let Some(recorder) = recorder {
-        recorder
-            .into_inner()
-            .expect("the recorder lock is never poisoned")
-            .finish()?;
-    }
-    tracing::info!(experiment = %config.name, secs = started.elapsed().as_secs_f64(), "experiment finished");
-    Ok(ExperimentOutcome {
-        summaries,
-        episodes: all,
-    })
 }
 
 /// Trains (or loads) `config`'s models and runs one evaluation episode of condition
