@@ -41,6 +41,16 @@ pub(crate) fn read(path: &Path) -> Result<ParsedObj, AssetError> {
     parse(&String::from_utf8_lossy(&bytes), path)
 }
 
+impl Mesh {
+    /// Reads an OBJ file: all groups and objects merged into one mesh, polygons split into
+    /// fans, normals dropped, a vertex per distinct (position, UV) index pair, ordered by
+    /// those indices (so a file written by [`Mesh::write_obj`] reads back unchanged).
+    /// (Defined with the parser, so that the mesh module does not depend on it.)
+    pub fn read_obj(path: &Path) -> Result<Mesh, AssetError> {
+        read(path).map(|parsed| parsed.mesh)
+    }
+}
+
 /// One face corner: a position index and maybe a UV index, both 0-based.
 type Corner = (usize, Option<usize>);
 

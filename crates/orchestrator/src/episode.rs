@@ -25,19 +25,19 @@ use crate::results::{mean, median, EpisodeResult, TraceStep};
 
 /// The object's position in B for every episode (ALGORITHM.md 8.4).
 pub const OBJECT_POSITION: [f64; 3] = [0.0, 1.5, 0.0];
-/// The patch sensor's id.
-pub const PATCH: &str = "patch";
-/// The view finder's id.
-pub const VIEW_FINDER: &str = "view_finder";
+pub use crate::config::{PATCH, VIEW_FINDER};
 /// Positioning gives up after this many environment steps.
 const MAX_POSITIONING_STEPS: usize = 100;
 
 /// Errors of an episode.
 #[derive(Debug, Error)]
 pub enum EpisodeError {
-    /// The environment failed.
+    /// The environment failed (its own error, typed by the backend).
     #[error("environment: {0}")]
-    Env(String),
+    Env(#[source] Box<dyn std::error::Error + Send + Sync>),
+    /// The episode cannot be set up as configured.
+    #[error("{0}")]
+    Setup(String),
     /// The learning module rejected a State.
     #[error(transparent)]
     Lm(#[from] learning_module::LmError),
@@ -49,8 +49,9 @@ pub enum EpisodeError {
     MissingSensor(String),
 }
 
-fn env_err<E: std::fmt::Display>(e: E) -> EpisodeError {
-    EpisodeError::Env(e.to_string())
+/// An environment's error, kept with its type.
+pub(crate) fn env_err<E: std::error::Error + Send + Sync + 'static>(e: E) -> EpisodeError {
+    EpisodeError::Env(Box::new(e))
 }
 
 pub(crate) fn image<'a>(obs: &'a Observation, id: &str) -> Result<&'a CameraImage, EpisodeError> {
@@ -271,7 +272,7 @@ pub fn training_episode<E: Environment>(
     let ids = config.training_patch_ids();
     let patch_ids: Vec<&str> = ids.iter().map(String::as_str).collect();
     if ids.len() > 1 && training.agent != AgentKind::Distant {
-        return Err(EpisodeError::Env(
+        return Err(EpisodeError::Setup(
             "training with several patches is implemented for the distant agent only".into(),
         ));
     }

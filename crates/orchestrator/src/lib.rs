@@ -16,4 +16,5 @@ pub mod results;
 pub mod results_folder;
 pub mod run;
 pub mod seeds;
+pub mod setup;
 pub mod training;

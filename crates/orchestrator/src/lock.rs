@@ -96,11 +96,20 @@ pub fn lock_results_folder(dir: &Path) -> Result<Lock, LockError> {
     try_lock(&dir.join(".lock"), dir, "results folder", "--out")
 }
 
+/// The folder of the per-object checkpoints of the training that writes `model_file`.
+pub fn checkpoint_dir(model_file: &Path) -> PathBuf {
+    let stem = model_file
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    model_file.with_file_name(format!("{stem}.partial"))
+}
+
 /// The lock of a model file being trained: `.lock` in its checkpoint folder
 /// (`NAME.partial/`, created here), which goes when the model file is written, so the
 /// models folder holds only model files.
 pub fn lock_model(model: &Path) -> Result<Lock, LockError> {
-    let dir = crate::run::checkpoint_dir(model);
+    let dir = checkpoint_dir(model);
     std::fs::create_dir_all(&dir).map_err(|source| LockError::Io {
         path: dir.clone(),
         source,

@@ -1,8 +1,9 @@
 //! Several patches, each with its own sensor module and learning module, voting
-//! (ALGORITHM.md 5, 7.1, 8.8): the multi-LM evaluation episode.
+//! (ALGORITHM.md 5, 7.1, 8.8): the multi-LM evaluation episode (the patch layout is
+//! `config::PatchesConfig`).
 //!
 //! By default every LM has its own models, learned from its own patch into the shared
-//! object frame (ALGORITHM.md 3.2, [`crate::run::train`]); with
+//! object frame (ALGORITHM.md 3.2, [`crate::training::train`]); with
 //! `patches.per_lm_models = false` all LMs use the central patch's single-LM models.
 //! Goals: every LM's goal-state generator may propose; the most confident wins (6.7,
 //! ties to the first LM).
@@ -18,106 +19,14 @@ use learning_module::voting::VotingLms;
 use learning_module::{LearningModule, ModelStore};
 use motor_system::jump::{jump_actions, jump_succeeded, undo_actions};
 use sensor_module::SensorModule;
-use serde::{Deserialize, Serialize};
 
 use crate::config::ExperimentConfig;
+pub use crate::config::{PatchLayout, PatchesConfig};
 use crate::episode::{
-    eval_sm_config, placement, position_patch, view_finder, DistantMover, EpisodeError,
+    env_err, eval_sm_config, placement, position_patch, view_finder, DistantMover, EpisodeError,
     EpisodeSpec, RecordedEpisode, VIEW_FINDER,
 };
 use crate::results::{mean, median, EpisodeResult};
-
-/// Where the patches sit on the mount (ALGORITHM.md 7.1).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum PatchLayout {
-    /// The paper's square grid ordered by distance from the centre, 1 cm apart.
-    PaperGrid,
-    /// Monty HEAD's 5-patch cross (centre, up, down, right, left; 1 cm).
-    MontyCross,
-}
-
-/// The multi-patch agent.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct PatchesConfig {
-    /// Number of patches (= learning modules); 1 is the single-LM system.
-    pub count: usize,
-    /// Their layout.
-    pub layout: PatchLayout,
-    /// Train one model set per LM, each from its own patch (ALGORITHM.md 3.2; the
-    /// default); `false` gives every LM the central patch's single-LM models (quicker
-    /// to train, the same frame).
-    pub per_lm_models: bool,
-}
-
-impl Default for PatchesConfig {
-    fn default() -> Self {
-        Self {
-            count: 1,
-            layout: PatchLayout::PaperGrid,
-            per_lm_models: true,
-        }
-    }
-}
-
-/// Paper grid offsets in cm, in order (ALGORITHM.md 7.1).
-const PAPER_GRID_CM: [[f64; 2]; 16] = [
-    [0.0, 0.0],
-    [1.0, 0.0],
-    [0.0, -1.0],
-    [-1.0, 0.0],
-    [0.0, 1.0],
-    [1.0, 1.0],
-    [1.0, -1.0],
-    [-1.0, -1.0],
-    [-1.0, 1.0],
-    [2.0, 0.0],
-    [0.0, -2.0],
-    [-2.0, 0.0],
-    [0.0, 2.0],
-    [1.0, 2.0],
-    [2.0, 1.0],
-    [2.0, -1.0],
-];
-/// HEAD's 5-patch cross in cm: (0,0), (0,1), (0,-1), (1,0), (-1,0).
-const MONTY_CROSS_CM: [[f64; 2]; 5] =
-    [[0.0, 0.0], [0.0, 1.0], [0.0, -1.0], [1.0, 0.0], [-1.0, 0.0]];
-
-impl PatchesConfig {
-    /// The patches' mount offsets in metres, or an error naming the limit.
-    pub fn offsets_m(&self) -> Result<Vec<[f64; 3]>, String> {
-        let table: &[[f64; 2]] = match self.layout {
-            PatchLayout::PaperGrid => &PAPER_GRID_CM,
-            PatchLayout::MontyCross => &MONTY_CROSS_CM,
-        };
-        if self.count == 0 || self.count > table.len() {
-            return Err(format!(
-                "{:?} has 1 to {} patches, not {}",
-                self.layout,
-                table.len(),
-                self.count
-            ));
-        }
-        Ok(table[..self.count]
-            .iter()
-            .map(|[x, y]| [x / 100.0, y / 100.0, 0.0])
-            .collect())
-    }
-
-    /// The patch sensor ids: `patch` for one patch, else `patch_0` ...
-    pub fn ids(&self) -> Vec<String> {
-        if self.count == 1 {
-            vec![crate::episode::PATCH.to_owned()]
-        } else {
-            (0..self.count).map(|i| format!("patch_{i}")).collect()
-        }
-    }
-}
-
-fn env_err<E: std::fmt::Display>(e: E) -> EpisodeError {
-    EpisodeError::Env(e.to_string())
-}
 
 /// One multi-LM evaluation episode (distant agent).
 /// LM `i` uses `stores[i]`, or `stores[0]` when there is one store for all.
@@ -147,7 +56,7 @@ pub fn evaluate_multi_episode<E: Environment>(
         let store = stores
             .get(i)
             .or(stores.first())
-            .ok_or_else(|| EpisodeError::Env("no models for the multi-LM episode".into()))?;
+            .ok_or_else(|| EpisodeError::Setup("no models for the multi-LM episode".into()))?;
         lms.push(LearningModule::new(lm_config.clone(), store.clone())?);
         gsgs.push(GoalStateGenerator::new(
             config.gsg.clone(),
@@ -155,7 +64,7 @@ pub fn evaluate_multi_episode<E: Environment>(
         ));
     }
     let mut voting = VotingLms::new(lms, config.voting.clone())
-        .map_err(|e| EpisodeError::Env(format!("voting config: {e}")))?;
+        .map_err(|e| EpisodeError::Setup(format!("voting config: {e}")))?;
     let mut distant = DistantMover::new(agent_id, eval, config);
     let placement = placement(&spec.object, spec.rotation_deg);
     let mut obs = env.reset(&placement).map_err(env_err)?;

@@ -18,7 +18,7 @@ use safe_write::AtomicFile;
 
 use crate::config::ExperimentConfig;
 use crate::episode::{RecordedEpisode, OBJECT_POSITION};
-use crate::run::RunError;
+use crate::setup::RunError;
 
 /// The id of LM `i` in the stream.
 fn lm_id(i: usize) -> String {

@@ -10,7 +10,7 @@ use std::sync::Mutex;
 use crate::config::ExperimentConfig;
 use crate::episode::EpisodeSpec;
 use crate::results::{EpisodeResult, ExperimentSummary};
-use crate::run::{condition_label, condition_options, file_err, RunError};
+use crate::setup::{condition_label, condition_options, file_err, RunError};
 
 /// The episodes of `experiment` that `OUT/episodes.jsonl` at `results_path` holds (none
 /// when the file does not exist); see [`read_finished_episodes`].

@@ -14,7 +14,8 @@ use sha2::{Digest, Sha256};
 
 use crate::config::{resolve_rotations, ExperimentConfig, ObjectSourceKind};
 use crate::episode::{learn_episodes, training_episode, training_sm_config, RecordedEpisode};
-use crate::run::{
+pub use crate::setup::checkpoint_dir;
+use crate::setup::{
     env_config, eval_env_config, file_err, objects, with_env, Progress, RunError, RunPaths,
 };
 
@@ -311,15 +312,6 @@ pub fn train(
         secs: started.elapsed().as_secs_f64(),
         recorded,
     })
-}
-
-/// The folder of the per-object checkpoints of the training that writes `model_file`.
-pub fn checkpoint_dir(model_file: &Path) -> PathBuf {
-    let stem = model_file
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    model_file.with_file_name(format!("{stem}.partial"))
 }
 
 /// The checkpoint files of object `index` (one per training LM).

@@ -242,13 +242,6 @@ impl Mesh {
         cache::write_atomic(path, self.to_obj_string().as_bytes())
     }
 
-    /// Reads an OBJ file: all groups and objects merged into one mesh, polygons split into
-    /// fans, normals dropped, a vertex per distinct (position, UV) index pair, ordered by
-    /// those indices (so a file written by [`Mesh::write_obj`] reads back unchanged).
-    pub fn read_obj(path: &Path) -> Result<Mesh, AssetError> {
-        crate::obj::read(path).map(|parsed| parsed.mesh)
-    }
-
     /// For each vertex, the index of the first vertex at the bit-identical position.
     fn welded_ids(&self) -> Vec<u32> {
         let mut first: HashMap<[u64; 3], u32> = HashMap::with_capacity(self.positions.len());

@@ -308,7 +308,7 @@ impl ExperimentConfig {
                 Some(_) => ("evaluation", i, "patches"),
                 None => ("patches", 0, "count"),
             };
-            let patches = crate::multi::PatchesConfig {
+            let patches = PatchesConfig {
                 count,
                 ..self.patches.clone()
             };

@@ -14,7 +14,9 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 mod checks;
+mod patches;
 pub use checks::{renamed_keys, RENAMED_KEYS};
+pub use patches::{PatchLayout, PatchesConfig, PATCH, VIEW_FINDER};
 
 /// A config that cannot be used, with where the problem is.
 #[derive(Debug, Error)]
@@ -311,7 +313,7 @@ pub struct ExperimentConfig {
     pub gsg: GsgConfig,
     /// The patches (several patches = several voting LMs; ALGORITHM.md 5, 7.1).
     #[serde(default)]
-    pub patches: crate::multi::PatchesConfig,
+    pub patches: PatchesConfig,
     /// Voting between the LMs (ALGORITHM.md 5).
     #[serde(default)]
     pub voting: learning_module::voting::VotingConfig,
@@ -458,7 +460,7 @@ impl ExperimentConfig {
         if self.patches.count > 1 && self.patches.per_lm_models {
             self.patches.ids()
         } else {
-            vec![crate::episode::PATCH.to_owned()]
+            vec![PATCH.to_owned()]
         }
     }
 
