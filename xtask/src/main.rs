@@ -1,6 +1,7 @@
 //! `cargo xtask`: the project's task runner (benchmarks, replays, experiment runs).
 
 mod bench_env;
+mod replay_table;
 mod report;
 mod run_benchmark;
 mod run_episode;
@@ -253,7 +254,7 @@ fn replay(
     }
     let report = learning_module::replay::run(stream, &options)
         .with_context(|| format!("replaying {}", stream.display()))?;
-    report.print_table(&mut std::io::stdout().lock())?;
+    replay_table::print(&report, &mut std::io::stdout().lock())?;
     if let Some(path) = json {
         let bytes = serde_json::to_vec_pretty(&report).context("serialising the replay report")?;
         safe_write::write_atomic(path, &bytes)

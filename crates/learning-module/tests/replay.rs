@@ -272,12 +272,6 @@ fn replay_reproduces_the_run_that_wrote_the_stream() {
         serde_json::json!(outcomes[0].terminal_state)
     );
 
-    let mut table = Vec::new();
-    report.print_table(&mut table).unwrap();
-    let table = String::from_utf8(table).unwrap();
-    assert!(table.lines().next().unwrap().contains("ref_detected"));
-    assert!(table.contains("accuracy"), "{table}");
-
     // An override reaches the LM: one neighbour and a huge minimum changes the outcome.
     let mut options = ReplayOptions::default();
     options.set("terminal.min_eval_steps=400").unwrap();
