@@ -2,14 +2,18 @@
 //! body carrying the cameras, with its render state (MUJOCO.md sections 4 and 5).
 
 use std::ffi::{c_char, c_int, CStr, CString};
-use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use mujoco_sys as sys;
-use object_assets::ObjectAsset;
 
-use crate::chunks::{self, Chunk, Frustum, MeshData};
-use crate::{EnvConfig, EnvError, SensorSpec};
+use crate::chunks::{Chunk, Frustum, MeshData};
+
+mod compiled;
+mod xml;
+
+use crate::{EnvError, SensorSpec};
+pub(crate) use compiled::{Compiled, GeomPose};
+pub(crate) use xml::scene_xml;
 
 unsafe extern "C" {
     fn tbs_make_data(
@@ -68,7 +72,7 @@ unsafe extern "C" {
     ) -> c_int;
 }
 
-const ERR_SIZE: usize = 1024;
+pub(super) const ERR_SIZE: usize = 1024;
 
 /// Slack added to a sensor's `max_depth_m` before chunks beyond it are left out: far
 /// above the depth buffer's resolution at the patch's working depths (well under a
@@ -76,125 +80,12 @@ const ERR_SIZE: usize = 1024;
 /// `max_depth_m`.
 pub(crate) const MAX_DEPTH_MARGIN_M: f64 = 0.001;
 
-fn error_text(buf: &[c_char]) -> String {
+pub(super) fn error_text(buf: &[c_char]) -> String {
     // SAFETY: the buffer is zero-initialised and MuJoCo/snprintf write a terminated string.
     unsafe { CStr::from_ptr(buf.as_ptr()) }
         .to_string_lossy()
         .trim()
         .to_owned()
-}
-
-/// The mesh asset name of the whole mesh, or of chunk `i`.
-fn mesh_name(i: usize, chunked: bool) -> String {
-    if chunked {
-        format!("object_{i}")
-    } else {
-        "object".into()
-    }
-}
-
-fn xml_escape(path: &Path) -> String {
-    path.display()
-        .to_string()
-        .replace('&', "&amp;")
-        .replace('"', "&quot;")
-        .replace('<', "&lt;")
-}
-
-/// The MJCF for one object and the agent's cameras: the mesh of `asset` as one geom, or,
-/// with `chunks`, one mesh geom per chunk file (see [`crate::chunks`]). Paths are
-/// absolute, so the XML compiles from wherever it is written.
-pub(crate) fn scene_xml(
-    config: &EnvConfig,
-    asset: &ObjectAsset,
-    chunks: Option<&[PathBuf]>,
-) -> String {
-    let (offwidth, offheight) = config.offscreen_size();
-    let mut xml = String::new();
-    let l = &config.lighting;
-    let _ = write!(
-        xml,
-        r#"<mujoco model="tbs-{name}">
-  <compiler angle="radian"/>
-  <statistic extent="1" center="0 0 0"/>
-  <visual>
-    <global offwidth="{offwidth}" offheight="{offheight}"/>
-    <quality offsamples="0"/>
-    <map znear="{znear}" zfar="{zfar}"/>
-    <headlight ambient="{a} {a} {a}" diffuse="{d} {d} {d}" specular="0 0 0"/>
-  </visual>
-  <asset>
-"#,
-        name = asset.name,
-        znear = config.znear_m,
-        zfar = config.zfar_m,
-        a = l.headlight_ambient,
-        d = l.headlight_diffuse,
-    );
-    let mesh_files: Vec<&Path> = match chunks {
-        Some(files) => files.iter().map(PathBuf::as_path).collect(),
-        None => vec![asset.mesh_obj.as_path()],
-    };
-    for (i, file) in mesh_files.iter().enumerate() {
-        let _ = writeln!(
-            xml,
-            r#"    <mesh name="{}" file="{}"/>"#,
-            mesh_name(i, chunks.is_some()),
-            xml_escape(file)
-        );
-    }
-    let [r, g, b, alpha] = asset.rgba;
-    match &asset.texture_png {
-        Some(png) => {
-            let _ = writeln!(
-                xml,
-                r#"    <texture name="texture" type="2d" file="{}"/>
-    <material name="object" texture="texture" rgba="{r} {g} {b} {alpha}" specular="0" shininess="0"/>"#,
-                xml_escape(png)
-            );
-        }
-        None => {
-            let _ = writeln!(
-                xml,
-                r#"    <material name="object" rgba="{r} {g} {b} {alpha}" specular="0" shininess="0"/>"#
-            );
-        }
-    }
-    xml.push_str("  </asset>\n  <worldbody>\n");
-    if let Some(light) = &l.directional_light {
-        let _ = writeln!(
-            xml,
-            r#"    <light directional="true" pos="{} {} {}" dir="{} {} {}" diffuse="{d} {d} {d}" specular="{s} {s} {s}" castshadow="false"/>"#,
-            light.position[0],
-            light.position[1],
-            light.position[2],
-            light.direction[0],
-            light.direction[1],
-            light.direction[2],
-            d = light.diffuse,
-            s = light.specular,
-        );
-    }
-    xml.push_str("    <body name=\"object\" mocap=\"true\">\n");
-    for i in 0..mesh_files.len() {
-        let _ = writeln!(
-            xml,
-            r#"      <geom type="mesh" mesh="{}" material="object" contype="0" conaffinity="0"/>"#,
-            mesh_name(i, chunks.is_some())
-        );
-    }
-    xml.push_str("    </body>\n    <body name=\"agent\" mocap=\"true\">\n");
-    for sensor in &config.sensors {
-        let [x, y, z] = sensor.offset_m;
-        let _ = writeln!(
-            xml,
-            r#"      <camera name="{}" pos="{x} {y} {z}" fovy="{}"/>"#,
-            sensor.id,
-            sensor.fovy_deg()
-        );
-    }
-    xml.push_str("    </body>\n  </worldbody>\n</mujoco>\n");
-    xml
 }
 
 /// Owned MuJoCo handles for one compiled scene. Freed in `Drop`; the GL context that
@@ -227,248 +118,6 @@ struct Culling {
     offered: u64,
     /// The scene's geoms after the step's `mjv_updateScene`, before culling.
     saved: Vec<sys::mjvGeom>,
-}
-
-/// A geom's pose in its body: position and quaternion (w, x, y, z), and how
-/// kinematics places it: with `sameframe` set, MuJoCo copies its body's inertial frame
-/// (`body_ipos`, `body_iquat`) instead of applying `pos` and `quat`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub(crate) struct GeomPose {
-    pub pos: [f64; 3],
-    pub quat: [f64; 4],
-    pub sameframe: u8,
-    pub body_ipos: [f64; 3],
-    pub body_iquat: [f64; 4],
-}
-
-/// A compiled model not yet given to a [`LoadedScene`]; deleted on drop.
-pub(crate) struct Compiled(*mut sys::mjModel);
-
-impl Drop for Compiled {
-    fn drop(&mut self) {
-        if !self.0.is_null() {
-            // SAFETY: the model was created by mj_loadXML and is deleted once.
-            unsafe { sys::mj_deleteModel(self.0) }
-        }
-    }
-}
-
-impl Compiled {
-    /// Compiles `xml_path` (no GL needed).
-    pub(crate) fn load(xml_path: &Path) -> Result<Self, EnvError> {
-        let path_c =
-            CString::new(xml_path.to_string_lossy().as_bytes()).map_err(|_| EnvError::Scene {
-                path: xml_path.to_owned(),
-                message: "path contains NUL".into(),
-            })?;
-        let mut err = [0 as c_char; ERR_SIZE];
-        // SAFETY: path_c is a valid C string, no VFS, err is a writable buffer of the
-        // given size. mj_loadXML reports failures through err, not mju_error.
-        let model = unsafe {
-            sys::mj_loadXML(
-                path_c.as_ptr(),
-                std::ptr::null(),
-                err.as_mut_ptr(),
-                ERR_SIZE as c_int,
-            )
-        };
-        if model.is_null() {
-            return Err(EnvError::Scene {
-                path: xml_path.to_owned(),
-                message: error_text(&err),
-            });
-        }
-        Ok(Self(model))
-    }
-
-    fn into_raw(mut self) -> *mut sys::mjModel {
-        std::mem::replace(&mut self.0, std::ptr::null_mut())
-    }
-
-    fn model(&self) -> &sys::mjModel {
-        // SAFETY: non-null (checked at load) and owned by self.
-        unsafe { &*self.0 }
-    }
-
-    /// Number of triangles of mesh 0 (0 without meshes).
-    pub(crate) fn triangles(&self) -> usize {
-        let m = self.model();
-        if m.nmesh < 1 {
-            return 0;
-        }
-        // SAFETY: mesh_facenum has nmesh >= 1 entries.
-        unsafe { *m.mesh_facenum }.max(0) as usize
-    }
-
-    /// Mesh `id` as compiled (mesh frame), or `None` if there is no such mesh.
-    pub(crate) fn mesh(&self, id: usize) -> Option<MeshData> {
-        let m = self.model();
-        if id >= m.nmesh.max(0) as usize {
-            return None;
-        }
-        // SAFETY: id < nmesh; the per-mesh address and count arrays have nmesh entries
-        // and index into mesh_vert/mesh_normal (3 floats per vertex), mesh_texcoord
-        // (2 per vertex, address -1 when absent) and mesh_face (3 ints per face), as
-        // laid out by the compiler.
-        unsafe {
-            let vadr = *m.mesh_vertadr.add(id) as usize;
-            let vnum = *m.mesh_vertnum.add(id) as usize;
-            let fadr = *m.mesh_faceadr.add(id) as usize;
-            let fnum = *m.mesh_facenum.add(id) as usize;
-            let tadr = *m.mesh_texcoordadr.add(id);
-            let triples = |p: *const f32| {
-                (0..vnum)
-                    .map(|i| [0, 1, 2].map(|a| *p.add(3 * (vadr + i) + a)))
-                    .collect::<Vec<_>>()
-            };
-            Some(MeshData {
-                vert: triples(m.mesh_vert),
-                normal: triples(m.mesh_normal),
-                texcoord: (tadr >= 0).then(|| {
-                    (0..vnum)
-                        .map(|i| [0, 1].map(|a| *m.mesh_texcoord.add(2 * (tadr as usize + i) + a)))
-                        .collect()
-                }),
-                face: (0..fnum)
-                    .map(|f| [0, 1, 2].map(|a| *m.mesh_face.add(3 * (fadr + f) + a)))
-                    .collect(),
-            })
-        }
-    }
-
-    /// The pose of geom `id` in its body (`None` if there is no such geom).
-    pub(crate) fn geom_pose(&self, id: usize) -> Option<GeomPose> {
-        let m = self.model();
-        if id >= m.ngeom.max(0) as usize {
-            return None;
-        }
-        // SAFETY: id < ngeom; geom_pos and geom_quat hold 3 and 4 doubles per geom,
-        // geom_sameframe one byte and geom_bodyid one int (a body id < nbody, whose
-        // body_ipos and body_iquat hold 3 and 4 doubles).
-        unsafe {
-            let body = *m.geom_bodyid.add(id) as usize;
-            Some(GeomPose {
-                pos: [0, 1, 2].map(|a| *m.geom_pos.add(3 * id + a)),
-                quat: [0, 1, 2, 3].map(|a| *m.geom_quat.add(4 * id + a)),
-                sameframe: *m.geom_sameframe.add(id),
-                body_ipos: [0, 1, 2].map(|a| *m.body_ipos.add(3 * body + a)),
-                body_iquat: [0, 1, 2, 3].map(|a| *m.body_iquat.add(4 * body + a)),
-            })
-        }
-    }
-
-    /// Gives mesh and geom `i` of this (chunked) model the data of chunk `i` of
-    /// `whole` and the whole mesh's geom pose. Fails, naming what differs, when the
-    /// compiled chunk meshes do not have the chunks' vertex and face counts and faces.
-    fn give_chunks(
-        &mut self,
-        whole: &MeshData,
-        pose: GeomPose,
-        chunks: &[Chunk],
-    ) -> Result<(), String> {
-        let m = self.model();
-        if chunks.is_empty() {
-            return Err("no chunks".into());
-        }
-        if m.nmesh.max(0) as usize != chunks.len() || m.ngeom.max(0) as usize != chunks.len() {
-            return Err(format!(
-                "expected {} chunk meshes and geoms, found {} and {}",
-                chunks.len(),
-                m.nmesh,
-                m.ngeom
-            ));
-        }
-        let extra = chunks::TETRA_VERTICES.len();
-        for (i, chunk) in chunks.iter().enumerate() {
-            let compiled = self.mesh(i).expect("i < nmesh");
-            let own = chunk.faces.len();
-            if compiled.vert.len() != chunk.vertices.len() + extra
-                || compiled.face.len() != own + extra
-                || compiled.face[..own] != chunk.faces[..]
-                || compiled.texcoord.is_some() != whole.texcoord.is_some()
-            {
-                return Err(format!(
-                    "chunk {i}: MuJoCo compiled {} vertices and {} faces (expected {} and {}, \
-                     the same faces, texture coordinates {})",
-                    compiled.vert.len(),
-                    compiled.face.len(),
-                    chunk.vertices.len() + extra,
-                    own + extra,
-                    if whole.texcoord.is_some() {
-                        "present"
-                    } else {
-                        "absent"
-                    }
-                ));
-            }
-        }
-        let m = self.0;
-        for (i, chunk) in chunks.iter().enumerate() {
-            // SAFETY: m is valid and exclusively borrowed through &mut self; i < nmesh =
-            // ngeom (checked); the mesh's vertex range has chunk.vertices.len() + extra
-            // entries (checked above) in mesh_vert, mesh_normal and, when present,
-            // mesh_texcoord, and its face range own + extra faces of 3 ints;
-            // geom_pos/geom_quat hold 3 and 4 doubles and geom_sameframe one byte per
-            // geom; geom_bodyid is a body id < nbody with 3 + 4 doubles in
-            // body_ipos/body_iquat.
-            unsafe {
-                let m = &mut *m;
-                let vadr = *m.mesh_vertadr.add(i) as usize;
-                let tadr = *m.mesh_texcoordadr.add(i);
-                let fadr = *m.mesh_faceadr.add(i) as usize;
-                // The tetrahedron's faces become degenerate (all on the chunk's first
-                // vertex, so they cover no pixel) and its vertices copies of that one.
-                for f in chunk.faces.len()..chunk.faces.len() + extra {
-                    for a in 0..3 {
-                        *m.mesh_face.add(3 * (fadr + f) + a) = 0;
-                    }
-                }
-                let first = chunk.vertices[0];
-                let all = chunk
-                    .vertices
-                    .iter()
-                    .copied()
-                    .chain(std::iter::repeat_n(first, extra));
-                for (j, v) in all.enumerate() {
-                    let v = v as usize;
-                    for a in 0..3 {
-                        *m.mesh_vert.add(3 * (vadr + j) + a) = whole.vert[v][a];
-                        *m.mesh_normal.add(3 * (vadr + j) + a) = whole.normal[v][a];
-                    }
-                    if let (Some(tex), true) = (&whole.texcoord, tadr >= 0) {
-                        for (a, &t) in tex[v].iter().enumerate() {
-                            *m.mesh_texcoord.add(2 * (tadr as usize + j) + a) = t;
-                        }
-                    }
-                }
-                for a in 0..3 {
-                    *m.geom_pos.add(3 * i + a) = pose.pos[a];
-                }
-                for a in 0..4 {
-                    *m.geom_quat.add(4 * i + a) = pose.quat[a];
-                }
-                // Kinematics must place every chunk exactly as it placed the whole
-                // mesh, with the same arithmetic: when the whole mesh's geom copied its
-                // body's inertial frame, the chunks do too, from that frame's values
-                // (written below; the chunks share the whole mesh's body).
-                *m.geom_sameframe.add(i) = pose.sameframe;
-            }
-        }
-        // SAFETY: m is valid and exclusively borrowed; there is at least one chunk geom
-        // (checked: ngeom = chunks.len() > 0), geom_bodyid holds a body id < nbody, and body_ipos/body_iquat hold
-        // 3 and 4 doubles per body.
-        unsafe {
-            let m = &mut *m;
-            let body = *m.geom_bodyid as usize;
-            for a in 0..3 {
-                *m.body_ipos.add(3 * body + a) = pose.body_ipos[a];
-            }
-            for a in 0..4 {
-                *m.body_iquat.add(4 * body + a) = pose.body_iquat[a];
-            }
-        }
-        Ok(())
-    }
 }
 
 impl std::fmt::Debug for LoadedScene {
