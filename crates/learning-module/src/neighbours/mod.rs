@@ -40,6 +40,10 @@ use std::sync::OnceLock;
 
 use crate::evidence::FeatureColumns;
 
+mod halo;
+
+use halo::Halo;
+
 /// Voxel edge used for models (m): the benchmark `max_match_distance` (0.01 m,
 /// ALGORITHM.md 4), so a query scans 3 x 3 runs of 3 voxels. Any positive value gives
 /// the same results.
@@ -129,27 +133,6 @@ pub(crate) struct NeighbourIndex {
     /// The halo lists of the evidence update's radius, built on first use.
     halo: OnceLock<Option<Halo>>,
 }
-
-/// Per voxel of a finer grid (edge `radius / 2`), every slot within `radius` plus the
-/// voxel's half diagonal of the voxel centre, in ascending slot order: all points that
-/// can be within `radius` of a query inside the voxel, in one list (a ball of about
-/// 1.43 `radius` instead of the 3 x 3 x 3 voxels of the main grid).
-#[derive(Debug, Clone)]
-struct Halo {
-    /// The radius the lists are complete for.
-    radius: f64,
-    cell: f64,
-    origin: [f64; 3],
-    dims: [usize; 3],
-    /// Voxel `(ix * dims[1] + iy) * dims[2] + iz` lists `slots[starts[v]..starts[v + 1]]`.
-    starts: Vec<u32>,
-    slots: Vec<u16>,
-}
-
-/// Halo lists are built only for models of at most this many points (slots are `u16`)
-/// and grids of at most this many voxels per point.
-const HALO_MAX_POINTS: usize = u16::MAX as usize;
-const HALO_MAX_VOXELS_PER_POINT: usize = 128;
 
 /// A model's per-point data, in point order, to build a [`NeighbourIndex`] from.
 #[derive(Debug, Clone, Copy)]
@@ -702,157 +685,6 @@ const fn pack_tables() -> ([[i32; 8]; 16], [[i32; 4]; 16]) {
         mask += 1;
     }
     (f64s, u32s)
-}
-
-impl Halo {
-    /// The lists for `radius`, or `None` when the model is too large for them.
-    fn new(index: &NeighbourIndex, radius: f64) -> Option<Self> {
-        let n = index.positions.len();
-        if n == 0 || n > HALO_MAX_POINTS || !(radius > 0.0 && radius.is_finite()) {
-            return None;
-        }
-        let cell = radius / 2.0;
-        // Every query with a point within `radius` lies within `radius` of the points'
-        // bounding box; the grid covers that box (queries outside find nothing).
-        let margin = radius * 1.01;
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for p in &index.positions {
-            if !p.iter().all(|v| v.is_finite()) {
-                return None;
-            }
-            for a in 0..3 {
-                lo[a] = lo[a].min(p[a] - margin);
-                hi[a] = hi[a].max(p[a] + margin);
-            }
-        }
-        let dims = [0, 1, 2].map(|a| ((hi[a] - lo[a]) / cell) as usize + 1);
-        let total = dims[0].saturating_mul(dims[1]).saturating_mul(dims[2]);
-        if total > n.saturating_mul(HALO_MAX_VOXELS_PER_POINT).max(1 << 16) {
-            return None;
-        }
-        // A query in voxel v is within the half diagonal of its centre (up to rounding,
-        // covered by the relative margins and by a slack relative to the coordinates'
-        // magnitude, as in the main grid's gap test), so a point within `radius` of
-        // the query is within `reach` of the centre.
-        let magnitude = (0..3)
-            .map(|a| lo[a].abs().max(hi[a].abs()))
-            .fold(0.0, f64::max);
-        let reach = radius * (1.0 + MARGIN)
-            + cell * 3f64.sqrt() / 2.0 * (1.0 + 1e-9)
-            + GAP_SLACK * magnitude;
-        let reach2 = reach * reach;
-        // Voxel indices along `axis` whose centre is within `h` of `v` (floor and ceil
-        // of the bounds, clamped: casts of non-negative values truncate, i.e. floor).
-        let centres = |axis: usize, v: f64, h: f64| {
-            let lower = ((v - h - lo[axis]) / cell - 0.5).max(0.0);
-            let upper = ((v + h - lo[axis]) / cell - 0.5).max(0.0);
-            let first = lower as usize;
-            let last =
-                (upper as usize + usize::from((upper as usize as f64) < upper)).min(dims[axis] - 1);
-            first..=last
-        };
-        let centre = |axis: usize, i: usize, v: f64| lo[axis] + (i as f64 + 0.5) * cell - v;
-        // Visits the voxels whose centre is within `reach` of each point (each range is
-        // widened to whole voxels from the remaining reach, then each voxel is checked).
-        let mut pairs: Vec<(u32, u16)> = Vec::with_capacity(n * 100);
-        let mut visit = |v: usize, slot: usize| pairs.push((v as u32, slot as u16));
-        for (slot, p) in index.positions.iter().enumerate() {
-            for x in centres(0, p[0], reach) {
-                let cx = centre(0, x, p[0]);
-                let rest_x = reach2 - cx * cx;
-                if rest_x < 0.0 {
-                    continue;
-                }
-                for y in centres(1, p[1], rest_x.sqrt()) {
-                    let cy = centre(1, y, p[1]);
-                    let rest = rest_x - cy * cy;
-                    if rest < 0.0 {
-                        continue;
-                    }
-                    let column = (x * dims[1] + y) * dims[2];
-                    for z in centres(2, p[2], rest.sqrt()) {
-                        let cz = centre(2, z, p[2]);
-                        if cx * cx + cy * cy + cz * cz <= reach2 {
-                            visit(column + z, slot);
-                        }
-                    }
-                }
-            }
-        }
-        // Counting sort by voxel; slots stay in ascending order within a voxel.
-        let mut starts = vec![0u32; total + 1];
-        for &(v, _) in &pairs {
-            starts[v as usize + 1] += 1;
-        }
-        for v in 0..total {
-            starts[v + 1] += starts[v];
-        }
-        let mut slots = vec![0u16; pairs.len()];
-        let mut next: Vec<u32> = starts[..total].to_vec();
-        for &(v, slot) in &pairs {
-            slots[next[v as usize] as usize] = slot;
-            next[v as usize] += 1;
-        }
-        Some(Self {
-            radius,
-            cell,
-            origin: lo,
-            dims,
-            starts,
-            slots,
-        })
-    }
-
-    /// [`NeighbourIndex::nearest_within`] for this halo's radius.
-    fn nearest_within(
-        &self,
-        index: &NeighbourIndex,
-        query: &[f64; 3],
-        k: usize,
-        out: &mut Neighbours,
-    ) {
-        out.len = 0;
-        if k == 0 {
-            return;
-        }
-        let c = [0, 1, 2].map(|a| (query[a] - self.origin[a]) / self.cell);
-        // Outside the grid (or NaN): no point is within the radius.
-        if (0..3).any(|a| !(c[a] >= 0.0 && c[a] < self.dims[a] as f64)) {
-            return;
-        }
-        let v = (c[0] as usize * self.dims[1] + c[1] as usize) * self.dims[2] + c[2] as usize;
-        let list = &self.slots[self.starts[v] as usize..self.starts[v + 1] as usize];
-        let r2 = self.radius * self.radius;
-        let [qx, qy, qz] = *query;
-        let mut found = 0usize;
-        for chunk in list.chunks(CHUNK) {
-            out.reserve(found, CHUNK);
-            let d: &mut [f64; CHUNK] = (&mut out.distance_sq[found..found + CHUNK])
-                .try_into()
-                .expect("reserved");
-            let s: &mut [u32; CHUNK] = (&mut out.slot[found..found + CHUNK])
-                .try_into()
-                .expect("reserved");
-            // As in the main grid: the same distance arithmetic, branch-free append.
-            let mut n = 0;
-            for &slot in chunk {
-                let p = index.positions[usize::from(slot)];
-                let dx = p[0] - qx;
-                let dy = p[1] - qy;
-                let dz = p[2] - qz;
-                let d2 = dx * dx + dy * dy + dz * dz;
-                d[n % CHUNK] = d2;
-                s[n % CHUNK] = u32::from(slot);
-                n += usize::from(d2 < r2);
-            }
-            found += n;
-        }
-        out.len = found;
-        if found > k {
-            out.select(k, r2, &index.index);
-        }
-    }
 }
 
 #[cfg(test)]
