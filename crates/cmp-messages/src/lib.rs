@@ -427,29 +427,55 @@ pub struct PatchReading {
     pub curvatures: Option<[f64; 2]>,
 }
 
+/// Messages for tests, behind the `testing` feature (and in this crate's own tests).
+#[cfg(any(test, feature = "testing"))]
+pub mod testing {
+    use super::*;
+
+    /// A processed, on-object sensor-module State, as a patch sends it to its LM: the
+    /// location in the body frame, the pose vectors (fully defined), the HSV colour and
+    /// the log principal curvatures; sender `patch`, confidence 1.
+    pub fn on_object_state(
+        location: Vec3,
+        pose_vectors: PoseVectors,
+        hsv: [f64; 3],
+        principal_curvatures_log: [f64; 2],
+    ) -> State {
+        State {
+            location: Some(location),
+            morphological_features: MorphologicalFeatures {
+                pose_vectors: Some(pose_vectors),
+                pose_fully_defined: Some(true),
+                on_object: 1.0,
+            },
+            non_morphological_features: Features {
+                hsv: Some(hsv),
+                principal_curvatures_log: Some(principal_curvatures_log),
+                ..Features::default()
+            },
+            confidence: 1.0,
+            pass_message: true,
+            process_features_in_lm: true,
+            sender_id: "patch".into(),
+            sender_type: SenderType::SensorModule,
+            displacement: None,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn sensor_state(process: bool) -> State {
         State {
-            location: Some(Vec3::new(0.0, 1.5, 0.01)),
-            morphological_features: MorphologicalFeatures {
-                pose_vectors: Some(PoseVectors::new(Vec3::z(), Vec3::x(), Vec3::y())),
-                pose_fully_defined: Some(true),
-                on_object: 1.0,
-            },
-            non_morphological_features: Features {
-                hsv: Some([0.1, 0.5, 0.9]),
-                principal_curvatures_log: Some([2.0, -1.0]),
-                ..Features::default()
-            },
-            confidence: 1.0,
-            pass_message: true,
             process_features_in_lm: process,
-            sender_id: "patch".into(),
-            sender_type: SenderType::SensorModule,
-            displacement: None,
+            ..testing::on_object_state(
+                Vec3::new(0.0, 1.5, 0.01),
+                PoseVectors::new(Vec3::z(), Vec3::x(), Vec3::y()),
+                [0.1, 0.5, 0.9],
+                [2.0, -1.0],
+            )
         }
     }
 

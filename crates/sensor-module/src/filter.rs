@@ -121,28 +121,15 @@ mod tests {
     use super::*;
     use crate::config::{head_base_delta_thresholds, paper_delta_thresholds};
     use cmp_messages::geometry::rot_x;
-    use cmp_messages::{Features, MorphologicalFeatures, PoseVectors, SenderType, Vec3};
+    use cmp_messages::{PoseVectors, Vec3};
 
     fn percept(x_m: f64) -> State {
-        State {
-            location: Some(Vec3::new(x_m, 1.5, 0.05)),
-            morphological_features: MorphologicalFeatures {
-                pose_vectors: Some(PoseVectors::new(Vec3::z(), Vec3::x(), Vec3::y())),
-                pose_fully_defined: Some(true),
-                on_object: 1.0,
-            },
-            non_morphological_features: Features {
-                hsv: Some([0.5, 0.5, 0.5]),
-                principal_curvatures_log: Some([1.0, -1.0]),
-                ..Features::default()
-            },
-            confidence: 1.0,
-            pass_message: true,
-            process_features_in_lm: true,
-            sender_id: "patch".into(),
-            sender_type: SenderType::SensorModule,
-            displacement: None,
-        }
+        cmp_messages::testing::on_object_state(
+            Vec3::new(x_m, 1.5, 0.05),
+            PoseVectors::new(Vec3::z(), Vec3::x(), Vec3::y()),
+            [0.5, 0.5, 0.5],
+            [1.0, -1.0],
+        )
     }
 
     /// Runs `percepts` through a fresh filter; returns which were processed.

@@ -79,32 +79,19 @@ fn normal<R: Rng + ?Sized>(rng: &mut R) -> f64 {
 mod tests {
     use super::*;
     use cmp_messages::geometry::{to_euler_xyz_deg, Rot3};
-    use cmp_messages::{Features, MorphologicalFeatures, PoseVectors, SenderType, Vec3};
+    use cmp_messages::{PoseVectors, Vec3};
     use nalgebra::Matrix3;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
     fn processed_state() -> State {
-        State {
-            location: Some(Vec3::new(0.0, 1.5, 0.05)),
-            morphological_features: MorphologicalFeatures {
-                pose_vectors: Some(PoseVectors::new(Vec3::z(), Vec3::x(), Vec3::y())),
-                pose_fully_defined: Some(true),
-                on_object: 1.0,
-            },
-            non_morphological_features: Features {
-                // Hue 0.5: far from the clip at 0 and 1 (ALGORITHM.md 2.7 caveat).
-                hsv: Some([0.5, 0.5, 0.5]),
-                principal_curvatures_log: Some([1.0, -2.0]),
-                ..Features::default()
-            },
-            confidence: 1.0,
-            pass_message: true,
-            process_features_in_lm: true,
-            sender_id: "patch".into(),
-            sender_type: SenderType::SensorModule,
-            displacement: None,
-        }
+        // Hue 0.5: far from the clip at 0 and 1 (ALGORITHM.md 2.7 caveat).
+        cmp_messages::testing::on_object_state(
+            Vec3::new(0.0, 1.5, 0.05),
+            PoseVectors::new(Vec3::z(), Vec3::x(), Vec3::y()),
+            [0.5, 0.5, 0.5],
+            [1.0, -2.0],
+        )
     }
 
     fn sd(values: &[f64]) -> f64 {

@@ -8,7 +8,7 @@
 use std::f64::consts::{PI, TAU};
 
 use cmp_messages::geometry::{from_euler_xyz_deg, Rot3};
-use cmp_messages::{Features, MorphologicalFeatures, PoseVectors, SenderType, State, Vec3};
+use cmp_messages::{PoseVectors, State, Vec3};
 use learning_module::{Learner, LearnerConfig, ModelStore};
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
@@ -431,25 +431,14 @@ pub fn object_position() -> Vec3 {
 /// A processed SM State of a surface point of an object placed at
 /// `(body_from_model, position)`.
 pub fn state_of(p: &SurfacePoint, body_from_model: &Rot3, position: &Vec3) -> State {
-    State {
-        location: Some(body_from_model * p.location + position),
-        morphological_features: MorphologicalFeatures {
-            pose_vectors: Some(p.pose_vectors().rotated(body_from_model)),
-            pose_fully_defined: Some(p.pose_fully_defined()),
-            on_object: 1.0,
-        },
-        non_morphological_features: Features {
-            hsv: Some(p.hsv),
-            principal_curvatures_log: Some(p.curvatures_log()),
-            ..Features::default()
-        },
-        confidence: 1.0,
-        pass_message: true,
-        process_features_in_lm: true,
-        sender_id: "patch".into(),
-        sender_type: SenderType::SensorModule,
-        displacement: None,
-    }
+    let mut state = cmp_messages::testing::on_object_state(
+        body_from_model * p.location + position,
+        p.pose_vectors().rotated(body_from_model),
+        p.hsv,
+        p.curvatures_log(),
+    );
+    state.morphological_features.pose_fully_defined = Some(p.pose_fully_defined());
+    state
 }
 
 /// Sensor noise of ALGORITHM.md 2.7 (location and pose vectors only).
