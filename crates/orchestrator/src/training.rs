@@ -207,15 +207,8 @@ pub fn train(
     let path = model_files[0].clone();
     let record = paths.record.is_some();
     if model_files.iter().all(|p| p.is_file()) && !record {
-        let loaded = model_files
-            .iter()
-            .map(|p| load_or_set_aside(p))
-            .collect::<Result<Vec<_>, RunError>>()?;
-        // A damaged file was moved aside: train again.
-        if let Some(stores) = loaded.into_iter().collect::<Option<Vec<_>>>() {
-            for (store, p) in stores.iter().zip(&model_files) {
-                check_objects(store, &objects, p)?;
-            }
+        // None: a damaged file was moved aside, so train again.
+        if let Some(stores) = load_all(&model_files, &objects)? {
             progress(Progress::ModelsCached { path });
             return Ok(Trained {
                 stores: stores.into_iter().map(Arc::new).collect(),
@@ -224,9 +217,10 @@ pub fn train(
             });
         }
     }
+    let training = &config.training;
     let rotations = resolve_rotations(
-        &config.training.rotations,
-        &config.training.rotations_euler_xyz_deg,
+        &training.rotations,
+        &training.rotations_euler_xyz_deg,
         config.seed,
     )
     .map_err(|m| file_err(&path, m))?;
@@ -236,10 +230,8 @@ pub fn train(
     // run trains only the objects it had not finished. Recording needs every episode's
     // States, so it trains every object again.
     let checkpoint_dir = checkpoint_dir(&path);
-    let checkpoints: Vec<Vec<PathBuf>> = objects
-        .iter()
-        .enumerate()
-        .map(|(i, object)| object_checkpoints(&checkpoint_dir, i, object, model_files.len()))
+    let checkpoints: Vec<Vec<PathBuf>> = (objects.iter().enumerate())
+        .map(|(i, o)| object_checkpoints(&checkpoint_dir, i, o, model_files.len()))
         .collect();
     let resumable = |files: &[PathBuf]| !record && files.iter().all(|p| p.is_file());
     progress(Progress::TrainingStarted {
@@ -254,43 +246,101 @@ pub fn train(
         .map(|(i, object)| {
             let files = &checkpoints[i];
             if resumable(files) {
-                let loaded = files
-                    .iter()
-                    .map(|p| load_or_set_aside(p))
-                    .collect::<Result<Vec<_>, RunError>>()?;
-                if let Some(stores) = loaded.into_iter().collect::<Option<Vec<_>>>() {
-                    for (store, p) in stores.iter().zip(files) {
-                        check_objects(store, std::slice::from_ref(object), p)?;
-                    }
+                if let Some(stores) = load_all(files, std::slice::from_ref(object))? {
                     return Ok((stores, Vec::new()));
                 }
             }
-            // The episodes of one object run in parallel too (they do not depend on
-            // each other), so no worker idles while the last objects finish; they are
-            // learned in epoch order.
-            let episodes = rotations
-                .par_iter()
-                .enumerate()
-                .map(|(epoch, rotation)| {
-                    with_env(&env_config, |env| {
-                        training_episode(env, config, object, i, epoch, *rotation, record).map_err(
-                            |source| RunError::Episode {
-                                context: format!("training '{object}', epoch {epoch}"),
-                                source,
-                            },
-                        )
-                    })
-                })
-                .collect::<Result<Vec<_>, RunError>>()?;
-            let trained = learn_episodes(object, episodes);
-            for (store, file) in trained.0.iter().zip(files) {
-                store.save(file)?;
-            }
+            let object = ObjectTraining {
+                config,
+                env_config: &env_config,
+                object,
+                index: i,
+                record,
+            };
+            let trained = object.train(&rotations, files)?;
             progress(Progress::ObjectTrained);
             Ok(trained)
         })
         .collect::<Result<_, RunError>>()?;
-    let mut stores: Vec<ModelStore> = model_files.iter().map(|_| ModelStore::new()).collect();
+    let (stores, recorded) = merge(per_object, model_files.len());
+    std::fs::create_dir_all(&paths.models_dir).map_err(|e| file_err(&paths.models_dir, e))?;
+    (stores.iter().zip(&model_files)).try_for_each(|(store, path)| store.save(path))?;
+    // The finished model files make the checkpoints redundant; a failure to remove them
+    // costs disk space only.
+    let _ = std::fs::remove_dir_all(&checkpoint_dir);
+    Ok(Trained {
+        stores: stores.into_iter().map(Arc::new).collect(),
+        secs: started.elapsed().as_secs_f64(),
+        recorded,
+    })
+}
+
+/// Loads the model files (or checkpoints) `files`, each checked to hold the models of
+/// `objects`; `None` when one was damaged and moved aside (train again).
+fn load_all(files: &[PathBuf], objects: &[String]) -> Result<Option<Vec<ModelStore>>, RunError> {
+    let loaded = files
+        .iter()
+        .map(|p| load_or_set_aside(p))
+        .collect::<Result<Vec<_>, RunError>>()?;
+    let Some(stores) = loaded.into_iter().collect::<Option<Vec<_>>>() else {
+        return Ok(None);
+    };
+    for (store, p) in stores.iter().zip(files) {
+        check_objects(store, objects, p)?;
+    }
+    Ok(Some(stores))
+}
+
+/// The training of one object.
+struct ObjectTraining<'a> {
+    config: &'a ExperimentConfig,
+    env_config: &'a EnvConfig,
+    object: &'a str,
+    index: usize,
+    record: bool,
+}
+
+impl ObjectTraining<'_> {
+    /// Runs the object's episodes at `rotations`, learns them and checkpoints the
+    /// models in `files` (one per LM). The episodes of one object run in parallel too
+    /// (they do not depend on each other), so no worker idles while the last objects
+    /// finish; they are learned in epoch order.
+    fn train(
+        &self,
+        rotations: &[[f64; 3]],
+        files: &[PathBuf],
+    ) -> Result<(Vec<ModelStore>, Vec<RecordedEpisode>), RunError> {
+        let object = self.object;
+        let episodes = rotations
+            .par_iter()
+            .enumerate()
+            .map(|(epoch, rotation)| {
+                with_env(self.env_config, |env| {
+                    let (config, index, record) = (self.config, self.index, self.record);
+                    training_episode(env, config, object, index, epoch, *rotation, record).map_err(
+                        |source| RunError::Episode {
+                            context: format!("training '{object}', epoch {epoch}"),
+                            source,
+                        },
+                    )
+                })
+            })
+            .collect::<Result<Vec<_>, RunError>>()?;
+        let trained = learn_episodes(object, episodes);
+        for (store, file) in trained.0.iter().zip(files) {
+            store.save(file)?;
+        }
+        Ok(trained)
+    }
+}
+
+/// Every object's models merged into one store per LM, in object order, and the
+/// objects' recorded episodes.
+fn merge(
+    per_object: Vec<(Vec<ModelStore>, Vec<RecordedEpisode>)>,
+    lms: usize,
+) -> (Vec<ModelStore>, Vec<Vec<RecordedEpisode>>) {
+    let mut stores: Vec<ModelStore> = (0..lms).map(|_| ModelStore::new()).collect();
     let mut recorded = Vec::new();
     for (singles, episodes) in per_object {
         for (store, single) in stores.iter_mut().zip(singles) {
@@ -300,18 +350,7 @@ pub fn train(
         }
         recorded.push(episodes);
     }
-    std::fs::create_dir_all(&paths.models_dir).map_err(|e| file_err(&paths.models_dir, e))?;
-    for (store, path) in stores.iter().zip(&model_files) {
-        store.save(path)?;
-    }
-    // The finished model files make the checkpoints redundant; a failure to remove them
-    // costs disk space only.
-    let _ = std::fs::remove_dir_all(&checkpoint_dir);
-    Ok(Trained {
-        stores: stores.into_iter().map(Arc::new).collect(),
-        secs: started.elapsed().as_secs_f64(),
-        recorded,
-    })
+    (stores, recorded)
 }
 
 /// The checkpoint files of object `index` (one per training LM).
