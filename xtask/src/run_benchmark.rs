@@ -93,11 +93,44 @@ fn load_configs(names: &[String]) -> Result<Vec<ExperimentConfig>> {
 
 pub fn run(options: Options) -> Result<()> {
     let loaded = load_configs(&options.configs)?;
+    let configs = options.configs.clone();
+    let paths = run_paths(options, loaded.len())?;
+    let bars = Bars::new();
+    let mut summaries = Vec::new();
+    let mut episodes = Vec::new();
+    let default_names = ["quick".to_string()];
+    let names = if configs.is_empty() {
+        &default_names[..]
+    } else {
+        &configs[..]
+    };
+    for (config, arg) in loaded.iter().zip(names) {
+        let (train_bar, eval_bar) = (Mutex::new(None), Mutex::new(None));
+        let progress = |event| bars.show(&config.name, &train_bar, &eval_bar, event);
+        let outcome = run_experiment(config, &paths, &progress).with_context(|| {
+            format!(
+                "running experiment '{}' of {}",
+                config.name,
+                config_path(arg).display()
+            )
+        })?;
+        if let Some(bar) = eval_bar.lock().expect("progress lock").take() {
+            bar.finish();
+        }
+        summaries.extend(outcome.summaries);
+        episodes.extend(outcome.episodes);
+    }
+    crate::report::write_all(&paths.out_dir, &summaries, &episodes)?;
+    Ok(())
+}
+
+/// The run's paths from the options and the defaults, checked before any work (the
+/// `--record` target, the YCB folder).
+fn run_paths(options: Options, configs: usize) -> Result<RunPaths> {
     let root = workspace_root();
-    if options.record.is_some() && loaded.len() != 1 {
+    if options.record.is_some() && configs != 1 {
         bail!("--record writes one stream: give exactly one config");
     }
-    // Checked before any work: the stream is written at the end of the run.
     if let Some(record) = &options.record {
         safe_write::check_target(record)
             .with_context(|| format!("--record {}", record.display()))?;
@@ -117,71 +150,91 @@ pub fn run(options: Options) -> Result<()> {
             bail!("--ycb-dir {} is not a directory", dir.display());
         }
     }
-    let multi = MultiProgress::new();
-    // Without a terminal (a log file, CI) the bars draw nothing: print plain lines instead.
-    let plain = !std::io::stderr().is_terminal();
-    let say = |line: String| {
-        if plain {
+    Ok(paths)
+}
+
+/// The progress display: bars on a terminal, plain lines otherwise (a log file, CI),
+/// where the bars would draw nothing.
+struct Bars {
+    multi: MultiProgress,
+    plain: bool,
+}
+
+impl Bars {
+    fn new() -> Self {
+        Self {
+            multi: MultiProgress::new(),
+            plain: !std::io::stderr().is_terminal(),
+        }
+    }
+
+    fn say(&self, line: String) {
+        if self.plain {
             eprintln!("{line}");
         } else {
-            let _ = multi.println(line);
+            let _ = self.multi.println(line);
         }
-    };
-    let plain_progress = |bar: &ProgressBar, what: &str| {
-        if plain {
-            let eta = bar.eta().as_secs_f64();
-            let left = if bar.position() >= bar.length().unwrap_or(0) {
-                String::new()
-            } else if eta >= 90.0 {
-                format!(", about {:.0} min left", eta / 60.0)
-            } else {
-                format!(", about {eta:.0} s left")
-            };
-            eprintln!(
-                "{}: {}/{} {what} ({:.0} s{left})",
-                bar.prefix().trim(),
-                bar.position(),
-                bar.length().unwrap_or(0),
-                bar.elapsed().as_secs_f64()
-            );
+    }
+
+    /// Without a terminal, one line for `bar`'s progress.
+    fn plain_progress(&self, bar: &ProgressBar, what: &str) {
+        if !self.plain {
+            return;
         }
-    };
-    let mut summaries = Vec::new();
-    let mut episodes = Vec::new();
-    let default_names = ["quick".to_string()];
-    let names = if options.configs.is_empty() {
-        &default_names[..]
-    } else {
-        &options.configs[..]
-    };
-    for (config, arg) in loaded.iter().zip(names) {
-        let train_bar = Mutex::new(None::<ProgressBar>);
-        let eval_bar = Mutex::new(None::<ProgressBar>);
-        let name = config.name.clone();
-        let progress = |event: Progress| match event {
+        let eta = bar.eta().as_secs_f64();
+        let left = if bar.position() >= bar.length().unwrap_or(0) {
+            String::new()
+        } else if eta >= 90.0 {
+            format!(", about {:.0} min left", eta / 60.0)
+        } else {
+            format!(", about {eta:.0} s left")
+        };
+        eprintln!(
+            "{}: {}/{} {what} ({:.0} s{left})",
+            bar.prefix().trim(),
+            bar.position(),
+            bar.length().unwrap_or(0),
+            bar.elapsed().as_secs_f64()
+        );
+    }
+
+    fn new_bar(&self, len: usize, prefix: String, message: &'static str) -> ProgressBar {
+        let bar = self.multi.add(ProgressBar::new(len as u64));
+        bar.set_style(bar_style());
+        bar.set_prefix(prefix);
+        bar.set_message(message);
+        bar
+    }
+
+    /// Shows one progress event of experiment `name`.
+    fn show(
+        &self,
+        name: &str,
+        train_bar: &Mutex<Option<ProgressBar>>,
+        eval_bar: &Mutex<Option<ProgressBar>>,
+        event: Progress,
+    ) {
+        match event {
             Progress::TrainingStarted { objects, done } => {
-                let bar = multi.add(ProgressBar::new(objects as u64));
+                let bar = self.new_bar(objects, format!("{name}: training"), "objects");
                 if done > 0 {
                     bar.set_position(done as u64);
                     // The estimate of the time left counts only this run's objects.
                     bar.reset_eta();
-                    say(format!(
+                    self.say(format!(
                         "{name}: {done} of {objects} objects already trained by an earlier run"
                     ));
                 }
-                bar.set_style(bar_style());
-                bar.set_prefix(format!("{name}: training"));
-                bar.set_message("objects");
                 *train_bar.lock().expect("progress lock") = Some(bar);
             }
             Progress::ObjectTrained => {
                 if let Some(bar) = &*train_bar.lock().expect("progress lock") {
                     bar.inc(1);
-                    plain_progress(bar, "objects trained");
+                    self.plain_progress(bar, "objects trained");
                 }
             }
             Progress::ModelsCached { path } => {
-                say(format!("{name}: models from {}", path.display()));
+                self.say(format!("{name}: models from {}", path.display()));
             }
             Progress::ConditionStarted {
                 name: condition,
@@ -191,12 +244,9 @@ pub fn run(options: Options) -> Result<()> {
                 if let Some(bar) = train_bar.lock().expect("progress lock").take() {
                     bar.finish();
                 }
-                let bar = multi.add(ProgressBar::new(episodes as u64));
-                bar.set_style(bar_style());
-                bar.set_prefix(condition);
+                let bar = self.new_bar(episodes, condition, "episodes");
                 bar.set_position(done as u64);
                 bar.reset_eta();
-                bar.set_message("episodes");
                 *eval_bar.lock().expect("progress lock") = Some(bar);
             }
             Progress::EpisodeFinished(result) => {
@@ -209,26 +259,12 @@ pub fn run(options: Options) -> Result<()> {
                         result.performance.as_str(),
                         result.matching_steps
                     );
-                    plain_progress(bar, &format!("episodes, last {outcome}"));
+                    self.plain_progress(bar, &format!("episodes, last {outcome}"));
                     bar.set_message(outcome);
                 }
             }
-        };
-        let outcome = run_experiment(config, &paths, &progress).with_context(|| {
-            format!(
-                "running experiment '{}' of {}",
-                config.name,
-                config_path(arg).display()
-            )
-        })?;
-        if let Some(bar) = eval_bar.lock().expect("progress lock").take() {
-            bar.finish();
         }
-        summaries.extend(outcome.summaries);
-        episodes.extend(outcome.episodes);
     }
-    crate::report::write_all(&paths.out_dir, &summaries, &episodes)?;
-    Ok(())
 }
 
 /// `cargo xtask report [CONFIG...] [--out DIR]`: the summary table and plots of the
