@@ -1,17 +1,12 @@
-//! One training or evaluation episode on an environment: the loop MuJoCo patch ->
-//! sensor module -> learning module -> policy -> next patch (ALGORITHM.md 7.8, 8.5, 8.6).
+//! The parts of an episode on an environment: the training episode, positioning, the
+//! distant policy, the sensor-module presets and the view finder (ALGORITHM.md 7.8,
+//! 8.5); the evaluation loop is [`crate::engine`].
 
-use std::sync::Arc;
-use std::time::Instant;
-
-use cmp_messages::geometry::{from_euler_xyz_deg, quat_to_wxyz, transform, Rot3, Vec3};
+use cmp_messages::geometry::{from_euler_xyz_deg, transform, Vec3};
 use cmp_messages::Action;
 use environment::{AgentKind, CameraImage, Environment, ObjectPlacement, Observation};
-use goal_state_generator::GoalStateGenerator;
-use learning_module::outcome::{self, Performance};
-use learning_module::{Learner, LearningModule, ModelStore};
+use learning_module::{Learner, ModelStore};
 use motor_system::distant::{RandomWalk, SpiralScan};
-use motor_system::jump::{jump_actions, jump_succeeded, undo_actions};
 use motor_system::positioning::{GetGoodView, Positioning};
 use motor_system::salience::{look_at, SalienceSaccades};
 use motor_system::surface::{SurfaceAction, SurfaceInput, SurfacePolicy, ViewFinderReading};
@@ -21,7 +16,6 @@ use sensor_module::{SensorModule, SensorModuleConfig};
 use thiserror::Error;
 
 use crate::config::{EvaluationConfig, ExperimentConfig, NoiseKind};
-use crate::results::{mean, median, EpisodeResult, TraceStep};
 
 /// The object's position in B for every episode (ALGORITHM.md 8.4).
 pub const OBJECT_POSITION: [f64; 3] = [0.0, 1.5, 0.0];
@@ -156,18 +150,9 @@ pub fn placement(object: &str, rotation_deg: [f64; 3]) -> ObjectPlacement {
     }
 }
 
-/// Runs `GetGoodView` (distant agent); its steps reach no module. A failure is logged
-/// and the episode goes on from where positioning stopped.
-fn position<E: Environment>(
-    env: &mut E,
-    obs: &mut Observation,
-    config: &ExperimentConfig,
-    agent_id: &str,
-) -> Result<(), EpisodeError> {
-    position_patch(env, obs, config, agent_id, PATCH)
-}
-
-/// [`position`] orienting the patch `patch_id` (the central patch of a multi-patch agent).
+/// Runs `GetGoodView` (distant agent) orienting the patch `patch_id` (the central patch
+/// of a multi-patch agent); its steps reach no module. A failure is logged and the
+/// episode goes on from where positioning stopped.
 pub(crate) fn position_patch<E: Environment>(
     env: &mut E,
     obs: &mut Observation,
@@ -416,7 +401,7 @@ pub fn learn_episodes(
 
 /// What the surface policy reads from the view finder, when it reads it (`needed`; the
 /// view finder is then rendered if the step skipped it).
-fn surface_view_finder<E: Environment>(
+pub(crate) fn surface_view_finder<E: Environment>(
     env: &mut E,
     obs: &mut Observation,
     needed: bool,
@@ -437,7 +422,7 @@ fn surface_view_finder<E: Environment>(
     }))
 }
 
-fn surface_input<'a>(
+pub(crate) fn surface_input<'a>(
     obs: &'a Observation,
     state: &'a cmp_messages::State,
     percept: &'a cmp_messages::PatchReading,
@@ -468,181 +453,4 @@ pub struct EpisodeSpec {
     pub seed: u64,
     /// Keep the evidence trace.
     pub traced: bool,
-}
-
-/// Runs one evaluation episode.
-pub fn evaluate_episode<E: Environment>(
-    env: &mut E,
-    config: &ExperimentConfig,
-    store: &Arc<ModelStore>,
-    spec: &EpisodeSpec,
-    record: bool,
-) -> Result<(EpisodeResult, Option<RecordedEpisode>), EpisodeError> {
-    let mut states = Vec::new();
-    let eval = &config.evaluation[spec.condition];
-    let agent_id = "agent_0";
-    let started = Instant::now();
-    let mut rng = crate::seeds::policy_rng(spec.seed);
-    let noise_seed = crate::seeds::sensor_noise_seed(spec.seed, 0);
-    let mut sm = SensorModule::new(PATCH, eval_sm_config(eval), noise_seed)?;
-    let mut lm_config = config.lm.clone();
-    lm_config.terminal = eval.terminal.clone();
-    let mut lm = LearningModule::new(lm_config, store.clone())?;
-    let mut gsg_config = config.gsg.clone();
-    if eval.agent == AgentKind::Surface {
-        gsg_config.desired_object_distance = config.motor.desired_object_distance;
-    }
-    let mut gsg = GoalStateGenerator::new(gsg_config, config.lm.x_percent_threshold);
-    let mut distant = DistantMover::new(agent_id, eval, config);
-    let mut surface = SurfacePolicy::new(agent_id, &config.motor);
-
-    let placement = placement(&spec.object, spec.rotation_deg);
-    let t_render = Instant::now();
-    let mut obs = env.reset(&placement).map_err(env_err)?;
-    let mut render_ms = vec![t_render.elapsed().as_secs_f64() * 1e3];
-    if eval.agent == AgentKind::Distant {
-        position(env, &mut obs, config, agent_id)?;
-    }
-    let object_ids: Vec<String> = store.object_ids().map(str::to_owned).collect();
-    let (mut lm_ms, mut sm_ms, mut hypotheses) = (Vec::new(), Vec::new(), Vec::new());
-    let mut trace = Vec::new();
-    let (mut env_steps, mut jumps, mut jumps_succeeded) = (0usize, 0usize, 0usize);
-    // The surface agent's first observation is motor-only (ALGORITHM.md 7.6.1).
-    let mut motor_only = eval.agent == AgentKind::Surface;
-    loop {
-        let t = Instant::now();
-        let (state, percept) = sm.step_with_percept(image(&obs, PATCH)?, motor_only);
-        sm_ms.push(t.elapsed().as_secs_f64() * 1e3);
-        let mut processed = false;
-        if record && state.pass_message && !lm.is_done() {
-            states.push((env_steps, 0, state.clone()));
-        }
-        if state.pass_message {
-            let t = Instant::now();
-            let result = lm.step(&state)?;
-            if result.processed {
-                lm_ms.push(t.elapsed().as_secs_f64() * 1e3);
-                hypotheses.push(result.hypotheses_updated as f64);
-                processed = true;
-                if spec.traced {
-                    trace.push(TraceStep {
-                        lm_step: result.lm_steps,
-                        best_evidence: result.best_evidence.clone(),
-                        location: state.location.map(Into::into).unwrap_or([0.0; 3]),
-                    });
-                }
-            }
-        }
-        if lm.is_done() {
-            break;
-        }
-        if env_steps >= eval.terminal.max_total_steps {
-            lm.time_out();
-            break;
-        }
-        // Next action: a goal-state jump when the GSG proposes one, else the policy.
-        if eval.agent == AgentKind::Distant {
-            distant.propose(env, &mut obs, &mut rng)?;
-        }
-        let goal = match (eval.hypothesis_testing && processed, state.location) {
-            (true, Some(location)) => gsg.step(&lm, &location, &mut rng),
-            _ => None,
-        };
-        let t = Instant::now();
-        if let Some(jump) = goal.as_ref().and_then(|p| jump_actions(agent_id, &p.goal)) {
-            // ALGORITHM.md 7.7 (paper): the whole attempt is one motor-only step.
-            let previous = env.agent_state();
-            obs = env.step(&jump).map_err(env_err)?;
-            jumps += 1;
-            if jump_succeeded(view_finder(env, &mut obs)?) {
-                jumps_succeeded += 1;
-                distant.after_jump();
-                surface.after_jump();
-                if eval.agent == AgentKind::Distant {
-                    position(env, &mut obs, config, agent_id)?;
-                }
-            } else {
-                obs = env
-                    .step_rendering(&undo_actions(&previous), &[PATCH])
-                    .map_err(env_err)?;
-            }
-            motor_only = true;
-        } else {
-            let actions: Vec<Action> = match eval.agent {
-                AgentKind::Distant => {
-                    motor_only = false;
-                    distant.next(&obs, percept.on_object, &mut rng)
-                }
-                AgentKind::Surface => {
-                    let reading = percept.reading();
-                    let finder =
-                        surface_view_finder(env, &mut obs, surface.needs_view_finder(&reading))?;
-                    let decision =
-                        surface.next(&surface_input(&obs, &state, &reading, finder), &mut rng);
-                    motor_only = decision.motor_only;
-                    decision.actions
-                }
-            };
-            let sensors: &[&str] = if distant.needs_view_finder() {
-                &[PATCH, VIEW_FINDER]
-            } else {
-                &[PATCH]
-            };
-            obs = env.step_rendering(&actions, sensors).map_err(env_err)?;
-        }
-        render_ms.push(t.elapsed().as_secs_f64() * 1e3);
-        env_steps += 1;
-    }
-    let detection = lm
-        .detection()
-        .cloned()
-        .expect("the loop ends with a detection");
-    let true_rotation: Rot3 = from_euler_xyz_deg(spec.rotation_deg);
-    // One rule for every producer (ALGORITHM.md 8.9; learning_module::outcome).
-    let performance = Performance::of(&detection, &spec.object);
-    let detected = outcome::reported_object(&detection, performance).map(str::to_owned);
-    let rotation_error = outcome::rotation_error(&detection, performance, &true_rotation);
-    let detected_rotation = outcome::reported_pose(&detection, performance);
-    let recorded = record.then(|| RecordedEpisode {
-        object: spec.object.clone(),
-        rotation_deg: spec.rotation_deg,
-        states,
-        outcome: Some(learning_module::stream::Outcome::from_detection(
-            &detection,
-            &spec.object,
-            Some(&true_rotation),
-            env_steps,
-        )),
-        per_lm: None,
-        env_steps,
-    });
-    let result = EpisodeResult {
-        experiment: config.name.clone(),
-        condition: eval.name.clone(),
-        episode: spec.episode,
-        epoch: spec.epoch,
-        object: spec.object.clone(),
-        rotation_euler_xyz_deg: spec.rotation_deg,
-        terminal_state: detection.terminal_state.as_str().to_owned(),
-        performance,
-        detected_object: detected,
-        detected_rotation_quat_wxyz: detected_rotation
-            .map(|r| quat_to_wxyz(&nalgebra::UnitQuaternion::from_rotation_matrix(&r))),
-        symmetric_poses: detection.symmetric_rotations.len(),
-        rotation_error_deg: rotation_error.map(f64::to_degrees),
-        matching_steps: lm.lm_steps(),
-        lm_steps: vec![lm.lm_steps()],
-        env_steps,
-        jumps,
-        jumps_succeeded,
-        hypotheses_per_step: mean(&hypotheses).unwrap_or(0.0),
-        episode_secs: started.elapsed().as_secs_f64(),
-        lm_step_ms_median: median(&lm_ms).unwrap_or(0.0),
-        lm_step_ms_mean: mean(&lm_ms).unwrap_or(0.0),
-        render_step_ms_median: median(&render_ms).unwrap_or(0.0),
-        sm_step_ms_median: median(&sm_ms).unwrap_or(0.0),
-        trace_objects: if spec.traced { object_ids } else { Vec::new() },
-        trace,
-    };
-    Ok((result, recorded))
 }

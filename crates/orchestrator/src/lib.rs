@@ -7,9 +7,9 @@
 //! every random choice is seeded from the episode's index, never from the worker.
 
 pub mod config;
+pub mod engine;
 pub mod episode;
 pub mod lock;
-pub mod multi;
 pub mod record;
 pub mod report;
 pub mod results;

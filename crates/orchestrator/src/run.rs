@@ -12,7 +12,7 @@ use learning_module::ModelStore;
 use rayon::prelude::*;
 
 use crate::config::ExperimentConfig;
-use crate::episode::{evaluate_episode, EpisodeSpec};
+use crate::episode::EpisodeSpec;
 use crate::results::{EpisodeResult, ExperimentSummary};
 use crate::results_folder::{
     check_config_unchanged, check_earlier_episodes, finished_episodes, in_episode_order,
@@ -241,11 +241,7 @@ impl Run<'_> {
         let record = self.paths.record.is_some();
         let run_one = |spec: &&EpisodeSpec| {
             let (result, recorded) = with_env(env_config, |env| {
-                let run = if config.patches.count > 1 {
-                    crate::multi::evaluate_multi_episode(env, config, stores, spec, record)
-                } else {
-                    evaluate_episode(env, config, &stores[0], spec, record)
-                };
+                let run = crate::engine::evaluate(env, config, stores, spec, record);
                 run.map_err(|source| RunError::Episode {
                     context: format!(
                         "episode {} ({} at {:?})",
@@ -306,7 +302,7 @@ pub fn run_single_episode(
         traced: true,
     };
     with_env(&env_config, |env| {
-        evaluate_episode(env, config, &trained.stores[0], &spec, false)
+        crate::engine::evaluate(env, config, &trained.stores, &spec, false)
             .map(|(result, _)| result)
             .map_err(|source| RunError::Episode {
                 context: format!("{object} at {rotation_deg:?}"),

@@ -211,14 +211,8 @@ fn a_multi_lm_episode_whose_patches_never_see_the_object_is_patch_off_object() {
     let mut env = BlindPatches(env_mujoco::MujocoEnv::new(env_config).unwrap());
     let objects = vec!["mug".to_owned(), "banana".to_owned()];
     let spec = &orchestrator::run::episode_specs(&config, 0, &objects)[0];
-    let (result, _) = orchestrator::multi::evaluate_multi_episode(
-        &mut env,
-        &config,
-        &trained.stores,
-        spec,
-        false,
-    )
-    .unwrap();
+    let (result, _) =
+        orchestrator::engine::evaluate(&mut env, &config, &trained.stores, spec, false).unwrap();
     assert_eq!(
         result.performance,
         orchestrator::results::Performance::PatchOffObject,

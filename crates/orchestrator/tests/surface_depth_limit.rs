@@ -8,7 +8,8 @@ use std::sync::Arc;
 
 use env_mujoco::{EnvConfig, MujocoEnv, ObjectSource};
 use orchestrator::config::ExperimentConfig;
-use orchestrator::episode::{evaluate_episode, learn_episodes, training_episode};
+use orchestrator::engine::evaluate;
+use orchestrator::episode::{learn_episodes, training_episode};
 use orchestrator::results::EpisodeResult;
 use orchestrator::run::episode_specs;
 use sensor_module::SensorModuleConfig;
@@ -79,7 +80,8 @@ fn run(limit: bool) -> (Vec<u8>, Vec<String>, u64) {
     let outcomes = episode_specs(&config, 0, &objects)
         .iter()
         .map(|spec| {
-            let (result, _) = evaluate_episode(&mut env, &config, &store, spec, false).unwrap();
+            let (result, _) =
+                evaluate(&mut env, &config, std::slice::from_ref(&store), spec, false).unwrap();
             drawn += env.culling_stats().unwrap().0;
             outcome(&result)
         })

@@ -2,7 +2,7 @@
 //! "Replay"): train on the train episodes, evaluate the eval episodes, report. Streams
 //! of one LM and of several LMs that vote (ALGORITHM.md section 5) are replayed; with
 //! several LMs the evaluation reproduces the multi-LM episode of the orchestrator
-//! (`evaluate_multi_episode`) step for step.
+//! (`orchestrator::engine::evaluate`) step for step.
 //!
 //! Timings cover only learning-module work: reading and parsing lines is outside the
 //! timed sections.
@@ -141,7 +141,7 @@ enum Evaluator {
     Voting(VotingEval),
 }
 
-/// Several LMs evaluated as `orchestrator::multi::evaluate_multi_episode` does.
+/// Several LMs evaluated as `orchestrator::engine::evaluate` does.
 #[derive(Debug)]
 struct VotingEval {
     voting: VotingLms,
@@ -170,7 +170,7 @@ fn absent_state(sender: &str) -> State {
 }
 
 impl VotingEval {
-    /// One env-step group, in the order of `evaluate_multi_episode`: every LM takes its
+    /// One env-step group, in the order of `orchestrator::engine::evaluate`: every LM takes its
     /// State (LMs without a line get one with `pass_message = false`), votes, terminal
     /// checks; then the matching-step count and the episode's step limits. Before
     /// that, the producer's terminal check at env steps between the previous group and
