@@ -3,7 +3,7 @@
 //! config (`NAME.config.json`), which a resumed run must match.
 
 use std::fs::{File, OpenOptions};
-use std::io::{BufRead, BufReader, Write};
+use std::io::{BufRead, BufReader, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
@@ -178,12 +178,21 @@ impl ResultsFile {
     pub(crate) fn open(path: &Path) -> Result<Self, RunError> {
         let mut file = OpenOptions::new()
             .create(true)
+            .read(true)
             .append(true)
             .open(path)
             .map_err(|e| file_err(path, e))?;
-        let ends_cut = std::fs::read(path)
-            .map(|bytes| bytes.last().is_some_and(|b| *b != b'\n'))
-            .unwrap_or(false);
+        // Only the last byte tells: the results so far were read by the caller already.
+        let ends_cut = match file.metadata().map_err(|e| file_err(path, e))?.len() {
+            0 => false,
+            _ => {
+                let mut last = [0u8];
+                file.seek(SeekFrom::End(-1))
+                    .and_then(|_| file.read_exact(&mut last))
+                    .map_err(|e| file_err(path, e))?;
+                last[0] != b'\n'
+            }
+        };
         if ends_cut {
             writeln!(file).map_err(|e| file_err(path, e))?;
         }
