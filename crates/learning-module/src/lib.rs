@@ -13,10 +13,11 @@
 //!
 //! Options: the paper's default hypotheses updater (4.1, no resampling) with the "80%"
 //! threshold is the default; Monty HEAD's burst sampling (4.6) is
-//! `updater = "burst_sampling"` with `evidence_threshold_config = "all"`. Voting
+//! `hypotheses_updater = "burst_sampling"` with `evidence_threshold_config = "all"`. Voting
 //! between several LMs (section 5) is in [`voting`].
 
 pub mod config;
+pub mod episode;
 pub mod evidence;
 pub mod hypotheses;
 pub mod learner;

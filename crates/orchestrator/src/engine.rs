@@ -17,9 +17,8 @@ use cmp_messages::geometry::from_euler_xyz_deg;
 use cmp_messages::{Action, State};
 use environment::{AgentKind, Environment};
 use goal_state_generator::{GoalStateGenerator, Proposal};
-use learning_module::stream::Outcome;
-use learning_module::voting::VotingLms;
-use learning_module::{Detection, LearningModule, LmError, ModelStore, StepResult};
+use learning_module::episode::EpisodeLms;
+use learning_module::{LearningModule, ModelStore};
 use motor_system::jump::{jump_actions, jump_succeeded, undo_actions};
 use motor_system::surface::SurfacePolicy;
 use sensor_module::SensorModule;
@@ -30,76 +29,6 @@ use crate::episode::{
     view_finder, DistantMover, EpisodeError, EpisodeSpec, RecordedEpisode,
 };
 use crate::results::{mean, median, EpisodeResult, TraceStep};
-
-/// The learning modules of an episode: one, with the single-LM terminal rule, or
-/// several voting, with the multi-LM rule.
-enum Lms {
-    One(Box<LearningModule>),
-    Voting(VotingLms),
-}
-
-impl Lms {
-    /// One step of every LM on its patch's State (`states[i]` for LM `i`).
-    fn step(&mut self, states: &[State]) -> Result<Vec<StepResult>, LmError> {
-        match self {
-            // An undelivered State leaves the LM as it is.
-            Lms::One(lm) => Ok(vec![lm.step(&states[0])?]),
-            Lms::Voting(voting) => Ok(voting.step(states)?.results),
-        }
-    }
-
-    fn is_done(&self) -> bool {
-        match self {
-            Lms::One(lm) => lm.is_done(),
-            Lms::Voting(voting) => voting.is_done(),
-        }
-    }
-
-    fn time_out(&mut self) {
-        match self {
-            Lms::One(lm) => {
-                lm.time_out();
-            }
-            Lms::Voting(voting) => {
-                voting.time_out();
-            }
-        }
-    }
-
-    /// The episode's matching steps: the steps on which any LM processed features.
-    fn matching_steps(&self) -> usize {
-        match self {
-            Lms::One(lm) => lm.lm_steps(),
-            Lms::Voting(voting) => voting.matching_steps(),
-        }
-    }
-
-    fn lm(&self, i: usize) -> &LearningModule {
-        match self {
-            Lms::One(lm) => lm,
-            Lms::Voting(voting) => &voting.lms()[i],
-        }
-    }
-
-    fn count(&self) -> usize {
-        match self {
-            Lms::One(_) => 1,
-            Lms::Voting(voting) => voting.lms().len(),
-        }
-    }
-
-    /// Every LM's detection (after the loop, every LM has one).
-    fn detections(&self) -> Vec<Detection> {
-        (0..self.count())
-            .map(|i| {
-                self.lm(i)
-                    .detection()
-                    .cloned()
-                    .expect("the loop ends with a detection")
-            })
-            .collect()
-    }
-}
 
 /// The per-episode measurements.
 #[derive(Default)]
@@ -154,14 +83,8 @@ pub fn evaluate<E: Environment>(
         ));
     }
     let object_ids: Vec<String> = lms[0].store().object_ids().map(str::to_owned).collect();
-    let mut lms = if lms.len() == 1 {
-        Lms::One(Box::new(lms.remove(0)))
-    } else {
-        Lms::Voting(
-            VotingLms::new(lms, config.voting.clone())
-                .map_err(|e| EpisodeError::Setup(format!("voting config: {e}")))?,
-        )
-    };
+    let mut lms = EpisodeLms::new(lms, &config.voting)
+        .map_err(|e| EpisodeError::Setup(format!("voting config: {e}")))?;
     let mut distant = DistantMover::new(agent_id, eval, config);
     let mut surface = SurfacePolicy::new(agent_id, &config.motor);
     let patch_ids: Vec<&str> = ids.iter().map(String::as_str).collect();
@@ -223,13 +146,7 @@ pub fn evaluate<E: Environment>(
                 location: states[0].location.map(Into::into).unwrap_or([0.0; 3]),
             });
         }
-        if lms.is_done() {
-            break;
-        }
-        if tally.env_steps >= eval.terminal.max_total_steps
-            || lms.matching_steps() >= eval.terminal.max_eval_steps
-        {
-            lms.time_out();
+        if lms.end_of_step(tally.env_steps) {
             break;
         }
         // Next action: a goal-state jump when a GSG proposes one, else the policy.
@@ -281,7 +198,7 @@ pub fn evaluate<E: Environment>(
         tally.env_steps += 1;
     }
     Ok(finish(
-        config, spec, &lms, tally, object_ids, started, record,
+        config, spec, &mut lms, tally, object_ids, started, record,
     ))
 }
 
@@ -289,7 +206,7 @@ pub fn evaluate<E: Environment>(
 /// first on ties).
 fn best_proposal(
     gsgs: &mut [GoalStateGenerator],
-    lms: &Lms,
+    lms: &EpisodeLms,
     states: &[State],
     processed: &[usize],
     rng: &mut rand_chacha::ChaCha8Rng,
@@ -315,7 +232,7 @@ fn best_proposal(
 fn finish(
     config: &ExperimentConfig,
     spec: &EpisodeSpec,
-    lms: &Lms,
+    lms: &mut EpisodeLms,
     tally: Tally,
     object_ids: Vec<String>,
     started: Instant,
@@ -324,22 +241,15 @@ fn finish(
     let eval = &config.evaluation[spec.condition];
     let env_steps = tally.env_steps;
     let matching_steps = lms.matching_steps();
-    let detections = lms.detections();
-    let refs: Vec<&Detection> = detections.iter().collect();
     let truth = from_euler_xyz_deg(spec.rotation_deg);
     // The one outcome rule; with several LMs the combined label of 5.4.
-    let outcome =
-        Outcome::from_detections(&refs, &spec.object, Some(&truth), matching_steps, env_steps);
+    let outcome = lms.outcome(&spec.object, Some(&truth), env_steps);
     let recorded = record.then(|| RecordedEpisode {
         object: spec.object.clone(),
         rotation_deg: spec.rotation_deg,
         states: tally.recorded,
         outcome: Some(outcome.clone()),
-        per_lm: (refs.len() > 1).then(|| {
-            refs.iter()
-                .map(|d| Outcome::from_detection(d, &spec.object, Some(&truth), env_steps))
-                .collect()
-        }),
+        per_lm: lms.per_lm_outcomes(&spec.object, Some(&truth), env_steps),
         env_steps,
     });
     let result = EpisodeResult {

@@ -221,3 +221,66 @@ fn a_multi_lm_episode_whose_patches_never_see_the_object_is_patch_off_object() {
     assert_eq!(result.detected_object, None);
     assert_eq!(result.matching_steps, 0);
 }
+
+/// Issue 20: a recorded run, of one LM and of five voting LMs, replays through the
+/// same LM-side engine (`learning_module::episode::EpisodeLms`) to the same outcomes:
+/// class, terminal state, detected object, matching steps and rotation error. With
+/// noise, hypothesis testing and a step limit low enough that some episodes time out.
+#[test]
+fn a_recorded_run_of_one_or_five_lms_replays_to_the_same_outcomes() {
+    let limits = [
+        "max_eval_steps = 40, max_total_steps = 300",
+        // Time-outs: by matching steps, and by env steps.
+        "max_eval_steps = 24, max_total_steps = 300",
+        "max_eval_steps = 40, max_total_steps = 27",
+    ];
+    let mut ends = std::collections::BTreeSet::new();
+    for (count, layout, limit) in [
+        (1, "paper_grid", limits[0]),
+        (5, "monty_cross", limits[0]),
+        (1, "paper_grid", limits[1]),
+        (5, "monty_cross", limits[1]),
+        (1, "paper_grid", limits[2]),
+        (5, "monty_cross", limits[2]),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let text = CONFIG
+            .replace("count = 2", &format!("count = {count}"))
+            .replace("layout = \"paper_grid\"", &format!("layout = \"{layout}\""))
+            .replace(
+                "rotations_euler_xyz_deg = [[10.0, 20.0, 30.0]]",
+                "rotations_euler_xyz_deg = [[10.0, 20.0, 30.0], [200.0, 10.0, 90.0]]",
+            )
+            .replace("noise = \"location\"", "noise = \"full\"")
+            .replace("max_eval_steps = 40, max_total_steps = 300", limit);
+        let config = ExperimentConfig::parse(&text, Path::new("tiny.toml")).unwrap();
+        let run = run_experiment(&config, &paths(dir.path(), true), &|_| {}).unwrap();
+        assert_eq!(run.episodes.len(), 4);
+        let report = replay(&dir.path().join("run.jsonl"), &ReplayOptions::default()).unwrap();
+        assert_eq!(report.episodes, 4, "{count} LMs");
+        for (replayed, produced) in report.per_episode.iter().zip(&run.episodes) {
+            let what = format!("{count} LMs, {limit}, episode {}", produced.episode);
+            ends.insert((produced.terminal_state.clone(), produced.env_steps == 27));
+            assert_eq!(replayed.performance, produced.performance, "{what}");
+            assert_eq!(
+                replayed.terminal_state.as_str(),
+                produced.terminal_state,
+                "{what}"
+            );
+            assert_eq!(replayed.detected_object, produced.detected_object, "{what}");
+            assert_eq!(replayed.steps, produced.matching_steps, "{what}");
+            assert!(!replayed.stream_exhausted, "{what}");
+            match (replayed.rotation_error_deg, produced.rotation_error_deg) {
+                (Some(a), Some(b)) => assert!((a - b).abs() < 1e-6, "{what}: {a} vs {b}"),
+                (a, b) => assert_eq!(a, b, "{what}"),
+            }
+        }
+    }
+    // Both kinds of time-out happened, and matches.
+    for end in [("match", false), ("time_out", false), ("time_out", true)] {
+        assert!(
+            ends.contains(&(end.0.to_owned(), end.1)),
+            "{end:?} in {ends:?}"
+        );
+    }
+}

@@ -1,8 +1,9 @@
 //! Replay of an observation stream through the learning modules alone (STREAM.md
 //! "Replay"): train on the train episodes, evaluate the eval episodes, report. Streams
-//! of one LM and of several LMs that vote (ALGORITHM.md section 5) are replayed; with
-//! several LMs the evaluation reproduces the multi-LM episode of the orchestrator
-//! (`orchestrator::engine::evaluate`) step for step.
+//! of one LM and of several LMs that vote (ALGORITHM.md section 5) are replayed; the
+//! evaluation runs the same LM stepping and end-of-step checks as the orchestrator's
+//! episode engine ([`crate::episode`]), so it reproduces the recorded episodes step for
+//! step.
 //!
 //! Timings cover only learning-module work: reading and parsing lines is outside the
 //! timed sections.
@@ -16,13 +17,13 @@ use std::time::Instant;
 use cmp_messages::{Features, MorphologicalFeatures, Rot3, SenderType, State, Vec3};
 use thiserror::Error;
 
-use crate::config::TerminalConfig;
+use crate::episode::EpisodeLms;
 use crate::learner::Learner;
 use crate::lm::LearningModule;
 use crate::observation::Observation;
 use crate::store::ModelStore;
-use crate::stream::{EpisodeStart, Line, Mode, Outcome, StateLine, StreamError, StreamReader};
-use crate::voting::VotingLms;
+use crate::stream::{EpisodeStart, Line, Mode, StateLine, StreamError, StreamReader};
+use crate::voting::VotingConfig;
 use crate::LmError;
 
 mod config;
@@ -97,8 +98,8 @@ pub enum ReplayError {
 
 use crate::stats::{mean, median};
 
-/// The lines of one env step of a multi-LM eval episode: `(line number, LM index,
-/// line)`, never empty.
+/// The lines of one env step of an eval episode: `(line number, LM index, line)`,
+/// never empty.
 #[derive(Debug)]
 struct Group {
     env_step: usize,
@@ -110,12 +111,14 @@ struct Group {
 struct EvalEpisode {
     start: EpisodeStart,
     step_ms: Vec<f64>,
+    /// The env step of the episode's last processed group (the producer's env steps
+    /// taken when it ended).
     env_steps: usize,
-    /// Several LMs: the env-step group being collected.
+    /// The env-step group being collected.
     group: Option<Group>,
-    /// Several LMs: the env step of the last group processed.
+    /// The env step of the last group processed.
     last_env_step: Option<usize>,
-    /// Several LMs: the replay's terminal condition was reached.
+    /// The episode's terminal condition was reached.
     finished: bool,
 }
 
@@ -132,22 +135,14 @@ impl EvalEpisode {
     }
 }
 
-/// The learning modules of the evaluation.
+/// The learning modules of the evaluation: [`EpisodeLms`], the LM side of the
+/// orchestrator's episode engine, so that a replayed episode steps and ends as the
+/// recorded one did.
 #[derive(Debug)]
-enum Evaluator {
-    /// One LM: each line is one LM step (STREAM.md "Replay", single LM).
-    Single(Box<LearningModule>),
-    /// Several LMs that vote.
-    Voting(VotingEval),
-}
-
-/// Several LMs evaluated as `orchestrator::engine::evaluate` does.
-#[derive(Debug)]
-struct VotingEval {
-    voting: VotingLms,
+struct Evaluator {
+    lms: EpisodeLms,
     /// Per LM, the State it gets at an env step without a line (`pass_message = false`).
     absent: Vec<State>,
-    terminal: TerminalConfig,
 }
 
 /// The State of an LM that received nothing at an env step (a motor-only step).
@@ -169,13 +164,13 @@ fn absent_state(sender: &str) -> State {
     }
 }
 
-impl VotingEval {
-    /// One env-step group, in the order of `orchestrator::engine::evaluate`: every LM takes its
-    /// State (LMs without a line get one with `pass_message = false`), votes, terminal
-    /// checks; then the matching-step count and the episode's step limits. Before
-    /// that, the producer's terminal check at env steps between the previous group and
-    /// this one (no LM received a State there, so only `max_total_steps` can end the
-    /// episode at them). Does nothing once the episode is finished.
+impl Evaluator {
+    /// One env-step group, as the engine processes an env step: every LM takes its
+    /// State (LMs without a line get one with `pass_message = false`), then the
+    /// end-of-step check ([`EpisodeLms::end_of_step`]). Before that, the checks of the
+    /// env steps between the previous group and this one, at which no LM received a
+    /// State ([`EpisodeLms::end_within_skipped`]). Does nothing once the episode is
+    /// finished.
     fn step_group(
         &mut self,
         episode: &mut EvalEpisode,
@@ -187,8 +182,7 @@ impl VotingEval {
         }
         let first_unseen = episode.last_env_step.map_or(0, |p| p + 1);
         episode.last_env_step = Some(group.env_step);
-        if first_unseen.max(self.terminal.max_total_steps) < group.env_step {
-            self.voting.time_out();
+        if self.lms.end_within_skipped(first_unseen, group.env_step) {
             episode.finished = true;
             return Ok(());
         }
@@ -198,7 +192,7 @@ impl VotingEval {
         }
         let timed = group.lines.iter().any(|(_, _, l)| l.use_state);
         let started = Instant::now();
-        self.voting.step(&states).map_err(|source| {
+        self.lms.step(&states).map_err(|source| {
             // Name the first line the LMs would reject.
             let line = group
                 .lines
@@ -214,18 +208,11 @@ impl VotingEval {
                 source,
             }
         })?;
-        if self.voting.is_done() {
-            episode.finished = true;
-        } else if group.env_step >= self.terminal.max_total_steps
-            || self.voting.matching_steps() >= self.terminal.max_eval_steps
-        {
-            self.voting.time_out();
-            episode.finished = true;
-        }
+        episode.finished = self.lms.end_of_step(group.env_step);
         if timed {
             episode.step_ms.push(started.elapsed().as_secs_f64() * 1e3);
         }
-        episode.env_steps = group.env_step + 1;
+        episode.env_steps = group.env_step;
         Ok(())
     }
 }
@@ -233,16 +220,16 @@ impl VotingEval {
 /// Trains on the stream's train episodes and evaluates its eval episodes with the
 /// learning modules alone (STREAM.md "Replay").
 ///
-/// - **One LM** (header `lms` of length 1): each eval line is one LM step; the episode
-///   times out at a line whose `env_step` reaches `max_total_steps`.
-/// - **Several LMs**: LM `i` learns from its own train lines into its own model store
-///   (all in the shared model frame of the episode ground truth) and evaluates with
-///   the LMs voting ([`VotingLms`], config from `lm.vote_displacement`,
-///   `terminal.match_count` and the header's `vote_matrix`). Eval lines are processed
-///   one env-step group at a time with the step counting and terminal order of the
-///   multi-LM evaluation episode; an episode's `steps` are its matching steps (groups
-///   in which at least one LM processed features), and its result is the combined
-///   label of ALGORITHM.md 5.4 ([`Outcome::from_detections`]).
+/// LM `i` of the header learns from its own train lines into its own model store (with
+/// several LMs all in the shared model frame of the episode ground truth). Evaluation
+/// runs the LM side of the orchestrator's episode engine ([`EpisodeLms`]): one LM with
+/// the single-LM terminal rule, or several voting ([`crate::voting::VotingLms`], config
+/// from `lm.vote_displacement`, `terminal.match_count` and the header's
+/// `vote_matrix`). Eval lines are processed one env-step group at a time with the
+/// engine's end-of-step checks, so an episode ends at the env step where the recorded
+/// one did; its `steps` are its matching steps (groups in which at least one LM
+/// processed features), and its result is the outcome of ALGORITHM.md 8.9 (with
+/// several LMs the combined label of 5.4).
 ///
 /// Every `state` line must name an LM of the header.
 pub fn run(path: &Path, options: &ReplayOptions) -> Result<ReplayReport, ReplayError> {
@@ -281,14 +268,9 @@ pub fn run(path: &Path, options: &ReplayOptions) -> Result<ReplayReport, ReplayE
     let n_lms = ids.len();
     let configs = configs(&header.config, options, path)?;
     let voting_config = if n_lms > 1 {
-        Some(voting_config(
-            &configs,
-            header.vote_matrix.clone(),
-            n_lms,
-            path,
-        )?)
+        voting_config(&configs, header.vote_matrix.clone(), n_lms, path)?
     } else {
-        None
+        VotingConfig::default()
     };
     let lm_error = |line, source| ReplayError::Lm {
         path: path.to_path_buf(),
@@ -330,53 +312,30 @@ pub fn run(path: &Path, options: &ReplayOptions) -> Result<ReplayReport, ReplayE
                     let evaluator = match &mut evaluator {
                         Some(e) => e,
                         None => {
-                            let mut lms = std::mem::take(&mut stores)
+                            let lms = std::mem::take(&mut stores)
                                 .into_iter()
                                 .map(|s| LearningModule::new(configs.lm.clone(), Arc::new(s)))
                                 .collect::<Result<Vec<_>, _>>()
                                 .map_err(|e| lm_error(n, e))?;
-                            evaluator.insert(match &voting_config {
-                                None => Evaluator::Single(Box::new(lms.remove(0))),
-                                Some(voting) => Evaluator::Voting(VotingEval {
-                                    voting: VotingLms::new(lms, voting.clone())
-                                        .map_err(|e| lm_error(n, e.into()))?,
-                                    absent: header
-                                        .lms
-                                        .iter()
-                                        .map(|l| absent_state(&l.sender))
-                                        .collect(),
-                                    terminal: configs.lm.terminal.clone(),
-                                }),
+                            evaluator.insert(Evaluator {
+                                lms: EpisodeLms::new(lms, &voting_config)
+                                    .map_err(|e| lm_error(n, e.into()))?,
+                                absent: header
+                                    .lms
+                                    .iter()
+                                    .map(|l| absent_state(&l.sender))
+                                    .collect(),
                             })
                         }
                     };
-                    match evaluator {
-                        Evaluator::Single(lm) => lm.reset(),
-                        Evaluator::Voting(v) => v.voting.reset(),
-                    }
+                    evaluator.lms.reset();
                     eval = Some(EvalEpisode::new(start));
                 }
             },
             Line::State(s) => {
                 let i = lm_index(&s.lm, n)?;
                 match (&mut eval, &mut evaluator) {
-                    (Some(episode), Some(Evaluator::Single(lm))) => {
-                        if lm.is_done() {
-                            continue; // remaining lines of a finished episode are skipped
-                        }
-                        episode.env_steps = s.env_step + 1;
-                        let state = s.to_state();
-                        let started = Instant::now();
-                        if s.env_step >= lm.config().terminal.max_total_steps {
-                            lm.time_out();
-                        } else {
-                            lm.step(&state).map_err(|e| lm_error(n, e))?;
-                        }
-                        if s.use_state {
-                            episode.step_ms.push(started.elapsed().as_secs_f64() * 1e3);
-                        }
-                    }
-                    (Some(episode), Some(Evaluator::Voting(v))) => {
+                    (Some(episode), Some(v)) => {
                         if episode.finished {
                             continue; // remaining lines of a finished episode are skipped
                         }
@@ -456,39 +415,26 @@ pub fn run(path: &Path, options: &ReplayOptions) -> Result<ReplayReport, ReplayE
                 Mode::Eval => {
                     let mut episode = eval.take().expect("the reader pairs episode lines");
                     let truth: Option<Rot3> = episode.start.body_from_model();
-                    let (outcome, stream_exhausted) = match evaluator
+                    let v = evaluator
                         .as_mut()
-                        .expect("created at the eval episode start")
-                    {
-                        Evaluator::Single(lm) => {
-                            let stream_exhausted = !lm.is_done();
-                            let detection = lm.time_out().clone();
-                            let outcome = Outcome::from_detection(
-                                &detection,
-                                &episode.start.object,
-                                truth.as_ref(),
-                                episode.env_steps,
-                            );
-                            (outcome, stream_exhausted)
+                        .expect("created at the eval episode start");
+                    if let Some(g) = episode.group.take() {
+                        v.step_group(&mut episode, g, path)?;
+                    }
+                    // The producer's last env steps may have had no lines (a jump, or
+                    // the surface agent's motor-only steps): when the episode_end says
+                    // how many env steps the producer took, their checks run too.
+                    if let (false, Some(o)) = (episode.finished, &end.outcome) {
+                        let first_unseen = episode.last_env_step.map_or(0, |p| p + 1);
+                        if v.lms.end_within_skipped(first_unseen, o.env_steps + 1) {
+                            episode.finished = true;
+                            episode.env_steps = o.env_steps;
                         }
-                        Evaluator::Voting(v) => {
-                            if let Some(g) = episode.group.take() {
-                                v.step_group(&mut episode, g, path)?;
-                            }
-                            let stream_exhausted = !episode.finished;
-                            if stream_exhausted {
-                                v.voting.time_out();
-                            }
-                            let outcome = Outcome::from_detections(
-                                &v.voting.detections(),
-                                &episode.start.object,
-                                truth.as_ref(),
-                                v.voting.matching_steps(),
-                                episode.env_steps,
-                            );
-                            (outcome, stream_exhausted)
-                        }
-                    };
+                    }
+                    let stream_exhausted = !episode.finished;
+                    let outcome =
+                        v.lms
+                            .outcome(&episode.start.object, truth.as_ref(), episode.env_steps);
                     reports.push(EpisodeReport {
                         episode: episode.start.episode,
                         object: episode.start.object.clone(),
