@@ -59,35 +59,7 @@ enum Command {
     },
     /// Run one evaluation episode (training first if the models are not cached) and
     /// plot its evidence and sensor path.
-    RunEpisode {
-        /// Config name or path (default `quick`).
-        #[arg(long, default_value = "quick")]
-        config: String,
-        /// Evaluation condition name (default: the first).
-        #[arg(long)]
-        condition: Option<String>,
-        /// Object to evaluate.
-        #[arg(long)]
-        object: String,
-        /// Rotation as Euler "xyz" degrees, e.g. `--rotation 19,339,301`.
-        #[arg(
-            long,
-            value_delimiter = ',',
-            allow_hyphen_values = true,
-            default_value = "0,0,0"
-        )]
-        rotation: Vec<f64>,
-        /// Use the seed of this global episode index (reproduces that episode of a
-        /// run-benchmark run with the same object and rotation).
-        #[arg(long, default_value_t = 0)]
-        episode: usize,
-        /// YCB directory; default ../shared/ycb if present.
-        #[arg(long)]
-        ycb_dir: Option<PathBuf>,
-        /// Output folder (default out/episodes).
-        #[arg(long)]
-        out: Option<PathBuf>,
-    },
+    RunEpisode(run_episode::Options),
     /// Report on the episodes a run has finished so far (a run still going, or killed):
     /// the summary table, OUT/interim/summary.{md,json} and the plots.
     Report {
@@ -100,56 +72,13 @@ enum Command {
     /// Run an experiment uninterrupted, then again killed by SIGKILL at seeded points of
     /// its training and evaluation and resumed each time; check that the resumed run's
     /// episodes and model files equal the uninterrupted run's. Writes DIR/soak.json.
-    KillSoak {
-        /// Config name or path (default `quick`).
-        #[arg(long, default_value = "quick")]
-        config: String,
-        /// Kills (half in training, half in evaluation).
-        #[arg(long, default_value_t = 10)]
-        kills: usize,
-        /// Seed of the kill points.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Scratch folder, cleared first (default target/kill-soak/CONFIG-seedN).
-        #[arg(long)]
-        dir: Option<PathBuf>,
-        /// Worker threads of each run (default: all cores).
-        #[arg(long)]
-        threads: Option<usize>,
-        /// YCB directory; default ../shared/ycb if present.
-        #[arg(long)]
-        ycb_dir: Option<PathBuf>,
-        /// Converted-asset cache (default target/tbs-assets).
-        #[arg(long)]
-        cache_dir: Option<PathBuf>,
-    },
+    KillSoak(soak::Options),
     /// Check the code map of docs/ARCHITECTURE.md: forbidden dependency edges, `unsafe`
     /// outside the MuJoCo crates, crates missing from the map. Run by `cargo test`.
     Tidy,
     /// Train and evaluate experiments (configs/NAME.toml), writing OUT/episodes.jsonl,
     /// OUT/summary.md, OUT/summary.json and plots. A killed run resumes.
-    RunBenchmark {
-        /// Config names (`quick`) or paths; default `quick`.
-        configs: Vec<String>,
-        /// YCB directory (official google_16k layout); default ../shared/ycb if present.
-        #[arg(long)]
-        ycb_dir: Option<PathBuf>,
-        /// Results folder (default out/benchmark).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Converted-asset cache (default target/tbs-assets).
-        #[arg(long)]
-        cache_dir: Option<PathBuf>,
-        /// Trained-model cache (default models/).
-        #[arg(long)]
-        models_dir: Option<PathBuf>,
-        /// Also write the run's observations as a stream (STREAM.md) for `replay`.
-        #[arg(long, value_name = "STREAM.jsonl")]
-        record: Option<PathBuf>,
-        /// Worker threads (default: all cores).
-        #[arg(long)]
-        threads: Option<usize>,
-    },
+    RunBenchmark(run_benchmark::Options),
 }
 
 fn main() -> Result<()> {
@@ -172,23 +101,7 @@ fn main() -> Result<()> {
             steps,
             cache_dir,
         } => bench_env::run(ycb_dir, &object, steps, cache_dir),
-        Command::RunEpisode {
-            config,
-            condition,
-            object,
-            rotation,
-            episode,
-            ycb_dir,
-            out,
-        } => run_episode::run(run_episode::Options {
-            config,
-            condition,
-            object,
-            rotation,
-            episode,
-            ycb_dir,
-            out,
-        }),
+        Command::RunEpisode(options) => run_episode::run(options),
         Command::Replay {
             stream,
             json,
@@ -196,46 +109,8 @@ fn main() -> Result<()> {
         } => replay(&stream, json.as_deref(), &overrides),
         Command::Report { configs, out } => run_benchmark::interim_report(&configs, out),
         Command::Tidy => tidy::run(&run_benchmark::workspace_root()),
-        Command::KillSoak {
-            config,
-            kills,
-            seed,
-            dir,
-            threads,
-            ycb_dir,
-            cache_dir,
-        } => soak::run(soak::Options {
-            config,
-            kills,
-            seed,
-            dir,
-            threads,
-            ycb_dir,
-            cache_dir,
-        }),
-        Command::RunBenchmark {
-            configs,
-            ycb_dir,
-            out,
-            cache_dir,
-            models_dir,
-            record,
-            threads,
-        } => {
-            if let Some(threads) = threads {
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
-                    .build_global()?;
-            }
-            run_benchmark::run(run_benchmark::Options {
-                configs,
-                ycb_dir,
-                out,
-                cache_dir,
-                models_dir,
-                record,
-            })
-        }
+        Command::KillSoak(options) => soak::run(options),
+        Command::RunBenchmark(options) => run_benchmark::run(options),
     }
 }
 

@@ -8,8 +8,21 @@ use learning_module::replay::ReplayReport;
 
 /// Writes the per-episode table and the totals of `report` to `w`.
 pub fn print(report: &ReplayReport, w: &mut impl Write) -> std::io::Result<()> {
-    let opt = |v: &Option<String>| v.clone().unwrap_or_else(|| "-".into());
-    let ms = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.2}"));
+    print_episodes(report, w)?;
+    writeln!(w)?;
+    print_totals(report, w)
+}
+
+fn opt(v: &Option<String>) -> String {
+    v.clone().unwrap_or_else(|| "-".into())
+}
+
+fn ms(v: Option<f64>) -> String {
+    v.map_or("-".into(), |v| format!("{v:.2}"))
+}
+
+/// The header and one row per episode, beside the recording run's outcome.
+fn print_episodes(report: &ReplayReport, w: &mut impl Write) -> std::io::Result<()> {
     writeln!(
         w,
         "{:>4}  {:<16} {:<16} {:<3} {:<9} {:>5} | {:<16} {:<12} {:>9} {:<5} | {:>9} {:>10}",
@@ -63,8 +76,12 @@ pub fn print(report: &ReplayReport, w: &mut impl Write) -> std::io::Result<()> {
             },
         )?;
     }
+    Ok(())
+}
+
+/// The totals: accuracy, steps, timings and agreement with the recording run.
+fn print_totals(report: &ReplayReport, w: &mut impl Write) -> std::io::Result<()> {
     let pct = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.1} %"));
-    writeln!(w)?;
     writeln!(w, "episodes              {}", report.episodes)?;
     writeln!(w, "correct               {}", report.correct)?;
     writeln!(w, "accuracy              {:.2} %", report.accuracy_pct)?;

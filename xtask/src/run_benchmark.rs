@@ -53,13 +53,28 @@ fn bar_style() -> ProgressStyle {
     .progress_chars("=> ")
 }
 
+#[derive(Debug, clap::Args)]
 pub struct Options {
+    /// Config names (`quick`) or paths; default `quick`.
     pub configs: Vec<String>,
+    /// YCB directory (official google_16k layout); default ../shared/ycb if present.
+    #[arg(long)]
     pub ycb_dir: Option<PathBuf>,
+    /// Results folder (default out/benchmark).
+    #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Converted-asset cache (default target/tbs-assets).
+    #[arg(long)]
     pub cache_dir: Option<PathBuf>,
+    /// Trained-model cache (default models/).
+    #[arg(long)]
     pub models_dir: Option<PathBuf>,
+    /// Also write the run's observations as a stream (STREAM.md) for `replay`.
+    #[arg(long, value_name = "STREAM.jsonl")]
     pub record: Option<PathBuf>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
 }
 
 /// The default paths: YCB from `--ycb-dir` or `../shared/ycb`, assets in
@@ -92,6 +107,11 @@ fn load_configs(names: &[String]) -> Result<Vec<ExperimentConfig>> {
 }
 
 pub fn run(options: Options) -> Result<()> {
+    if let Some(threads) = options.threads {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build_global()?;
+    }
     let loaded = load_configs(&options.configs)?;
     let configs = options.configs.clone();
     let paths = run_paths(options, loaded.len())?;

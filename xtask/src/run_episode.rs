@@ -9,13 +9,34 @@ use orchestrator::run::{run_single_episode, Progress, RunPaths};
 
 use crate::run_benchmark::{config_path, default_paths};
 
+#[derive(Debug, clap::Args)]
 pub struct Options {
+    /// Config name or path (default `quick`).
+    #[arg(long, default_value = "quick")]
     pub config: String,
+    /// Evaluation condition name (default: the first).
+    #[arg(long)]
     pub condition: Option<String>,
+    /// Object to evaluate.
+    #[arg(long)]
     pub object: String,
+    /// Rotation as Euler "xyz" degrees, e.g. `--rotation 19,339,301`.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        default_value = "0,0,0"
+    )]
     pub rotation: Vec<f64>,
+    /// Use the seed of this global episode index (reproduces that episode of a
+    /// run-benchmark run with the same object and rotation).
+    #[arg(long, default_value_t = 0)]
     pub episode: usize,
+    /// YCB directory; default ../shared/ycb if present.
+    #[arg(long)]
     pub ycb_dir: Option<PathBuf>,
+    /// Output folder (default out/episodes).
+    #[arg(long)]
     pub out: Option<PathBuf>,
 }
 

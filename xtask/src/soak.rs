@@ -18,13 +18,28 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
 
+#[derive(Debug, clap::Args)]
 pub struct Options {
+    /// Config name or path (default `quick`).
+    #[arg(long, default_value = "quick")]
     pub config: String,
+    /// Kills (half in training, half in evaluation).
+    #[arg(long, default_value_t = 10)]
     pub kills: usize,
+    /// Seed of the kill points.
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Scratch folder, cleared first (default target/kill-soak/CONFIG-seedN).
+    #[arg(long)]
     pub dir: Option<PathBuf>,
+    /// Worker threads of each run (default: all cores).
+    #[arg(long)]
     pub threads: Option<usize>,
+    /// YCB directory; default ../shared/ycb if present.
+    #[arg(long)]
     pub ycb_dir: Option<PathBuf>,
+    /// Converted-asset cache (default target/tbs-assets).
+    #[arg(long)]
     pub cache_dir: Option<PathBuf>,
 }
 

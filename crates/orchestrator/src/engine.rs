@@ -15,15 +15,17 @@ use std::time::Instant;
 
 use cmp_messages::geometry::from_euler_xyz_deg;
 use cmp_messages::{Action, State};
-use environment::{AgentKind, Environment};
+use environment::{AgentKind, Environment, Observation};
 use goal_state_generator::{GoalStateGenerator, Proposal};
 use learning_module::episode::EpisodeLms;
 use learning_module::{LearningModule, ModelStore};
 use motor_system::jump::{jump_actions, jump_succeeded, undo_actions};
 use motor_system::surface::SurfacePolicy;
+use rand_chacha::ChaCha8Rng;
+use sensor_module::percept::Percept;
 use sensor_module::SensorModule;
 
-use crate::config::{ExperimentConfig, VIEW_FINDER};
+use crate::config::{EvaluationConfig, ExperimentConfig, VIEW_FINDER};
 use crate::episode::{
     env_err, eval_sm_config, image, placement, position_patch, surface_input, surface_view_finder,
     view_finder, DistantMover, EpisodeError, EpisodeSpec, RecordedEpisode,
@@ -53,153 +55,257 @@ pub fn evaluate<E: Environment>(
     spec: &EpisodeSpec,
     record: bool,
 ) -> Result<(EpisodeResult, Option<RecordedEpisode>), EpisodeError> {
-    let eval = &config.evaluation[spec.condition];
-    let agent_id = "agent_0";
-    let ids = config.patches.ids();
     let started = Instant::now();
-    let mut rng = crate::seeds::policy_rng(spec.seed);
-    let mut lm_config = config.lm.clone();
-    lm_config.terminal = eval.terminal.clone();
-    let mut gsg_config = config.gsg.clone();
-    if eval.agent == AgentKind::Surface {
-        gsg_config.desired_object_distance = config.motor.desired_object_distance;
-    }
-    let (mut sms, mut lms, mut gsgs) = (Vec::new(), Vec::new(), Vec::new());
-    for (i, id) in ids.iter().enumerate() {
-        let noise_seed = crate::seeds::sensor_noise_seed(spec.seed, i);
-        sms.push(SensorModule::new(
-            id.clone(),
-            eval_sm_config(eval),
-            noise_seed,
-        )?);
-        let store = stores
-            .get(i)
-            .or(stores.first())
-            .ok_or_else(|| EpisodeError::Setup("no models for the episode".into()))?;
-        lms.push(LearningModule::new(lm_config.clone(), store.clone())?);
-        gsgs.push(GoalStateGenerator::new(
-            gsg_config.clone(),
-            config.lm.x_percent_threshold,
-        ));
-    }
-    let object_ids: Vec<String> = lms[0].store().object_ids().map(str::to_owned).collect();
-    let mut lms = EpisodeLms::new(lms, &config.voting)
-        .map_err(|e| EpisodeError::Setup(format!("voting config: {e}")))?;
-    let mut distant = DistantMover::new(agent_id, eval, config);
-    let mut surface = SurfacePolicy::new(agent_id, &config.motor);
-    let patch_ids: Vec<&str> = ids.iter().map(String::as_str).collect();
-    // A policy step renders the patches, and the view finder too when saccades need it.
-    let mut policy_sensors = patch_ids.clone();
-    if distant.needs_view_finder() {
-        policy_sensors.push(VIEW_FINDER);
-    }
-    let distant_agent = eval.agent == AgentKind::Distant;
-    let position = |env: &mut E, obs: &mut environment::Observation| {
-        position_patch(env, obs, config, agent_id, &ids[0])
-    };
-
-    let t = Instant::now();
-    let mut obs = env
-        .reset(&placement(&spec.object, spec.rotation_deg))
-        .map_err(env_err)?;
-    let mut tally = Tally {
-        render_ms: vec![t.elapsed().as_secs_f64() * 1e3],
-        ..Tally::default()
-    };
-    if distant_agent {
-        position(env, &mut obs)?;
-    }
-    // The surface agent's first observation is motor-only (ALGORITHM.md 7.6.1).
-    let mut motor_only = !distant_agent;
+    let mut episode = Episode::new(env, config, stores, spec, record)?;
     loop {
-        // All patches' SMs of the step, as the render time covers all patches.
+        let (states, percepts) = episode.sense()?;
+        let processed = episode.infer(&states)?;
+        if episode.lms.end_of_step(episode.tally.env_steps) {
+            break;
+        }
+        episode.act(env, &states, &percepts, &processed)?;
+    }
+    let Episode {
+        mut lms,
+        object_ids,
+        tally,
+        ..
+    } = episode;
+    Ok(finish(
+        config, spec, &mut lms, tally, object_ids, started, record,
+    ))
+}
+
+/// The modules and state of an episode in progress.
+struct Episode<'a> {
+    config: &'a ExperimentConfig,
+    eval: &'a EvaluationConfig,
+    spec: &'a EpisodeSpec,
+    record: bool,
+    ids: Vec<String>,
+    sms: Vec<SensorModule>,
+    lms: EpisodeLms,
+    gsgs: Vec<GoalStateGenerator>,
+    object_ids: Vec<String>,
+    distant: DistantMover,
+    surface: SurfacePolicy,
+    rng: ChaCha8Rng,
+    obs: Observation,
+    /// The sensors a policy step renders: the patches, and the view finder too when
+    /// saccades need it.
+    policy_sensors: Vec<String>,
+    /// The next observation is motor-only (7.6.1, 7.7).
+    motor_only: bool,
+    tally: Tally,
+}
+
+const AGENT: &str = "agent_0";
+
+impl<'a> Episode<'a> {
+    /// The episode's modules, one SM, LM and GSG per patch, and the first observation
+    /// (the reset, and for the distant agent the patch positioned on the object).
+    fn new<E: Environment>(
+        env: &mut E,
+        config: &'a ExperimentConfig,
+        stores: &[Arc<ModelStore>],
+        spec: &'a EpisodeSpec,
+        record: bool,
+    ) -> Result<Self, EpisodeError> {
+        let eval = &config.evaluation[spec.condition];
+        let ids = config.patches.ids();
+        let mut lm_config = config.lm.clone();
+        lm_config.terminal = eval.terminal.clone();
+        let mut gsg_config = config.gsg.clone();
+        if eval.agent == AgentKind::Surface {
+            gsg_config.desired_object_distance = config.motor.desired_object_distance;
+        }
+        let (mut sms, mut lms, mut gsgs) = (Vec::new(), Vec::new(), Vec::new());
+        for (i, id) in ids.iter().enumerate() {
+            let noise_seed = crate::seeds::sensor_noise_seed(spec.seed, i);
+            sms.push(SensorModule::new(
+                id.clone(),
+                eval_sm_config(eval),
+                noise_seed,
+            )?);
+            let store = stores
+                .get(i)
+                .or(stores.first())
+                .ok_or_else(|| EpisodeError::Setup("no models for the episode".into()))?;
+            lms.push(LearningModule::new(lm_config.clone(), store.clone())?);
+            gsgs.push(GoalStateGenerator::new(
+                gsg_config.clone(),
+                config.lm.x_percent_threshold,
+            ));
+        }
+        let object_ids = lms[0].store().object_ids().map(str::to_owned).collect();
+        let lms = EpisodeLms::new(lms, &config.voting)
+            .map_err(|e| EpisodeError::Setup(format!("voting config: {e}")))?;
+        let distant = DistantMover::new(AGENT, eval, config);
+        let mut policy_sensors = ids.clone();
+        if distant.needs_view_finder() {
+            policy_sensors.push(VIEW_FINDER.to_owned());
+        }
         let t = Instant::now();
-        let mut states = Vec::with_capacity(ids.len());
-        let mut percepts = Vec::with_capacity(ids.len());
-        for (sm, id) in sms.iter_mut().zip(&ids) {
-            let (state, percept) = sm.step_with_percept(image(&obs, id)?, motor_only);
+        let obs = env
+            .reset(&placement(&spec.object, spec.rotation_deg))
+            .map_err(env_err)?;
+        let mut episode = Self {
+            config,
+            eval,
+            spec,
+            record,
+            sms,
+            lms,
+            gsgs,
+            object_ids,
+            distant,
+            surface: SurfacePolicy::new(AGENT, &config.motor),
+            rng: crate::seeds::policy_rng(spec.seed),
+            obs,
+            policy_sensors,
+            // The surface agent's first observation is motor-only (ALGORITHM.md 7.6.1).
+            motor_only: eval.agent == AgentKind::Surface,
+            tally: Tally {
+                render_ms: vec![t.elapsed().as_secs_f64() * 1e3],
+                ..Tally::default()
+            },
+            ids,
+        };
+        if episode.distant_agent() {
+            episode.position(env)?;
+        }
+        Ok(episode)
+    }
+
+    fn distant_agent(&self) -> bool {
+        self.eval.agent == AgentKind::Distant
+    }
+
+    /// Moves the distant agent so that the first patch looks at the object (7.3).
+    fn position<E: Environment>(&mut self, env: &mut E) -> Result<(), EpisodeError> {
+        position_patch(env, &mut self.obs, self.config, AGENT, &self.ids[0])
+    }
+
+    /// Every patch's SM on the current observation (timed together, as the render
+    /// time covers all patches); the States each LM will receive are recorded.
+    fn sense(&mut self) -> Result<(Vec<State>, Vec<Percept>), EpisodeError> {
+        let t = Instant::now();
+        let mut states = Vec::with_capacity(self.ids.len());
+        let mut percepts = Vec::with_capacity(self.ids.len());
+        for (sm, id) in self.sms.iter_mut().zip(&self.ids) {
+            let (state, percept) = sm.step_with_percept(image(&self.obs, id)?, self.motor_only);
             states.push(state);
             percepts.push(percept);
         }
-        tally.sm_ms.push(t.elapsed().as_secs_f64() * 1e3);
-        if record {
+        self.tally.sm_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        if self.record {
             for (i, state) in states.iter().enumerate() {
-                if state.pass_message && !lms.lm(i).is_done() {
-                    tally.recorded.push((tally.env_steps, i, state.clone()));
+                if state.pass_message && !self.lms.lm(i).is_done() {
+                    let step = self.tally.env_steps;
+                    self.tally.recorded.push((step, i, state.clone()));
                 }
             }
         }
+        Ok((states, percepts))
+    }
+
+    /// One step of the LMs; returns the LMs that processed features.
+    fn infer(&mut self, states: &[State]) -> Result<Vec<usize>, EpisodeError> {
         let t = Instant::now();
-        let results = lms.step(&states)?;
+        let results = self.lms.step(states)?;
         let processed: Vec<usize> = (0..results.len())
             .filter(|&i| results[i].processed)
             .collect();
         if !processed.is_empty() {
-            tally.lm_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            self.tally.lm_ms.push(t.elapsed().as_secs_f64() * 1e3);
             let updated = processed.iter().map(|&i| results[i].hypotheses_updated);
-            tally.hypotheses.push(updated.sum::<usize>() as f64);
+            self.tally.hypotheses.push(updated.sum::<usize>() as f64);
         }
-        if spec.traced && results[0].processed {
-            tally.trace.push(TraceStep {
+        if self.spec.traced && results[0].processed {
+            self.tally.trace.push(TraceStep {
                 lm_step: results[0].lm_steps,
                 best_evidence: results[0].best_evidence.clone(),
                 location: states[0].location.map(Into::into).unwrap_or([0.0; 3]),
             });
         }
-        if lms.end_of_step(tally.env_steps) {
-            break;
+        Ok(processed)
+    }
+
+    /// The next action and its observation: a goal-state jump when a GSG proposes one
+    /// (6.7, 7.7), else the policy's step.
+    fn act<E: Environment>(
+        &mut self,
+        env: &mut E,
+        states: &[State],
+        percepts: &[Percept],
+        processed: &[usize],
+    ) -> Result<(), EpisodeError> {
+        if self.distant_agent() {
+            self.distant.propose(env, &mut self.obs, &mut self.rng)?;
         }
-        // Next action: a goal-state jump when a GSG proposes one, else the policy.
-        if distant_agent {
-            distant.propose(env, &mut obs, &mut rng)?;
-        }
-        let best = if eval.hypothesis_testing {
-            best_proposal(&mut gsgs, &lms, &states, &processed, &mut rng)
+        let best = if self.eval.hypothesis_testing {
+            best_proposal(&mut self.gsgs, &self.lms, states, processed, &mut self.rng)
         } else {
             None
         };
         let t = Instant::now();
-        if let Some(jump) = best.as_ref().and_then(|p| jump_actions(agent_id, &p.goal)) {
-            // ALGORITHM.md 7.7 (paper): the whole attempt is one motor-only step.
-            let previous = env.agent_state();
-            obs = env.step(&jump).map_err(env_err)?;
-            tally.jumps += 1;
-            if jump_succeeded(view_finder(env, &mut obs)?) {
-                tally.jumps_succeeded += 1;
-                distant.after_jump();
-                surface.after_jump();
-                if distant_agent {
-                    position(env, &mut obs)?;
-                }
-            } else {
-                obs = env
-                    .step_rendering(&undo_actions(&previous), &patch_ids)
-                    .map_err(env_err)?;
+        match best.as_ref().and_then(|p| jump_actions(AGENT, &p.goal)) {
+            Some(jump) => self.jump(env, &jump)?,
+            None => self.policy_step(env, &states[0], &percepts[0])?,
+        }
+        self.tally.render_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        self.tally.env_steps += 1;
+        Ok(())
+    }
+
+    /// ALGORITHM.md 7.7 (paper): the whole jump attempt, undone when the view finder
+    /// sees no object, is one motor-only step.
+    fn jump<E: Environment>(&mut self, env: &mut E, jump: &[Action]) -> Result<(), EpisodeError> {
+        let previous = env.agent_state();
+        self.obs = env.step(jump).map_err(env_err)?;
+        self.tally.jumps += 1;
+        if jump_succeeded(view_finder(env, &mut self.obs)?) {
+            self.tally.jumps_succeeded += 1;
+            self.distant.after_jump();
+            self.surface.after_jump();
+            if self.distant_agent() {
+                self.position(env)?;
             }
-            motor_only = true;
         } else {
-            let actions: Vec<Action> = if distant_agent {
-                motor_only = false;
-                distant.next(&obs, percepts[0].on_object, &mut rng)
-            } else {
-                let reading = percepts[0].reading();
-                let needed = surface.needs_view_finder(&reading);
-                let finder = surface_view_finder(env, &mut obs, needed)?;
-                let input = surface_input(&obs, &states[0], &reading, finder);
-                let decision = surface.next(&input, &mut rng);
-                motor_only = decision.motor_only;
-                decision.actions
-            };
-            obs = env
-                .step_rendering(&actions, &policy_sensors)
+            let patches: Vec<&str> = self.ids.iter().map(String::as_str).collect();
+            self.obs = env
+                .step_rendering(&undo_actions(&previous), &patches)
                 .map_err(env_err)?;
         }
-        tally.render_ms.push(t.elapsed().as_secs_f64() * 1e3);
-        tally.env_steps += 1;
+        self.motor_only = true;
+        Ok(())
     }
-    Ok(finish(
-        config, spec, &mut lms, tally, object_ids, started, record,
-    ))
+
+    /// The motor policy's step: the distant agent's (7.3, 7.4) or the surface agent's
+    /// (7.6) from the first patch's State and percept.
+    fn policy_step<E: Environment>(
+        &mut self,
+        env: &mut E,
+        state: &State,
+        percept: &Percept,
+    ) -> Result<(), EpisodeError> {
+        let actions: Vec<Action> = if self.distant_agent() {
+            self.motor_only = false;
+            self.distant
+                .next(&self.obs, percept.on_object, &mut self.rng)
+        } else {
+            let reading = percept.reading();
+            let needed = self.surface.needs_view_finder(&reading);
+            let finder = surface_view_finder(env, &mut self.obs, needed)?;
+            let input = surface_input(&self.obs, state, &reading, finder);
+            let decision = self.surface.next(&input, &mut self.rng);
+            self.motor_only = decision.motor_only;
+            decision.actions
+        };
+        let sensors: Vec<&str> = self.policy_sensors.iter().map(String::as_str).collect();
+        self.obs = env.step_rendering(&actions, &sensors).map_err(env_err)?;
+        Ok(())
+    }
 }
 
 /// 6.7: the most confident goal among the LMs that processed features this step (the
@@ -209,7 +315,7 @@ fn best_proposal(
     lms: &EpisodeLms,
     states: &[State],
     processed: &[usize],
-    rng: &mut rand_chacha::ChaCha8Rng,
+    rng: &mut ChaCha8Rng,
 ) -> Option<Proposal> {
     let mut best: Option<Proposal> = None;
     for &i in processed {

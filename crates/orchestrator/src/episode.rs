@@ -252,21 +252,19 @@ pub fn training_episode<E: Environment>(
     rotation: [f64; 3],
     record: bool,
 ) -> Result<TrainingEpisode, EpisodeError> {
-    let agent_id = "agent_0";
     let training = &config.training;
     let ids = config.training_patch_ids();
-    let patch_ids: Vec<&str> = ids.iter().map(String::as_str).collect();
     if ids.len() > 1 && training.agent != AgentKind::Distant {
         return Err(EpisodeError::Setup(
             "training with several patches is implemented for the distant agent only".into(),
         ));
     }
-    let mut learners = ids
+    let learners = ids
         .iter()
         .map(|_| Learner::new(training.learning.clone()))
         .collect::<Result<Vec<_>, _>>()?;
     let seed = crate::seeds::training_seed(config.seed, object_index, epoch);
-    let mut sms = ids
+    let sms = ids
         .iter()
         .enumerate()
         .map(|(i, id)| {
@@ -274,93 +272,136 @@ pub fn training_episode<E: Environment>(
             SensorModule::new(id.clone(), training_sm_config(training.agent), noise_seed)
         })
         .collect::<Result<Vec<_>, _>>()?;
-    let mut rng = crate::seeds::policy_rng(seed);
-    let placement = placement(object, rotation);
-    let mut obs = env.reset(&placement).map_err(env_err)?;
-    let mut env_steps = 0usize;
-    let mut processed = 0usize;
-    let mut states = Vec::new();
+    let obs = env.reset(&placement(object, rotation)).map_err(env_err)?;
+    let mut run = Exploration {
+        config,
+        ids,
+        learners,
+        sms,
+        obs,
+        env_steps: 0,
+        processed: 0,
+        states: record.then(Vec::new),
+    };
     match training.agent {
-        AgentKind::Distant => {
-            position_patch(env, &mut obs, config, agent_id, &ids[0])?;
-            let mut scan = SpiralScan::new(agent_id, &config.motor);
-            loop {
-                // A step counts when any LM processed it (Monty's exploratory steps).
-                let mut any = false;
-                for (lm, ((sm, learner), id)) in
-                    sms.iter_mut().zip(&mut learners).zip(&ids).enumerate()
-                {
-                    let image = image(&obs, id)?;
-                    let state = sm.step(image, false);
-                    any |= learner.observe(&state)?;
-                    if record && state.pass_message {
-                        states.push((env_steps, lm, state));
-                    }
-                }
-                processed += usize::from(any);
-                if processed >= training.num_exploratory_steps
-                    || env_steps >= training.max_total_steps
-                {
-                    break;
-                }
-                let Some(action) = scan.next_action() else {
-                    break;
-                };
-                obs = env.step_rendering(&[action], &patch_ids).map_err(env_err)?;
-                env_steps += 1;
-            }
-        }
-        AgentKind::Surface => {
-            let mut policy = SurfacePolicy::new(agent_id, &config.motor);
-            let mut motor_only = true;
-            let (sm, learner) = (&mut sms[0], &mut learners[0]);
-            loop {
-                // The policy reads a step's curvatures only where the step after an
-                // OrientVertical chooses the tangential heading (7.6.2), a motor-only
-                // step when a re-finding move came in between; no LM sees motor-only
-                // States. So the other motor-only steps skip the curvature fit.
-                let reads_curvatures = policy.last_action() == Some(SurfaceAction::OrientVertical);
-                let (state, percept) =
-                    sm.step_with_percept_reading(image(&obs, PATCH)?, motor_only, reads_curvatures);
-                let reading = percept.reading();
-                if learner.observe(&state)? {
-                    processed += 1;
-                }
-                if record && state.pass_message {
-                    states.push((env_steps, 0, state.clone()));
-                }
-                if processed >= training.num_exploratory_steps
-                    || env_steps >= training.max_total_steps
-                {
-                    break;
-                }
-                let finder =
-                    surface_view_finder(env, &mut obs, policy.needs_view_finder(&reading))?;
-                let decision =
-                    policy.next(&surface_input(&obs, &state, &reading, finder), &mut rng);
-                motor_only = decision.motor_only;
-                obs = env
-                    .step_rendering(&decision.actions, &[PATCH])
-                    .map_err(env_err)?;
-                env_steps += 1;
-            }
-        }
+        AgentKind::Distant => run.spiral_scan(env)?,
+        AgentKind::Surface => run.surface_walk(env, &mut crate::seeds::policy_rng(seed))?,
     }
     Ok(TrainingEpisode {
         epoch,
         rotation_deg: rotation,
-        learners,
-        processed,
-        env_steps,
-        recorded: record.then(|| RecordedEpisode {
+        learners: run.learners,
+        processed: run.processed,
+        env_steps: run.env_steps,
+        recorded: run.states.map(|states| RecordedEpisode {
             object: object.into(),
             rotation_deg: rotation,
             states,
             outcome: None,
             per_lm: None,
-            env_steps,
+            env_steps: run.env_steps,
         }),
     })
+}
+
+/// A training episode in progress: the patches' SMs and learners, the current
+/// observation, the step counts and, when recording, the delivered States.
+struct Exploration<'a> {
+    config: &'a ExperimentConfig,
+    ids: Vec<String>,
+    learners: Vec<Learner>,
+    sms: Vec<SensorModule>,
+    obs: Observation,
+    env_steps: usize,
+    /// Steps on which an LM buffered an observation (Monty's exploratory steps).
+    processed: usize,
+    states: Option<Vec<(usize, usize, cmp_messages::State)>>,
+}
+
+impl Exploration<'_> {
+    /// The episode is over: enough exploratory steps, or the env-step limit.
+    fn done(&self) -> bool {
+        let training = &self.config.training;
+        self.processed >= training.num_exploratory_steps
+            || self.env_steps >= training.max_total_steps
+    }
+
+    /// Keeps a delivered State of LM `lm` for the recording.
+    fn keep(&mut self, lm: usize, state: &cmp_messages::State) {
+        if let Some(states) = &mut self.states {
+            if state.pass_message {
+                states.push((self.env_steps, lm, state.clone()));
+            }
+        }
+    }
+
+    /// The distant agent: positioned on the object, then the spiral scan (7.5), every
+    /// patch's LM learning from its own patch.
+    fn spiral_scan<E: Environment>(&mut self, env: &mut E) -> Result<(), EpisodeError> {
+        let agent_id = "agent_0";
+        position_patch(env, &mut self.obs, self.config, agent_id, &self.ids[0])?;
+        let mut scan = SpiralScan::new(agent_id, &self.config.motor);
+        let ids = self.ids.clone();
+        let patch_ids: Vec<&str> = ids.iter().map(String::as_str).collect();
+        loop {
+            // A step counts when any LM processed it (Monty's exploratory steps).
+            let mut any = false;
+            for lm in 0..self.ids.len() {
+                let state = self.sms[lm].step(image(&self.obs, &self.ids[lm])?, false);
+                any |= self.learners[lm].observe(&state)?;
+                self.keep(lm, &state);
+            }
+            self.processed += usize::from(any);
+            if self.done() {
+                break;
+            }
+            let Some(action) = scan.next_action() else {
+                break;
+            };
+            self.obs = env.step_rendering(&[action], &patch_ids).map_err(env_err)?;
+            self.env_steps += 1;
+        }
+        Ok(())
+    }
+
+    /// The surface agent's exploration (7.6) with one patch.
+    fn surface_walk<E: Environment>(
+        &mut self,
+        env: &mut E,
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> Result<(), EpisodeError> {
+        let mut policy = SurfacePolicy::new("agent_0", &self.config.motor);
+        let mut motor_only = true;
+        loop {
+            // The policy reads a step's curvatures only where the step after an
+            // OrientVertical chooses the tangential heading (7.6.2), a motor-only step
+            // when a re-finding move came in between; no LM sees motor-only States. So
+            // the other motor-only steps skip the curvature fit.
+            let reads_curvatures = policy.last_action() == Some(SurfaceAction::OrientVertical);
+            let (state, percept) = self.sms[0].step_with_percept_reading(
+                image(&self.obs, PATCH)?,
+                motor_only,
+                reads_curvatures,
+            );
+            let reading = percept.reading();
+            if self.learners[0].observe(&state)? {
+                self.processed += 1;
+            }
+            self.keep(0, &state);
+            if self.done() {
+                break;
+            }
+            let needed = policy.needs_view_finder(&reading);
+            let finder = surface_view_finder(env, &mut self.obs, needed)?;
+            let decision = policy.next(&surface_input(&self.obs, &state, &reading, finder), rng);
+            motor_only = decision.motor_only;
+            self.obs = env
+                .step_rendering(&decision.actions, &[PATCH])
+                .map_err(env_err)?;
+            self.env_steps += 1;
+        }
+        Ok(())
+    }
 }
 
 /// Learns the training episodes of `object`, sorted by epoch, into fresh stores holding

@@ -22,14 +22,16 @@ use crate::learner::Learner;
 use crate::lm::LearningModule;
 use crate::observation::Observation;
 use crate::store::ModelStore;
-use crate::stream::{EpisodeStart, Line, Mode, StateLine, StreamError, StreamReader};
+use crate::stream::{
+    EpisodeEnd, EpisodeStart, Header, Line, Mode, StateLine, StreamError, StreamReader,
+};
 use crate::voting::VotingConfig;
 use crate::LmError;
 
 mod config;
 mod report;
 
-use config::{configs, voting_config};
+use config::{configs, voting_config, Configs};
 pub use config::{header_config, voting_header_config, ReplayOptions};
 use report::percent;
 pub use report::{Agreement, EpisodeReport, Reference, ReplayReport};
@@ -237,15 +239,6 @@ pub fn run(path: &Path, options: &ReplayOptions) -> Result<ReplayReport, ReplayE
         path: path.to_path_buf(),
         source,
     })?;
-    let stream_error = |source| ReplayError::Stream {
-        path: path.to_path_buf(),
-        source,
-    };
-    let invalid = |line, message| ReplayError::Invalid {
-        path: path.to_path_buf(),
-        line,
-        message,
-    };
     if path.extension().is_some_and(|e| e == "gz") {
         return Err(ReplayError::Unsupported {
             path: path.to_path_buf(),
@@ -253,219 +246,298 @@ pub fn run(path: &Path, options: &ReplayOptions) -> Result<ReplayReport, ReplayE
             message: "gzip-compressed streams are not read; decompress the file first".into(),
         });
     }
-    let (header, mut reader) = StreamReader::new(BufReader::new(file)).map_err(stream_error)?;
-    let ids: Vec<String> = header.lms.iter().map(|l| l.id.clone()).collect();
-    if ids.is_empty() {
-        return Err(invalid(1, "the header lists no LMs".into()));
-    }
-    if let Some(id) = ids
-        .iter()
-        .enumerate()
-        .find_map(|(i, id)| ids[..i].contains(id).then_some(id))
-    {
-        return Err(invalid(1, format!("the header lists LM '{id}' twice")));
-    }
-    let n_lms = ids.len();
-    let configs = configs(&header.config, options, path)?;
-    let voting_config = if n_lms > 1 {
-        voting_config(&configs, header.vote_matrix.clone(), n_lms, path)?
-    } else {
-        VotingConfig::default()
-    };
-    let lm_error = |line, source| ReplayError::Lm {
+    let stream_error = |source| ReplayError::Stream {
         path: path.to_path_buf(),
-        line,
         source,
     };
-    let lm_index = |id: &str, line| {
-        ids.iter().position(|x| x == id).ok_or_else(|| {
-            invalid(
-                line,
-                format!(
-                    "state for LM '{id}', which the header's lms [{}] do not list",
-                    ids.join(", ")
-                ),
-            )
-        })
-    };
-
-    let mut learners = (0..n_lms)
-        .map(|_| Learner::new(configs.learner.clone()))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| lm_error(1, e))?;
-    let mut stores: Vec<ModelStore> = (0..n_lms).map(|_| ModelStore::new()).collect();
-    let mut train_secs = 0.0;
-    let mut trained = BTreeSet::new();
-    let mut train_start: Option<EpisodeStart> = None;
-    let mut evaluator: Option<Evaluator> = None;
-    let mut eval: Option<EvalEpisode> = None;
-    let mut reports = Vec::new();
-    let mut all_step_ms = Vec::new();
-
+    let (header, mut reader) = StreamReader::new(BufReader::new(file)).map_err(stream_error)?;
+    let mut replay = Replay::new(path, &header, options)?;
     while let Some(line) = reader.next_line().map_err(stream_error)? {
         let n = reader.line_number();
         match line {
             Line::Header(_) => unreachable!("the reader rejects a second header"),
-            Line::EpisodeStart(start) => match start.mode {
-                Mode::Train => train_start = Some(start),
-                Mode::Eval => {
-                    let evaluator = match &mut evaluator {
-                        Some(e) => e,
-                        None => {
-                            let lms = std::mem::take(&mut stores)
-                                .into_iter()
-                                .map(|s| LearningModule::new(configs.lm.clone(), Arc::new(s)))
-                                .collect::<Result<Vec<_>, _>>()
-                                .map_err(|e| lm_error(n, e))?;
-                            evaluator.insert(Evaluator {
-                                lms: EpisodeLms::new(lms, &voting_config)
-                                    .map_err(|e| lm_error(n, e.into()))?,
-                                absent: header
-                                    .lms
-                                    .iter()
-                                    .map(|l| absent_state(&l.sender))
-                                    .collect(),
-                            })
-                        }
-                    };
-                    evaluator.lms.reset();
-                    eval = Some(EvalEpisode::new(start));
-                }
-            },
-            Line::State(s) => {
-                let i = lm_index(&s.lm, n)?;
-                match (&mut eval, &mut evaluator) {
-                    (Some(episode), Some(v)) => {
-                        if episode.finished {
-                            continue; // remaining lines of a finished episode are skipped
-                        }
-                        match &mut episode.group {
-                            Some(g) if g.env_step == s.env_step => {
-                                if g.lines.iter().any(|(_, j, _)| *j == i) {
-                                    return Err(invalid(
-                                        n,
-                                        format!(
-                                            "a second state for LM '{}' at env step {}",
-                                            s.lm, s.env_step
-                                        ),
-                                    ));
-                                }
-                                g.lines.push((n, i, s));
-                            }
-                            Some(g) if s.env_step < g.env_step => {
-                                return Err(invalid(
-                                    n,
-                                    format!(
-                                        "env_step {} after env step {} (state lines ascend by env_step, one group per env step)",
-                                        s.env_step, g.env_step
-                                    ),
-                                ));
-                            }
-                            _ => {
-                                if let Some(g) = episode.group.take() {
-                                    v.step_group(episode, g, path)?;
-                                }
-                                episode.group = Some(Group {
-                                    env_step: s.env_step,
-                                    lines: vec![(n, i, s)],
-                                });
-                            }
-                        }
-                    }
-                    (Some(_), None) => unreachable!("created at the eval episode start"),
-                    (None, _) => {
-                        if s.use_state {
-                            let state = s.to_state();
-                            let started = Instant::now();
-                            learners[i].observe(&state).map_err(|e| lm_error(n, e))?;
-                            train_secs += started.elapsed().as_secs_f64();
-                        }
-                    }
-                }
-            }
+            Line::EpisodeStart(start) => replay.start_episode(start, n)?,
+            Line::State(s) => replay.state(s, n)?,
             Line::EpisodeEnd(end) => match end.mode {
-                Mode::Train => {
-                    let start = train_start.take().filter(|s| s.episode == end.episode);
-                    let Some(start) = start else {
-                        return Err(ReplayError::Unsupported {
-                            path: path.to_path_buf(),
-                            line: n,
-                            message: format!("train episode {} has no episode_start", end.episode),
-                        });
-                    };
-                    let Some(body_from_model) = start.body_from_model() else {
-                        return Err(ReplayError::Unsupported {
-                            path: path.to_path_buf(),
-                            line: n,
-                            message: format!("train episode {} has no rotation", end.episode),
-                        });
-                    };
-                    let started = Instant::now();
-                    for (learner, store) in learners.iter_mut().zip(&mut stores) {
-                        learner.finish_episode(
-                            store,
-                            &start.object,
-                            &body_from_model,
-                            &Vec3::from(start.position),
-                        );
-                    }
-                    train_secs += started.elapsed().as_secs_f64();
-                    trained.insert(start.object);
-                }
-                Mode::Eval => {
-                    let mut episode = eval.take().expect("the reader pairs episode lines");
-                    let truth: Option<Rot3> = episode.start.body_from_model();
-                    let v = evaluator
-                        .as_mut()
-                        .expect("created at the eval episode start");
-                    if let Some(g) = episode.group.take() {
-                        v.step_group(&mut episode, g, path)?;
-                    }
-                    // The producer's last env steps may have had no lines (a jump, or
-                    // the surface agent's motor-only steps): when the episode_end says
-                    // how many env steps the producer took, their checks run too.
-                    if let (false, Some(o)) = (episode.finished, &end.outcome) {
-                        let first_unseen = episode.last_env_step.map_or(0, |p| p + 1);
-                        if v.lms.end_within_skipped(first_unseen, o.env_steps + 1) {
-                            episode.finished = true;
-                            episode.env_steps = o.env_steps;
-                        }
-                    }
-                    let stream_exhausted = !episode.finished;
-                    let outcome =
-                        v.lms
-                            .outcome(&episode.start.object, truth.as_ref(), episode.env_steps);
-                    reports.push(EpisodeReport {
-                        episode: episode.start.episode,
-                        object: episode.start.object.clone(),
-                        detected_object: outcome.detected_object.clone(),
-                        correct: outcome.performance.is_correct(),
-                        terminal_state: outcome.terminal_state,
-                        performance: outcome.performance,
-                        steps: outcome.lm_steps,
-                        rotation_error_deg: outcome.rotation_error_deg,
-                        lm_step_ms_median: median(&episode.step_ms),
-                        lm_step_ms_mean: mean(&episode.step_ms),
-                        stream_exhausted,
-                        reference: end.outcome.map(|o| Reference {
-                            detected_object: o.detected_object,
-                            terminal_state: o.terminal_state,
-                            steps: o.lm_steps,
-                        }),
-                    });
-                    // Per-group timings go into the totals too.
-                    all_step_ms.extend(episode.step_ms);
-                }
+                Mode::Train => replay.end_train_episode(&end, n)?,
+                Mode::Eval => replay.end_eval_episode(end)?,
             },
         }
     }
-    Ok(summarise(
-        path,
-        reports,
-        &all_step_ms,
-        train_secs,
-        trained.len(),
-    ))
+    Ok(replay.summary())
+}
+
+/// A replay in progress: the learners and stores while training, the evaluator once
+/// the first eval episode starts, and the reports so far.
+struct Replay<'a> {
+    path: &'a Path,
+    ids: Vec<String>,
+    /// The sender of each LM's States (for the States of env steps without a line).
+    senders: Vec<String>,
+    configs: Configs,
+    voting: VotingConfig,
+    learners: Vec<Learner>,
+    stores: Vec<ModelStore>,
+    train_secs: f64,
+    trained: BTreeSet<String>,
+    train_start: Option<EpisodeStart>,
+    evaluator: Option<Evaluator>,
+    eval: Option<EvalEpisode>,
+    reports: Vec<EpisodeReport>,
+    all_step_ms: Vec<f64>,
+}
+
+impl<'a> Replay<'a> {
+    /// The replay of a stream with `header`, checked: at least one LM, no LM twice,
+    /// valid configs.
+    fn new(path: &'a Path, header: &Header, options: &ReplayOptions) -> Result<Self, ReplayError> {
+        let invalid = |message| ReplayError::Invalid {
+            path: path.to_path_buf(),
+            line: 1,
+            message,
+        };
+        let ids: Vec<String> = header.lms.iter().map(|l| l.id.clone()).collect();
+        if ids.is_empty() {
+            return Err(invalid("the header lists no LMs".into()));
+        }
+        if let Some(id) = ids
+            .iter()
+            .enumerate()
+            .find_map(|(i, id)| ids[..i].contains(id).then_some(id))
+        {
+            return Err(invalid(format!("the header lists LM '{id}' twice")));
+        }
+        let n_lms = ids.len();
+        let configs = configs(&header.config, options, path)?;
+        let voting = if n_lms > 1 {
+            voting_config(&configs, header.vote_matrix.clone(), n_lms, path)?
+        } else {
+            VotingConfig::default()
+        };
+        let learners = (0..n_lms)
+            .map(|_| Learner::new(configs.learner.clone()))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|source| ReplayError::Lm {
+                path: path.to_path_buf(),
+                line: 1,
+                source,
+            })?;
+        Ok(Self {
+            path,
+            ids,
+            senders: header.lms.iter().map(|l| l.sender.clone()).collect(),
+            configs,
+            voting,
+            learners,
+            stores: (0..n_lms).map(|_| ModelStore::new()).collect(),
+            train_secs: 0.0,
+            trained: BTreeSet::new(),
+            train_start: None,
+            evaluator: None,
+            eval: None,
+            reports: Vec::new(),
+            all_step_ms: Vec::new(),
+        })
+    }
+
+    fn invalid(&self, line: usize, message: String) -> ReplayError {
+        ReplayError::Invalid {
+            path: self.path.to_path_buf(),
+            line,
+            message,
+        }
+    }
+
+    fn unsupported(&self, line: usize, message: String) -> ReplayError {
+        ReplayError::Unsupported {
+            path: self.path.to_path_buf(),
+            line,
+            message,
+        }
+    }
+
+    fn lm_error(&self, line: usize, source: LmError) -> ReplayError {
+        ReplayError::Lm {
+            path: self.path.to_path_buf(),
+            line,
+            source,
+        }
+    }
+
+    /// An `episode_start` at line `n`. The first eval episode ends training: the
+    /// stores become the evaluating LMs' models.
+    fn start_episode(&mut self, start: EpisodeStart, n: usize) -> Result<(), ReplayError> {
+        if start.mode == Mode::Train {
+            self.train_start = Some(start);
+            return Ok(());
+        }
+        if self.evaluator.is_none() {
+            let lms = std::mem::take(&mut self.stores)
+                .into_iter()
+                .map(|s| LearningModule::new(self.configs.lm.clone(), Arc::new(s)))
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(|e| self.lm_error(n, e))?;
+            let lms = EpisodeLms::new(lms, &self.voting).map_err(|e| self.lm_error(n, e.into()))?;
+            self.evaluator = Some(Evaluator {
+                lms,
+                absent: self.senders.iter().map(|s| absent_state(s)).collect(),
+            });
+        }
+        if let Some(evaluator) = &mut self.evaluator {
+            evaluator.lms.reset();
+        }
+        self.eval = Some(EvalEpisode::new(start));
+        Ok(())
+    }
+
+    /// A `state` line at line `n`: learned from in a train episode, added to the
+    /// current env-step group in an eval episode.
+    fn state(&mut self, s: StateLine, n: usize) -> Result<(), ReplayError> {
+        let Some(i) = self.ids.iter().position(|x| *x == s.lm) else {
+            let message = format!(
+                "state for LM '{}', which the header's lms [{}] do not list",
+                s.lm,
+                self.ids.join(", ")
+            );
+            return Err(self.invalid(n, message));
+        };
+        if self.eval.is_some() {
+            return self.eval_state(i, s, n);
+        }
+        if s.use_state {
+            let state = s.to_state();
+            let started = Instant::now();
+            let observed = self.learners[i].observe(&state);
+            observed.map_err(|e| self.lm_error(n, e))?;
+            self.train_secs += started.elapsed().as_secs_f64();
+        }
+        Ok(())
+    }
+
+    /// A `state` line of LM `i` in an eval episode: a line of the env step being
+    /// collected, or the first of the next one (the collected group is stepped then).
+    /// The lines of a finished episode are skipped.
+    fn eval_state(&mut self, i: usize, s: StateLine, n: usize) -> Result<(), ReplayError> {
+        let (Some(episode), Some(evaluator)) = (&mut self.eval, &mut self.evaluator) else {
+            unreachable!("created at the eval episode start");
+        };
+        if episode.finished {
+            return Ok(());
+        }
+        match &mut episode.group {
+            Some(g) if g.env_step == s.env_step => {
+                if g.lines.iter().any(|(_, j, _)| *j == i) {
+                    let message = format!(
+                        "a second state for LM '{}' at env step {}",
+                        s.lm, s.env_step
+                    );
+                    return Err(self.invalid(n, message));
+                }
+                g.lines.push((n, i, s));
+            }
+            Some(g) if s.env_step < g.env_step => {
+                let message = format!(
+                    "env_step {} after env step {} (state lines ascend by env_step, one group per env step)",
+                    s.env_step, g.env_step
+                );
+                return Err(self.invalid(n, message));
+            }
+            _ => {
+                if let Some(g) = episode.group.take() {
+                    evaluator.step_group(episode, g, self.path)?;
+                }
+                episode.group = Some(Group {
+                    env_step: s.env_step,
+                    lines: vec![(n, i, s)],
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// A train `episode_end` at line `n`: every LM's learner builds or extends the
+    /// object's model from the episode's States and ground truth.
+    fn end_train_episode(&mut self, end: &EpisodeEnd, n: usize) -> Result<(), ReplayError> {
+        let start = self.train_start.take().filter(|s| s.episode == end.episode);
+        let Some(start) = start else {
+            let message = format!("train episode {} has no episode_start", end.episode);
+            return Err(self.unsupported(n, message));
+        };
+        let Some(body_from_model) = start.body_from_model() else {
+            let message = format!("train episode {} has no rotation", end.episode);
+            return Err(self.unsupported(n, message));
+        };
+        let started = Instant::now();
+        for (learner, store) in self.learners.iter_mut().zip(&mut self.stores) {
+            learner.finish_episode(
+                store,
+                &start.object,
+                &body_from_model,
+                &Vec3::from(start.position),
+            );
+        }
+        self.train_secs += started.elapsed().as_secs_f64();
+        self.trained.insert(start.object);
+        Ok(())
+    }
+
+    /// An eval `episode_end`: the last group is stepped, the episode ends, and its
+    /// report (beside the producer's outcome) is kept.
+    fn end_eval_episode(&mut self, end: EpisodeEnd) -> Result<(), ReplayError> {
+        let mut episode = self.eval.take().expect("the reader pairs episode lines");
+        let truth: Option<Rot3> = episode.start.body_from_model();
+        let v = self
+            .evaluator
+            .as_mut()
+            .expect("created at the eval episode start");
+        if let Some(g) = episode.group.take() {
+            v.step_group(&mut episode, g, self.path)?;
+        }
+        // The producer's last env steps may have had no lines (a jump, or the surface
+        // agent's motor-only steps): when the episode_end says how many env steps the
+        // producer took, their checks run too.
+        if let (false, Some(o)) = (episode.finished, &end.outcome) {
+            let first_unseen = episode.last_env_step.map_or(0, |p| p + 1);
+            if v.lms.end_within_skipped(first_unseen, o.env_steps + 1) {
+                episode.finished = true;
+                episode.env_steps = o.env_steps;
+            }
+        }
+        let outcome = v
+            .lms
+            .outcome(&episode.start.object, truth.as_ref(), episode.env_steps);
+        self.reports.push(EpisodeReport {
+            episode: episode.start.episode,
+            object: episode.start.object.clone(),
+            detected_object: outcome.detected_object.clone(),
+            correct: outcome.performance.is_correct(),
+            terminal_state: outcome.terminal_state,
+            performance: outcome.performance,
+            steps: outcome.lm_steps,
+            rotation_error_deg: outcome.rotation_error_deg,
+            lm_step_ms_median: median(&episode.step_ms),
+            lm_step_ms_mean: mean(&episode.step_ms),
+            stream_exhausted: !episode.finished,
+            reference: end.outcome.map(|o| Reference {
+                detected_object: o.detected_object,
+                terminal_state: o.terminal_state,
+                steps: o.lm_steps,
+            }),
+        });
+        // Per-group timings go into the totals too.
+        self.all_step_ms.extend(episode.step_ms);
+        Ok(())
+    }
+
+    fn summary(self) -> ReplayReport {
+        summarise(
+            self.path,
+            self.reports,
+            &self.all_step_ms,
+            self.train_secs,
+            self.trained.len(),
+        )
+    }
 }
 
 fn summarise(

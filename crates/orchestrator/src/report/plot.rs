@@ -581,6 +581,18 @@ pub fn plot_path(path: &Path, episode: &EpisodeResult) -> Result<(), ReportError
     })
 }
 
+/// An x-axis label formatter that names the whole-numbered positions `0..names.len()`.
+fn index_label(names: Vec<String>) -> impl Fn(&f64) -> String {
+    move |x: &f64| {
+        let i = x.round();
+        if (x - i).abs() < 1e-9 && i >= 0.0 && (i as usize) < names.len() {
+            names[i as usize].clone()
+        } else {
+            String::new()
+        }
+    }
+}
+
 /// PNG of median matching steps (top) and % correct (bottom) per summary, in the order
 /// given: for sweeps such as the number of voting LMs (paper Fig. 6).
 pub fn plot_steps(path: &Path, summaries: &[ExperimentSummary]) -> Result<(), ReportError> {
@@ -592,21 +604,16 @@ pub fn plot_steps(path: &Path, summaries: &[ExperimentSummary]) -> Result<(), Re
         .map(|s| shorten(&s.experiment, 24))
         .collect();
     let n = summaries.len();
-    let steps: Vec<(f64, f64)> = summaries
-        .iter()
-        .enumerate()
-        .map(|(i, s)| (i as f64, s.median_match_steps))
-        .collect();
-    let lm_steps: Vec<(f64, f64)> = summaries
-        .iter()
-        .enumerate()
-        .map(|(i, s)| (i as f64, s.median_lm_steps))
-        .collect();
-    let accuracy: Vec<(f64, f64)> = summaries
-        .iter()
-        .enumerate()
-        .map(|(i, s)| (i as f64, s.accuracy_pct))
-        .collect();
+    let indexed = |value: fn(&ExperimentSummary) -> f64| -> Vec<(f64, f64)> {
+        summaries
+            .iter()
+            .enumerate()
+            .map(|(i, s)| (i as f64, value(s)))
+            .collect()
+    };
+    let steps = indexed(|s| s.median_match_steps);
+    let lm_steps = indexed(|s| s.median_lm_steps);
+    let accuracy = indexed(|s| s.accuracy_pct);
     let max_steps = steps
         .iter()
         .chain(&lm_steps)
@@ -614,14 +621,7 @@ pub fn plot_steps(path: &Path, summaries: &[ExperimentSummary]) -> Result<(), Re
         .fold(1.0, f64::max)
         * 1.15;
     let x_range = -0.5..(n as f64 - 0.5);
-    let label = move |x: &f64| {
-        let i = x.round();
-        if (x - i).abs() < 1e-9 && i >= 0.0 && (i as usize) < names.len() {
-            names[i as usize].clone()
-        } else {
-            String::new()
-        }
-    };
+    let label = index_label(names);
     render_png(path, (900, 800), |root| {
         let (header, body) = root.split_vertically(HEADER_PX);
         draw_header(
