@@ -54,68 +54,33 @@ impl AgentPose {
     /// Applies one action. Angles are degrees and distances metres, as in the action
     /// API; an action the agent kind does not have is an error.
     pub fn apply(&mut self, kind: AgentKind, action: &Action) -> Result<(), EnvError> {
-        let unsupported = || EnvError::UnsupportedAction {
-            agent: kind,
-            action: format!("{action:?}"),
-        };
-        let distant = kind == AgentKind::Distant;
+        let applied = self.apply_common(action)
+            || if kind == AgentKind::Distant {
+                self.apply_distant(action)
+            } else {
+                self.apply_surface(action)
+            };
+        if !applied {
+            return Err(EnvError::UnsupportedAction {
+                agent: kind,
+                action: format!("{action:?}"),
+            });
+        }
+        if !self.position.iter().all(|v| v.is_finite())
+            || !self.rotation.coords.iter().all(|v| v.is_finite())
+        {
+            return Err(EnvError::InvalidAction(format!(
+                "{action:?} produced a non-finite pose"
+            )));
+        }
+        Ok(())
+    }
+
+    /// Applies an action every agent kind has; false (and no change) for any other.
+    fn apply_common(&mut self, action: &Action) -> bool {
         match *action {
-            Action::LookUp {
-                rotation_degrees,
-                constraint_degrees,
-                ..
-            } if distant => {
-                self.pitch_by(rotation_degrees, constraint_degrees);
-            }
-            Action::LookDown {
-                rotation_degrees,
-                constraint_degrees,
-                ..
-            } if distant => {
-                self.pitch_by(-rotation_degrees, constraint_degrees);
-            }
-            Action::TurnLeft {
-                rotation_degrees, ..
-            } if distant => {
-                self.rotate_local(rot_y(rotation_degrees.to_radians()));
-            }
-            Action::TurnRight {
-                rotation_degrees, ..
-            } if distant => {
-                self.rotate_local(rot_y(-rotation_degrees.to_radians()));
-            }
             Action::MoveForward { distance, .. } => {
                 self.position -= distance * self.axis(Vec3::z());
-            }
-            Action::MoveTangentially {
-                distance,
-                direction,
-                ..
-            } if !distant => {
-                // ALGORITHM.md 7.2: the direction is already in B; apply it once.
-                if distance != 0.0 {
-                    self.position += distance * direction;
-                }
-            }
-            Action::OrientHorizontal {
-                rotation_degrees,
-                left_distance,
-                forward_distance,
-                ..
-            } if !distant => {
-                self.position -= left_distance * self.axis(Vec3::x());
-                self.rotate_local(rot_y(-rotation_degrees.to_radians()));
-                self.position -= forward_distance * self.axis(Vec3::z());
-            }
-            Action::OrientVertical {
-                rotation_degrees,
-                down_distance,
-                forward_distance,
-                ..
-            } if !distant => {
-                self.position -= down_distance * self.axis(Vec3::y());
-                self.rotate_local(rot_x(rotation_degrees.to_radians()));
-                self.position -= forward_distance * self.axis(Vec3::z());
             }
             Action::SetAgentPose {
                 location,
@@ -132,16 +97,81 @@ impl AgentPose {
                 let rotation = quat_from_wxyz(rotation_quat_wxyz).to_rotation_matrix();
                 self.sensor_pitch_rad = to_euler_xyz_deg(&rotation)[0].to_radians();
             }
-            _ => return Err(unsupported()),
+            _ => return false,
         }
-        if !self.position.iter().all(|v| v.is_finite())
-            || !self.rotation.coords.iter().all(|v| v.is_finite())
-        {
-            return Err(EnvError::InvalidAction(format!(
-                "{action:?} produced a non-finite pose"
-            )));
+        true
+    }
+
+    /// Applies an action only the distant agent has; false (and no change) for any
+    /// other.
+    fn apply_distant(&mut self, action: &Action) -> bool {
+        match *action {
+            Action::LookUp {
+                rotation_degrees,
+                constraint_degrees,
+                ..
+            } => {
+                self.pitch_by(rotation_degrees, constraint_degrees);
+            }
+            Action::LookDown {
+                rotation_degrees,
+                constraint_degrees,
+                ..
+            } => {
+                self.pitch_by(-rotation_degrees, constraint_degrees);
+            }
+            Action::TurnLeft {
+                rotation_degrees, ..
+            } => {
+                self.rotate_local(rot_y(rotation_degrees.to_radians()));
+            }
+            Action::TurnRight {
+                rotation_degrees, ..
+            } => {
+                self.rotate_local(rot_y(-rotation_degrees.to_radians()));
+            }
+            _ => return false,
         }
-        Ok(())
+        true
+    }
+
+    /// Applies an action only the surface agent has; false (and no change) for any
+    /// other.
+    fn apply_surface(&mut self, action: &Action) -> bool {
+        match *action {
+            Action::MoveTangentially {
+                distance,
+                direction,
+                ..
+            } => {
+                // ALGORITHM.md 7.2: the direction is already in B; apply it once.
+                if distance != 0.0 {
+                    self.position += distance * direction;
+                }
+            }
+            Action::OrientHorizontal {
+                rotation_degrees,
+                left_distance,
+                forward_distance,
+                ..
+            } => {
+                self.position -= left_distance * self.axis(Vec3::x());
+                self.rotate_local(rot_y(-rotation_degrees.to_radians()));
+                self.position -= forward_distance * self.axis(Vec3::z());
+            }
+            Action::OrientVertical {
+                rotation_degrees,
+                down_distance,
+                forward_distance,
+                ..
+            } => {
+                self.position -= down_distance * self.axis(Vec3::y());
+                self.rotate_local(rot_x(rotation_degrees.to_radians()));
+                self.position -= forward_distance * self.axis(Vec3::z());
+            }
+            _ => return false,
+        }
+        true
     }
 
     fn pitch_by(&mut self, delta_deg: f64, constraint_deg: f64) {

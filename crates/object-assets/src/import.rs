@@ -77,7 +77,6 @@ pub fn import_ycb(
     validate(options)?;
     let ycb_dir = cache::absolute(ycb_dir)?;
     let entry = resolve_ycb_name(&ycb_dir, name)?;
-    let obj_path = entry.mesh_path(&ycb_dir);
     let out_dir = cache::absolute(cache_dir)?.join("ycb").join(&entry.name);
     let manifest_path = out_dir.join(MANIFEST_FILE);
 
@@ -87,11 +86,53 @@ pub fn import_ycb(
             return Ok(asset_from(&manifest, &out_dir));
         }
     }
+    let scan = read_scan(&ycb_dir, &entry, &out_dir, options)?;
+    let mut mesh = scan.mesh;
+    scan_to_body(&mut mesh);
+    let half_extents = mesh.bbox().map(|b| b.half_extents()).unwrap_or_default();
+    let outputs = write_outputs(&out_dir, &mesh, scan.texture_png.as_deref())?;
+    let manifest = Manifest {
+        format_version: FORMAT_VERSION,
+        entry,
+        options: options.clone(),
+        sources: scan.sources,
+        outputs,
+        rgba: scan.rgba,
+        bbox_half_extents_m: half_extents,
+        vertex_count: mesh.positions.len(),
+        triangle_count: mesh.triangle_count(),
+    };
+    // The manifest goes last: its presence certifies the files before it.
+    cache::write_manifest(&manifest_path, &manifest)?;
+    Ok(asset_from(&manifest, &out_dir))
+}
+
+/// What an import reads from the YCB folder.
+struct Scan {
+    /// The mesh as read, in the scan frame.
+    mesh: Mesh,
+    /// The files read: the OBJ, the MTL consulted (if any) and the texture (if any).
+    sources: Vec<SourceFile>,
+    /// The texture converted to PNG, if the material has one.
+    texture_png: Option<Vec<u8>>,
+    /// The flat colour to render with: white under a texture, else the material's.
+    rgba: [f32; 4],
+}
+
+/// Reads the scan of `entry` from `ycb_dir`: its OBJ, MTL and texture, the texture
+/// converted to a PNG of `options.texture_size`² (to be written into `out_dir`).
+fn read_scan(
+    ycb_dir: &Path,
+    entry: &YcbEntry,
+    out_dir: &Path,
+    options: &ImportOptions,
+) -> Result<Scan, AssetError> {
+    let obj_path = entry.mesh_path(ycb_dir);
     tracing::debug!("{}: importing {}", entry.name, obj_path.display());
     if !obj_path.is_file() {
         return Err(AssetError::MeshNotFound { path: obj_path });
     }
-    let obj_source = SourceFile::now(&ycb_dir, &obj_path);
+    let obj_source = SourceFile::now(ycb_dir, &obj_path);
     let parsed = obj::read(&obj_path)?;
     let appearance = appearance_of(&obj_path, &parsed)?;
     let mut sources = vec![obj_source];
@@ -99,22 +140,37 @@ pub fn import_ycb(
         appearance
             .mtl
             .as_deref()
-            .map(|mtl| SourceFile::now(&ycb_dir, mtl)),
+            .map(|mtl| SourceFile::now(ycb_dir, mtl)),
     );
     let texture_png = appearance
         .texture
         .as_ref()
         .map(|t| {
-            sources.push(SourceFile::now(&ycb_dir, &t.path));
+            sources.push(SourceFile::now(ycb_dir, &t.path));
             convert_texture(t, options.texture_size, &out_dir.join(TEXTURE_FILE))
         })
         .transpose()?;
+    let rgba = if texture_png.is_some() {
+        [1.0; 4]
+    } else {
+        appearance.rgba
+    };
+    Ok(Scan {
+        mesh: parsed.mesh,
+        sources,
+        texture_png,
+        rgba,
+    })
+}
 
-    let mut mesh = parsed.mesh;
-    scan_to_body(&mut mesh);
-    let half_extents = mesh.bbox().map(|b| b.half_extents()).unwrap_or_default();
-
-    cache::create_dir(&out_dir)?;
+/// Validates `mesh` and writes it as `model.obj` into `out_dir` (created if needed),
+/// then `texture.png` if there is one; returns what the manifest records of them.
+fn write_outputs(
+    out_dir: &Path,
+    mesh: &Mesh,
+    texture_png: Option<&[u8]>,
+) -> Result<Vec<OutputFile>, AssetError> {
+    cache::create_dir(out_dir)?;
     let mut outputs = Vec::new();
     let model_path = out_dir.join(MODEL_FILE);
     mesh.validate().map_err(|message| AssetError::InvalidMesh {
@@ -127,31 +183,14 @@ pub fn import_ycb(
         file: MODEL_FILE.to_string(),
         size: obj_text.len() as u64,
     });
-    if let Some(png) = &texture_png {
+    if let Some(png) = texture_png {
         cache::write_atomic(&out_dir.join(TEXTURE_FILE), png)?;
         outputs.push(OutputFile {
             file: TEXTURE_FILE.to_string(),
             size: png.len() as u64,
         });
     }
-    let manifest = Manifest {
-        format_version: FORMAT_VERSION,
-        entry,
-        options: options.clone(),
-        sources,
-        outputs,
-        rgba: if texture_png.is_some() {
-            [1.0; 4]
-        } else {
-            appearance.rgba
-        },
-        bbox_half_extents_m: half_extents,
-        vertex_count: mesh.positions.len(),
-        triangle_count: mesh.triangle_count(),
-    };
-    // The manifest goes last: its presence certifies the files before it.
-    cache::write_manifest(&manifest_path, &manifest)?;
-    Ok(asset_from(&manifest, &out_dir))
+    Ok(outputs)
 }
 
 /// Scan frame (z up) to body frame (y up): −90° about x, `(x, y, z) -> (x, z, −y)`, so
@@ -215,48 +254,20 @@ fn source_digest(manifest: &Manifest) -> String {
 /// The object's appearance. The MTL is the OBJ's first `mtllib`, or `textured.mtl` beside it when it names none.
 /// The material is the first `usemtl` one with a texture, else the first with a texture.
 fn appearance_of(obj_path: &Path, parsed: &ParsedObj) -> Result<Appearance, AssetError> {
-    if parsed.mtllibs.len() > 1 {
-        tracing::warn!("{}: only the first mtllib is used", obj_path.display());
-    }
-    let (mtl_path, materials) = match parsed.mtllibs.first() {
-        Some(Named { name, line }) => {
-            let path = obj::resolve_beside(obj_path, name);
-            match mtl::read(&path)? {
-                Some(materials) => (path, materials),
-                None => {
-                    return Err(AssetError::MtlNotFound {
-                        name: name.clone(),
-                        path,
-                        obj: obj_path.to_path_buf(),
-                        line: *line,
-                    })
-                }
-            }
-        }
-        None => {
-            let path = obj::resolve_beside(obj_path, "textured.mtl");
-            match mtl::read(&path)? {
-                Some(materials) => (path, materials),
-                None => {
-                    return Ok(Appearance {
-                        mtl: Some(path),
-                        texture: None,
-                        rgba: DEFAULT_GREY,
-                    })
-                }
-            }
+    let (mtl_path, materials) = match materials_of(obj_path, parsed)? {
+        (path, Some(materials)) => (path, materials),
+        (path, None) => {
+            return Ok(Appearance {
+                mtl: Some(path),
+                texture: None,
+                rgba: DEFAULT_GREY,
+            })
         }
     };
     let used: Vec<&Material> = parsed
         .materials
         .iter()
         .filter_map(|u| materials.iter().find(|m| m.name == u.name))
-        .collect();
-    let textured: Vec<&Material> = used
-        .iter()
-        .copied()
-        .chain(materials.iter())
-        .filter(|m| m.diffuse_map.is_some())
         .collect();
     if used.iter().filter(|m| m.diffuse_map.is_some()).count() > 1 {
         tracing::warn!(
@@ -270,30 +281,68 @@ fn appearance_of(obj_path: &Path, parsed: &ParsedObj) -> Result<Appearance, Asse
         .or(materials.first())
         .and_then(|m| m.diffuse)
         .map_or(DEFAULT_GREY, |[r, g, b]| [r, g, b, 1.0]);
-    let texture = match textured.first().and_then(|m| m.diffuse_map.as_ref()) {
-        Some(Named { name, line }) => {
-            let path = obj::resolve_beside(&mtl_path, name);
-            if !path.is_file() {
-                return Err(AssetError::TextureNotFound {
-                    name: name.clone(),
-                    path,
-                    mtl: mtl_path,
-                    line: *line,
-                });
-            }
-            Some(TextureSource {
-                path,
-                mtl: mtl_path.clone(),
-                line: *line,
-            })
-        }
-        None => None,
-    };
+    let texture = first_texture(&mtl_path, used.iter().copied().chain(materials.iter()))?;
     Ok(Appearance {
         mtl: Some(mtl_path),
         texture,
         rgba: kd,
     })
+}
+
+/// The MTL file consulted for the object and its materials: the OBJ's first `mtllib`
+/// (an error naming the OBJ line when that file is missing), or else `textured.mtl`
+/// beside the OBJ (no materials when that is missing too).
+fn materials_of(
+    obj_path: &Path,
+    parsed: &ParsedObj,
+) -> Result<(PathBuf, Option<Vec<Material>>), AssetError> {
+    if parsed.mtllibs.len() > 1 {
+        tracing::warn!("{}: only the first mtllib is used", obj_path.display());
+    }
+    match parsed.mtllibs.first() {
+        Some(Named { name, line }) => {
+            let path = obj::resolve_beside(obj_path, name);
+            match mtl::read(&path)? {
+                Some(materials) => Ok((path, Some(materials))),
+                None => Err(AssetError::MtlNotFound {
+                    name: name.clone(),
+                    path,
+                    obj: obj_path.to_path_buf(),
+                    line: *line,
+                }),
+            }
+        }
+        None => {
+            let path = obj::resolve_beside(obj_path, "textured.mtl");
+            let materials = mtl::read(&path)?;
+            Ok((path, materials))
+        }
+    }
+}
+
+/// The diffuse texture of the first of `candidates` that has one, resolved beside the
+/// MTL at `mtl_path`; an error naming the MTL line when that file is missing.
+fn first_texture<'a>(
+    mtl_path: &Path,
+    mut candidates: impl Iterator<Item = &'a Material>,
+) -> Result<Option<TextureSource>, AssetError> {
+    let Some(Named { name, line }) = candidates.find_map(|m| m.diffuse_map.as_ref()) else {
+        return Ok(None);
+    };
+    let path = obj::resolve_beside(mtl_path, name);
+    if !path.is_file() {
+        return Err(AssetError::TextureNotFound {
+            name: name.clone(),
+            path,
+            mtl: mtl_path.to_path_buf(),
+            line: *line,
+        });
+    }
+    Ok(Some(TextureSource {
+        path,
+        mtl: mtl_path.to_path_buf(),
+        line: *line,
+    }))
 }
 
 /// True when a JPEG's last scan (after its last start-of-scan marker, FF DA) is

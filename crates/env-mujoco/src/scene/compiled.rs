@@ -6,7 +6,7 @@ use std::path::Path;
 
 use mujoco_sys as sys;
 
-use super::{error_text, ERR_SIZE};
+use super::guard::{error_text, ERR_SIZE};
 use crate::chunks::{self, Chunk, MeshData};
 use crate::EnvError;
 
@@ -147,6 +147,21 @@ impl Compiled {
         pose: GeomPose,
         chunks: &[Chunk],
     ) -> Result<(), String> {
+        self.check_chunk_counts(chunks)?;
+        for (i, chunk) in chunks.iter().enumerate() {
+            self.check_chunk_mesh(i, chunk, whole)?;
+        }
+        for (i, chunk) in chunks.iter().enumerate() {
+            // SAFETY: there are chunks.len() meshes and geoms and mesh i matches chunk i
+            // (both checked above).
+            unsafe { self.write_chunk(i, chunk, whole, pose) };
+        }
+        self.write_chunk_body_frame(pose);
+        Ok(())
+    }
+
+    /// Checks that there is at least one chunk and one mesh and one geom per chunk.
+    fn check_chunk_counts(&self, chunks: &[Chunk]) -> Result<(), String> {
         let m = self.model();
         if chunks.is_empty() {
             return Err("no chunks".into());
@@ -159,87 +174,108 @@ impl Compiled {
                 m.ngeom
             ));
         }
+        Ok(())
+    }
+
+    /// Checks that compiled mesh `i` (which must exist) is `chunk` plus the
+    /// tetrahedron of [`chunks::TETRA_VERTICES`]: its vertex and face counts, its own
+    /// faces, and texture coordinates exactly when `whole` has them.
+    fn check_chunk_mesh(&self, i: usize, chunk: &Chunk, whole: &MeshData) -> Result<(), String> {
         let extra = chunks::TETRA_VERTICES.len();
-        for (i, chunk) in chunks.iter().enumerate() {
-            let compiled = self.mesh(i).expect("i < nmesh");
-            let own = chunk.faces.len();
-            if compiled.vert.len() != chunk.vertices.len() + extra
-                || compiled.face.len() != own + extra
-                || compiled.face[..own] != chunk.faces[..]
-                || compiled.texcoord.is_some() != whole.texcoord.is_some()
-            {
-                return Err(format!(
-                    "chunk {i}: MuJoCo compiled {} vertices and {} faces (expected {} and {}, \
-                     the same faces, texture coordinates {})",
-                    compiled.vert.len(),
-                    compiled.face.len(),
-                    chunk.vertices.len() + extra,
-                    own + extra,
-                    if whole.texcoord.is_some() {
-                        "present"
-                    } else {
-                        "absent"
-                    }
-                ));
-            }
+        let compiled = self.mesh(i).expect("i < nmesh");
+        let own = chunk.faces.len();
+        if compiled.vert.len() != chunk.vertices.len() + extra
+            || compiled.face.len() != own + extra
+            || compiled.face[..own] != chunk.faces[..]
+            || compiled.texcoord.is_some() != whole.texcoord.is_some()
+        {
+            return Err(format!(
+                "chunk {i}: MuJoCo compiled {} vertices and {} faces (expected {} and {}, \
+                 the same faces, texture coordinates {})",
+                compiled.vert.len(),
+                compiled.face.len(),
+                chunk.vertices.len() + extra,
+                own + extra,
+                if whole.texcoord.is_some() {
+                    "present"
+                } else {
+                    "absent"
+                }
+            ));
         }
-        let m = self.0;
-        for (i, chunk) in chunks.iter().enumerate() {
-            // SAFETY: m is valid and exclusively borrowed through &mut self; i < nmesh =
-            // ngeom (checked); the mesh's vertex range has chunk.vertices.len() + extra
-            // entries (checked above) in mesh_vert, mesh_normal and, when present,
-            // mesh_texcoord, and its face range own + extra faces of 3 ints;
-            // geom_pos/geom_quat hold 3 and 4 doubles and geom_sameframe one byte per
-            // geom; geom_bodyid is a body id < nbody with 3 + 4 doubles in
-            // body_ipos/body_iquat.
-            unsafe {
-                let m = &mut *m;
-                let vadr = *m.mesh_vertadr.add(i) as usize;
-                let tadr = *m.mesh_texcoordadr.add(i);
-                let fadr = *m.mesh_faceadr.add(i) as usize;
-                // The tetrahedron's faces become degenerate (all on the chunk's first
-                // vertex, so they cover no pixel) and its vertices copies of that one.
-                for f in chunk.faces.len()..chunk.faces.len() + extra {
-                    for a in 0..3 {
-                        *m.mesh_face.add(3 * (fadr + f) + a) = 0;
-                    }
-                }
-                let first = chunk.vertices[0];
-                let all = chunk
-                    .vertices
-                    .iter()
-                    .copied()
-                    .chain(std::iter::repeat_n(first, extra));
-                for (j, v) in all.enumerate() {
-                    let v = v as usize;
-                    for a in 0..3 {
-                        *m.mesh_vert.add(3 * (vadr + j) + a) = whole.vert[v][a];
-                        *m.mesh_normal.add(3 * (vadr + j) + a) = whole.normal[v][a];
-                    }
-                    if let (Some(tex), true) = (&whole.texcoord, tadr >= 0) {
-                        for (a, &t) in tex[v].iter().enumerate() {
-                            *m.mesh_texcoord.add(2 * (tadr as usize + j) + a) = t;
-                        }
-                    }
-                }
-                for a in 0..3 {
-                    *m.geom_pos.add(3 * i + a) = pose.pos[a];
-                }
-                for a in 0..4 {
-                    *m.geom_quat.add(4 * i + a) = pose.quat[a];
-                }
-                // Kinematics must place every chunk exactly as it placed the whole
-                // mesh, with the same arithmetic: when the whole mesh's geom copied its
-                // body's inertial frame, the chunks do too, from that frame's values
-                // (written below; the chunks share the whole mesh's body).
-                *m.geom_sameframe.add(i) = pose.sameframe;
-            }
-        }
-        // SAFETY: m is valid and exclusively borrowed; there is at least one chunk geom
-        // (checked: ngeom = chunks.len() > 0), geom_bodyid holds a body id < nbody, and body_ipos/body_iquat hold
-        // 3 and 4 doubles per body.
+        Ok(())
+    }
+
+    /// Writes chunk `chunk`'s vertices, normals and texture coordinates from `whole`
+    /// into mesh `i`, makes the mesh's tetrahedron degenerate, and gives geom `i` the
+    /// whole mesh's geom pose.
+    ///
+    /// # Safety
+    ///
+    /// Mesh and geom `i` must exist, and mesh `i` must have passed
+    /// [`Self::check_chunk_mesh`] for `chunk` and `whole`.
+    unsafe fn write_chunk(&mut self, i: usize, chunk: &Chunk, whole: &MeshData, pose: GeomPose) {
+        let extra = chunks::TETRA_VERTICES.len();
+        // SAFETY: the model is valid and exclusively borrowed through &mut self; i <
+        // nmesh = ngeom (caller); the mesh's vertex range has chunk.vertices.len() +
+        // extra entries (caller) in mesh_vert, mesh_normal and, when present,
+        // mesh_texcoord, and its face range own + extra faces of 3 ints;
+        // geom_pos/geom_quat hold 3 and 4 doubles and geom_sameframe one byte per geom.
         unsafe {
-            let m = &mut *m;
+            let m = &mut *self.0;
+            let vadr = *m.mesh_vertadr.add(i) as usize;
+            let tadr = *m.mesh_texcoordadr.add(i);
+            let fadr = *m.mesh_faceadr.add(i) as usize;
+            // The tetrahedron's faces become degenerate (all on the chunk's first
+            // vertex, so they cover no pixel) and its vertices copies of that one.
+            for f in chunk.faces.len()..chunk.faces.len() + extra {
+                for a in 0..3 {
+                    *m.mesh_face.add(3 * (fadr + f) + a) = 0;
+                }
+            }
+            let first = chunk.vertices[0];
+            let all = chunk
+                .vertices
+                .iter()
+                .copied()
+                .chain(std::iter::repeat_n(first, extra));
+            for (j, v) in all.enumerate() {
+                let v = v as usize;
+                for a in 0..3 {
+                    *m.mesh_vert.add(3 * (vadr + j) + a) = whole.vert[v][a];
+                    *m.mesh_normal.add(3 * (vadr + j) + a) = whole.normal[v][a];
+                }
+                if let (Some(tex), true) = (&whole.texcoord, tadr >= 0) {
+                    for (a, &t) in tex[v].iter().enumerate() {
+                        *m.mesh_texcoord.add(2 * (tadr as usize + j) + a) = t;
+                    }
+                }
+            }
+            for a in 0..3 {
+                *m.geom_pos.add(3 * i + a) = pose.pos[a];
+            }
+            for a in 0..4 {
+                *m.geom_quat.add(4 * i + a) = pose.quat[a];
+            }
+            // Kinematics must place every chunk exactly as it placed the whole
+            // mesh, with the same arithmetic: when the whole mesh's geom copied its
+            // body's inertial frame, the chunks do too, from that frame's values
+            // (written by `write_chunk_body_frame`; the chunks share the whole mesh's
+            // body).
+            *m.geom_sameframe.add(i) = pose.sameframe;
+        }
+    }
+
+    /// Gives the chunks' body (the body of geom 0) the inertial frame of the whole
+    /// mesh's body.
+    fn write_chunk_body_frame(&mut self, pose: GeomPose) {
+        let m = self.model();
+        assert!(m.ngeom > 0, "a chunked model has chunk geoms");
+        // SAFETY: the model is valid and exclusively borrowed through &mut self; there
+        // is at least one geom (asserted), geom_bodyid holds a body id < nbody, and
+        // body_ipos/body_iquat hold 3 and 4 doubles per body.
+        unsafe {
+            let m = &mut *self.0;
             let body = *m.geom_bodyid as usize;
             for a in 0..3 {
                 *m.body_ipos.add(3 * body + a) = pose.body_ipos[a];
@@ -248,6 +284,5 @@ impl Compiled {
                 *m.body_iquat.add(4 * body + a) = pose.body_iquat[a];
             }
         }
-        Ok(())
     }
 }

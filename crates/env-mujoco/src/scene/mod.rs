@@ -1,7 +1,7 @@
 //! One compiled MuJoCo scene: a single object on a mocap body plus the agent's mocap
 //! body carrying the cameras, with its render state (MUJOCO.md sections 4 and 5).
 
-use std::ffi::{c_char, c_int, CStr, CString};
+use std::ffi::{c_int, CString};
 use std::path::Path;
 
 use mujoco_sys as sys;
@@ -9,84 +9,22 @@ use mujoco_sys as sys;
 use crate::chunks::{Chunk, Frustum, MeshData};
 
 mod compiled;
+mod guard;
 mod xml;
 
 use crate::{EnvError, SensorSpec};
 pub(crate) use compiled::{Compiled, GeomPose};
+use guard::{
+    guarded, tbs_kinematics, tbs_make_context, tbs_make_data, tbs_make_scene, tbs_render_camera,
+    tbs_update_scene,
+};
 pub(crate) use xml::scene_xml;
-
-unsafe extern "C" {
-    fn tbs_make_data(
-        m: *const sys::mjModel,
-        out: *mut *mut sys::mjData,
-        err: *mut c_char,
-        size: c_int,
-    ) -> c_int;
-    fn tbs_make_scene(
-        m: *const sys::mjModel,
-        scn: *mut sys::mjvScene,
-        maxgeom: c_int,
-        err: *mut c_char,
-        size: c_int,
-    ) -> c_int;
-    fn tbs_make_context(
-        m: *const sys::mjModel,
-        con: *mut sys::mjrContext,
-        fontscale: c_int,
-        err: *mut c_char,
-        size: c_int,
-    ) -> c_int;
-    fn tbs_kinematics(
-        m: *const sys::mjModel,
-        d: *mut sys::mjData,
-        err: *mut c_char,
-        size: c_int,
-    ) -> c_int;
-    #[allow(clippy::too_many_arguments)]
-    fn tbs_update_scene(
-        m: *const sys::mjModel,
-        d: *mut sys::mjData,
-        opt: *const sys::mjvOption,
-        pert: *const sys::mjvPerturb,
-        cam: *mut sys::mjvCamera,
-        scn: *mut sys::mjvScene,
-        err: *mut c_char,
-        size: c_int,
-    ) -> c_int;
-    #[allow(clippy::too_many_arguments)]
-    fn tbs_render_camera(
-        m: *const sys::mjModel,
-        d: *mut sys::mjData,
-        opt: *const sys::mjvOption,
-        pert: *const sys::mjvPerturb,
-        cam: *mut sys::mjvCamera,
-        scn: *mut sys::mjvScene,
-        con: *const sys::mjrContext,
-        update_scene: c_int,
-        width: c_int,
-        height: c_int,
-        rgb: *mut u8,
-        depth: *mut f32,
-        err: *mut c_char,
-        size: c_int,
-    ) -> c_int;
-}
-
-pub(super) const ERR_SIZE: usize = 1024;
 
 /// Slack added to a sensor's `max_depth_m` before chunks beyond it are left out: far
 /// above the depth buffer's resolution at the patch's working depths (well under a
 /// micrometre at 5 cm), so a left-out chunk's pixels would all have read deeper than
 /// `max_depth_m`.
 pub(crate) const MAX_DEPTH_MARGIN_M: f64 = 0.001;
-
-pub(super) fn error_text(buf: &[c_char]) -> String {
-    // SAFETY: the buffer is zero-initialised and MuJoCo/snprintf write a terminated string.
-    unsafe { CStr::from_ptr(buf.as_ptr()) }
-        .to_string_lossy()
-        .trim()
-        .to_owned()
-}
 
 /// Owned MuJoCo handles for one compiled scene. Freed in `Drop`; the GL context that
 /// created `context` must be current then (the environment guarantees it).
@@ -118,6 +56,17 @@ struct Culling {
     offered: u64,
     /// The scene's geoms after the step's `mjv_updateScene`, before culling.
     saved: Vec<sys::mjvGeom>,
+}
+
+/// Raw pointers to a scene's model, data, option, perturbation, camera and scene, in
+/// the order the guard's view entry points take them (see [`LoadedScene::view_handles`]).
+struct ViewHandles {
+    m: *const sys::mjModel,
+    d: *mut sys::mjData,
+    opt: *const sys::mjvOption,
+    pert: *const sys::mjvPerturb,
+    cam: *mut sys::mjvCamera,
+    scn: *mut sys::mjvScene,
 }
 
 impl std::fmt::Debug for LoadedScene {
@@ -170,19 +119,19 @@ impl LoadedScene {
         Self::from_model(compiled, xml_path, camera_count, None)
     }
 
+    /// Gives `compiled` (compiled from `xml_path`) its data and render state, and finds
+    /// its two mocap bodies; `culling` is for a chunked scene.
     fn from_model(
         compiled: Compiled,
         xml_path: &Path,
         camera_count: usize,
         culling: Option<Culling>,
     ) -> Result<Self, EnvError> {
-        let mut err = [0 as c_char; ERR_SIZE];
-        let model = compiled.into_raw();
         let mut scene = LoadedScene {
-            model,
+            model: compiled.into_raw(),
             data: std::ptr::null_mut(),
             // SAFETY: these are plain C structs for which all-zero is a valid state;
-            // each is initialised by its mj*_default* function below.
+            // each is initialised by its mj*_default* function in `make_render_state`.
             scene: Box::new(unsafe { std::mem::zeroed() }),
             context: Box::new(unsafe { std::mem::zeroed() }),
             option: Box::new(unsafe { std::mem::zeroed() }),
@@ -192,8 +141,25 @@ impl LoadedScene {
             object_mocap: 0,
             culling,
         };
-        // SAFETY: model is non-null and owned by `scene`, which frees it on error paths.
-        let m = unsafe { &*model };
+        scene.check_counts(xml_path, camera_count)?;
+        scene.agent_mocap = scene.mocap_id("agent", xml_path)?;
+        scene.object_mocap = scene.mocap_id("object", xml_path)?;
+        scene.make_data()?;
+        scene.make_render_state()?;
+        scene.camera.type_ = sys::mjtCamera::mjCAMERA_FIXED as c_int;
+        Ok(scene)
+    }
+
+    /// The compiled model.
+    fn model(&self) -> &sys::mjModel {
+        // SAFETY: model is non-null and owned by `self`, which frees it only on drop.
+        unsafe { &*self.model }
+    }
+
+    /// Checks that the model has `camera_count` cameras and two mocap bodies (the
+    /// agent's and the object's).
+    fn check_counts(&self, xml_path: &Path, camera_count: usize) -> Result<(), EnvError> {
+        let m = self.model();
         if m.ncam as usize != camera_count || m.nmocap != 2 {
             return Err(EnvError::Scene {
                 path: xml_path.to_owned(),
@@ -203,80 +169,84 @@ impl LoadedScene {
                 ),
             });
         }
-        let body_id = |name: &str| -> Result<usize, EnvError> {
-            let c = CString::new(name).expect("static name");
-            // SAFETY: model is valid; mj_name2id only reads names.
-            let id =
-                unsafe { sys::mj_name2id(model, sys::mjtObj::mjOBJ_BODY as c_int, c.as_ptr()) };
-            // SAFETY: body_mocapid has nbody entries and id < nbody when >= 0.
-            let mocap = if id >= 0 {
-                unsafe { *m.body_mocapid.add(id as usize) }
-            } else {
-                -1
-            };
-            usize::try_from(mocap).map_err(|_| EnvError::Scene {
-                path: xml_path.to_owned(),
-                message: format!("body '{name}' is missing or not a mocap body"),
-            })
+        Ok(())
+    }
+
+    /// The mocap index of body `name`; an error naming it when the model has no such
+    /// body or it is not a mocap body.
+    fn mocap_id(&self, name: &str, xml_path: &Path) -> Result<usize, EnvError> {
+        let m = self.model();
+        let c = CString::new(name).expect("static name");
+        // SAFETY: model is valid; mj_name2id only reads names.
+        let id = unsafe { sys::mj_name2id(m, sys::mjtObj::mjOBJ_BODY as c_int, c.as_ptr()) };
+        // SAFETY: body_mocapid has nbody entries and id < nbody when >= 0.
+        let mocap = if id >= 0 {
+            unsafe { *m.body_mocapid.add(id as usize) }
+        } else {
+            -1
         };
-        scene.agent_mocap = body_id("agent")?;
-        scene.object_mocap = body_id("object")?;
-        // SAFETY: model is valid; the guard turns MuJoCo errors into a return code.
-        if unsafe { tbs_make_data(model, &mut scene.data, err.as_mut_ptr(), ERR_SIZE as c_int) }
-            == 0
-            || scene.data.is_null()
-        {
-            return Err(EnvError::MuJoCo(format!(
-                "mj_makeData: {}",
-                error_text(&err)
-            )));
-        }
-        // SAFETY: the structs are boxed (stable addresses) and initialised by MuJoCo's
-        // default functions before use; model is valid; a GL context is current (caller).
+        usize::try_from(mocap).map_err(|_| EnvError::Scene {
+            path: xml_path.to_owned(),
+            message: format!("body '{name}' is missing or not a mocap body"),
+        })
+    }
+
+    /// Creates the model's `mjData`.
+    fn make_data(&mut self) -> Result<(), EnvError> {
+        guarded("mj_makeData", |err, size| {
+            // SAFETY: model is valid; the guard turns MuJoCo errors into a return code.
+            let ok = unsafe { tbs_make_data(self.model, &mut self.data, err, size) };
+            ok != 0 && !self.data.is_null()
+        })
+    }
+
+    /// Sets the option, perturbation, camera, scene and render context to MuJoCo's
+    /// defaults, then makes the scene and the render context and selects the offscreen
+    /// framebuffer. A GL context must be current on this thread.
+    fn make_render_state(&mut self) -> Result<(), EnvError> {
+        // SAFETY: the structs are boxed (stable addresses) and the default functions
+        // initialise them before any other use.
         unsafe {
-            sys::mjv_defaultOption(&mut *scene.option);
-            sys::mjv_defaultPerturb(&mut *scene.perturb);
-            sys::mjv_defaultCamera(&mut *scene.camera);
-            sys::mjv_defaultScene(&mut *scene.scene);
-            sys::mjr_defaultContext(&mut *scene.context);
-            if tbs_make_scene(
-                model,
-                &mut *scene.scene,
-                100.max(m.ngeom + 16),
-                err.as_mut_ptr(),
-                ERR_SIZE as c_int,
-            ) == 0
-            {
-                return Err(EnvError::MuJoCo(format!(
-                    "mjv_makeScene: {}",
-                    error_text(&err)
-                )));
-            }
-            if tbs_make_context(
-                model,
-                &mut *scene.context,
-                sys::mjtFontScale::mjFONTSCALE_100 as c_int,
-                err.as_mut_ptr(),
-                ERR_SIZE as c_int,
-            ) == 0
-            {
-                return Err(EnvError::MuJoCo(format!(
-                    "mjr_makeContext: {}",
-                    error_text(&err)
-                )));
-            }
+            sys::mjv_defaultOption(&mut *self.option);
+            sys::mjv_defaultPerturb(&mut *self.perturb);
+            sys::mjv_defaultCamera(&mut *self.camera);
+            sys::mjv_defaultScene(&mut *self.scene);
+            sys::mjr_defaultContext(&mut *self.context);
+        }
+        let maxgeom = 100.max(self.model().ngeom + 16);
+        guarded("mjv_makeScene", |err, size| {
+            // SAFETY: model is valid; the scene is boxed and was initialised above.
+            let ok = unsafe { tbs_make_scene(self.model, &mut *self.scene, maxgeom, err, size) };
+            ok != 0
+        })?;
+        guarded("mjr_makeContext", |err, size| {
+            let fontscale = sys::mjtFontScale::mjFONTSCALE_100 as c_int;
+            // SAFETY: model is valid; the context is boxed and was initialised above; a
+            // GL context is current (caller).
+            let ok =
+                unsafe { tbs_make_context(self.model, &mut *self.context, fontscale, err, size) };
+            ok != 0
+        })?;
+        self.select_offscreen();
+        if self.context.currentBuffer != sys::mjtFramebuffer::mjFB_OFFSCREEN as c_int {
+            return Err(EnvError::MuJoCo(
+                "the offscreen framebuffer could not be selected".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Binds this scene's offscreen framebuffer. Its GL context must be current.
+    fn select_offscreen(&mut self) {
+        // SAFETY: the render context belongs to this scene and was made in the GL
+        // context the caller made current; mjr_setBuffer only binds its offscreen
+        // framebuffer.
+        unsafe {
             sys::mjr_setBuffer(
                 sys::mjtFramebuffer::mjFB_OFFSCREEN as c_int,
-                &mut *scene.context,
+                &mut *self.context,
             );
-            if scene.context.currentBuffer != sys::mjtFramebuffer::mjFB_OFFSCREEN as c_int {
-                return Err(EnvError::MuJoCo(
-                    "the offscreen framebuffer could not be selected".into(),
-                ));
-            }
         }
-        scene.camera.type_ = sys::mjtCamera::mjCAMERA_FIXED as c_int;
-        Ok(scene)
     }
 
     fn write_mocap(&mut self, index: usize, position: [f64; 3], quat_wxyz: [f64; 4]) {
@@ -299,17 +269,11 @@ impl LoadedScene {
 
     /// Runs kinematics so that camera poses follow the mocap bodies.
     pub(crate) fn forward(&mut self) -> Result<(), EnvError> {
-        let mut err = [0 as c_char; ERR_SIZE];
-        // SAFETY: model and data are valid and belong together.
-        if unsafe { tbs_kinematics(self.model, self.data, err.as_mut_ptr(), ERR_SIZE as c_int) }
-            == 0
-        {
-            return Err(EnvError::MuJoCo(format!(
-                "mj_kinematics: {}",
-                error_text(&err)
-            )));
-        }
-        Ok(())
+        guarded("mj_kinematics", |err, size| {
+            // SAFETY: model and data are valid and belong together.
+            let ok = unsafe { tbs_kinematics(self.model, self.data, err, size) };
+            ok != 0
+        })
     }
 
     /// The world pose of camera `index` as MuJoCo computed it: position and row-major
@@ -347,73 +311,65 @@ impl LoadedScene {
             // The bound framebuffer is GL state shared by every scene in this context:
             // after another scene was loaded or rendered, this scene's first render would
             // draw into that scene's buffer and read back stale pixels from its own.
-            // SAFETY: the context belongs to this scene and was made current by the
-            // caller; mjr_setBuffer only binds its offscreen framebuffer.
-            unsafe {
-                sys::mjr_setBuffer(
-                    sys::mjtFramebuffer::mjFB_OFFSCREEN as c_int,
-                    &mut *self.context,
-                );
-            }
+            self.select_offscreen();
         }
-        let mut err = [0 as c_char; ERR_SIZE];
         let mut update_scene = update_scene;
         if self.culling.is_some() {
             if update_scene {
-                // SAFETY: as for tbs_render_camera below.
-                let ok = unsafe {
-                    tbs_update_scene(
-                        self.model,
-                        self.data,
-                        &*self.option,
-                        &*self.perturb,
-                        &mut *self.camera,
-                        &mut *self.scene,
-                        err.as_mut_ptr(),
-                        ERR_SIZE as c_int,
-                    )
-                };
-                if ok == 0 {
-                    return Err(EnvError::MuJoCo(format!(
-                        "mjv_updateScene: {}",
-                        error_text(&err)
-                    )));
-                }
-                let scn = &*self.scene;
-                let culling = self.culling.as_mut().expect("checked");
-                culling.saved.clear();
-                // SAFETY: mjv_updateScene filled geoms[0..ngeom] (ngeom <= maxgeom).
-                culling.saved.extend_from_slice(unsafe {
-                    std::slice::from_raw_parts(scn.geoms, scn.ngeom.max(0) as usize)
-                });
+                self.update_and_save_geoms()?;
                 update_scene = false;
             }
             self.cull_for_camera(index, width as f64 / height as f64, sensor.max_depth_m);
         }
-        // SAFETY: all handles are valid and belong to this scene, the buffers are large
-        // enough for the viewport (asserted), the viewport fits the offscreen buffer
-        // (sized from the same sensor list), and the caller made the GL context current.
-        let ok = unsafe {
-            tbs_render_camera(
-                self.model,
-                self.data,
-                &*self.option,
-                &*self.perturb,
-                &mut *self.camera,
-                &mut *self.scene,
-                &*self.context,
-                c_int::from(update_scene),
-                width as c_int,
-                height as c_int,
-                rgb.as_mut_ptr(),
-                depth.as_mut_ptr(),
-                err.as_mut_ptr(),
-                ERR_SIZE as c_int,
-            )
-        };
-        if ok == 0 {
-            return Err(EnvError::MuJoCo(format!("render: {}", error_text(&err))));
+        let v = self.view_handles();
+        let con: *const sys::mjrContext = &*self.context;
+        let (w, h, update) = (width as c_int, height as c_int, c_int::from(update_scene));
+        let (rgb, depth) = (rgb.as_mut_ptr(), depth.as_mut_ptr());
+        guarded("render", |err, size| {
+            // SAFETY: all handles are valid and belong to this scene, the buffers are
+            // large enough for the viewport (asserted), the viewport fits the offscreen
+            // buffer (sized from the same sensor list), and the caller made the GL
+            // context current.
+            let ok = unsafe {
+                tbs_render_camera(
+                    v.m, v.d, v.opt, v.pert, v.cam, v.scn, con, update, w, h, rgb, depth, err, size,
+                )
+            };
+            ok != 0
+        })
+    }
+
+    /// The handles a scene update reads and writes, for the guard's entry points.
+    fn view_handles(&mut self) -> ViewHandles {
+        ViewHandles {
+            m: self.model,
+            d: self.data,
+            opt: &*self.option,
+            pert: &*self.perturb,
+            cam: &mut *self.camera,
+            scn: &mut *self.scene,
         }
+    }
+
+    /// For a chunked scene at a step's first render: runs `mjv_updateScene` and saves the
+    /// geoms it made, before culling; [`Self::cull_for_camera`] then puts back each
+    /// camera's share of them.
+    fn update_and_save_geoms(&mut self) -> Result<(), EnvError> {
+        let v = self.view_handles();
+        guarded("mjv_updateScene", |err, size| {
+            // SAFETY: all handles are valid and belong to this scene (option, perturbation,
+            // camera and scene boxed and initialised at load), and the caller made the GL
+            // context current.
+            let ok = unsafe { tbs_update_scene(v.m, v.d, v.opt, v.pert, v.cam, v.scn, err, size) };
+            ok != 0
+        })?;
+        let scn = &*self.scene;
+        let culling = self.culling.as_mut().expect("a chunked scene");
+        culling.saved.clear();
+        // SAFETY: mjv_updateScene filled geoms[0..ngeom] (ngeom <= maxgeom).
+        culling.saved.extend_from_slice(unsafe {
+            std::slice::from_raw_parts(scn.geoms, scn.ngeom.max(0) as usize)
+        });
         Ok(())
     }
 
@@ -489,8 +445,7 @@ impl LoadedScene {
 
     /// `(znear, zfar)` in metres: `vis.map.{znear,zfar} * stat.extent`.
     pub(crate) fn clip_planes_m(&self) -> (f64, f64) {
-        // SAFETY: model is valid.
-        let m = unsafe { &*self.model };
+        let m = self.model();
         let extent = m.stat.extent;
         (
             f64::from(m.vis.map.znear) * extent,

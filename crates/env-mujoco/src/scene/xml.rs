@@ -34,8 +34,26 @@ pub(crate) fn scene_xml(
     asset: &ObjectAsset,
     chunks: Option<&[PathBuf]>,
 ) -> String {
-    let (offwidth, offheight) = config.offscreen_size();
+    let mesh_files: Vec<&Path> = match chunks {
+        Some(files) => files.iter().map(PathBuf::as_path).collect(),
+        None => vec![asset.mesh_obj.as_path()],
+    };
+    let chunked = chunks.is_some();
     let mut xml = String::new();
+    write_head(&mut xml, config, &asset.name);
+    write_assets(&mut xml, asset, &mesh_files, chunked);
+    xml.push_str("  <worldbody>\n");
+    write_light(&mut xml, config);
+    write_object_body(&mut xml, mesh_files.len(), chunked);
+    write_agent_body(&mut xml, config);
+    xml.push_str("  </worldbody>\n</mujoco>\n");
+    xml
+}
+
+/// The model's head up to the opening `<asset>`: compiler, statistic and the visual
+/// options (offscreen size, clip planes, headlight).
+fn write_head(xml: &mut String, config: &EnvConfig, name: &str) {
+    let (offwidth, offheight) = config.offscreen_size();
     let l = &config.lighting;
     let _ = write!(
         xml,
@@ -50,21 +68,21 @@ pub(crate) fn scene_xml(
   </visual>
   <asset>
 "#,
-        name = asset.name,
         znear = config.znear_m,
         zfar = config.zfar_m,
         a = l.headlight_ambient,
         d = l.headlight_diffuse,
     );
-    let mesh_files: Vec<&Path> = match chunks {
-        Some(files) => files.iter().map(PathBuf::as_path).collect(),
-        None => vec![asset.mesh_obj.as_path()],
-    };
+}
+
+/// The asset entries and the closing `</asset>`: one mesh per file of `mesh_files`,
+/// the texture if `asset` has one, and the object's material.
+fn write_assets(xml: &mut String, asset: &ObjectAsset, mesh_files: &[&Path], chunked: bool) {
     for (i, file) in mesh_files.iter().enumerate() {
         let _ = writeln!(
             xml,
             r#"    <mesh name="{}" file="{}"/>"#,
-            mesh_name(i, chunks.is_some()),
+            mesh_name(i, chunked),
             xml_escape(file)
         );
     }
@@ -85,8 +103,12 @@ pub(crate) fn scene_xml(
             );
         }
     }
-    xml.push_str("  </asset>\n  <worldbody>\n");
-    if let Some(light) = &l.directional_light {
+    xml.push_str("  </asset>\n");
+}
+
+/// The configured directional light, if any.
+fn write_light(xml: &mut String, config: &EnvConfig) {
+    if let Some(light) = &config.lighting.directional_light {
         let _ = writeln!(
             xml,
             r#"    <light directional="true" pos="{} {} {}" dir="{} {} {}" diffuse="{d} {d} {d}" specular="{s} {s} {s}" castshadow="false"/>"#,
@@ -100,15 +122,24 @@ pub(crate) fn scene_xml(
             s = light.specular,
         );
     }
+}
+
+/// The object's mocap body with one mesh geom per mesh asset.
+fn write_object_body(xml: &mut String, mesh_count: usize, chunked: bool) {
     xml.push_str("    <body name=\"object\" mocap=\"true\">\n");
-    for i in 0..mesh_files.len() {
+    for i in 0..mesh_count {
         let _ = writeln!(
             xml,
             r#"      <geom type="mesh" mesh="{}" material="object" contype="0" conaffinity="0"/>"#,
-            mesh_name(i, chunks.is_some())
+            mesh_name(i, chunked)
         );
     }
-    xml.push_str("    </body>\n    <body name=\"agent\" mocap=\"true\">\n");
+    xml.push_str("    </body>\n");
+}
+
+/// The agent's mocap body with one camera per sensor, in the configured order.
+fn write_agent_body(xml: &mut String, config: &EnvConfig) {
+    xml.push_str("    <body name=\"agent\" mocap=\"true\">\n");
     for sensor in &config.sensors {
         let [x, y, z] = sensor.offset_m;
         let _ = writeln!(
@@ -118,6 +149,5 @@ pub(crate) fn scene_xml(
             sensor.fovy_deg()
         );
     }
-    xml.push_str("    </body>\n  </worldbody>\n</mujoco>\n");
-    xml
+    xml.push_str("    </body>\n");
 }
