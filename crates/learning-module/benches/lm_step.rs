@@ -20,7 +20,7 @@ use std::time::Instant;
 
 use cmp_messages::State;
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
-use learning_module::{EvidenceThreshold, HypothesesUpdater, LearningModule, LmConfig, ModelStore};
+use learning_module::{LearningModule, ModelStore};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use support::bench_memory::WARM_UP_STEPS;
@@ -37,21 +37,8 @@ fn states(cloud: &[SurfacePoint], rng: &mut ChaCha8Rng) -> Vec<State> {
     bench_memory::noisy_walk(cloud, bench_memory::EPISODE_STEPS, rng)
 }
 
-/// The paper default, or Monty HEAD's burst sampling (4.6) with "all".
-fn config(burst: bool) -> LmConfig {
-    if burst {
-        LmConfig {
-            hypotheses_updater: HypothesesUpdater::BurstSampling,
-            evidence_threshold_config: EvidenceThreshold::All,
-            ..LmConfig::default()
-        }
-    } else {
-        LmConfig::default()
-    }
-}
-
 fn warmed_up(store: &Arc<ModelStore>, states: &[State], burst: bool) -> LearningModule {
-    let mut lm = LearningModule::new(config(burst), store.clone()).unwrap();
+    let mut lm = LearningModule::new(bench_memory::lm_config(burst), store.clone()).unwrap();
     for s in &states[..WARM_UP_STEPS] {
         lm.step(s).unwrap();
     }

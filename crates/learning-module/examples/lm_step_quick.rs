@@ -16,9 +16,7 @@ mod support;
 use std::sync::Arc;
 use std::time::Instant;
 
-use learning_module::{
-    EvidenceThreshold, HypothesesUpdater, LearningModule, LmConfig, ModelStore, StepResult,
-};
+use learning_module::{LearningModule, ModelStore, StepResult};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use support::*;
@@ -50,25 +48,13 @@ impl Fnv {
     }
 }
 
-fn config(burst: bool) -> LmConfig {
-    if burst {
-        LmConfig {
-            hypotheses_updater: HypothesesUpdater::BurstSampling,
-            evidence_threshold_config: EvidenceThreshold::All,
-            ..LmConfig::default()
-        }
-    } else {
-        LmConfig::default()
-    }
-}
-
 fn run(store: &Arc<ModelStore>, states: &[cmp_messages::State], burst: bool, threads: usize) {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .unwrap();
     pool.install(|| {
-        let mut lm = LearningModule::new(config(burst), store.clone()).unwrap();
+        let mut lm = LearningModule::new(bench_memory::lm_config(burst), store.clone()).unwrap();
         let mut fnv = Fnv(0xcbf2_9ce4_8422_2325);
         let mut ms = Vec::new();
         let mut cpu_start = None;

@@ -23,19 +23,11 @@ use std::time::Instant;
 use cmp_messages::geometry::sample_uniform_rotation;
 use cmp_messages::State;
 use learning_module::voting::{VotingConfig, VotingLms};
-use learning_module::{EvidenceThreshold, HypothesesUpdater, LearningModule, LmConfig, ModelStore};
+use learning_module::{LearningModule, ModelStore};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use support::bench_memory::WARM_UP_STEPS;
 use support::{bench_memory, noisy_surface_walk, SurfacePoint};
-
-fn config() -> LmConfig {
-    LmConfig {
-        hypotheses_updater: HypothesesUpdater::BurstSampling,
-        evidence_threshold_config: EvidenceThreshold::All,
-        ..LmConfig::default()
-    }
-}
 
 /// `lms` walks of `steps` noisy States over `cloud` at one rotation, LM `i` from its own
 /// seeded start.
@@ -70,7 +62,10 @@ fn run(store: &Arc<ModelStore>, walks: &[Vec<State>], threads: usize) {
         .expect("a thread pool");
     pool.install(|| {
         let lms = (0..n)
-            .map(|_| LearningModule::new(config(), store.clone()).expect("a valid LM config"))
+            .map(|_| {
+                LearningModule::new(bench_memory::lm_config(true), store.clone())
+                    .expect("a valid LM config")
+            })
             .collect();
         let mut voting = VotingLms::new(lms, VotingConfig::default()).expect("all-to-all voting");
         let mut ms = Vec::new();

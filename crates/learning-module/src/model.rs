@@ -411,21 +411,23 @@ mod tests {
             )
         }));
         let model = ObjectModel::from_points("cloud", Vec3::zeros(), &pts);
+        let query = |rng: &mut ChaCha8Rng| [0, 1, 2].map(|_| rng.gen_range(-0.06..0.06));
+        // Every stored point's squared distance to `q`, ascending.
+        let brute_force = |q: &[f64; 3]| {
+            let mut d: Vec<f64> = model
+                .locations()
+                .iter()
+                .map(|p| distance_sq(p, q))
+                .collect();
+            d.sort_by(f64::total_cmp);
+            d
+        };
         for _ in 0..200 {
-            let q = [
-                rng.gen_range(-0.06..0.06),
-                rng.gen_range(-0.06..0.06),
-                rng.gen_range(-0.06..0.06),
-            ];
+            let q = query(&mut rng);
             for k in [1, 10, 25] {
                 let mut got: Vec<f64> = model.nearest(&q, k).map(|(_, d)| d).collect();
                 got.sort_by(f64::total_cmp);
-                let mut brute: Vec<f64> = model
-                    .locations()
-                    .iter()
-                    .map(|p| distance_sq(p, &q))
-                    .collect();
-                brute.sort_by(f64::total_cmp);
+                let brute = brute_force(&q);
                 assert_eq!(got.len(), k);
                 // The same distances (so the same set up to ties), bit for bit.
                 assert_eq!(got, brute[..k].to_vec());
@@ -436,21 +438,15 @@ mod tests {
         }
         // The radius-bounded query is the in-radius part of the k nearest.
         for _ in 0..200 {
-            let q = [
-                rng.gen_range(-0.06..0.06),
-                rng.gen_range(-0.06..0.06),
-                rng.gen_range(-0.06..0.06),
-            ];
+            let q = query(&mut rng);
             let r = 0.01;
             let mut got: Vec<f64> = model.nearest_within(&q, 10, r).map(|(_, d)| d).collect();
             got.sort_by(f64::total_cmp);
-            let mut brute: Vec<f64> = model
-                .locations()
-                .iter()
-                .map(|p| distance_sq(p, &q))
+            let expected: Vec<f64> = brute_force(&q)
+                .into_iter()
+                .take(10)
+                .filter(|d| *d < r * r)
                 .collect();
-            brute.sort_by(f64::total_cmp);
-            let expected: Vec<f64> = brute.into_iter().take(10).filter(|d| *d < r * r).collect();
             assert_eq!(got, expected);
         }
         // k larger than the model returns every point.

@@ -207,57 +207,12 @@ impl ModelStore {
                 }
             }
         }
-        let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
-        out.extend_from_slice(MAGIC);
-        put_u32(&mut out, FORMAT_VERSION);
-        out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-        put_u32(&mut out, crc32fast::hash(&payload));
-        out.extend_from_slice(&payload);
-        out
+        framed(&payload)
     }
 
     /// Decodes file bytes; `path` only names the source in errors. Never panics.
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self, StoreError> {
-        let path_buf = || path.to_path_buf();
-        if bytes.len() < 8 || &bytes[..8] != MAGIC {
-            return Err(StoreError::BadMagic { path: path_buf() });
-        }
-        if bytes.len() < HEADER_LEN {
-            return Err(StoreError::Truncated {
-                path: path_buf(),
-                expected: HEADER_LEN as u64,
-                found: bytes.len() as u64,
-            });
-        }
-        let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
-        if version != FORMAT_VERSION {
-            return Err(StoreError::UnsupportedVersion {
-                path: path_buf(),
-                found: version,
-                supported: FORMAT_VERSION,
-            });
-        }
-        let mut len_bytes = [0u8; 8];
-        len_bytes.copy_from_slice(&bytes[12..20]);
-        let payload_len = u64::from_le_bytes(len_bytes);
-        let expected = payload_len.saturating_add(HEADER_LEN as u64);
-        if expected != bytes.len() as u64 {
-            return Err(StoreError::Truncated {
-                path: path_buf(),
-                expected,
-                found: bytes.len() as u64,
-            });
-        }
-        let stored = u32::from_le_bytes([bytes[20], bytes[21], bytes[22], bytes[23]]);
-        let payload = &bytes[HEADER_LEN..];
-        let computed = crc32fast::hash(payload);
-        if computed != stored {
-            return Err(StoreError::ChecksumMismatch {
-                path: path_buf(),
-                stored,
-                computed,
-            });
-        }
+        let payload = checked_payload(bytes, path)?;
         let mut r = Reader {
             bytes: payload,
             pos: 0,
@@ -266,45 +221,15 @@ impl ModelStore {
         let count = r.u32()?;
         let mut store = ModelStore::new();
         for _ in 0..count {
-            let id_len = r.u32()? as usize;
-            let id_offset = r.pos;
-            let id = String::from_utf8(r.take(id_len)?.to_vec())
-                .map_err(|_| r.malformed_at(id_offset, "object id is not UTF-8"))?;
+            let id = r.object_id()?;
             if store.get(&id).is_some() {
                 return Err(StoreError::DuplicateObject {
-                    path: path_buf(),
+                    path: path.to_path_buf(),
                     id,
                 });
             }
             let first_position = Vec3::from(r.f64s::<3>()?);
-            let n = r.u32()? as usize;
-            let mut points = Vec::with_capacity(n.min(payload.len() / 97));
-            for _ in 0..n {
-                let location = Vec3::from(r.f64s::<3>()?);
-                let rows = [r.f64s::<3>()?, r.f64s::<3>()?, r.f64s::<3>()?];
-                let flag_offset = r.pos;
-                let flags = r.take(1)?[0];
-                if flags & !0b111 != 0 {
-                    return Err(r.malformed_at(flag_offset, "unknown point flag bits"));
-                }
-                let hsv = if flags & 0b010 != 0 {
-                    Some(r.f64s::<3>()?)
-                } else {
-                    None
-                };
-                let principal_curvatures_log = if flags & 0b100 != 0 {
-                    Some(r.f64s::<2>()?)
-                } else {
-                    None
-                };
-                points.push(Observation {
-                    location,
-                    pose_vectors: PoseVectors::from(rows),
-                    pose_fully_defined: flags & 1 != 0,
-                    hsv,
-                    principal_curvatures_log,
-                });
-            }
+            let points = r.points()?;
             store
                 .models
                 .push(ObjectModel::from_points(id, first_position, &points));
@@ -335,6 +260,18 @@ impl ModelStore {
     }
 }
 
+/// `payload` framed as a whole file: the header (magic, version, length, checksum of
+/// the payload), then the payload.
+fn framed(payload: &[u8]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
+    out.extend_from_slice(MAGIC);
+    put_u32(&mut out, FORMAT_VERSION);
+    out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+    put_u32(&mut out, crc32fast::hash(payload));
+    out.extend_from_slice(payload);
+    out
+}
+
 fn put_u32(out: &mut Vec<u8>, v: u32) {
     out.extend_from_slice(&v.to_le_bytes());
 }
@@ -343,6 +280,53 @@ fn put_f64s(out: &mut Vec<u8>, values: &[f64]) {
     for v in values {
         out.extend_from_slice(&v.to_le_bytes());
     }
+}
+
+/// The payload of file `bytes` (see the module docs) after checking the header, in
+/// this order: magic, length of the header itself, format version, total length and
+/// checksum; `path` only names the source in errors.
+fn checked_payload<'a>(bytes: &'a [u8], path: &Path) -> Result<&'a [u8], StoreError> {
+    let path_buf = || path.to_path_buf();
+    if bytes.len() < 8 || &bytes[..8] != MAGIC {
+        return Err(StoreError::BadMagic { path: path_buf() });
+    }
+    if bytes.len() < HEADER_LEN {
+        return Err(StoreError::Truncated {
+            path: path_buf(),
+            expected: HEADER_LEN as u64,
+            found: bytes.len() as u64,
+        });
+    }
+    let version = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
+    if version != FORMAT_VERSION {
+        return Err(StoreError::UnsupportedVersion {
+            path: path_buf(),
+            found: version,
+            supported: FORMAT_VERSION,
+        });
+    }
+    let mut len_bytes = [0u8; 8];
+    len_bytes.copy_from_slice(&bytes[12..20]);
+    let payload_len = u64::from_le_bytes(len_bytes);
+    let expected = payload_len.saturating_add(HEADER_LEN as u64);
+    if expected != bytes.len() as u64 {
+        return Err(StoreError::Truncated {
+            path: path_buf(),
+            expected,
+            found: bytes.len() as u64,
+        });
+    }
+    let stored = u32::from_le_bytes([bytes[20], bytes[21], bytes[22], bytes[23]]);
+    let payload = &bytes[HEADER_LEN..];
+    let computed = crc32fast::hash(payload);
+    if computed != stored {
+        return Err(StoreError::ChecksumMismatch {
+            path: path_buf(),
+            stored,
+            computed,
+        });
+    }
+    Ok(payload)
 }
 
 /// A bounds-checked cursor over the payload.
@@ -374,6 +358,53 @@ impl<'a> Reader<'a> {
     fn u32(&mut self) -> Result<u32, StoreError> {
         let b = self.take(4)?;
         Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+    }
+
+    /// An object's id: its u32 length, then the UTF-8 bytes.
+    fn object_id(&mut self) -> Result<String, StoreError> {
+        let id_len = self.u32()? as usize;
+        let id_offset = self.pos;
+        String::from_utf8(self.take(id_len)?.to_vec())
+            .map_err(|_| self.malformed_at(id_offset, "object id is not UTF-8"))
+    }
+
+    /// An object's points: the u32 count, then each point.
+    fn points(&mut self) -> Result<Vec<Observation>, StoreError> {
+        let n = self.u32()? as usize;
+        // A point takes at least 97 bytes: no more can fit in the payload.
+        let mut points = Vec::with_capacity(n.min(self.bytes.len() / 97));
+        for _ in 0..n {
+            points.push(self.point()?);
+        }
+        Ok(points)
+    }
+
+    /// One point: location, pose vectors, the flag byte and the optional features.
+    fn point(&mut self) -> Result<Observation, StoreError> {
+        let location = Vec3::from(self.f64s::<3>()?);
+        let rows = [self.f64s::<3>()?, self.f64s::<3>()?, self.f64s::<3>()?];
+        let flag_offset = self.pos;
+        let flags = self.take(1)?[0];
+        if flags & !0b111 != 0 {
+            return Err(self.malformed_at(flag_offset, "unknown point flag bits"));
+        }
+        let hsv = if flags & 0b010 != 0 {
+            Some(self.f64s::<3>()?)
+        } else {
+            None
+        };
+        let principal_curvatures_log = if flags & 0b100 != 0 {
+            Some(self.f64s::<2>()?)
+        } else {
+            None
+        };
+        Ok(Observation {
+            location,
+            pose_vectors: PoseVectors::from(rows),
+            pose_fully_defined: flags & 1 != 0,
+            hsv,
+            principal_curvatures_log,
+        })
     }
 
     fn f64s<const N: usize>(&mut self) -> Result<[f64; N], StoreError> {
@@ -473,18 +504,6 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("missing.lmm"));
-    }
-
-    /// `payload` framed as a whole file (magic, version, length, the right checksum), so
-    /// that damage inside it reaches the decoder.
-    fn framed(payload: &[u8]) -> Vec<u8> {
-        let mut out = Vec::with_capacity(HEADER_LEN + payload.len());
-        out.extend_from_slice(MAGIC);
-        put_u32(&mut out, FORMAT_VERSION);
-        out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-        put_u32(&mut out, crc32fast::hash(payload));
-        out.extend_from_slice(payload);
-        out
     }
 
     /// A checkpoint: the models of one object, as training writes after each object.

@@ -361,13 +361,7 @@ impl VotingLms {
     pub fn step(&mut self, states: &[State]) -> Result<VotingStep, LmError> {
         assert_eq!(states.len(), self.lms.len(), "one State per LM");
         let n = self.lms.len();
-        let update = |(lm, state): (&mut LearningModule, &State)| lm.update(state);
-        let updated: Vec<Result<StepResult, LmError>> = if self.parallel {
-            self.lms.par_iter_mut().zip(states).map(update).collect()
-        } else {
-            self.lms.iter_mut().zip(states).map(update).collect()
-        };
-        let mut results = updated.into_iter().collect::<Result<Vec<_>, _>>()?;
+        let mut results = self.update_all(states)?;
         let votes: Vec<Option<Vote>> = (0..n)
             .map(|i| build_vote(&self.lms[i], &format!("LM_{i}"), &states[i], &results[i]))
             .collect();
@@ -378,6 +372,40 @@ impl VotingLms {
                     .map_or(0, |v| v.possible_states.values().map(Vec::len).sum())
             })
             .collect();
+        let gains = self.deliver_votes(states, &results, &votes);
+        self.check_terminal(&results);
+        for (lm, result) in self.lms.iter().zip(&mut results) {
+            result.terminal_state = lm.detection().map(|d| d.terminal_state);
+        }
+        Ok(VotingStep {
+            results,
+            votes_sent,
+            gains,
+            done: self.is_done(),
+        })
+    }
+
+    /// The first phase of [`Self::step`]: every LM's evidence update on its State, in
+    /// parallel or not (the same results); the first error in LM order.
+    fn update_all(&mut self, states: &[State]) -> Result<Vec<StepResult>, LmError> {
+        let update = |(lm, state): (&mut LearningModule, &State)| lm.update(state);
+        let updated: Vec<Result<StepResult, LmError>> = if self.parallel {
+            self.lms.par_iter_mut().zip(states).map(update).collect()
+        } else {
+            self.lms.iter_mut().zip(states).map(update).collect()
+        };
+        updated.into_iter().collect()
+    }
+
+    /// The votes phase of [`Self::step`] (5.3): each LM receives the `votes` of its
+    /// senders, or only refreshes its matches; returns what the votes added to each.
+    fn deliver_votes(
+        &mut self,
+        states: &[State],
+        results: &[StepResult],
+        votes: &[Option<Vote>],
+    ) -> Vec<VoteGain> {
+        let n = self.lms.len();
         let mut gains = vec![VoteGain::default(); n];
         for (r, gain) in gains.iter_mut().enumerate() {
             // A receiver that did not process features this step ignores votes (Monty
@@ -407,39 +435,37 @@ impl VotingLms {
                 _ => {}
             }
         }
-        // 4.4 / 5.4 (Monty `_set_step_type_and_check_if_done`): only steps on which an
-        // LM processed features count and are checked; once they exceed
-        // `min_eval_steps`, every LM's current state is updated (also LMs that did not
-        // process this step), and the episode ends when `min_lms_match` LMs are in
-        // `match` at once or every LM is in `no_match`.
-        if results.iter().any(|r| r.processed) && !self.is_done() {
-            self.matching_steps += 1;
-            let min_steps = self.lms[0].config().terminal.min_eval_steps;
-            if self.matching_steps > min_steps {
-                let states: Vec<Option<TerminalState>> = self
-                    .lms
-                    .iter_mut()
-                    .map(LearningModule::update_individual_terminal)
-                    .collect();
-                let matched = states
-                    .iter()
-                    .filter(|s| **s == Some(TerminalState::Match))
-                    .count();
-                let all_no_match = states.iter().all(|s| *s == Some(TerminalState::NoMatch));
-                if matched >= self.config.min_lms_match.min(n) || all_no_match {
-                    self.time_out();
-                }
-            }
+        gains
+    }
+
+    /// The terminal checks that end [`Self::step`], after the votes of the step with
+    /// these `results`. 4.4 / 5.4 (Monty `_set_step_type_and_check_if_done`): only steps
+    /// on which an LM processed features count and are checked; once they exceed
+    /// `min_eval_steps`, every LM's current state is updated (also LMs that did not
+    /// process this step), and the episode ends when `min_lms_match` LMs are in `match`
+    /// at once or every LM is in `no_match`.
+    fn check_terminal(&mut self, results: &[StepResult]) {
+        if !results.iter().any(|r| r.processed) || self.is_done() {
+            return;
         }
-        for (lm, result) in self.lms.iter().zip(&mut results) {
-            result.terminal_state = lm.detection().map(|d| d.terminal_state);
+        self.matching_steps += 1;
+        let min_steps = self.lms[0].config().terminal.min_eval_steps;
+        if self.matching_steps <= min_steps {
+            return;
         }
-        Ok(VotingStep {
-            results,
-            votes_sent,
-            gains,
-            done: self.is_done(),
-        })
+        let states: Vec<Option<TerminalState>> = self
+            .lms
+            .iter_mut()
+            .map(LearningModule::update_individual_terminal)
+            .collect();
+        let matched = states
+            .iter()
+            .filter(|s| **s == Some(TerminalState::Match))
+            .count();
+        let all_no_match = states.iter().all(|s| *s == Some(TerminalState::NoMatch));
+        if matched >= self.config.min_lms_match.min(self.lms.len()) || all_no_match {
+            self.time_out();
+        }
     }
 }
 

@@ -15,18 +15,9 @@ use support::*;
 
 /// Every step's result plus the final evidence of every hypothesis, as bits.
 fn run(store: Arc<ModelStore>, states: &[cmp_messages::State]) -> (Vec<StepResult>, Vec<Vec<u64>>) {
-    let mut lm = LearningModule::new(LmConfig::default(), store.clone()).unwrap();
+    let mut lm = LearningModule::new(LmConfig::default(), store).unwrap();
     let results: Vec<StepResult> = states.iter().map(|s| lm.step(s).unwrap()).collect();
-    let evidence = (0..store.len())
-        .map(|m| {
-            lm.hypotheses(m)
-                .evidence()
-                .iter()
-                .map(|e| e.to_bits())
-                .collect()
-        })
-        .collect();
-    (results, evidence)
+    (results, evidence_bits(&lm))
 }
 
 fn fixture() -> (ModelStore, Vec<cmp_messages::State>) {

@@ -63,23 +63,116 @@ fn header(lms: usize, learner: &LearnerConfig, lm: &LmConfig) -> Line {
     ))
 }
 
+/// The start line of episode `episode`, showing `object` at `body_from_model`.
 fn start(
     episode: usize,
     mode: Mode,
     epoch: usize,
-    object: &str,
+    object: &SyntheticObject,
     body_from_model: &cmp_messages::Rot3,
 ) -> Line {
     Line::EpisodeStart(EpisodeStart {
         episode,
         mode,
         epoch,
-        object: object.into(),
+        object: object.name.clone(),
         rotation_quat_wxyz: Some(quat_to_wxyz(&Quat::from_rotation_matrix(body_from_model))),
         rotation_euler_xyz_deg: None,
         position: object_position().into(),
         scale: Some(1.0),
     })
+}
+
+/// The end line of an episode without an outcome: a train episode, or an eval episode
+/// the stream does not score.
+fn unscored_end(episode: usize, mode: Mode, object: &str, timing: serde_json::Value) -> Line {
+    Line::EpisodeEnd(EpisodeEnd {
+        episode,
+        mode,
+        object: object.into(),
+        outcome: None,
+        per_lm: None,
+        timing,
+    })
+}
+
+/// The end line of a scored eval episode.
+fn eval_end(episode: usize, object: &str, outcome: Outcome, per_lm: Option<Vec<Outcome>>) -> Line {
+    Line::EpisodeEnd(EpisodeEnd {
+        episode,
+        mode: Mode::Eval,
+        object: object.into(),
+        outcome: Some(outcome),
+        per_lm,
+        timing: serde_json::json!({}),
+    })
+}
+
+/// One train episode of [`write_training`].
+struct TrainEpisode<'a> {
+    episode: usize,
+    object: &'a SyntheticObject,
+    body_from_model: Rot3,
+    /// The supervision of its State lines.
+    gt: GroundTruth,
+}
+
+impl TrainEpisode<'_> {
+    /// The State line of `state` sent to `lm` at `step`, with the supervision.
+    fn state_line(&self, step: usize, lm: &str, state: &State) -> Line {
+        Line::State(StateLine::from_state(
+            self.episode,
+            step,
+            lm,
+            state,
+            Some(self.gt.clone()),
+        ))
+    }
+}
+
+/// The train episodes of a stream into `w`: per training rotation (two epochs) and
+/// object, in order, the episode's start line, what `episode` writes and learns, and its
+/// end line. Returns the number of episodes written.
+fn write_training(
+    w: &mut StreamWriter<Vec<u8>>,
+    objects: &[SyntheticObject],
+    mut episode: impl FnMut(&mut StreamWriter<Vec<u8>>, &TrainEpisode),
+) -> usize {
+    let mut next = 0;
+    for (epoch, euler) in [[0.0, 0.0, 0.0], [0.0, 90.0, 0.0]].iter().enumerate() {
+        let body_from_model = from_euler_xyz_deg(*euler);
+        for object in objects {
+            w.write(&start(next, Mode::Train, epoch, object, &body_from_model))
+                .unwrap();
+            let train = TrainEpisode {
+                episode: next,
+                object,
+                body_from_model,
+                gt: ground_truth(&object.name, &body_from_model),
+            };
+            episode(w, &train);
+            let timing = serde_json::json!({"train_secs": 0.0});
+            w.write(&unscored_end(next, Mode::Train, &object.name, timing))
+                .unwrap();
+            next += 1;
+        }
+    }
+    next
+}
+
+/// The eval episodes of both producers, as (object, States): each of the three objects
+/// for `steps` States, then the first again for `short` (too few to finish).
+fn eval_plan(
+    objects: &[SyntheticObject; 3],
+    steps: usize,
+    short: usize,
+) -> [(&SyntheticObject, usize); 4] {
+    [
+        (&objects[0], steps),
+        (&objects[1], steps),
+        (&objects[2], steps),
+        (&objects[0], short),
+    ]
 }
 
 /// Runs a small experiment (train 3 objects, evaluate 4 episodes) and writes its stream.
@@ -93,68 +186,25 @@ fn produce() -> (Vec<u8>, Vec<Outcome>) {
     w.write(&header(1, &learner_config, &lm_config)).unwrap();
     let mut learner = Learner::new(learner_config.clone()).unwrap();
     let mut store = ModelStore::new();
-    let mut episode = 0;
-    for (epoch, euler) in [[0.0, 0.0, 0.0], [0.0, 90.0, 0.0]].iter().enumerate() {
-        let body_from_model = from_euler_xyz_deg(*euler);
-        for object in &objects {
-            w.write(&start(
-                episode,
-                Mode::Train,
-                epoch,
-                &object.name,
-                &body_from_model,
-            ))
-            .unwrap();
-            let gt = ground_truth(&object.name, &body_from_model);
-            for (step, p) in object.sample(600, &mut rng).iter().enumerate() {
-                let state = state_of(p, &body_from_model, &object_position());
-                learner.observe(&state).unwrap();
-                w.write(&Line::State(StateLine::from_state(
-                    episode,
-                    step,
-                    "LM_0",
-                    &state,
-                    Some(gt.clone()),
-                )))
-                .unwrap();
-            }
-            learner.finish_episode(
-                &mut store,
-                &object.name,
-                &body_from_model,
-                &object_position(),
-            );
-            w.write(&Line::EpisodeEnd(EpisodeEnd {
-                episode,
-                mode: Mode::Train,
-                object: object.name.clone(),
-                outcome: None,
-                per_lm: None,
-                timing: serde_json::json!({"train_secs": 0.0}),
-            }))
-            .unwrap();
-            episode += 1;
-        }
-    }
+    let first_eval = write_training(&mut w, &objects, |w, train| {
+        let points = train.object.sample(600, &mut rng);
+        learn_episode(
+            &mut learner,
+            &mut store,
+            &train.object.name,
+            &train.body_from_model,
+            &points,
+            |step, state| w.write(&train.state_line(step, "LM_0", state)).unwrap(),
+        );
+    });
     let mut lm = LearningModule::new(lm_config, Arc::new(store)).unwrap();
     let mut outcomes = Vec::new();
     // The last episode's walk is too short to finish: the stream runs out.
-    let evals = [
-        (&objects[0], 60),
-        (&objects[1], 60),
-        (&objects[2], 60),
-        (&objects[0], 12),
-    ];
-    for (epoch, (object, steps)) in evals.into_iter().enumerate() {
+    for (epoch, (object, steps)) in eval_plan(&objects, 60, 12).into_iter().enumerate() {
+        let episode = first_eval + epoch;
         let body_from_model = sample_uniform_rotation(&mut rng);
-        w.write(&start(
-            episode,
-            Mode::Eval,
-            epoch,
-            &object.name,
-            &body_from_model,
-        ))
-        .unwrap();
+        w.write(&start(episode, Mode::Eval, epoch, object, &body_from_model))
+            .unwrap();
         lm.reset();
         let cloud = object.sample(10_000, &mut rng);
         let mut env_steps = 0;
@@ -179,17 +229,9 @@ fn produce() -> (Vec<u8>, Vec<Outcome>) {
         let detection = lm.time_out().clone();
         let outcome =
             Outcome::from_detection(&detection, &object.name, Some(&body_from_model), env_steps);
-        w.write(&Line::EpisodeEnd(EpisodeEnd {
-            episode,
-            mode: Mode::Eval,
-            object: object.name.clone(),
-            outcome: Some(outcome.clone()),
-            per_lm: None,
-            timing: serde_json::json!({}),
-        }))
-        .unwrap();
+        w.write(&eval_end(episode, &object.name, outcome.clone(), None))
+            .unwrap();
         outcomes.push(outcome);
-        episode += 1;
     }
     (w.finish().unwrap(), outcomes)
 }
@@ -403,15 +445,7 @@ fn multi_eval_steps(
                     if t % 7 == 6 || (i == 2 && t % 4 == 1) {
                         return absent(i);
                     }
-                    let target = p0.location + offsets[i];
-                    let p = cloud
-                        .iter()
-                        .min_by(|a, b| {
-                            (a.location - target)
-                                .norm()
-                                .total_cmp(&(b.location - target).norm())
-                        })
-                        .unwrap();
+                    let p = nearest_point(&cloud, p0.location + offsets[i]);
                     let mut s = state_of(p, body_from_model, &object_position());
                     s.sender_id = format!("patch_{i}");
                     noise.apply(&mut s, rng);
@@ -523,66 +557,32 @@ fn produce_multi() -> (
         .map(|_| Learner::new(learner_config.clone()).unwrap())
         .collect();
     let mut stores: Vec<ModelStore> = (0..N_LMS).map(|_| ModelStore::new()).collect();
-    let mut episode = 0;
-    for (epoch, euler) in [[0.0, 0.0, 0.0], [0.0, 90.0, 0.0]].iter().enumerate() {
-        let body_from_model = from_euler_xyz_deg(*euler);
-        for object in &objects {
-            w.write(&start(
-                episode,
-                Mode::Train,
-                epoch,
-                &object.name,
-                &body_from_model,
-            ))
-            .unwrap();
-            let gt = ground_truth(&object.name, &body_from_model);
-            let mut points: Vec<_> = (0..N_LMS)
-                .map(|_| object.sample(500, &mut rng).into_iter())
-                .collect();
-            for step in 0..500 {
-                for (i, lm_points) in points.iter_mut().enumerate() {
-                    let p = lm_points.next().unwrap();
-                    if i == 2 && step % 3 == 0 {
-                        continue;
-                    }
-                    let mut state = state_of(&p, &body_from_model, &object_position());
-                    state.sender_id = format!("patch_{i}");
-                    learners[i].observe(&state).unwrap();
-                    w.write(&Line::State(StateLine::from_state(
-                        episode,
-                        step,
-                        &ids[i],
-                        &state,
-                        Some(gt.clone()),
-                    )))
-                    .unwrap();
+    let first_eval = write_training(&mut w, &objects, |w, train| {
+        let mut points: Vec<_> = (0..N_LMS)
+            .map(|_| train.object.sample(500, &mut rng).into_iter())
+            .collect();
+        for step in 0..500 {
+            for (i, lm_points) in points.iter_mut().enumerate() {
+                let p = lm_points.next().unwrap();
+                if i == 2 && step % 3 == 0 {
+                    continue;
                 }
+                let mut state = state_of(&p, &train.body_from_model, &object_position());
+                state.sender_id = format!("patch_{i}");
+                learners[i].observe(&state).unwrap();
+                w.write(&train.state_line(step, &ids[i], &state)).unwrap();
             }
-            for (learner, store) in learners.iter_mut().zip(&mut stores) {
-                learner.finish_episode(store, &object.name, &body_from_model, &object_position());
-            }
-            w.write(&Line::EpisodeEnd(EpisodeEnd {
-                episode,
-                mode: Mode::Train,
-                object: object.name.clone(),
-                outcome: None,
-                per_lm: None,
-                timing: serde_json::json!({"train_secs": 0.0}),
-            }))
-            .unwrap();
-            episode += 1;
         }
-    }
+        let (object, body_from_model) = (&train.object.name, &train.body_from_model);
+        for (learner, store) in learners.iter_mut().zip(&mut stores) {
+            learner.finish_episode(store, object, body_from_model, &object_position());
+        }
+    });
     let stores: Vec<Arc<ModelStore>> = stores.into_iter().map(Arc::new).collect();
     let mut lms = voting_lms(&stores, &lm_config, &voting);
     let (mut recorded, mut produced) = (Vec::new(), Vec::new());
-    let evals = [
-        (&objects[0], 50),
-        (&objects[1], 50),
-        (&objects[2], 50),
-        (&objects[0], 8),
-    ];
-    for (epoch, (object, steps)) in evals.into_iter().enumerate() {
+    for (epoch, (object, steps)) in eval_plan(&objects, 50, 8).into_iter().enumerate() {
+        let episode = first_eval + epoch;
         let body_from_model = sample_uniform_rotation(&mut rng);
         let all_steps = multi_eval_steps(object, &body_from_model, steps, &mut rng);
         let result = produce_episode(
@@ -594,14 +594,8 @@ fn produce_multi() -> (
         );
         // The stream holds what the LMs consumed: the env steps up to the terminal one.
         let consumed = all_steps[..result.env_steps].to_vec();
-        w.write(&start(
-            episode,
-            Mode::Eval,
-            epoch,
-            &object.name,
-            &body_from_model,
-        ))
-        .unwrap();
+        w.write(&start(episode, Mode::Eval, epoch, object, &body_from_model))
+            .unwrap();
         for (env_step, states) in consumed.iter().enumerate() {
             for (id, state) in ids.iter().zip(states) {
                 if state.pass_message {
@@ -639,18 +633,10 @@ fn produce_multi() -> (
                 Outcome::from_detection(d, &object.name, Some(&body_from_model), result.env_steps)
             })
             .collect();
-        w.write(&Line::EpisodeEnd(EpisodeEnd {
-            episode,
-            mode: Mode::Eval,
-            object: object.name.clone(),
-            outcome: Some(outcome),
-            per_lm: Some(per_lm),
-            timing: serde_json::json!({}),
-        }))
-        .unwrap();
+        w.write(&eval_end(episode, &object.name, outcome, Some(per_lm)))
+            .unwrap();
         recorded.push((object.name.clone(), body_from_model, consumed));
         produced.push(result);
-        episode += 1;
     }
     (w.finish().unwrap(), stores, recorded, produced)
 }
@@ -787,7 +773,7 @@ fn multi_lm_stream_errors_name_the_line() {
     let write = |voting: &VotingConfig, lines: &[(&str, usize)]| {
         let mut w = StreamWriter::new(Vec::new());
         w.write(&multi_header(&learner, &lm, voting)).unwrap();
-        w.write(&start(0, Mode::Eval, 0, "mug", &body_from_model))
+        w.write(&start(0, Mode::Eval, 0, &mug(), &body_from_model))
             .unwrap();
         for (id, env_step) in lines {
             w.write(&Line::State(StateLine::from_state(
@@ -795,15 +781,8 @@ fn multi_lm_stream_errors_name_the_line() {
             )))
             .unwrap();
         }
-        w.write(&Line::EpisodeEnd(EpisodeEnd {
-            episode: 0,
-            mode: Mode::Eval,
-            object: "mug".into(),
-            outcome: None,
-            per_lm: None,
-            timing: serde_json::Value::Null,
-        }))
-        .unwrap();
+        w.write(&unscored_end(0, Mode::Eval, "mug", serde_json::Value::Null))
+            .unwrap();
         std::fs::write(&path, w.finish().unwrap()).unwrap();
         replay::run(&path, &ReplayOptions::default())
     };

@@ -44,15 +44,7 @@ fn two_patch_path(
     surface_walk(cloud, steps, rng)
         .into_iter()
         .map(|p0| {
-            let target = p0.location + offset_in_model;
-            let p1 = *cloud
-                .iter()
-                .min_by(|a, b| {
-                    (a.location - target)
-                        .norm()
-                        .total_cmp(&(b.location - target).norm())
-                })
-                .unwrap();
+            let p1 = *nearest_point(cloud, p0.location + offset_in_model);
             [p0, p1]
         })
         .collect()
@@ -314,19 +306,7 @@ fn serial_and_parallel_updates_agree_bit_for_bit() {
             sent += s.votes_sent.iter().sum::<usize>();
         }
         assert!(sent > 0, "no votes were sent");
-        let evidence: Vec<Vec<u64>> = lms
-            .lms()
-            .iter()
-            .flat_map(|lm| {
-                (0..store.len()).map(|m| {
-                    lm.hypotheses(m)
-                        .evidence()
-                        .iter()
-                        .map(|e| e.to_bits())
-                        .collect()
-                })
-            })
-            .collect();
+        let evidence: Vec<Vec<u64>> = lms.lms().iter().flat_map(evidence_bits).collect();
         runs.push(evidence);
     }
     assert_eq!(runs[0], runs[1]);

@@ -2,7 +2,9 @@
 //! every point that can be within the radius of a query inside it, in one list (see the
 //! parent module).
 
-use super::{NeighbourIndex, Neighbours, CHUNK, GAP_SLACK, MARGIN};
+use std::ops::RangeInclusive;
+
+use super::{voxel_starts, NeighbourIndex, Neighbours, CHUNK, GAP_SLACK, MARGIN};
 
 /// Per voxel of a finer grid (edge `radius / 2`), every slot within `radius` plus the
 /// voxel's half diagonal of the voxel centre, in ascending slot order: all points that
@@ -35,65 +37,93 @@ impl Halo {
         let cell = radius / 2.0;
         // Every query with a point within `radius` lies within `radius` of the points'
         // bounding box; the grid covers that box (queries outside find nothing).
-        let margin = radius * 1.01;
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for p in &index.positions {
-            if !p.iter().all(|v| v.is_finite()) {
-                return None;
-            }
-            for a in 0..3 {
-                lo[a] = lo[a].min(p[a] - margin);
-                hi[a] = hi[a].max(p[a] + margin);
-            }
-        }
+        let (lo, hi) = widened_bounds(&index.positions, radius * 1.01)?;
         let dims = [0, 1, 2].map(|a| ((hi[a] - lo[a]) / cell) as usize + 1);
         let total = dims[0].saturating_mul(dims[1]).saturating_mul(dims[2]);
         if total > n.saturating_mul(HALO_MAX_VOXELS_PER_POINT).max(1 << 16) {
             return None;
         }
-        // A query in voxel v is within the half diagonal of its centre (up to rounding,
-        // covered by the relative margins and by a slack relative to the coordinates'
-        // magnitude, as in the main grid's gap test), so a point within `radius` of
-        // the query is within `reach` of the centre.
+        let mut halo = Self {
+            radius,
+            cell,
+            origin: lo,
+            dims,
+            starts: Vec::new(),
+            slots: Vec::new(),
+        };
+        let pairs = halo.voxel_slot_pairs(&index.positions, halo.reach(&hi));
+        // Counting sort by voxel; slots stay in ascending order within a voxel.
+        let starts = voxel_starts(total, pairs.iter().map(|&(v, _)| v as usize));
+        let mut slots = vec![0u16; pairs.len()];
+        let mut next: Vec<u32> = starts[..total].to_vec();
+        for &(v, slot) in &pairs {
+            slots[next[v as usize] as usize] = slot;
+            next[v as usize] += 1;
+        }
+        halo.starts = starts;
+        halo.slots = slots;
+        Some(halo)
+    }
+
+    /// How far from a voxel centre a point within `radius` of a query in the voxel can
+    /// be, for the grid from `origin` to `hi`. A query in voxel v is within the half
+    /// diagonal of its centre (up to rounding, covered by the relative margins and by a
+    /// slack relative to the coordinates' magnitude, as in the main grid's gap test), so
+    /// a point within `radius` of the query is within `reach` of the centre.
+    fn reach(&self, hi: &[f64; 3]) -> f64 {
+        let lo = self.origin;
         let magnitude = (0..3)
             .map(|a| lo[a].abs().max(hi[a].abs()))
             .fold(0.0, f64::max);
-        let reach = radius * (1.0 + MARGIN)
-            + cell * 3f64.sqrt() / 2.0 * (1.0 + 1e-9)
-            + GAP_SLACK * magnitude;
+        self.radius * (1.0 + MARGIN)
+            + self.cell * 3f64.sqrt() / 2.0 * (1.0 + 1e-9)
+            + GAP_SLACK * magnitude
+    }
+
+    /// Voxel indices along `axis` whose centre is within `h` of `v` (floor and ceil of
+    /// the bounds, clamped: casts of non-negative values truncate, i.e. floor).
+    #[inline]
+    fn centres(&self, axis: usize, v: f64, h: f64) -> RangeInclusive<usize> {
+        let (lo, cell) = (self.origin, self.cell);
+        let lower = ((v - h - lo[axis]) / cell - 0.5).max(0.0);
+        let upper = ((v + h - lo[axis]) / cell - 0.5).max(0.0);
+        let first = lower as usize;
+        let last = (upper as usize + usize::from((upper as usize as f64) < upper))
+            .min(self.dims[axis] - 1);
+        first..=last
+    }
+
+    /// The offset from `v` to the centre of voxel `i` along `axis`.
+    #[inline]
+    fn centre(&self, axis: usize, i: usize, v: f64) -> f64 {
+        self.origin[axis] + (i as f64 + 0.5) * self.cell - v
+    }
+
+    /// Every (voxel, slot) with the voxel's centre within `reach` of the slot's
+    /// position, by slot, then by voxel. Visits the voxels whose centre is within
+    /// `reach` of each point (each range is widened to whole voxels from the remaining
+    /// reach, then each voxel is checked).
+    fn voxel_slot_pairs(&self, positions: &[[f64; 3]], reach: f64) -> Vec<(u32, u16)> {
         let reach2 = reach * reach;
-        // Voxel indices along `axis` whose centre is within `h` of `v` (floor and ceil
-        // of the bounds, clamped: casts of non-negative values truncate, i.e. floor).
-        let centres = |axis: usize, v: f64, h: f64| {
-            let lower = ((v - h - lo[axis]) / cell - 0.5).max(0.0);
-            let upper = ((v + h - lo[axis]) / cell - 0.5).max(0.0);
-            let first = lower as usize;
-            let last =
-                (upper as usize + usize::from((upper as usize as f64) < upper)).min(dims[axis] - 1);
-            first..=last
-        };
-        let centre = |axis: usize, i: usize, v: f64| lo[axis] + (i as f64 + 0.5) * cell - v;
-        // Visits the voxels whose centre is within `reach` of each point (each range is
-        // widened to whole voxels from the remaining reach, then each voxel is checked).
-        let mut pairs: Vec<(u32, u16)> = Vec::with_capacity(n * 100);
+        let dims = self.dims;
+        let mut pairs: Vec<(u32, u16)> = Vec::with_capacity(positions.len() * 100);
         let mut visit = |v: usize, slot: usize| pairs.push((v as u32, slot as u16));
-        for (slot, p) in index.positions.iter().enumerate() {
-            for x in centres(0, p[0], reach) {
-                let cx = centre(0, x, p[0]);
+        for (slot, p) in positions.iter().enumerate() {
+            for x in self.centres(0, p[0], reach) {
+                let cx = self.centre(0, x, p[0]);
                 let rest_x = reach2 - cx * cx;
                 if rest_x < 0.0 {
                     continue;
                 }
-                for y in centres(1, p[1], rest_x.sqrt()) {
-                    let cy = centre(1, y, p[1]);
+                for y in self.centres(1, p[1], rest_x.sqrt()) {
+                    let cy = self.centre(1, y, p[1]);
                     let rest = rest_x - cy * cy;
                     if rest < 0.0 {
                         continue;
                     }
                     let column = (x * dims[1] + y) * dims[2];
-                    for z in centres(2, p[2], rest.sqrt()) {
-                        let cz = centre(2, z, p[2]);
+                    for z in self.centres(2, p[2], rest.sqrt()) {
+                        let cz = self.centre(2, z, p[2]);
                         if cx * cx + cy * cy + cz * cz <= reach2 {
                             visit(column + z, slot);
                         }
@@ -101,28 +131,7 @@ impl Halo {
                 }
             }
         }
-        // Counting sort by voxel; slots stay in ascending order within a voxel.
-        let mut starts = vec![0u32; total + 1];
-        for &(v, _) in &pairs {
-            starts[v as usize + 1] += 1;
-        }
-        for v in 0..total {
-            starts[v + 1] += starts[v];
-        }
-        let mut slots = vec![0u16; pairs.len()];
-        let mut next: Vec<u32> = starts[..total].to_vec();
-        for &(v, slot) in &pairs {
-            slots[next[v as usize] as usize] = slot;
-            next[v as usize] += 1;
-        }
-        Some(Self {
-            radius,
-            cell,
-            origin: lo,
-            dims,
-            starts,
-            slots,
-        })
+        pairs
     }
 
     /// [`NeighbourIndex::nearest_within`] for this halo's radius.
@@ -174,4 +183,21 @@ impl Halo {
             out.select(k, r2, &index.index);
         }
     }
+}
+
+/// The bounding box of `positions` widened by `margin` on every side, or `None` when a
+/// coordinate is not finite.
+fn widened_bounds(positions: &[[f64; 3]], margin: f64) -> Option<([f64; 3], [f64; 3])> {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for p in positions {
+        if !p.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        for a in 0..3 {
+            lo[a] = lo[a].min(p[a] - margin);
+            hi[a] = hi[a].max(p[a] + margin);
+        }
+    }
+    Some((lo, hi))
 }

@@ -41,6 +41,7 @@ use std::sync::OnceLock;
 use crate::evidence::FeatureColumns;
 
 mod halo;
+mod select;
 
 use halo::Halo;
 
@@ -59,44 +60,6 @@ const GAP_SLACK: f64 = 1e-12;
 /// Candidates scanned per block of the halo lists' branch-free append (and the growth
 /// step of the found buffer).
 const CHUNK: usize = 64;
-
-/// Buckets of the squared distances that select the `k` nearest.
-const BUCKETS: usize = 32;
-
-/// Bucket entries compared at once in [`Neighbours::select`], and the padding value
-/// after the last entry (above every bucket).
-const MASK_LANES: usize = 32;
-const BUCKET_PAD: u8 = 127;
-
-/// Without vector instructions, [`lanes_below`] is the portable loop.
-#[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
-use lanes_below_portable as lanes_below;
-
-/// Bit `i` set when `chunk[i] < v` (buckets and `v` at most 127), without vector
-/// instructions.
-#[cfg(any(test, not(all(target_arch = "x86_64", target_feature = "avx2"))))]
-#[inline]
-fn lanes_below_portable(chunk: &[u8; MASK_LANES], v: u8) -> u32 {
-    let mut mask = 0;
-    for (i, &b) in chunk.iter().enumerate() {
-        mask |= u32::from(b < v) << i;
-    }
-    mask
-}
-
-/// Bit `i` set when `chunk[i] < v` (buckets and `v` at most 127, so the signed byte
-/// comparison is the unsigned one).
-#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-#[inline]
-fn lanes_below(chunk: &[u8; MASK_LANES], v: u8) -> u32 {
-    use safe_arch::*;
-    let lanes = m256i::from(*chunk);
-    move_mask_i8_m256i(cmp_gt_mask_i8_m256i(set_splat_i8_m256i(v as i8), lanes)) as u32
-}
-
-/// Boundary buckets up to this size are ordered by selection, larger ones by
-/// `select_nth_unstable_by`.
-const SMALL_BOUNDARY: usize = 8;
 
 /// Slots per block of the main grid's scan: the coordinate columns are padded by this
 /// many entries so that every run is read in whole blocks (one vector of distances).
@@ -201,105 +164,6 @@ impl Neighbours {
     pub(crate) fn is_empty(&self) -> bool {
         self.len == 0
     }
-
-    /// Keeps the `k` smallest of the `len > k` found by (distance, point index), by
-    /// buckets of the squared distances over `[0, r2)`: every neighbour in a bucket
-    /// below the one that holds the k-th smallest is kept, and that bucket is
-    /// selected exactly. Exact because the bucket is monotone in the distance. The
-    /// boundary bucket is found by a binary search on counts of buckets below a value,
-    /// each a byte comparison over 32 entries at a time.
-    fn select(&mut self, k: usize, r2: f64, index: &[u32]) {
-        let n = self.len;
-        let padded = n.div_ceil(MASK_LANES) * MASK_LANES;
-        if self.buckets.len() < padded {
-            self.buckets.resize(padded, 0);
-            self.boundary.resize(padded, (0.0, 0));
-        }
-        let distances = &mut self.distance_sq[..n];
-        let slots = &mut self.slot[..n];
-        let buckets = &mut self.buckets[..padded];
-        let scale = BUCKETS as f64 / r2;
-        // `d2 * scale` is in [0, BUCKETS]; adding 2^52 rounds it to an integer held in
-        // the low mantissa bits. Both steps are monotone, which is all a bucket needs.
-        const TWO_52: f64 = 4_503_599_627_370_496.0;
-        for (b, &d2) in buckets.iter_mut().zip(distances.iter()) {
-            let i = (d2 * scale + TWO_52).to_bits() - TWO_52.to_bits();
-            *b = i.min(BUCKETS as u64 - 1) as u8;
-        }
-        // Padding is above every bucket, so it is never counted below one.
-        buckets[n..].fill(BUCKET_PAD);
-        let chunks = || {
-            buckets
-                .chunks_exact(MASK_LANES)
-                .map(|c| <&[u8; MASK_LANES]>::try_from(c).expect("whole chunk"))
-        };
-        let below = |v: u8| -> usize {
-            chunks()
-                .map(|c| lanes_below(c, v).count_ones() as usize)
-                .sum()
-        };
-        // The boundary: the largest bucket `v` with fewer than `k` entries below it
-        // (so at least `k` up to it; bucket BUCKETS - 1 holds the rest, and n > k), by
-        // a branch-free binary search.
-        let mut boundary = 0u8;
-        let mut step = BUCKETS as u8 / 2;
-        while step > 0 {
-            boundary += step * u8::from(below(boundary + step) < k);
-            step /= 2;
-        }
-        // Partition by lane masks: per chunk, the boundary bucket's entries are
-        // collected first, then those below it are moved down in place (to positions
-        // never above their own, and past every entry still to be read).
-        let candidates = &mut self.boundary[..padded];
-        let mut kept = 0;
-        let mut tied = 0;
-        for (c, chunk) in chunks().enumerate() {
-            let base = c * MASK_LANES;
-            let below_boundary = lanes_below(chunk, boundary);
-            let mut tie = lanes_below(chunk, boundary + 1) & !below_boundary;
-            while tie != 0 {
-                let i = base + tie.trailing_zeros() as usize;
-                candidates[tied] = (distances[i], slots[i]);
-                tied += 1;
-                tie &= tie - 1;
-            }
-            let mut keep = below_boundary;
-            while keep != 0 {
-                let i = base + keep.trailing_zeros() as usize;
-                distances[kept] = distances[i];
-                slots[kept] = slots[i];
-                kept += 1;
-                keep &= keep - 1;
-            }
-        }
-        let need = k - kept;
-        let candidates = &mut candidates[..tied];
-        let order = |a: &(f64, u32), b: &(f64, u32)| {
-            a.0.total_cmp(&b.0)
-                .then(index[a.1 as usize].cmp(&index[b.1 as usize]))
-        };
-        if need < tied {
-            if tied <= SMALL_BOUNDARY {
-                // The first `need` by selection: the boundary bucket holds a few entries.
-                for t in 0..need {
-                    let mut best = t;
-                    for u in t + 1..tied {
-                        if order(&candidates[u], &candidates[best]).is_lt() {
-                            best = u;
-                        }
-                    }
-                    candidates.swap(t, best);
-                }
-            } else {
-                candidates.select_nth_unstable_by(need - 1, order);
-            }
-        }
-        for (t, &(d2, slot)) in candidates[..need].iter().enumerate() {
-            distances[kept + t] = d2;
-            slots[kept + t] = slot;
-        }
-        self.len = k;
-    }
 }
 
 impl NeighbourIndex {
@@ -307,20 +171,12 @@ impl NeighbourIndex {
     /// voxels of about `cell` m; the voxel grows when the model's extent would need
     /// more than `max(32768, 16 N)` voxels.
     pub(crate) fn new(points: PointColumns<'_>, cell: f64) -> Self {
-        let PointColumns {
-            locations,
-            normals,
-            dir1,
-            pose_fully_defined,
-            hsv,
-            principal_curvatures_log,
-        } = points;
-        let n = locations.len();
+        let n = points.locations.len();
         assert!(
             n < u32::MAX as usize,
             "too many points for the neighbour index"
         );
-        let mut cell = if cell > 0.0 && cell.is_finite() {
+        let cell = if cell > 0.0 && cell.is_finite() {
             cell
         } else {
             1.0
@@ -333,24 +189,8 @@ impl NeighbourIndex {
                 ..Self::default()
             };
         }
-        let finite = |v: f64| if v.is_finite() { v } else { 0.0 };
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for p in locations {
-            for a in 0..3 {
-                lo[a] = lo[a].min(finite(p[a]));
-                hi[a] = hi[a].max(finite(p[a]));
-            }
-        }
-        let max_voxels = (16 * n).max(1 << 15);
-        let dims = loop {
-            // (Casts saturate; a span beyond usize doubles the voxel until it fits.)
-            let d = [0, 1, 2].map(|a| (((hi[a] - lo[a]) / cell) as usize).saturating_add(1));
-            if d[0].saturating_mul(d[1]).saturating_mul(d[2]) <= max_voxels {
-                break d;
-            }
-            cell *= 2.0;
-        };
+        let (lo, hi) = finite_bounds(points.locations);
+        let (cell, dims) = grid_dims(&lo, &hi, cell, (16 * n).max(1 << 15));
         let mut grid = Self {
             cell,
             inverse_cell: 1.0 / cell,
@@ -361,43 +201,46 @@ impl NeighbourIndex {
                 .fold(0.0, f64::max),
             ..Self::default()
         };
-        let voxel = |p: &[f64; 3]| {
-            let [ix, iy, iz] = [0, 1, 2].map(|a| grid.axis_cell(a, finite(p[a])).min(dims[a] - 1));
-            (ix * dims[1] + iy) * dims[2] + iz
-        };
-        let voxels: Vec<usize> = locations.iter().map(voxel).collect();
+        let voxels: Vec<usize> = points.locations.iter().map(|p| grid.voxel(p)).collect();
         let mut order: Vec<u32> = (0..n as u32).collect();
         order.sort_by_key(|&i| (voxels[i as usize], i));
-        let total = dims[0] * dims[1] * dims[2];
-        let mut starts = vec![0u32; total + 1];
-        for &v in &voxels {
-            starts[v + 1] += 1;
-        }
-        for v in 0..total {
-            starts[v + 1] += starts[v];
-        }
-        grid.starts = starts;
+        grid.starts = voxel_starts(dims[0] * dims[1] * dims[2], voxels.iter().copied());
+        grid.fill_slots(&points, order);
+        grid
+    }
+
+    /// The voxel of a point (a coordinate that is not finite counts as 0), clamped to
+    /// the grid.
+    fn voxel(&self, p: &[f64; 3]) -> usize {
+        let dims = self.dims;
+        let [ix, iy, iz] =
+            [0, 1, 2].map(|a| self.axis_cell(a, finite_or_zero(p[a])).min(dims[a] - 1));
+        (ix * dims[1] + iy) * dims[2] + iz
+    }
+
+    /// Copies the per-point data of `points` into the slots, slot `s` holding point
+    /// `order[s]`, and pads the coordinate columns by [`BLOCK`] entries.
+    fn fill_slots(&mut self, points: &PointColumns<'_>, order: Vec<u32>) {
         for &i in &order {
             let i = i as usize;
-            grid.positions.push(locations[i]);
-            for (column, v) in grid.columns.iter_mut().zip(locations[i]) {
+            self.positions.push(points.locations[i]);
+            for (column, v) in self.columns.iter_mut().zip(points.locations[i]) {
                 column.push(v);
             }
-            grid.normals.push(normals[i]);
-            grid.dir1.push(dir1[i]);
-            grid.pose_fully_defined.push(pose_fully_defined[i]);
+            self.normals.push(points.normals[i]);
+            self.dir1.push(points.dir1[i]);
+            self.pose_fully_defined.push(points.pose_fully_defined[i]);
         }
-        for column in &mut grid.columns {
+        for column in &mut self.columns {
             column.extend([0.0; BLOCK]);
         }
-        grid.features = FeatureColumns::new(order.iter().map(|&i| {
+        self.features = FeatureColumns::new(order.iter().map(|&i| {
             (
-                hsv[i as usize].as_ref(),
-                principal_curvatures_log[i as usize].as_ref(),
+                points.hsv[i as usize].as_ref(),
+                points.principal_curvatures_log[i as usize].as_ref(),
             )
         }));
-        grid.index = order;
-        grid
+        self.index = order;
     }
 
     /// The voxel coordinate of `v` along `axis`, truncated toward zero (so at least 0
@@ -543,16 +386,14 @@ impl NeighbourIndex {
                 // distances past the run, which are computed and not counted).
                 let mut j = a;
                 while j < b {
-                    let xyz = [xs, ys, zs].map(|c| {
-                        <[f64; BLOCK]>::try_from(&c[j..j + BLOCK]).expect("padded column")
-                    });
-                    let d: &mut [f64; BLOCK] = (&mut out.distance_sq[found..found + BLOCK])
-                        .try_into()
-                        .expect("reserved");
-                    let s: &mut [u32; BLOCK] = (&mut out.slot[found..found + BLOCK])
-                        .try_into()
-                        .expect("reserved");
-                    found += append_block(&scan, &xyz, j, b - j, d, s);
+                    let block = Block {
+                        xyz: [xs, ys, zs].map(|c| {
+                            <[f64; BLOCK]>::try_from(&c[j..j + BLOCK]).expect("padded column")
+                        }),
+                        first: j,
+                        valid: b - j,
+                    };
+                    found += append_block(&scan, &block, out.block_at(found));
                     j += BLOCK;
                 }
             }
@@ -562,6 +403,56 @@ impl NeighbourIndex {
             out.select(k, r2, &self.index);
         }
     }
+}
+
+/// `v`, or 0 when it is not finite (how the grid places such coordinates).
+#[inline]
+fn finite_or_zero(v: f64) -> f64 {
+    if v.is_finite() {
+        v
+    } else {
+        0.0
+    }
+}
+
+/// The bounding box of `locations`, coordinates that are not finite counted as 0.
+fn finite_bounds(locations: &[[f64; 3]]) -> ([f64; 3], [f64; 3]) {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for p in locations {
+        for a in 0..3 {
+            lo[a] = lo[a].min(finite_or_zero(p[a]));
+            hi[a] = hi[a].max(finite_or_zero(p[a]));
+        }
+    }
+    (lo, hi)
+}
+
+/// The voxel edge and the voxels along x, y and z of a grid over `lo..=hi`: `cell`,
+/// doubled until the grid has at most `max_voxels` voxels.
+fn grid_dims(lo: &[f64; 3], hi: &[f64; 3], mut cell: f64, max_voxels: usize) -> (f64, [usize; 3]) {
+    loop {
+        // (Casts saturate; a span beyond usize doubles the voxel until it fits.)
+        let d = [0, 1, 2].map(|a| (((hi[a] - lo[a]) / cell) as usize).saturating_add(1));
+        if d[0].saturating_mul(d[1]).saturating_mul(d[2]) <= max_voxels {
+            return (cell, d);
+        }
+        cell *= 2.0;
+    }
+}
+
+/// The first entry of each of `total` voxels in a list sorted by voxel, of entries in
+/// the voxels `voxels` (the prefix sums of a counting sort): voxel `v` holds entries
+/// `starts[v]..starts[v + 1]`.
+fn voxel_starts(total: usize, voxels: impl Iterator<Item = usize>) -> Vec<u32> {
+    let mut starts = vec![0u32; total + 1];
+    for v in voxels {
+        starts[v + 1] += 1;
+    }
+    for v in 0..total {
+        starts[v + 1] += starts[v];
+    }
+    starts
 }
 
 /// A query of the main grid's scan: the point and the squared radius that
@@ -578,39 +469,63 @@ impl BlockScan {
     }
 }
 
+/// One block of the main grid's scan: the x, y and z coordinates of [`BLOCK`]
+/// consecutive slots from slot `first`, of which the first `valid` lie in the run.
+#[derive(Debug, Clone, Copy)]
+struct Block {
+    xyz: [[f64; BLOCK]; 3],
+    first: usize,
+    valid: usize,
+}
+
+/// Where [`append_block`] writes one block's found entries: [`BLOCK`] squared distances
+/// and slots from the first free entry of the found buffer.
+#[derive(Debug)]
+struct BlockOut<'a> {
+    distance_sq: &'a mut [f64; BLOCK],
+    slot: &'a mut [u32; BLOCK],
+}
+
+impl Neighbours {
+    /// The [`BLOCK`] entries of the found buffer from `found` (reserved beforehand).
+    #[inline]
+    fn block_at(&mut self, found: usize) -> BlockOut<'_> {
+        BlockOut {
+            distance_sq: (&mut self.distance_sq[found..found + BLOCK])
+                .try_into()
+                .expect("reserved"),
+            slot: (&mut self.slot[found..found + BLOCK])
+                .try_into()
+                .expect("reserved"),
+        }
+    }
+}
+
 /// Without vector instructions, [`append_block`] is the portable loop.
 #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
 use append_block_portable as append_block;
 
-/// The distance test and append of one block of [`BLOCK`] consecutive slots of the
-/// main grid (their x, y and z coordinates `xyz`, the first slot `first`) for `scan`:
-/// `(dx^2 + dy^2) + dz^2` for each (`d = p - q`, as everywhere), and the slots with
-/// `d2 < r2` among the first `valid` moved to the front of `d` and `s`. Returns how
+/// The distance test and append of one `block` of the main grid for `scan`:
+/// `(dx^2 + dy^2) + dz^2` for each slot (`d = p - q`, as everywhere), and the slots
+/// with `d2 < r2` among the first `valid` moved to the front of `out`. Returns how
 /// many. Entries past the count are overwritten scratch.
 ///
 /// Portable version: a branch-free append, every candidate written, the count
 /// advanced only for those in radius and in the run (`n <= t < BLOCK`).
 #[cfg(any(test, not(all(target_arch = "x86_64", target_feature = "avx2"))))]
 #[inline]
-fn append_block_portable(
-    scan: &BlockScan,
-    xyz: &[[f64; BLOCK]; 3],
-    first: usize,
-    valid: usize,
-    d: &mut [f64; BLOCK],
-    s: &mut [u32; BLOCK],
-) -> usize {
+fn append_block_portable(scan: &BlockScan, block: &Block, out: BlockOut<'_>) -> usize {
     let [qx, qy, qz] = scan.query;
-    let [x, y, z] = xyz;
+    let [x, y, z] = &block.xyz;
     let mut n = 0;
     for t in 0..BLOCK {
         let dx = x[t] - qx;
         let dy = y[t] - qy;
         let dz = z[t] - qz;
         let d2 = dx * dx + dy * dy + dz * dz;
-        d[n % BLOCK] = d2;
-        s[n % BLOCK] = (first + t) as u32;
-        n += usize::from((d2 < scan.r2) & (t < valid));
+        out.distance_sq[n % BLOCK] = d2;
+        out.slot[n % BLOCK] = (block.first + t) as u32;
+        n += usize::from((d2 < scan.r2) & (t < block.valid));
     }
     n
 }
@@ -620,17 +535,10 @@ fn append_block_portable(
 /// that packs the selected distances and slots to the front of one vector store each.
 #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
 #[inline]
-fn append_block(
-    scan: &BlockScan,
-    xyz: &[[f64; BLOCK]; 3],
-    first: usize,
-    valid: usize,
-    d: &mut [f64; BLOCK],
-    s: &mut [u32; BLOCK],
-) -> usize {
+fn append_block(scan: &BlockScan, block: &Block, out: BlockOut<'_>) -> usize {
     use safe_arch::*;
     let [qx, qy, qz] = scan.query;
-    let [x, y, z] = xyz;
+    let [x, y, z] = &block.xyz;
     let dx = sub_m256d(load_unaligned_m256d(x), set_splat_m256d(qx));
     let dy = sub_m256d(load_unaligned_m256d(y), set_splat_m256d(qy));
     let dz = sub_m256d(load_unaligned_m256d(z), set_splat_m256d(qz));
@@ -640,17 +548,17 @@ fn append_block(
     );
     // Ordered, non-signalling `<`: NaN is never in radius, as with `d2 < r2`.
     let inside = cmp_op_mask_m256d::<{ cmp_op!(LessThanOrdered) }>(d2, set_splat_m256d(scan.r2));
-    let mask = (move_mask_m256d(inside) as usize) & VALID_LANES[valid.min(BLOCK)];
+    let mask = (move_mask_m256d(inside) as usize) & VALID_LANES[block.valid.min(BLOCK)];
     let packed = shuffle_av_i32_all_m256(cast_to_m256_from_m256d(d2), m256i::from(PACK_F64[mask]));
-    store_unaligned_m256d(d, cast_to_m256d_from_m256(packed));
+    store_unaligned_m256d(out.distance_sq, cast_to_m256d_from_m256(packed));
     // Slots as 32-bit lanes: the same bits for any slot below 2^32.
     let slots = add_i32_m128i(
-        set_splat_i32_m128i(first as i32),
+        set_splat_i32_m128i(block.first as i32),
         m128i::from([0i32, 1, 2, 3]),
     );
     let packed =
         shuffle_av_f32_all_m128(cast_to_m128_from_m128i(slots), m128i::from(PACK_U32[mask]));
-    *s = <[u32; BLOCK]>::from(cast_to_m128i_from_m128(packed));
+    *out.slot = <[u32; BLOCK]>::from(cast_to_m128i_from_m128(packed));
     mask.count_ones() as usize
 }
 
@@ -689,6 +597,7 @@ const fn pack_tables() -> ([[i32; 8]; 16], [[i32; 4]; 16]) {
 
 #[cfg(test)]
 mod tests {
+    use super::select::{lanes_below, lanes_below_portable, BUCKETS, BUCKET_PAD, MASK_LANES};
     use super::*;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
@@ -904,13 +813,23 @@ mod tests {
         for trial in 0..20_000 {
             let query = [0, 1, 2].map(|_| value(&mut rng));
             let scan = BlockScan::new(&query, 1.0);
-            let xyz = [0, 1, 2].map(|_| [0, 1, 2, 3].map(|_| value(&mut rng)));
-            let first = rng.gen_range(0..1usize << 33) & (u32::MAX as usize);
-            let valid = rng.gen_range(1..=BLOCK + 2);
+            let block = Block {
+                xyz: [0, 1, 2].map(|_| [0, 1, 2, 3].map(|_| value(&mut rng))),
+                first: rng.gen_range(0..1usize << 33) & (u32::MAX as usize),
+                valid: rng.gen_range(1..=BLOCK + 2),
+            };
             let (mut d, mut s) = ([0.0; BLOCK], [0u32; BLOCK]);
             let (mut dp, mut sp) = ([0.0; BLOCK], [0u32; BLOCK]);
-            let n = append_block(&scan, &xyz, first, valid, &mut d, &mut s);
-            let np = append_block_portable(&scan, &xyz, first, valid, &mut dp, &mut sp);
+            let out = BlockOut {
+                distance_sq: &mut d,
+                slot: &mut s,
+            };
+            let n = append_block(&scan, &block, out);
+            let portable_out = BlockOut {
+                distance_sq: &mut dp,
+                slot: &mut sp,
+            };
+            let np = append_block_portable(&scan, &block, portable_out);
             assert_eq!(n, np, "trial {trial}");
             let bits = |d: &[f64]| d.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&d[..n]), bits(&dp[..n]), "trial {trial}");

@@ -4,7 +4,9 @@
 
 use cmp_messages::geometry::sample_uniform_rotation;
 use cmp_messages::State;
-use learning_module::{ModelStore, ObjectModel, Observation};
+use learning_module::{
+    EvidenceThreshold, HypothesesUpdater, LmConfig, ModelStore, ObjectModel, Observation,
+};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
@@ -66,6 +68,20 @@ pub fn memory(
 pub fn noisy_walk(cloud: &[SurfacePoint], steps: usize, rng: &mut ChaCha8Rng) -> Vec<State> {
     let body_from_model = sample_uniform_rotation(rng);
     noisy_surface_walk(cloud, steps, &body_from_model, WALK_NOISE, rng)
+}
+
+/// The benchmarks' LM config: the paper default (default updater, "80%" threshold), or
+/// Monty HEAD's burst sampling (4.6) with the evidence threshold "all".
+pub fn lm_config(burst: bool) -> LmConfig {
+    if burst {
+        LmConfig {
+            hypotheses_updater: HypothesesUpdater::BurstSampling,
+            evidence_threshold_config: EvidenceThreshold::All,
+            ..LmConfig::default()
+        }
+    } else {
+        LmConfig::default()
+    }
 }
 
 /// Steps of the benchmark episode not timed (issue 4: "after the first 5 steps").

@@ -9,7 +9,7 @@ use std::f64::consts::{PI, TAU};
 
 use cmp_messages::geometry::{from_euler_xyz_deg, Rot3};
 use cmp_messages::{PoseVectors, State, Vec3};
-use learning_module::{Learner, LearnerConfig, ModelStore};
+use learning_module::{Learner, LearnerConfig, LearningModule, ModelStore};
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
 
@@ -107,6 +107,11 @@ fn unit(axis: usize) -> Vec3 {
     v
 }
 
+/// The two axes after `axis`, in cyclic order (a right-handed `(axis, a, b)`).
+fn other_axes(axis: usize) -> [usize; 2] {
+    [(axis + 1) % 3, (axis + 2) % 3]
+}
+
 impl Piece {
     fn area(&self) -> f64 {
         match *self {
@@ -183,8 +188,7 @@ impl Piece {
                 sign,
                 half,
             } => {
-                let a = (normal_axis + 1) % 3;
-                let b = (normal_axis + 2) % 3;
+                let [a, b] = other_axes(normal_axis);
                 let p = centre
                     + unit(a) * rng.gen_range(-half[0]..half[0])
                     + unit(b) * rng.gen_range(-half[1]..half[1]);
@@ -197,8 +201,7 @@ impl Piece {
                 radius,
                 signs,
             } => {
-                let a = (axis + 1) % 3;
-                let b = (axis + 2) % 3;
+                let [a, b] = other_axes(axis);
                 let t = rng.gen_range(0.0..PI / 2.0);
                 let n = unit(a) * signs[0] * t.cos() + unit(b) * signs[1] * t.sin();
                 let p = centre + n * radius + unit(axis) * rng.gen_range(-half_length..half_length);
@@ -269,50 +272,62 @@ impl SyntheticObject {
 
 const MUG_HSV: [f64; 3] = [0.55, 0.7, 0.8];
 
+/// The pieces of a closed cylinder along y (radius `r`, height `h`, bottom centre
+/// `base`) with their colours: the side, the bottom disc and the top disc.
+fn closed_cylinder(
+    base: Vec3,
+    r: f64,
+    h: f64,
+    [side, bottom, top]: [[f64; 3]; 3],
+) -> Vec<(Piece, [f64; 3])> {
+    vec![
+        (
+            Piece::CylinderSide {
+                base,
+                radius: r,
+                height: h,
+                theta: (0.0, TAU),
+            },
+            side,
+        ),
+        (
+            Piece::Disc {
+                centre: base,
+                radius: r,
+                up: false,
+            },
+            bottom,
+        ),
+        (
+            Piece::Disc {
+                centre: base + Vec3::y() * h,
+                radius: r,
+                up: true,
+            },
+            top,
+        ),
+    ]
+}
+
 /// A closed cup (radius 3.5 cm, height 9 cm, centred at the origin) with a torus handle
 /// set 1.5 cm above the middle and a lid of another hue, so that no rotation maps it
 /// onto itself.
 pub fn mug() -> SyntheticObject {
     let (r, h) = (0.035, 0.09);
     let base = Vec3::new(0.0, -h / 2.0, 0.0);
+    let mut pieces = closed_cylinder(base, r, h, [MUG_HSV, MUG_HSV, [0.8, 0.6, 0.5]]);
+    pieces.push((
+        Piece::Torus {
+            centre: Vec3::new(r, 0.015, 0.0),
+            major: 0.022,
+            minor: 0.006,
+            u: (-PI / 2.0, PI / 2.0),
+        },
+        [0.6, 0.7, 0.8],
+    ));
     SyntheticObject {
         name: "mug".into(),
-        pieces: vec![
-            (
-                Piece::CylinderSide {
-                    base,
-                    radius: r,
-                    height: h,
-                    theta: (0.0, TAU),
-                },
-                MUG_HSV,
-            ),
-            (
-                Piece::Disc {
-                    centre: base,
-                    radius: r,
-                    up: false,
-                },
-                MUG_HSV,
-            ),
-            (
-                Piece::Disc {
-                    centre: base + Vec3::y() * h,
-                    radius: r,
-                    up: true,
-                },
-                [0.8, 0.6, 0.5],
-            ),
-            (
-                Piece::Torus {
-                    centre: Vec3::new(r, 0.015, 0.0),
-                    major: 0.022,
-                    minor: 0.006,
-                    u: (-PI / 2.0, PI / 2.0),
-                },
-                [0.6, 0.7, 0.8],
-            ),
-        ],
+        pieces,
         exclude_inside_cylinder: Some(r),
     }
 }
@@ -324,33 +339,7 @@ pub fn cylinder() -> SyntheticObject {
     let hsv = [0.35, 0.6, 0.7];
     SyntheticObject {
         name: "cylinder".into(),
-        pieces: vec![
-            (
-                Piece::CylinderSide {
-                    base,
-                    radius: r,
-                    height: h,
-                    theta: (0.0, TAU),
-                },
-                hsv,
-            ),
-            (
-                Piece::Disc {
-                    centre: base,
-                    radius: r,
-                    up: false,
-                },
-                hsv,
-            ),
-            (
-                Piece::Disc {
-                    centre: base + Vec3::y() * h,
-                    radius: r,
-                    up: true,
-                },
-                hsv,
-            ),
-        ],
+        pieces: closed_cylinder(base, r, h, [hsv; 3]),
         exclude_inside_cylinder: None,
     }
 }
@@ -364,8 +353,7 @@ pub fn rounded_box() -> SyntheticObject {
     let mut pieces = Vec::new();
     for axis in 0..3 {
         for sign in [-1.0, 1.0] {
-            let a = (axis + 1) % 3;
-            let b = (axis + 2) % 3;
+            let [a, b] = other_axes(axis);
             let centre = unit(axis) * sign * (half[axis] + rho);
             let colour = if axis == 2 && sign > 0.0 {
                 [0.2, 0.8, 0.8]
@@ -557,20 +545,62 @@ pub fn learn_objects(
     {
         let body_from_model = from_euler_xyz_deg(*euler);
         for object in objects {
-            for p in object.sample(points_per_episode, rng) {
-                learner
-                    .observe(&state_of(&p, &body_from_model, &object_position()))
-                    .unwrap();
-            }
-            learner.finish_episode(
+            let points = object.sample(points_per_episode, rng);
+            learn_episode(
+                &mut learner,
                 &mut store,
                 &object.name,
                 &body_from_model,
-                &object_position(),
+                &points,
+                |_, _| {},
             );
         }
     }
     store
+}
+
+/// One supervised episode: `learner` observes the State of each of `points` of
+/// `object` placed at `(body_from_model, object_position())`, each also passed to
+/// `record` with its step, then learns the episode into `store`.
+pub fn learn_episode(
+    learner: &mut Learner,
+    store: &mut ModelStore,
+    object: &str,
+    body_from_model: &Rot3,
+    points: &[SurfacePoint],
+    mut record: impl FnMut(usize, &State),
+) {
+    for (step, p) in points.iter().enumerate() {
+        let state = state_of(p, body_from_model, &object_position());
+        learner.observe(&state).unwrap();
+        record(step, &state);
+    }
+    learner.finish_episode(store, object, body_from_model, &object_position());
+}
+
+/// The point of `cloud` nearest to `target` (the first of equally near ones).
+pub fn nearest_point(cloud: &[SurfacePoint], target: Vec3) -> &SurfacePoint {
+    cloud
+        .iter()
+        .min_by(|a, b| {
+            (a.location - target)
+                .norm()
+                .total_cmp(&(b.location - target).norm())
+        })
+        .unwrap()
+}
+
+/// The bits of the evidence of every hypothesis of `lm`, per object.
+pub fn evidence_bits(lm: &LearningModule) -> Vec<Vec<u64>> {
+    (0..lm.store().len())
+        .map(|m| {
+            lm.hypotheses(m)
+                .evidence()
+                .iter()
+                .map(|e| e.to_bits())
+                .collect()
+        })
+        .collect()
 }
 
 /// The mug, the rounded box and the cylinder, learned at 2 rotations from 1000 points
