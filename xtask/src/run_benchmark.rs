@@ -83,6 +83,7 @@ pub fn default_paths(ycb_dir: Option<PathBuf>) -> RunPaths {
     let root = workspace_root();
     let default_ycb = root.join("../shared/ycb");
     RunPaths {
+        backend: std::sync::Arc::new(env_mujoco::MujocoBackend),
         ycb_dir: ycb_dir.or_else(|| default_ycb.is_dir().then_some(default_ycb)),
         cache_dir: std::env::var_os("TBS_CACHE_DIR")
             .map(PathBuf::from)

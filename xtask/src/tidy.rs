@@ -5,11 +5,16 @@
 //!   render with MuJoCo): no core crate depends on the simulator (`env-mujoco`,
 //!   `mujoco-sys`) or on the terminal and plotting crates (`indicatif`, `plotters`), and
 //!   the motor system reads messages, not the sensor module (`motor-system` does not
-//!   depend on `sensor-module`).
+//!   depend on `sensor-module`), and the runner names no backend (`orchestrator` does
+//!   not depend on `env-mujoco`; its tests may).
 //! - **`unsafe`** only in the MuJoCo crates: no other crate's sources use the keyword or
 //!   allow `unsafe_code`.
+//! - **Sizes** ([`sizes`]): no source file over 700 lines and no function over 80 lines
+//!   outside tests.
 //! - **The map is complete**: every workspace crate has its entry (`` **`name`** ``) in
 //!   ARCHITECTURE.md, and every entry names a crate that exists.
+
+mod sizes;
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -33,11 +38,18 @@ pub const CORE: [&str; 6] = [
 pub const FORBIDDEN_FOR_CORE: [&str; 4] = ["env-mujoco", "mujoco-sys", "indicatif", "plotters"];
 
 /// Edges forbidden besides those of [`FORBIDDEN_FOR_CORE`]: (crate, dependency, why).
-pub const FORBIDDEN_EDGES: [(&str, &str, &str); 1] = [(
-    "motor-system",
-    "sensor-module",
-    "the motor policies read CMP messages (PatchReading) and the environment's on-object mask",
-)];
+pub const FORBIDDEN_EDGES: [(&str, &str, &str); 2] = [
+    (
+        "motor-system",
+        "sensor-module",
+        "the motor policies read CMP messages (PatchReading) and the environment's on-object mask",
+    ),
+    (
+        "orchestrator",
+        "env-mujoco",
+        "the runner gets its environments from the backend its caller passes in (RunPaths::backend)",
+    ),
+];
 
 /// The only crates whose sources may use `unsafe`.
 pub const UNSAFE_ALLOWED: [&str; 2] = ["mujoco-sys", "env-mujoco"];
@@ -65,11 +77,30 @@ pub fn run(root: &Path) -> Result<()> {
         }
     }
     problems.extend(map_problems(&crates, &map));
+    let mut sources = Vec::new();
+    for c in &crates {
+        collect_rs(&c.dir.join("src"), &mut sources)?;
+    }
+    let (files, mut functions) = sizes::measure(&sources)?;
+    problems.extend(sizes::problems(&files, &functions));
     if problems.is_empty() {
         println!(
-            "tidy: {} crates; dependency edges, unsafe and ARCHITECTURE.md entries are as the map says",
+            "tidy: {} crates; dependency edges, unsafe, ARCHITECTURE.md entries and sizes are as \
+             the map says",
             crates.len()
         );
+        functions.sort_by(|a, b| b.cmp(a));
+        println!("tidy: the longest functions:");
+        for f in functions.iter().take(10) {
+            let file = f.file.strip_prefix(root).unwrap_or(&f.file);
+            println!(
+                "  {:>3} lines  {}:{} {}",
+                f.lines,
+                file.display(),
+                f.line,
+                f.name
+            );
+        }
         return Ok(());
     }
     for p in &problems {
@@ -252,11 +283,13 @@ mod tests {
             krate("learning-module", &["cmp-messages", "env-mujoco"]),
             krate("orchestrator", &["env-mujoco"]),
             krate("motor-system", &["sensor-module"]),
+            krate("xtask", &["env-mujoco", "orchestrator"]),
         ];
         let problems = edge_problems(&crates);
-        assert_eq!(problems.len(), 2, "{problems:?}");
+        assert_eq!(problems.len(), 3, "{problems:?}");
         assert!(problems[0].starts_with("learning-module depends on env-mujoco"));
         assert!(problems[1].starts_with("motor-system depends on sensor-module"));
+        assert!(problems[2].starts_with("orchestrator depends on env-mujoco"));
     }
 
     #[test]

@@ -10,7 +10,6 @@
 
 mod agent;
 mod chunks;
-mod config;
 mod gl;
 mod handlers;
 mod scene;
@@ -22,11 +21,11 @@ use cmp_messages::geometry::{quat_to_wxyz, transform, Rot3, Transform, Vec3};
 use cmp_messages::{Action, AgentState, SensorState};
 use environment::{AgentKind, CameraImage, Environment, ObjectPlacement, Observation};
 use nalgebra::{Matrix3, UnitQuaternion};
-use object_assets::{ImportOptions, ObjectAsset};
+use object_assets::ObjectAsset;
 use thiserror::Error;
 
 pub use agent::AgentPose;
-pub use config::{
+pub use environment::config::{
     DirectionalLight, EnvConfig, Lighting, ObjectSource, SensorSpec, DEFAULT_RENDER_CHUNK_M,
     RENDER_CHUNK_RANGE_M,
 };
@@ -127,16 +126,7 @@ impl MujocoEnv {
     pub fn new(config: EnvConfig) -> Result<Self, EnvError> {
         config.validate()?;
         handlers::install();
-        let available = match &config.objects {
-            ObjectSource::Builtin => object_assets::builtin_object_names()
-                .iter()
-                .map(|s| s.to_string())
-                .collect(),
-            ObjectSource::Ycb { dir } => object_assets::ycb_object_names(dir)?
-                .into_iter()
-                .map(|e| e.name)
-                .collect(),
-        };
+        let available = config.objects.object_names()?;
         let gl = GlContext::new()?;
         Ok(Self {
             scenes: VecDeque::new(),
@@ -439,6 +429,25 @@ fn flip_and_linearise(
     }
 }
 
+/// The MuJoCo backend: makes a [`MujocoEnv`] (a GL context of its own) per call.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MujocoBackend;
+
+impl environment::Backend for MujocoBackend {
+    fn name(&self) -> &'static str {
+        "mujoco"
+    }
+
+    fn make(
+        &self,
+        config: &EnvConfig,
+    ) -> Result<environment::DynEnvironment, environment::BackendError> {
+        let env =
+            MujocoEnv::new(config.clone()).map_err(|e| environment::BackendError(e.into()))?;
+        Ok(Box::new(environment::Boxed(env)))
+    }
+}
+
 impl Environment for MujocoEnv {
     type Error = EnvError;
 
@@ -556,15 +565,16 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), EnvError> {
 /// Object `name` from the configured source, imported into (or found in) the asset
 /// cache; no renderer is needed. Its `source_digest` identifies what it was made from.
 pub fn object_asset(config: &EnvConfig, name: &str) -> Result<ObjectAsset, EnvError> {
-    Ok(match &config.objects {
-        ObjectSource::Builtin => object_assets::builtin_object(&config.cache_dir, name)?,
-        ObjectSource::Ycb { dir } => {
-            let options = ImportOptions {
-                texture_size: config.texture_size,
-            };
-            object_assets::import_ycb(dir, name, &config.cache_dir, &options)?
+    Ok(config.object_asset(name)?)
+}
+
+impl From<environment::config::ConfigError> for EnvError {
+    fn from(e: environment::config::ConfigError) -> Self {
+        Self::Config {
+            key: e.key,
+            message: e.message,
         }
-    })
+    }
 }
 
 pub fn default_cache_dir() -> PathBuf {

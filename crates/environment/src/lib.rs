@@ -3,9 +3,14 @@
 //! orchestrator drives, and the on-object mask of an image ([`mask`], ALGORITHM.md 2.2),
 //! which the sensor modules and the motor policies both read.
 //!
-//! Invariant: no simulator types appear here. `env-mujoco` implements the trait; nothing
-//! else needs to know MuJoCo exists.
+//! Also the backend-neutral environment description ([`config::EnvConfig`], with the
+//! sensor specs the model-cache key is made from) and the [`Backend`] trait, the
+//! factory through which the orchestrator gets its environments.
+//!
+//! Invariant: no simulator types appear here. `env-mujoco` implements the trait and a
+//! [`Backend`]; nothing else needs to know MuJoCo exists.
 
+pub mod config;
 pub mod mask;
 
 use cmp_messages::geometry::{Transform, Vec3};
@@ -136,6 +141,110 @@ pub trait Environment {
 
     /// The agent's current proprioceptive state, without rendering.
     fn agent_state(&self) -> AgentState;
+}
+
+/// An error of any backend, boxed (the error of a [`DynEnvironment`]).
+#[derive(Debug)]
+pub struct BackendError(pub Box<dyn std::error::Error + Send + Sync>);
+
+impl std::fmt::Display for BackendError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.0.fmt(f)
+    }
+}
+
+impl std::error::Error for BackendError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        self.0.source()
+    }
+}
+
+/// An environment of any backend, its errors boxed: what a [`Backend`] makes.
+pub type DynEnvironment = Box<dyn Environment<Error = BackendError>>;
+
+/// A maker of environments, one per backend (e.g. `env_mujoco::MujocoBackend`). The
+/// orchestrator runs every episode on environments it makes, so the runner never names
+/// a simulator; `xtask` or a test chooses the backend.
+pub trait Backend: Send + Sync + std::fmt::Debug {
+    /// The backend's name, e.g. `mujoco`.
+    fn name(&self) -> &'static str;
+
+    /// A new environment for `config`, on the calling thread (an environment need not
+    /// be `Send`: each worker thread makes its own).
+    fn make(&self, config: &config::EnvConfig) -> Result<DynEnvironment, BackendError>;
+}
+
+/// An environment whose errors are boxed into [`BackendError`], for a [`Backend`] to
+/// return as a [`DynEnvironment`].
+#[derive(Debug)]
+pub struct Boxed<E>(pub E);
+
+impl<E: Environment> Environment for Boxed<E> {
+    type Error = BackendError;
+
+    fn object_names(&self) -> Vec<String> {
+        self.0.object_names()
+    }
+
+    fn reset(&mut self, placement: &ObjectPlacement) -> Result<Observation, Self::Error> {
+        self.0.reset(placement).map_err(|e| BackendError(e.into()))
+    }
+
+    fn step(&mut self, actions: &[Action]) -> Result<Observation, Self::Error> {
+        self.0.step(actions).map_err(|e| BackendError(e.into()))
+    }
+
+    fn step_rendering(
+        &mut self,
+        actions: &[Action],
+        sensors: &[&str],
+    ) -> Result<Observation, Self::Error> {
+        self.0
+            .step_rendering(actions, sensors)
+            .map_err(|e| BackendError(e.into()))
+    }
+
+    fn render_sensor(&mut self, sensor_id: &str) -> Result<CameraImage, Self::Error> {
+        self.0
+            .render_sensor(sensor_id)
+            .map_err(|e| BackendError(e.into()))
+    }
+
+    fn agent_state(&self) -> AgentState {
+        self.0.agent_state()
+    }
+}
+
+impl<E: Environment + ?Sized> Environment for Box<E> {
+    type Error = E::Error;
+
+    fn object_names(&self) -> Vec<String> {
+        (**self).object_names()
+    }
+
+    fn reset(&mut self, placement: &ObjectPlacement) -> Result<Observation, Self::Error> {
+        (**self).reset(placement)
+    }
+
+    fn step(&mut self, actions: &[Action]) -> Result<Observation, Self::Error> {
+        (**self).step(actions)
+    }
+
+    fn step_rendering(
+        &mut self,
+        actions: &[Action],
+        sensors: &[&str],
+    ) -> Result<Observation, Self::Error> {
+        (**self).step_rendering(actions, sensors)
+    }
+
+    fn render_sensor(&mut self, sensor_id: &str) -> Result<CameraImage, Self::Error> {
+        (**self).render_sensor(sensor_id)
+    }
+
+    fn agent_state(&self) -> AgentState {
+        (**self).agent_state()
+    }
 }
 
 #[cfg(test)]

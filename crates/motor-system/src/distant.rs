@@ -1,11 +1,16 @@
-//! Distant-agent policies: the informed random walk (ALGORITHM.md 7.4a) and the spiral
-//! scan used for learning (7.5).
+//! Distant-agent policies: the inference policy (ALGORITHM.md 7.4), which is the
+//! informed random walk (7.4a) or salience saccades with the walk as fallback (7.4b),
+//! and the spiral scan used for learning (7.5).
 
+use cmp_messages::geometry::Vec3;
 use cmp_messages::Action;
+use environment::CameraImage;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::MotorConfig;
+use crate::policy::{Decision, MotorPolicy, PolicyInput};
+use crate::salience::{look_at, SalienceSaccades};
+use crate::{DistantPolicy, MotorConfig};
 
 fn look_up(agent_id: &str, degrees: f64, constraint: f64) -> Action {
     Action::LookUp {
@@ -128,6 +133,88 @@ impl RandomWalk {
     }
 }
 
+/// The distant agent's [`MotorPolicy`] between jumps during inference (ALGORITHM.md
+/// 7.4): the informed random walk, or salience saccades onto the view finder's best goal
+/// with the walk when the view finder sees no object.
+///
+/// With saccades, the view finder's goals are computed on every step before the
+/// hypothesis-testing policy decides on a jump ([`MotorPolicy::propose`]), as HEAD's
+/// `SalienceSM` steps with the other sensor modules, before the policy selector gives a
+/// jump precedence (6.7). HEAD's distant agent has no motor-only steps, so the goals are
+/// always fresh: after a jump (this project's one motor-only distant step, 7.7) the
+/// view finder's current image is used.
+#[derive(Debug, Clone)]
+pub struct InferencePolicy {
+    agent_id: String,
+    view_finder_id: String,
+    constraint_degrees: f64,
+    walk: RandomWalk,
+    saccades: Option<SalienceSaccades>,
+    /// This step's saccade goal, from [`MotorPolicy::propose`].
+    goal: Option<Vec3>,
+}
+
+impl InferencePolicy {
+    /// The `policy` of `agent_id`, whose saccades aim the sensor `view_finder_id`.
+    pub fn new(
+        agent_id: &str,
+        view_finder_id: &str,
+        policy: DistantPolicy,
+        config: &MotorConfig,
+    ) -> Self {
+        Self {
+            agent_id: agent_id.into(),
+            view_finder_id: view_finder_id.into(),
+            constraint_degrees: config.constraint_degrees,
+            walk: RandomWalk::new(agent_id, config),
+            saccades: (policy == DistantPolicy::SalienceSaccades)
+                .then(|| SalienceSaccades::new(&config.salience)),
+            goal: None,
+        }
+    }
+}
+
+impl MotorPolicy for InferencePolicy {
+    /// With saccades, every step.
+    fn proposes(&self) -> bool {
+        self.saccades.is_some()
+    }
+
+    /// With saccades, this step's goal: the return inhibitor steps and the noise is drawn
+    /// whether or not a jump then wins.
+    fn propose(&mut self, view_finder: &CameraImage, rng: &mut ChaCha8Rng) {
+        if let Some(saccades) = &mut self.saccades {
+            self.goal = saccades.goal(view_finder, rng);
+        }
+    }
+
+    /// A look at this step's saccade goal, or the random walk given the (central)
+    /// patch's on-object flag. HEAD's distant agent has no motor-only steps.
+    fn next(&mut self, input: &PolicyInput<'_>, rng: &mut ChaCha8Rng) -> Decision {
+        let decision = |actions| Decision {
+            actions,
+            motor_only: false,
+        };
+        if let Some(goal) = self.goal.take() {
+            match look_at(
+                input.agent,
+                &self.view_finder_id,
+                &goal,
+                self.constraint_degrees,
+            ) {
+                Ok(actions) => return decision(actions),
+                Err(e) => tracing::trace!("{}: {e}", self.agent_id),
+            }
+        }
+        decision(self.walk.next(input.percept.on_object, rng))
+    }
+
+    /// The walk forgets its last action: there is nothing to undo.
+    fn after_jump(&mut self) {
+        self.walk.reset();
+    }
+}
+
 /// The spiral scan of ALGORITHM.md 7.5: legs of Up 1, Left 1, Down 2, Right 2, Up 3, ...
 /// 5-degree steps, stopping once a leg would span 90 degrees (307 actions).
 #[derive(Debug, Clone)]
@@ -187,7 +274,98 @@ impl SpiralScan {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use cmp_messages::geometry::Transform;
+    use cmp_messages::{AgentState, PatchReading, SenderType, State};
     use rand::SeedableRng;
+
+    /// A view finder at the origin looking down -z at a plane 0.2 m away filling the
+    /// image, or seeing nothing.
+    fn view_finder(sees_object: bool) -> CameraImage {
+        let depth = if sees_object { 0.2 } else { 0.0 };
+        CameraImage {
+            sensor_id: "view_finder".into(),
+            width: 64,
+            height: 64,
+            tan_half_fov: 1.0,
+            rgb: vec![0; 3 * 64 * 64],
+            depth_m: vec![depth; 64 * 64],
+            body_from_camera: Transform::identity(),
+        }
+    }
+
+    #[test]
+    fn inference_policy_looks_at_the_saccade_goal_else_walks() {
+        let config = MotorConfig::default();
+        let agent = AgentState {
+            agent_id: "agent_0".into(),
+            body_from_agent: Transform::identity(),
+            sensor_pitch_rad: 0.0,
+            sensors: Vec::new(),
+        };
+        let state = State {
+            location: None,
+            morphological_features: Default::default(),
+            non_morphological_features: Default::default(),
+            confidence: 1.0,
+            pass_message: true,
+            process_features_in_lm: false,
+            sender_id: "patch".into(),
+            sender_type: SenderType::SensorModule,
+            displacement: None,
+        };
+        let reading = |on_object| PatchReading {
+            on_object,
+            object_coverage: 1.0,
+            min_mean_depth_m: None,
+            normal: None,
+            curvatures: None,
+        };
+        let (on, off) = (reading(true), reading(false));
+        let input = |percept| PolicyInput {
+            percept,
+            state: &state,
+            agent: &agent,
+            view_finder: None,
+        };
+        // The random walk: a bare walk's actions and draws, never motor-only.
+        let mut policy =
+            InferencePolicy::new("agent_0", "view_finder", DistantPolicy::RandomWalk, &config);
+        assert!(!policy.proposes());
+        let mut walk = RandomWalk::new("agent_0", &config);
+        let (mut rng, mut walk_rng) = (ChaCha8Rng::seed_from_u64(5), ChaCha8Rng::seed_from_u64(5));
+        for percept in [&on, &on, &off, &on] {
+            let decision = policy.next(&input(percept), &mut rng);
+            assert!(!decision.motor_only);
+            assert_eq!(
+                decision.actions,
+                walk.next(percept.on_object, &mut walk_rng)
+            );
+        }
+        // After a jump there is nothing to undo off the object.
+        policy.after_jump();
+        assert!(policy.next(&input(&off), &mut rng).actions.is_empty());
+
+        // Saccades: a look at the proposed goal, used once; the walk when the view
+        // finder sees no object.
+        let mut policy = InferencePolicy::new(
+            "agent_0",
+            "view_finder",
+            DistantPolicy::SalienceSaccades,
+            &config,
+        );
+        assert!(policy.proposes());
+        policy.propose(&view_finder(true), &mut rng);
+        let look = policy.next(&input(&on), &mut rng).actions;
+        assert!(
+            matches!(look[..], [Action::TurnLeft { .. }, Action::LookUp { .. }]),
+            "{look:?}"
+        );
+        let walked = policy.next(&input(&on), &mut rng).actions;
+        assert!(matches!(walked[..], [_]), "{walked:?}");
+        policy.propose(&view_finder(false), &mut rng);
+        let undo = policy.next(&input(&off), &mut rng).actions;
+        assert_eq!(undo, vec![negated(&walked[0])]);
+    }
 
     #[test]
     fn spiral_has_307_actions_in_growing_legs() {

@@ -1,18 +1,23 @@
 //! The motor system: policies that turn percepts, proprioception and goal states into
 //! CMP Actions (ALGORITHM.md section 7).
 //!
+//! - [`policy`]: [`policy::MotorPolicy`], the one interface of the policies that run
+//!   between jumps, with their input and decision;
 //! - [`positioning`]: the episode-start `GetGoodView` procedure of the distant agent (7.3);
-//! - [`distant`]: the informed 5-degree random walk (7.4a) and the spiral scan (7.5);
+//! - [`distant`]: the distant agent's inference policy (7.4: the informed 5-degree random
+//!   walk of 7.4a, or saccades with the walk as fallback) and the spiral scan (7.5);
 //! - [`salience`]: Monty HEAD's salience saccades with inhibition of return (7.4b);
-//! - [`surface`]: the surface agent's move/orient cycle with curvature-informed headings
-//!   and revisit avoidance (7.6);
+//! - [`surface`]: the surface agent's policy, a move/orient cycle with curvature-informed
+//!   headings and revisit avoidance (7.6);
 //! - [`jump`]: executing a goal state as an absolute jump, and its undo (7.7).
 //!
 //! Invariant: pure computation over percepts and agent states; it never touches the
-//! renderer. Every random choice draws from a seeded generator owned by the policy.
+//! renderer (the caller renders what a policy asks for). Every random choice draws from
+//! a seeded generator the caller passes in.
 
 pub mod distant;
 pub mod jump;
+pub mod policy;
 pub mod positioning;
 pub mod salience;
 pub mod surface;

@@ -202,7 +202,6 @@ pub fn on_object_locations(view_finder: &CameraImage) -> (Vec<Vec3>, Option<Vec3
 pub struct SalienceSaccades {
     config: SalienceConfig,
     inhibitor: ReturnInhibitor,
-    last_goal: Option<Vec3>,
 }
 
 impl SalienceSaccades {
@@ -211,30 +210,19 @@ impl SalienceSaccades {
         Self {
             config: config.clone(),
             inhibitor: ReturnInhibitor::new(config),
-            last_goal: None,
         }
     }
 
-    /// Forgets the visited locations and the last goal (an episode start).
+    /// Forgets the visited locations (an episode start).
     pub fn reset(&mut self) {
         self.inhibitor.reset();
-        self.last_goal = None;
     }
 
-    /// The goal of this step (HEAD `SalienceSM.step` and `highest_confidence_goal`): on a
-    /// motor-only step the last step's goal, untouched, as HEAD keeps its goals; otherwise
-    /// the on-object view-finder pixel with the highest weighted salience
-    /// `1 - decay_factor * ior + N(0, randomness_factor)`, the first on ties. `None`
-    /// when the view finder sees no object.
-    pub fn goal(
-        &mut self,
-        view_finder: &CameraImage,
-        motor_only: bool,
-        rng: &mut ChaCha8Rng,
-    ) -> Option<Vec3> {
-        if motor_only {
-            return self.last_goal;
-        }
+    /// The goal of this step (HEAD `SalienceSM.step` and `highest_confidence_goal`): the
+    /// on-object view-finder pixel with the highest weighted salience
+    /// `1 - decay_factor * ior + N(0, randomness_factor)`, the first on ties; one noise
+    /// draw per on-object pixel. `None` when the view finder sees no object.
+    pub fn goal(&mut self, view_finder: &CameraImage, rng: &mut ChaCha8Rng) -> Option<Vec3> {
         let (locations, centre) = on_object_locations(view_finder);
         let ior = self.inhibitor.step(centre, &locations);
         let salience: Vec<f64> = ior
@@ -244,8 +232,7 @@ impl SalienceSaccades {
                 1.0 - self.config.decay_factor * w + self.config.randomness_factor * noise
             })
             .collect();
-        self.last_goal = best(&salience).map(|i| locations[i]);
-        self.last_goal
+        best(&salience).map(|i| locations[i])
     }
 }
 
@@ -396,17 +383,17 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         let mut policy = SalienceSaccades::new(&SalienceConfig::default());
         let empty = plane_view(0.2, |_, _| false);
-        assert_eq!(policy.goal(&empty, false, &mut rng), None);
+        assert_eq!(policy.goal(&empty, &mut rng), None);
         // Background beyond 1 m and NaN depths are not the object either.
         let mut far = plane_view(1.5, |_, _| true);
         far.depth_m[0] = f32::NAN;
-        assert_eq!(policy.goal(&far, false, &mut rng), None);
+        assert_eq!(policy.goal(&far, &mut rng), None);
         // The plane spans 0.2 m across: a goal is 0.1 m at most from the centre.
         let view = plane_view(0.2, |_, _| true);
         let centre = view.point_in_body(32, 32);
         let mut far = 0;
         for _ in 0..50 {
-            let goal = policy.goal(&view, false, &mut rng).unwrap();
+            let goal = policy.goal(&view, &mut rng).unwrap();
             // The centre (visited every step) inhibits its 2 cm neighbourhood by at
             // least 0.75 * 0.25 against noise of 0.05 over ~4000 pixels.
             if (goal - centre).norm() > 0.02 {
@@ -414,11 +401,6 @@ mod tests {
             }
         }
         assert_eq!(far, 50);
-        // A motor-only step keeps the last goal and does not draw.
-        let last = policy.goal(&view, false, &mut rng);
-        let mut probe = rng.clone();
-        assert_eq!(policy.goal(&view, true, &mut rng), last);
-        assert_eq!(probe.gen::<u64>(), rng.gen::<u64>());
     }
 
     #[test]
@@ -428,7 +410,7 @@ mod tests {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
             let mut policy = SalienceSaccades::new(&SalienceConfig::default());
             (0..10)
-                .map(|_| policy.goal(&view, false, &mut rng).unwrap())
+                .map(|_| policy.goal(&view, &mut rng).unwrap())
                 .collect::<Vec<_>>()
         };
         assert_eq!(run(1), run(1));

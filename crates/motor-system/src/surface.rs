@@ -7,10 +7,11 @@
 use std::f64::consts::{FRAC_PI_4, PI};
 
 use cmp_messages::geometry::{angle_between, rot_z, Vec3};
-use cmp_messages::{Action, AgentState, PatchReading, State};
+use cmp_messages::{Action, PatchReading};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
+use crate::policy::{Decision, MotorPolicy, PolicyInput};
 use crate::MotorConfig;
 
 /// How many previous locations the revisit check looks at.
@@ -35,41 +36,8 @@ pub enum SurfaceAction {
     MoveTangentially,
 }
 
-/// What the policy sees each step.
-#[derive(Debug, Clone, Copy)]
-pub struct SurfaceInput<'a> {
-    /// The patch's raw percept (coverage, depths, normal, curvatures).
-    pub percept: &'a PatchReading,
-    /// The patch's State after noise (location, pose vectors).
-    pub state: &'a State,
-    /// The agent's proprioceptive state.
-    pub agent: &'a AgentState,
-    /// What the view finder shows. Only re-finding the object reads it, so a caller may
-    /// skip rendering the view finder and pass `None` whenever
-    /// [`SurfacePolicy::needs_view_finder`] is false.
-    pub view_finder: Option<ViewFinderReading>,
-}
-
-/// The two numbers the surface policy reads from the view finder.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ViewFinderReading {
-    /// Depth at the view finder's centre pixel, metres.
-    pub centre_depth_m: f64,
-    /// The view finder's offset behind the patch along the agent's z, metres.
-    pub offset_z_m: f64,
-}
-
-/// The policy's decision: actions for one environment step, and whether the
-/// observation they lead to is motor-only (not offered to the LM).
-#[derive(Debug, Clone, PartialEq)]
-pub struct SurfaceDecision {
-    /// Actions to execute in one step.
-    pub actions: Vec<Action>,
-    /// True when the next observation is motor-only.
-    pub motor_only: bool,
-}
-
-/// The surface agent policy with its curvature-informed heading.
+/// The surface agent's [`MotorPolicy`] (ALGORITHM.md 7.6) with its curvature-informed
+/// heading.
 #[derive(Debug, Clone)]
 pub struct SurfacePolicy {
     agent_id: String,
@@ -98,55 +66,12 @@ impl SurfacePolicy {
         *self = Self::new(&self.agent_id, &self.config);
     }
 
-    /// After a successful jump the cycle continues as after a tangential move (7.7).
-    pub fn after_jump(&mut self) {
-        self.last = Some(SurfaceAction::MoveTangentially);
-    }
-
     /// The last surface action issued.
     pub fn last_action(&self) -> Option<SurfaceAction> {
         self.last
     }
 
-    /// Whether the next decision, for a step that sensed `percept`, reads the view finder
-    /// (it re-finds the object: too little of it in the patch, or a search under way).
-    pub fn needs_view_finder(&self, percept: &PatchReading) -> bool {
-        percept.object_coverage < self.config.min_object_coverage || self.attempting_to_find_object
-    }
-
-    /// The next decision (ALGORITHM.md 7.6.1). `input.view_finder` must be given when
-    /// [`SurfacePolicy::needs_view_finder`] is true; without it the object counts as not
-    /// in view.
-    pub fn next(&mut self, input: &SurfaceInput<'_>, rng: &mut ChaCha8Rng) -> SurfaceDecision {
-        if self.last == Some(SurfaceAction::OrientVertical) {
-            self.heading.record(input);
-        }
-        if self.needs_view_finder(input.percept) {
-            return SurfaceDecision {
-                actions: vec![self.touch_object(input, rng)],
-                motor_only: true,
-            };
-        }
-        self.touch_search_amount = 0.0;
-        let last = self.last.unwrap_or(SurfaceAction::MoveForward);
-        let next = match last {
-            SurfaceAction::MoveForward => SurfaceAction::OrientHorizontal,
-            SurfaceAction::OrientHorizontal => SurfaceAction::OrientVertical,
-            SurfaceAction::OrientVertical => SurfaceAction::MoveTangentially,
-            SurfaceAction::MoveTangentially if !input.percept.on_object => {
-                SurfaceAction::OrientHorizontal
-            }
-            SurfaceAction::MoveTangentially => SurfaceAction::MoveForward,
-        };
-        self.last = Some(next);
-        let action = self.action_for(next, input, rng);
-        SurfaceDecision {
-            actions: vec![action],
-            motor_only: next != SurfaceAction::OrientVertical,
-        }
-    }
-
-    fn normal(input: &SurfaceInput<'_>) -> Option<Vec3> {
+    fn normal(input: &PolicyInput<'_>) -> Option<Vec3> {
         input
             .state
             .morphological_features
@@ -159,7 +84,7 @@ impl SurfacePolicy {
     fn action_for(
         &mut self,
         kind: SurfaceAction,
-        input: &SurfaceInput<'_>,
+        input: &PolicyInput<'_>,
         rng: &mut ChaCha8Rng,
     ) -> Action {
         let agent_id = self.agent_id.clone();
@@ -222,7 +147,7 @@ impl SurfacePolicy {
     }
 
     /// Re-finding the object with the view finder (`_touch_object`).
-    fn touch_object(&mut self, input: &SurfaceInput<'_>, rng: &mut ChaCha8Rng) -> Action {
+    fn touch_object(&mut self, input: &PolicyInput<'_>, rng: &mut ChaCha8Rng) -> Action {
         let agent_id = self.agent_id.clone();
         if let Some(finder) = input.view_finder.filter(|f| f.centre_depth_m < 1.0) {
             self.attempting_to_find_object = false;
@@ -259,6 +184,54 @@ impl SurfacePolicy {
                 forward_distance: forward,
             }
         }
+    }
+}
+
+impl MotorPolicy for SurfacePolicy {
+    /// ALGORITHM.md 7.6.1: the agent starts 10 cm away, beyond its 5 cm sensing range.
+    fn first_observation_motor_only(&self) -> bool {
+        true
+    }
+
+    /// It re-finds the object: too little of it in the patch, or a search under way.
+    fn needs_view_finder(&self, percept: &PatchReading) -> bool {
+        percept.object_coverage < self.config.min_object_coverage || self.attempting_to_find_object
+    }
+
+    /// ALGORITHM.md 7.6.1. Without `input.view_finder` when it was needed, the object
+    /// counts as not in view.
+    fn next(&mut self, input: &PolicyInput<'_>, rng: &mut ChaCha8Rng) -> Decision {
+        if self.last == Some(SurfaceAction::OrientVertical) {
+            self.heading.record(input);
+        }
+        if self.needs_view_finder(input.percept) {
+            return Decision {
+                actions: vec![self.touch_object(input, rng)],
+                motor_only: true,
+            };
+        }
+        self.touch_search_amount = 0.0;
+        let last = self.last.unwrap_or(SurfaceAction::MoveForward);
+        let next = match last {
+            SurfaceAction::MoveForward => SurfaceAction::OrientHorizontal,
+            SurfaceAction::OrientHorizontal => SurfaceAction::OrientVertical,
+            SurfaceAction::OrientVertical => SurfaceAction::MoveTangentially,
+            SurfaceAction::MoveTangentially if !input.percept.on_object => {
+                SurfaceAction::OrientHorizontal
+            }
+            SurfaceAction::MoveTangentially => SurfaceAction::MoveForward,
+        };
+        self.last = Some(next);
+        let action = self.action_for(next, input, rng);
+        Decision {
+            actions: vec![action],
+            motor_only: next != SurfaceAction::OrientVertical,
+        }
+    }
+
+    /// The cycle continues as after a tangential move (7.7).
+    fn after_jump(&mut self) {
+        self.last = Some(SurfaceAction::MoveTangentially);
     }
 }
 
@@ -329,7 +302,7 @@ impl Heading {
         }
     }
 
-    fn record(&mut self, input: &SurfaceInput<'_>) {
+    fn record(&mut self, input: &PolicyInput<'_>) {
         if let Some(location) = input.state.location {
             self.locations.push(location);
             self.normals.push(SurfacePolicy::normal(input));
@@ -355,7 +328,7 @@ impl Heading {
     /// The direction of the next tangential move, in the body frame.
     fn tangential_direction(
         &mut self,
-        input: &SurfaceInput<'_>,
+        input: &PolicyInput<'_>,
         config: &MotorConfig,
         rng: &mut ChaCha8Rng,
     ) -> Vec3 {
@@ -379,7 +352,7 @@ impl Heading {
 
     fn pc_step(
         &mut self,
-        input: &SurfaceInput<'_>,
+        input: &PolicyInput<'_>,
         config: &MotorConfig,
         rng: &mut ChaCha8Rng,
     ) -> Vec3 {
@@ -443,7 +416,7 @@ impl Heading {
 
     fn standard_step(
         &mut self,
-        input: &SurfaceInput<'_>,
+        input: &PolicyInput<'_>,
         config: &MotorConfig,
         rng: &mut ChaCha8Rng,
     ) -> Vec3 {
@@ -465,7 +438,7 @@ impl Heading {
     }
 
     /// ALGORITHM.md 7.6.3.
-    fn avoid_revisits(&mut self, input: &SurfaceInput<'_>, rng: &mut ChaCha8Rng) {
+    fn avoid_revisits(&mut self, input: &PolicyInput<'_>, rng: &mut ChaCha8Rng) {
         let n = self.locations.len();
         if n == 0 {
             return;
@@ -528,6 +501,8 @@ impl Heading {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::policy::ViewFinderReading;
+    use cmp_messages::AgentState;
 
     #[test]
     fn wrap_and_dtheta_stay_in_range() {
@@ -562,7 +537,7 @@ mod tests {
     /// `count` decisions of a policy seeded with `seed` that sees, every step, a flat
     /// surface filling the patch 2.5 cm ahead (no curvature: every heading is a
     /// random-walk step of 7.6.2).
-    fn decisions_on_a_flat_wall(seed: u64, count: usize) -> Vec<SurfaceDecision> {
+    fn decisions_on_a_flat_wall(seed: u64, count: usize) -> Vec<Decision> {
         use environment::CameraImage;
         use rand::SeedableRng;
         use sensor_module::SensorModuleConfig;
@@ -590,7 +565,7 @@ mod tests {
             sensor_pitch_rad: 0.0,
             sensors: Vec::new(),
         };
-        let input = SurfaceInput {
+        let input = PolicyInput {
             percept: &percept,
             state: &state,
             agent: &agent,
@@ -604,7 +579,7 @@ mod tests {
         (0..count).map(|_| policy.next(&input, &mut rng)).collect()
     }
 
-    fn headings(decisions: &[SurfaceDecision]) -> Vec<Vec3> {
+    fn headings(decisions: &[Decision]) -> Vec<Vec3> {
         decisions
             .iter()
             .filter_map(|d| match d.actions[0] {
@@ -649,7 +624,7 @@ mod tests {
         assert!(!policy.needs_view_finder(&on));
         assert!(policy.needs_view_finder(&off));
         let state = off_raw.to_state("patch", &config);
-        let input = |view_finder| SurfaceInput {
+        let input = |view_finder| PolicyInput {
             percept: &off,
             state: &state,
             agent: &agent,

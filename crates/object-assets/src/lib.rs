@@ -23,6 +23,7 @@ mod mtl;
 mod obj;
 #[cfg(test)]
 mod parser_properties;
+mod source;
 mod ycb;
 
 use std::path::PathBuf;
@@ -32,6 +33,7 @@ use serde::{Deserialize, Serialize};
 pub use builtin::{builtin_mesh, builtin_object, builtin_object_names, builtin_objects};
 pub use error::AssetError;
 pub use import::import_ycb;
+pub use source::ObjectSource;
 pub use ycb::{monty_name, resolve_ycb_name, ycb_object_names, YcbEntry};
 
 /// One object ready for a renderer: a normalised mesh in the model frame (metres, y up,

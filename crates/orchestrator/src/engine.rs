@@ -19,7 +19,9 @@ use environment::{AgentKind, Environment, Observation};
 use goal_state_generator::{GoalStateGenerator, Proposal};
 use learning_module::episode::EpisodeLms;
 use learning_module::{LearningModule, ModelStore};
+use motor_system::distant::InferencePolicy;
 use motor_system::jump::{jump_actions, jump_succeeded, undo_actions};
+use motor_system::policy::MotorPolicy;
 use motor_system::surface::SurfacePolicy;
 use rand_chacha::ChaCha8Rng;
 use sensor_module::percept::Percept;
@@ -27,8 +29,8 @@ use sensor_module::SensorModule;
 
 use crate::config::{EvaluationConfig, ExperimentConfig, VIEW_FINDER};
 use crate::episode::{
-    env_err, eval_sm_config, image, placement, position_patch, surface_input, surface_view_finder,
-    view_finder, DistantMover, EpisodeError, EpisodeSpec, RecordedEpisode,
+    decide, env_err, eval_sm_config, image, placement, position_patch, view_finder, EpisodeError,
+    EpisodeSpec, RecordedEpisode,
 };
 use crate::results::{mean, median, EpisodeResult, TraceStep};
 
@@ -87,12 +89,12 @@ struct Episode<'a> {
     lms: EpisodeLms,
     gsgs: Vec<GoalStateGenerator>,
     object_ids: Vec<String>,
-    distant: DistantMover,
-    surface: SurfacePolicy,
+    /// The agent's motor policy between jumps (ALGORITHM.md 7.4, 7.6).
+    policy: Box<dyn MotorPolicy>,
     rng: ChaCha8Rng,
     obs: Observation,
-    /// The sensors a policy step renders: the patches, and the view finder too when
-    /// saccades need it.
+    /// The sensors a policy step renders: the patches, and the view finder too when the
+    /// policy reads it every step.
     policy_sensors: Vec<String>,
     /// The next observation is motor-only (7.6.1, 7.7).
     motor_only: bool,
@@ -140,9 +142,17 @@ impl<'a> Episode<'a> {
         let object_ids = lms[0].store().object_ids().map(str::to_owned).collect();
         let lms = EpisodeLms::new(lms, &config.voting)
             .map_err(|e| EpisodeError::Setup(format!("voting config: {e}")))?;
-        let distant = DistantMover::new(AGENT, eval, config);
+        let policy: Box<dyn MotorPolicy> = match eval.agent {
+            AgentKind::Distant => Box::new(InferencePolicy::new(
+                AGENT,
+                VIEW_FINDER,
+                eval.distant_policy,
+                &config.motor,
+            )),
+            AgentKind::Surface => Box::new(SurfacePolicy::new(AGENT, &config.motor)),
+        };
         let mut policy_sensors = ids.clone();
-        if distant.needs_view_finder() {
+        if policy.proposes() {
             policy_sensors.push(VIEW_FINDER.to_owned());
         }
         let t = Instant::now();
@@ -158,13 +168,11 @@ impl<'a> Episode<'a> {
             lms,
             gsgs,
             object_ids,
-            distant,
-            surface: SurfacePolicy::new(AGENT, &config.motor),
+            motor_only: policy.first_observation_motor_only(),
+            policy,
             rng: crate::seeds::policy_rng(spec.seed),
             obs,
             policy_sensors,
-            // The surface agent's first observation is motor-only (ALGORITHM.md 7.6.1).
-            motor_only: eval.agent == AgentKind::Surface,
             tally: Tally {
                 render_ms: vec![t.elapsed().as_secs_f64() * 1e3],
                 ..Tally::default()
@@ -232,7 +240,8 @@ impl<'a> Episode<'a> {
     }
 
     /// The next action and its observation: a goal-state jump when a GSG proposes one
-    /// (6.7, 7.7), else the policy's step.
+    /// (6.7, 7.7), else the policy's step. A policy that proposes from the view finder
+    /// (saccades, 7.4b) does so first, whether or not a jump then wins.
     fn act<E: Environment>(
         &mut self,
         env: &mut E,
@@ -240,8 +249,9 @@ impl<'a> Episode<'a> {
         percepts: &[Percept],
         processed: &[usize],
     ) -> Result<(), EpisodeError> {
-        if self.distant_agent() {
-            self.distant.propose(env, &mut self.obs, &mut self.rng)?;
+        if self.policy.proposes() {
+            let finder = view_finder(env, &mut self.obs)?;
+            self.policy.propose(finder, &mut self.rng);
         }
         let best = if self.eval.hypothesis_testing {
             best_proposal(&mut self.gsgs, &self.lms, states, processed, &mut self.rng)
@@ -266,8 +276,7 @@ impl<'a> Episode<'a> {
         self.tally.jumps += 1;
         if jump_succeeded(view_finder(env, &mut self.obs)?) {
             self.tally.jumps_succeeded += 1;
-            self.distant.after_jump();
-            self.surface.after_jump();
+            self.policy.after_jump();
             if self.distant_agent() {
                 self.position(env)?;
             }
@@ -281,29 +290,27 @@ impl<'a> Episode<'a> {
         Ok(())
     }
 
-    /// The motor policy's step: the distant agent's (7.3, 7.4) or the surface agent's
-    /// (7.6) from the first patch's State and percept.
+    /// The motor policy's step (7.4, 7.6) from the first patch's State and percept.
     fn policy_step<E: Environment>(
         &mut self,
         env: &mut E,
         state: &State,
         percept: &Percept,
     ) -> Result<(), EpisodeError> {
-        let actions: Vec<Action> = if self.distant_agent() {
-            self.motor_only = false;
-            self.distant
-                .next(&self.obs, percept.on_object, &mut self.rng)
-        } else {
-            let reading = percept.reading();
-            let needed = self.surface.needs_view_finder(&reading);
-            let finder = surface_view_finder(env, &mut self.obs, needed)?;
-            let input = surface_input(&self.obs, state, &reading, finder);
-            let decision = self.surface.next(&input, &mut self.rng);
-            self.motor_only = decision.motor_only;
-            decision.actions
-        };
+        let reading = percept.reading();
+        let decision = decide(
+            env,
+            &mut self.obs,
+            self.policy.as_mut(),
+            state,
+            &reading,
+            &mut self.rng,
+        )?;
+        self.motor_only = decision.motor_only;
         let sensors: Vec<&str> = self.policy_sensors.iter().map(String::as_str).collect();
-        self.obs = env.step_rendering(&actions, &sensors).map_err(env_err)?;
+        self.obs = env
+            .step_rendering(&decision.actions, &sensors)
+            .map_err(env_err)?;
         Ok(())
     }
 }

@@ -1,16 +1,15 @@
-//! The parts of an episode on an environment: the training episode, positioning, the
-//! distant policy, the sensor-module presets and the view finder (ALGORITHM.md 7.8,
+//! The parts of an episode on an environment: the training episode, positioning, a motor
+//! policy's step, the sensor-module presets and the view finder (ALGORITHM.md 7.8,
 //! 8.5); the evaluation loop is [`crate::engine`].
 
 use cmp_messages::geometry::{from_euler_xyz_deg, transform, Vec3};
-use cmp_messages::Action;
+use cmp_messages::{PatchReading, State};
 use environment::{AgentKind, CameraImage, Environment, ObjectPlacement, Observation};
 use learning_module::{Learner, ModelStore};
-use motor_system::distant::{RandomWalk, SpiralScan};
+use motor_system::distant::SpiralScan;
+use motor_system::policy::{Decision, MotorPolicy, PolicyInput, ViewFinderReading};
 use motor_system::positioning::{GetGoodView, Positioning};
-use motor_system::salience::{look_at, SalienceSaccades};
-use motor_system::surface::{SurfaceAction, SurfaceInput, SurfacePolicy, ViewFinderReading};
-use motor_system::DistantPolicy;
+use motor_system::surface::{SurfaceAction, SurfacePolicy};
 use rand_chacha::ChaCha8Rng;
 use sensor_module::{SensorModule, SensorModuleConfig};
 use thiserror::Error;
@@ -65,81 +64,6 @@ pub(crate) fn view_finder<'a, E: Environment>(
             .push(env.render_sensor(VIEW_FINDER).map_err(env_err)?);
     }
     image(obs, VIEW_FINDER)
-}
-
-/// The distant agent's policy between jumps during inference (ALGORITHM.md 7.4): the
-/// informed random walk, or salience saccades onto the view finder's best goal with the
-/// walk when the view finder sees no object.
-///
-/// With saccades, the view finder's goals are computed on every step before the
-/// hypothesis-testing policy decides on a jump ([`Self::propose`]), as HEAD's `SalienceSM`
-/// steps with the other sensor modules, before the policy selector gives a jump
-/// precedence (6.7). HEAD's distant agent has no motor-only steps, so the goals are
-/// always fresh: after a jump (this project's one motor-only distant step, 7.7) the
-/// view finder's current image is used.
-pub(crate) struct DistantMover {
-    agent_id: String,
-    constraint_degrees: f64,
-    walk: RandomWalk,
-    saccades: Option<SalienceSaccades>,
-    /// This step's saccade goal, from [`Self::propose`].
-    goal: Option<Vec3>,
-}
-
-impl DistantMover {
-    pub(crate) fn new(agent_id: &str, eval: &EvaluationConfig, config: &ExperimentConfig) -> Self {
-        Self {
-            agent_id: agent_id.into(),
-            constraint_degrees: config.motor.constraint_degrees,
-            walk: RandomWalk::new(agent_id, &config.motor),
-            saccades: (eval.distant_policy == DistantPolicy::SalienceSaccades)
-                .then(|| SalienceSaccades::new(&config.motor.salience)),
-            goal: None,
-        }
-    }
-
-    /// True when every policy step needs the view finder's image.
-    pub(crate) fn needs_view_finder(&self) -> bool {
-        self.saccades.is_some()
-    }
-
-    /// After a successful jump.
-    pub(crate) fn after_jump(&mut self) {
-        self.walk.reset();
-    }
-
-    /// With saccades, this step's goal from the view finder's image of `obs` (rendered
-    /// now if the step skipped it): the return inhibitor steps and the noise is drawn
-    /// whether or not a jump then wins. Call once per step, before the goal-state
-    /// generator.
-    pub(crate) fn propose<E: Environment>(
-        &mut self,
-        env: &mut E,
-        obs: &mut Observation,
-        rng: &mut ChaCha8Rng,
-    ) -> Result<(), EpisodeError> {
-        if let Some(saccades) = &mut self.saccades {
-            self.goal = saccades.goal(view_finder(env, obs)?, false, rng);
-        }
-        Ok(())
-    }
-
-    /// The next actions when no jump is made: a look at this step's saccade goal, or the
-    /// random walk given the (central) patch's on-object flag.
-    pub(crate) fn next(
-        &mut self,
-        obs: &Observation,
-        patch_on_object: bool,
-        rng: &mut ChaCha8Rng,
-    ) -> Vec<Action> {
-        if let Some(goal) = self.goal.take() {
-            match look_at(&obs.agent, VIEW_FINDER, &goal, self.constraint_degrees) {
-                Ok(actions) => return actions,
-                Err(e) => tracing::trace!("{}: {e}", self.agent_id),
-            }
-        }
-        self.walk.next(patch_on_object, rng)
-    }
 }
 
 /// The placement of `object` at Euler "xyz" `rotation_deg`.
@@ -211,7 +135,7 @@ pub struct RecordedEpisode {
     pub rotation_deg: [f64; 3],
     /// `(env_step, LM index, State)` for every delivered State, by env step and then
     /// LM.
-    pub states: Vec<(usize, usize, cmp_messages::State)>,
+    pub states: Vec<(usize, usize, State)>,
     /// The episode's outcome (evaluation only): with several LMs the combined label of
     /// ALGORITHM.md 5.4, `lm_steps` counting the steps on which any LM processed.
     pub outcome: Option<learning_module::stream::Outcome>,
@@ -315,7 +239,7 @@ struct Exploration<'a> {
     env_steps: usize,
     /// Steps on which an LM buffered an observation (Monty's exploratory steps).
     processed: usize,
-    states: Option<Vec<(usize, usize, cmp_messages::State)>>,
+    states: Option<Vec<(usize, usize, State)>>,
 }
 
 impl Exploration<'_> {
@@ -327,7 +251,7 @@ impl Exploration<'_> {
     }
 
     /// Keeps a delivered State of LM `lm` for the recording.
-    fn keep(&mut self, lm: usize, state: &cmp_messages::State) {
+    fn keep(&mut self, lm: usize, state: &State) {
         if let Some(states) = &mut self.states {
             if state.pass_message {
                 states.push((self.env_steps, lm, state.clone()));
@@ -368,10 +292,10 @@ impl Exploration<'_> {
     fn surface_walk<E: Environment>(
         &mut self,
         env: &mut E,
-        rng: &mut rand_chacha::ChaCha8Rng,
+        rng: &mut ChaCha8Rng,
     ) -> Result<(), EpisodeError> {
         let mut policy = SurfacePolicy::new("agent_0", &self.config.motor);
-        let mut motor_only = true;
+        let mut motor_only = policy.first_observation_motor_only();
         loop {
             // The policy reads a step's curvatures only where the step after an
             // OrientVertical chooses the tangential heading (7.6.2), a motor-only step
@@ -391,9 +315,7 @@ impl Exploration<'_> {
             if self.done() {
                 break;
             }
-            let needed = policy.needs_view_finder(&reading);
-            let finder = surface_view_finder(env, &mut self.obs, needed)?;
-            let decision = policy.next(&surface_input(&self.obs, &state, &reading, finder), rng);
+            let decision = decide(env, &mut self.obs, &mut policy, &state, &reading, rng)?;
             motor_only = decision.motor_only;
             self.obs = env
                 .step_rendering(&decision.actions, &[PATCH])
@@ -440,41 +362,33 @@ pub fn learn_episodes(
     (stores, recorded)
 }
 
-/// What the surface policy reads from the view finder, when it reads it (`needed`; the
-/// view finder is then rendered if the step skipped it).
-pub(crate) fn surface_view_finder<E: Environment>(
+/// The decision of `policy` on a step that sensed `state` and `percept` on the first
+/// patch of `obs`, with the view finder's reading when the policy needs it (the view
+/// finder is then rendered if the step skipped it).
+pub(crate) fn decide<E: Environment, P: MotorPolicy + ?Sized>(
     env: &mut E,
     obs: &mut Observation,
-    needed: bool,
-) -> Result<Option<ViewFinderReading>, EpisodeError> {
-    if !needed {
-        return Ok(None);
-    }
-    let patch = image(obs, PATCH)?.body_from_camera;
-    let finder = view_finder(env, obs)?;
-    Ok(Some(ViewFinderReading {
-        centre_depth_m: f64::from(
-            finder.depth_m[finder.index(finder.height / 2, finder.width / 2)],
-        ),
-        offset_z_m: (patch.inverse() * finder.body_from_camera)
-            .translation
-            .vector
-            .z,
-    }))
-}
-
-pub(crate) fn surface_input<'a>(
-    obs: &'a Observation,
-    state: &'a cmp_messages::State,
-    percept: &'a cmp_messages::PatchReading,
-    view_finder: Option<ViewFinderReading>,
-) -> SurfaceInput<'a> {
-    SurfaceInput {
+    policy: &mut P,
+    state: &State,
+    percept: &PatchReading,
+    rng: &mut ChaCha8Rng,
+) -> Result<Decision, EpisodeError> {
+    let finder = if policy.needs_view_finder(percept) {
+        view_finder(env, obs)?;
+        Some(ViewFinderReading::new(
+            image(obs, PATCH)?,
+            image(obs, VIEW_FINDER)?,
+        ))
+    } else {
+        None
+    };
+    let input = PolicyInput {
         percept,
         state,
         agent: &obs.agent,
-        view_finder,
-    }
+        view_finder: finder,
+    };
+    Ok(policy.next(&input, rng))
 }
 
 /// What identifies one evaluation episode.

@@ -7,7 +7,7 @@ use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use env_mujoco::EnvConfig;
+use environment::config::EnvConfig;
 use learning_module::ModelStore;
 use rayon::prelude::*;
 
@@ -240,7 +240,7 @@ impl Run<'_> {
         }
         let record = self.paths.record.is_some();
         let run_one = |spec: &&EpisodeSpec| {
-            let (result, recorded) = with_env(env_config, |env| {
+            let (result, recorded) = with_env(self.paths.backend.as_ref(), env_config, |env| {
                 let run = crate::engine::evaluate(env, config, stores, spec, record);
                 run.map_err(|source| RunError::Episode {
                     context: format!(
@@ -301,7 +301,7 @@ pub fn run_single_episode(
         seed: u64::from(episode_seed(config.seed, episode)),
         traced: true,
     };
-    with_env(&env_config, |env| {
+    with_env(paths.backend.as_ref(), &env_config, |env| {
         crate::engine::evaluate(env, config, &trained.stores, &spec, false)
             .map(|(result, _)| result)
             .map_err(|source| RunError::Episode {
@@ -315,7 +315,7 @@ pub fn run_single_episode(
 mod tests {
     use super::*;
     use crate::config::VIEW_FINDER;
-    use env_mujoco::ObjectSource;
+    use environment::config::ObjectSource;
     use environment::AgentKind;
     use std::path::PathBuf;
 
@@ -378,6 +378,7 @@ mod tests {
                     agent = \"surface\"\n[[evaluation]]\nagent = \"surface\"\n\
                     rotations = \"evaluation_5\"\n";
         let paths = RunPaths {
+            backend: Arc::new(env_mujoco::MujocoBackend),
             ycb_dir: None,
             cache_dir: PathBuf::from("cache"),
             models_dir: PathBuf::from("models"),

@@ -4,9 +4,10 @@
 
 use std::cell::RefCell;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
-use env_mujoco::{EnvConfig, MujocoEnv, ObjectSource};
-use environment::{AgentKind, Environment};
+use environment::config::{EnvConfig, ObjectSource, SensorSpec};
+use environment::{AgentKind, Backend, DynEnvironment};
 use thiserror::Error;
 
 use crate::config::{resolve_rotations, ExperimentConfig, ObjectSourceKind};
@@ -29,7 +30,10 @@ pub enum RunError {
     },
     /// The environment could not be created.
     #[error("environment: {0}")]
-    Env(#[from] env_mujoco::EnvError),
+    Env(#[from] environment::BackendError),
+    /// An object's asset could not be made from its source files.
+    #[error("environment: {0}")]
+    Asset(#[from] object_assets::AssetError),
     /// Reading or writing models failed.
     #[error(transparent)]
     Store(#[from] learning_module::StoreError),
@@ -57,9 +61,11 @@ pub enum RunError {
     Lock(#[from] crate::lock::LockError),
 }
 
-/// Where a run reads and writes.
+/// Where a run reads and writes, and the environment backend it runs on.
 #[derive(Debug, Clone)]
 pub struct RunPaths {
+    /// The environment backend (e.g. `env_mujoco::MujocoBackend`), chosen by the caller.
+    pub backend: Arc<dyn Backend>,
     /// YCB directory (for `source = "ycb"`).
     pub ycb_dir: Option<PathBuf>,
     /// Converted assets.
@@ -175,7 +181,7 @@ pub fn eval_env_config(
             .ids()
             .iter()
             .zip(offsets)
-            .map(|(id, offset_m)| env_mujoco::SensorSpec {
+            .map(|(id, offset_m)| SensorSpec {
                 id: id.clone(),
                 offset_m,
                 ..central.clone()
@@ -188,33 +194,38 @@ pub fn eval_env_config(
 
 thread_local! {
     /// This thread's idle environments, most recently used last.
-    static WORKER_ENVS: RefCell<Vec<(EnvConfig, MujocoEnv)>> = const { RefCell::new(Vec::new()) };
+    static WORKER_ENVS: RefCell<Vec<(&'static str, EnvConfig, DynEnvironment)>> =
+        const { RefCell::new(Vec::new()) };
 }
 
 /// Idle environments kept per thread (each holds a GL context and its scenes).
 const IDLE_ENVS_PER_THREAD: usize = 2;
 
-/// Runs `f` with one of this thread's environments for `config`, creating it when none
-/// is idle. The environment is taken out of the thread's pool while `f` runs: a rayon
+/// Runs `f` with one of this thread's environments of `backend` for `config`, making
+/// it when none is idle. The environment is taken out of the thread's pool while `f` runs: a rayon
 /// job this thread steals while it waits inside `f` (the learning module's own parallel
 /// loops) may be another episode, which then gets an environment of its own.
 pub(crate) fn with_env<T>(
+    backend: &dyn Backend,
     config: &EnvConfig,
-    f: impl FnOnce(&mut MujocoEnv) -> Result<T, RunError>,
+    f: impl FnOnce(&mut DynEnvironment) -> Result<T, RunError>,
 ) -> Result<T, RunError> {
+    let name = backend.name();
     let idle = WORKER_ENVS.with(|pool| {
         let mut pool = pool.borrow_mut();
-        let i = pool.iter().rposition(|(c, _)| c == config)?;
+        let i = pool
+            .iter()
+            .rposition(|(b, c, _)| *b == name && c == config)?;
         Some(pool.remove(i))
     });
-    let (config, mut env) = match idle {
+    let (name, config, mut env) = match idle {
         Some(entry) => entry,
-        None => (config.clone(), MujocoEnv::new(config.clone())?),
+        None => (name, config.clone(), backend.make(config)?),
     };
     let result = f(&mut env);
     WORKER_ENVS.with(|pool| {
         let mut pool = pool.borrow_mut();
-        pool.push((config, env));
+        pool.push((name, config, env));
         while pool.len() > IDLE_ENVS_PER_THREAD {
             pool.remove(0);
         }
@@ -227,7 +238,7 @@ pub(crate) fn objects(
     config: &ExperimentConfig,
     env_config: &EnvConfig,
 ) -> Result<Vec<String>, RunError> {
-    let available = with_env(env_config, |env| Ok(env.object_names()))?;
+    let available = env_config.objects.object_names()?;
     let names = config.object_names(&available);
     let missing: Vec<&str> = names
         .iter()

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
-use env_mujoco::EnvConfig;
+use environment::config::{EnvConfig, SensorSpec};
 use learning_module::ModelStore;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -24,7 +24,7 @@ use crate::setup::{
 pub fn object_digests(env_config: &EnvConfig, objects: &[String]) -> Result<Vec<String>, RunError> {
     objects
         .par_iter()
-        .map(|o| Ok(env_mujoco::object_asset(env_config, o)?.source_digest))
+        .map(|o| Ok(env_config.object_asset(o)?.source_digest))
         .collect()
 }
 
@@ -39,7 +39,7 @@ struct TrainingKey<'a> {
     motor: &'a motor_system::MotorConfig,
     sm: sensor_module::SensorModuleConfig,
     /// Without `max_depth_m`: it changes no pixel the sensor modules read.
-    sensors: Vec<env_mujoco::SensorSpec>,
+    sensors: Vec<SensorSpec>,
     /// Chunked and whole meshes can differ at rare exact depth ties, so models trained
     /// with chunks get keys of their own (whole-mesh keys are as they were).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -109,7 +109,7 @@ pub fn model_path(
         sensors: env_config
             .sensors
             .iter()
-            .map(|s| env_mujoco::SensorSpec {
+            .map(|s| SensorSpec {
                 max_depth_m: None,
                 ..s.clone()
             })
@@ -251,6 +251,7 @@ pub fn train(
                 }
             }
             let object = ObjectTraining {
+                backend: paths.backend.as_ref(),
                 config,
                 env_config: &env_config,
                 object,
@@ -293,6 +294,7 @@ fn load_all(files: &[PathBuf], objects: &[String]) -> Result<Option<Vec<ModelSto
 
 /// The training of one object.
 struct ObjectTraining<'a> {
+    backend: &'a dyn environment::Backend,
     config: &'a ExperimentConfig,
     env_config: &'a EnvConfig,
     object: &'a str,
@@ -315,7 +317,7 @@ impl ObjectTraining<'_> {
             .par_iter()
             .enumerate()
             .map(|(epoch, rotation)| {
-                with_env(self.env_config, |env| {
+                with_env(self.backend, self.env_config, |env| {
                     let (config, index, record) = (self.config, self.index, self.record);
                     training_episode(env, config, object, index, epoch, *rotation, record).map_err(
                         |source| RunError::Episode {

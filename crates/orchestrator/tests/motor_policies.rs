@@ -18,9 +18,10 @@ use goal_state_generator::{GoalStateGenerator, GsgConfig, TestMode};
 use learning_module::{Learner, LearnerConfig, LearningModule, LmConfig, ModelStore};
 use motor_system::distant::{RandomWalk, SpiralScan};
 use motor_system::jump::{jump_actions, jump_succeeded, undo_actions};
+use motor_system::policy::{MotorPolicy, PolicyInput, ViewFinderReading};
 use motor_system::positioning::{GetGoodView, Positioning};
 use motor_system::salience::{look_at, SalienceConfig, SalienceSaccades};
-use motor_system::surface::{SurfaceInput, SurfacePolicy, ViewFinderReading};
+use motor_system::surface::SurfacePolicy;
 use motor_system::MotorConfig;
 use object_assets::ObjectAsset;
 use orchestrator::episode::{placement, OBJECT_POSITION, PATCH, VIEW_FINDER};
@@ -272,7 +273,7 @@ fn salience_saccades_land_on_their_goal_and_spread_over_a_ycb_mug() {
     let (mut sacc_points, mut misses, mut off) = (Vec::new(), Vec::new(), 0usize);
     for _ in 0..steps {
         let goal = saccades
-            .goal(image(&obs, VIEW_FINDER), false, &mut rng)
+            .goal(image(&obs, VIEW_FINDER), &mut rng)
             .expect("the view finder sees the mug");
         let actions = look_at(&obs.agent, VIEW_FINDER, &goal, 90.0).unwrap();
         obs = env.step(&actions).unwrap();
@@ -366,7 +367,7 @@ fn surface_run(
         let (state, percept) = sm.step_with_percept(image(&obs, PATCH), motor_only);
         let (finder, patch) = (image(&obs, VIEW_FINDER), image(&obs, PATCH));
         let reading = percept.reading();
-        let input = SurfaceInput {
+        let input = PolicyInput {
             percept: &reading,
             state: &state,
             agent: &obs.agent,

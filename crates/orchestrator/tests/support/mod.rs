@@ -61,6 +61,7 @@ pub fn ycb_dir() -> PathBuf {
 /// YCB objects and without recording; tests set those fields as they need.
 pub fn run_paths(root: &Path, out: &str) -> RunPaths {
     RunPaths {
+        backend: std::sync::Arc::new(env_mujoco::MujocoBackend),
         ycb_dir: None,
         cache_dir: root.join("cache"),
         models_dir: root.join("models"),

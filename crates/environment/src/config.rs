@@ -1,0 +1,306 @@
+//! The backend-neutral description of an environment (ALGORITHM.md 7.1): the agent, its
+//! cameras ([`SensorSpec`]), the clip planes, the lighting, where objects come from, and
+//! the rendering options. Every backend builds its scenes from an [`EnvConfig`], and the
+//! orchestrator's model-cache key is made from it, so nothing outside a backend names a
+//! simulator type.
+
+use std::path::PathBuf;
+
+pub use object_assets::{ImportOptions, ObjectAsset, ObjectSource};
+use serde::{Deserialize, Serialize};
+
+use crate::AgentKind;
+
+/// An environment config value out of range, naming the key.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ConfigError {
+    /// The key, e.g. `sensors[0].max_depth_m`.
+    pub key: String,
+    /// What was expected.
+    pub message: String,
+}
+
+impl std::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "environment config key '{}': {}", self.key, self.message)
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// One camera on the agent's sensor mount.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorSpec {
+    /// Sensor id, e.g. `"patch"` or `"view_finder"`.
+    pub id: String,
+    /// Offset on the mount in the agent frame, metres.
+    pub offset_m: [f64; 3],
+    /// Image width, pixels.
+    pub width: usize,
+    /// Image height, pixels.
+    pub height: usize,
+    /// Tangent of half the vertical field of view (patch 0.1, view finder 1.0).
+    pub tan_half_fov: f64,
+    /// The largest depth (metres, along the view axis) whose pixels the sensor's user
+    /// reads, e.g. the surface agent's clip (ALGORITHM.md 2.2), or `None` (all). With
+    /// chunked meshes, geometry lying wholly farther than this plus a millimetre is not
+    /// drawn, so a pixel whose nearest surface lies beyond it may show the background or
+    /// a farther surface instead (never anything nearer than `max_depth_m`); every pixel
+    /// nearer than `max_depth_m` is the same as without it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_depth_m: Option<f64>,
+}
+
+impl SensorSpec {
+    /// The 64x64 patch camera with `tan(half-fov) = 0.1` (ALGORITHM.md 2.1).
+    pub fn patch(id: &str, offset_m: [f64; 3]) -> Self {
+        Self {
+            id: id.into(),
+            offset_m,
+            width: 64,
+            height: 64,
+            tan_half_fov: 0.1,
+            max_depth_m: None,
+        }
+    }
+
+    /// The 64x64, 90 degree view finder.
+    pub fn view_finder(offset_m: [f64; 3]) -> Self {
+        Self {
+            id: "view_finder".into(),
+            offset_m,
+            width: 64,
+            height: 64,
+            tan_half_fov: 1.0,
+            max_depth_m: None,
+        }
+    }
+
+    /// The vertical field of view in degrees (MuJoCo's `fovy`).
+    pub fn fovy_deg(&self) -> f64 {
+        2.0 * self.tan_half_fov.atan().to_degrees()
+    }
+}
+
+/// A directional light.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DirectionalLight {
+    /// Position (only its direction matters for a directional light).
+    pub position: [f64; 3],
+    /// Direction the light shines along.
+    pub direction: [f64; 3],
+    /// Diffuse intensity.
+    pub diffuse: f64,
+    /// Specular intensity.
+    pub specular: f64,
+}
+
+/// Scene lighting.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Lighting {
+    /// Headlight ambient intensity (grey).
+    pub headlight_ambient: f64,
+    /// Headlight diffuse intensity (grey).
+    pub headlight_diffuse: f64,
+    /// An optional extra directional light.
+    pub directional_light: Option<DirectionalLight>,
+}
+
+impl Default for Lighting {
+    /// A headlight only, ambient 0.5 + diffuse 0.5: a surface facing the camera renders
+    /// at its material colour, and the colour of a patch does not depend on where the
+    /// object sits in the scene.
+    fn default() -> Self {
+        Self {
+            headlight_ambient: 0.5,
+            headlight_diffuse: 0.5,
+            directional_light: None,
+        }
+    }
+}
+
+/// The scene and sensors of an environment, for any backend: the agent and its cameras,
+/// the clip planes, the lighting, where objects come from, and the rendering options (a
+/// backend ignores the options it has no use for).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvConfig {
+    /// The agent kind.
+    pub agent: AgentKind,
+    /// The agent's id in actions.
+    pub agent_id: String,
+    /// Cameras on the mount, in observation order.
+    pub sensors: Vec<SensorSpec>,
+    /// Agent start position in B at every reset.
+    pub agent_start_position_m: [f64; 3],
+    /// Near clip plane, metres.
+    pub znear_m: f64,
+    /// Far clip plane, metres; background pixels read this depth.
+    pub zfar_m: f64,
+    /// Lighting.
+    pub lighting: Lighting,
+    /// Where objects come from.
+    pub objects: ObjectSource,
+    /// Where converted meshes, textures and scene files are written.
+    pub cache_dir: PathBuf,
+    /// Side of the square PNG textures made from YCB textures.
+    pub texture_size: u32,
+    /// How many compiled scenes (one per object) to keep loaded.
+    pub scene_cache_size: usize,
+    /// Edge (m) of the grid cells by which object meshes are split into chunks for
+    /// frustum culling (default [`DEFAULT_RENDER_CHUNK_M`]), or `None` to render each
+    /// mesh whole. The images are the same either way, apart from rare exact depth ties
+    /// and the pixels a sensor's [`SensorSpec::max_depth_m`] gives up; culling only saves
+    /// time (see the `chunks` module).
+    #[serde(default = "default_render_chunk_m")]
+    pub render_chunk_m: Option<f64>,
+}
+
+/// The default [`EnvConfig::render_chunk_m`]: 2 cm cells.
+pub const DEFAULT_RENDER_CHUNK_M: f64 = 0.02;
+
+fn default_render_chunk_m() -> Option<f64> {
+    Some(DEFAULT_RENDER_CHUNK_M)
+}
+
+/// Accepted [`EnvConfig::render_chunk_m`]: below a few millimetres a scan would make
+/// thousands of chunk meshes.
+pub const RENDER_CHUNK_RANGE_M: (f64, f64) = (0.005, 1.0);
+
+impl EnvConfig {
+    /// The distant agent of ALGORITHM.md 7.1: at (0, 1.5, 0.2), patch and view finder
+    /// both at the mount origin.
+    pub fn distant(objects: ObjectSource, cache_dir: impl Into<PathBuf>) -> Self {
+        Self {
+            agent: AgentKind::Distant,
+            agent_id: "agent_0".into(),
+            sensors: vec![
+                SensorSpec::patch("patch", [0.0; 3]),
+                SensorSpec::view_finder([0.0; 3]),
+            ],
+            agent_start_position_m: [0.0, 1.5, 0.2],
+            znear_m: 0.005,
+            zfar_m: 100.0,
+            lighting: Lighting::default(),
+            objects,
+            cache_dir: cache_dir.into(),
+            texture_size: 1024,
+            scene_cache_size: 8,
+            render_chunk_m: default_render_chunk_m(),
+        }
+    }
+
+    /// The surface agent of ALGORITHM.md 7.1: at (0, 1.5, 0.1), view finder 3 cm behind
+    /// the patch.
+    pub fn surface(objects: ObjectSource, cache_dir: impl Into<PathBuf>) -> Self {
+        Self {
+            agent: AgentKind::Surface,
+            sensors: vec![
+                SensorSpec::patch("patch", [0.0; 3]),
+                SensorSpec::view_finder([0.0, 0.0, 0.03]),
+            ],
+            agent_start_position_m: [0.0, 1.5, 0.1],
+            ..Self::distant(objects, cache_dir)
+        }
+    }
+
+    /// The size of the shared offscreen buffer: the largest sensor.
+    pub fn offscreen_size(&self) -> (usize, usize) {
+        let w = self.sensors.iter().map(|s| s.width).max().unwrap_or(1);
+        let h = self.sensors.iter().map(|s| s.height).max().unwrap_or(1);
+        (w, h)
+    }
+
+    /// Checks ranges; the error names the key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |key: &str, message: &str| {
+            Err(ConfigError {
+                key: key.into(),
+                message: message.into(),
+            })
+        };
+        if self.sensors.is_empty() {
+            return bad("sensors", "at least one sensor is needed");
+        }
+        for (i, s) in self.sensors.iter().enumerate() {
+            if s.width == 0 || s.height == 0 || s.width > 4096 || s.height > 4096 {
+                return bad(
+                    &format!("sensors[{i}].width/height"),
+                    "expected 1..=4096 pixels",
+                );
+            }
+            if !(s.tan_half_fov.is_finite() && s.tan_half_fov > 0.0 && s.tan_half_fov < 100.0) {
+                return bad(
+                    &format!("sensors[{i}].tan_half_fov"),
+                    "expected a value in (0, 100)",
+                );
+            }
+            if s.max_depth_m.is_some_and(|d| !(d.is_finite() && d > 0.0)) {
+                return bad(
+                    &format!("sensors[{i}].max_depth_m"),
+                    "expected a positive number of metres (or none)",
+                );
+            }
+            if s.id.is_empty() || !s.id.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
+                return bad(
+                    &format!("sensors[{i}].id"),
+                    "expected a non-empty [A-Za-z0-9_] name",
+                );
+            }
+        }
+        if !(self.znear_m > 0.0 && self.znear_m < self.zfar_m && self.zfar_m.is_finite()) {
+            return bad("znear_m/zfar_m", "expected 0 < znear_m < zfar_m < infinity");
+        }
+        if self.zfar_m <= 1.0 {
+            return bad("zfar_m", "must exceed 1 m: depth >= 1 m means 'off object'");
+        }
+        if self.scene_cache_size == 0 {
+            return bad("scene_cache_size", "expected at least 1");
+        }
+        if self.texture_size < 16 || self.texture_size > 8192 {
+            return bad("texture_size", "expected 16..=8192");
+        }
+        if let Some(cell) = self.render_chunk_m {
+            let (lo, hi) = RENDER_CHUNK_RANGE_M;
+            if !(lo..=hi).contains(&cell) {
+                return bad(
+                    "render_chunk_m",
+                    &format!("expected {lo} to {hi} m (or none, to render meshes whole)"),
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+impl EnvConfig {
+    /// Object `name` from the configured source, imported into (or found in) the asset
+    /// cache; no renderer is needed. Its `source_digest` identifies what it was made from.
+    pub fn object_asset(&self, name: &str) -> Result<ObjectAsset, object_assets::AssetError> {
+        let options = ImportOptions {
+            texture_size: self.texture_size,
+        };
+        self.objects.asset(name, &self.cache_dir, &options)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_bad_max_depth_is_named_in_the_error() {
+        for bad in [0.0, -0.05, f64::NAN, f64::INFINITY] {
+            let mut config = EnvConfig::surface(ObjectSource::Builtin, "unused");
+            config.sensors[0].max_depth_m = Some(bad);
+            let err = config.validate().unwrap_err().to_string();
+            assert!(err.contains("sensors[0].max_depth_m"), "{bad}: {err}");
+        }
+        let mut config = EnvConfig::surface(ObjectSource::Builtin, "unused");
+        config.sensors[0].max_depth_m = Some(0.05);
+        config.validate().unwrap();
+    }
+}
