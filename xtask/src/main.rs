@@ -120,14 +120,14 @@ fn replay(
     overrides: &[String],
 ) -> Result<()> {
     use anyhow::Context;
-    let mut options = learning_module::replay::ReplayOptions::default();
+    let mut options = orchestrator::replay::ReplayOptions::default();
     for assignment in overrides {
         options.set(assignment).map_err(anyhow::Error::msg)?;
     }
     if let Some(path) = json {
         safe_write::check_target(path).with_context(|| format!("--json {}", path.display()))?;
     }
-    let report = learning_module::replay::run(stream, &options)
+    let report = orchestrator::replay::run(stream, &options)
         .with_context(|| format!("replaying {}", stream.display()))?;
     replay_table::print(&report, &mut std::io::stdout().lock())?;
     if let Some(path) = json {

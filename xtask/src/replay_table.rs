@@ -1,10 +1,10 @@
 //! The replay's table (STREAM.md "Report"): one row per evaluation episode beside the
-//! recording run's outcome, then the totals. Printed by `cargo xtask replay`; the
-//! learning module only computes the report.
+//! recording run's outcome, then the totals. Printed by `cargo xtask replay`;
+//! `orchestrator::replay` only computes the report.
 
 use std::io::Write;
 
-use learning_module::replay::ReplayReport;
+use orchestrator::replay::ReplayReport;
 
 /// Writes the per-episode table and the totals of `report` to `w`.
 pub fn print(report: &ReplayReport, w: &mut impl Write) -> std::io::Result<()> {

@@ -25,8 +25,9 @@ use serde_json::Value;
 
 /// The crates that hold the system's logic and messages: none may depend on the
 /// simulator or on terminal or plotting crates.
-pub const CORE: [&str; 6] = [
+pub const CORE: [&str; 7] = [
     "cmp-messages",
+    "stream",
     "environment",
     "sensor-module",
     "learning-module",

@@ -9,8 +9,8 @@
 //!
 //! Quicker: `cargo run --release -p learning-module --example lm_step_quick` runs the
 //! same episode and prints a result fingerprint, to check that an optimisation leaves
-//! every evidence value unchanged; `--example replay_fingerprint STREAM.jsonl` does the
-//! same on a recorded stream.
+//! every evidence value unchanged; `cargo run --release -p orchestrator --example
+//! replay_fingerprint -- STREAM.jsonl` does the same on a recorded stream.
 
 #[path = "../tests/support/mod.rs"]
 mod support;

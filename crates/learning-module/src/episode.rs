@@ -1,16 +1,17 @@
 //! The learning-module side of an evaluation episode, shared by the orchestrator's
 //! episode engine (`orchestrator::engine::evaluate`, States from an environment) and
-//! the stream replay ([`crate::replay`], States from a file): one LM with the
+//! the stream replay (`orchestrator::replay`, States from a file): one LM with the
 //! single-LM terminal rule (ALGORITHM.md 4.4) or several voting with the multi-LM
 //! rule (5.4), the episode's step limits, the time-out, and the one outcome rule of
 //! 8.9. The end-of-step checks live here and nowhere else, so that a replayed
 //! episode ends where the recorded one did.
 
 use cmp_messages::{Rot3, State};
+use stream::Outcome;
 
 use crate::config::ConfigError;
 use crate::lm::{Detection, LearningModule, StepResult};
-use crate::stream::Outcome;
+use crate::outcome::{episode_outcome, outcome_of};
 use crate::voting::{VotingConfig, VotingLms};
 use crate::LmError;
 
@@ -143,7 +144,7 @@ impl EpisodeLms {
             self.time_out();
         }
         let matching_steps = self.matching_steps();
-        Outcome::from_detections(&self.detections(), object, truth, matching_steps, env_steps)
+        episode_outcome(&self.detections(), object, truth, matching_steps, env_steps)
     }
 
     /// With several LMs, each LM's own outcome (as a single LM would report it).
@@ -156,7 +157,7 @@ impl EpisodeLms {
         (self.count() > 1).then(|| {
             self.detections()
                 .into_iter()
-                .map(|d| Outcome::from_detection(d, object, truth, env_steps))
+                .map(|d| outcome_of(d, object, truth, env_steps))
                 .collect()
         })
     }

@@ -2,13 +2,16 @@
 //! sections 3 and 4): object models as point clouds in their own reference frames,
 //! learned under supervision, and inference of object identity and pose by
 //! accumulating evidence for hypotheses `(object, location, rotation)` as a sensor moves
-//! over an object. Also the model file format ([`store`]) and the observation-stream
-//! format and replay ([`stream`], [`replay`]) of STREAM.md.
+//! over an object. Also the model file format ([`store`]), the one scoring rule of an
+//! episode ([`outcome`]) and the LM side of an evaluation episode ([`episode`]).
 //!
 //! Invariant: `learning-module` never sees simulator types; it consumes CMP States
 //! only. It does no IO except the explicit save/load ([`ModelStore::save`],
-//! [`ModelStore::load`]) and stream APIs ([`stream`], [`replay::run`]). Inference is a pure
-//! function of (models, config, States), so a run can be replayed exactly, and its
+//! [`ModelStore::load`]). It holds no observation-stream format and no replay: the
+//! format is the `stream` crate (re-exported as [`stream`], whose `Outcome`,
+//! `TerminalState` and `Performance` this crate's episodes report), and the replay of a
+//! stream is `orchestrator::replay`, which runs [`episode::EpisodeLms`]. Inference is a
+//! pure function of (models, config, States), so a run can be replayed exactly, and its
 //! result does not depend on the number of threads.
 //!
 //! Options: the paper's default hypotheses updater (4.1, no resampling) with the "80%"
@@ -24,13 +27,15 @@ pub mod learner;
 pub mod lm;
 pub mod model;
 mod neighbours;
+// Not API: the neighbour index's handles for `benches/neighbour_query.rs`.
+#[cfg(any(test, feature = "bench-internals"))]
+#[doc(hidden)]
+pub use neighbours::bench_internals;
 pub mod observation;
 pub mod outcome;
 mod par;
-pub mod replay;
 pub mod stats;
 pub mod store;
-pub mod stream;
 pub mod voting;
 
 pub use config::{
@@ -43,6 +48,8 @@ pub use lm::{Detection, LearningModule, Mlh, StepResult, TerminalState};
 pub use model::ObjectModel;
 pub use observation::Observation;
 pub use store::{ModelStore, StoreError};
+/// The observation-stream format (STREAM.md), for the paths `learning_module::stream::...`.
+pub use stream;
 
 use thiserror::Error;
 

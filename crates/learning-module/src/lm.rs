@@ -25,28 +25,8 @@ use crate::LmError;
 
 mod terminal;
 
-/// How an LM's episode ended (ALGORITHM.md 4.4).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum TerminalState {
-    /// One possible object with a resolved (or symmetric) pose.
-    Match,
-    /// No object is possible.
-    NoMatch,
-    /// The step limit was reached first.
-    TimeOut,
-}
-
-impl TerminalState {
-    /// The stream and report name: `match`, `no_match`, `time_out`.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            TerminalState::Match => "match",
-            TerminalState::NoMatch => "no_match",
-            TerminalState::TimeOut => "time_out",
-        }
-    }
-}
+/// How an LM's episode ended (ALGORITHM.md 4.4): the stream's class.
+pub use stream::TerminalState;
 
 /// The most likely hypothesis (ALGORITHM.md 4.4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

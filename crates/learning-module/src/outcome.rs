@@ -9,71 +9,35 @@
 //! else `confused_mlh` (also when there is no MLH at all). With several LMs the episode
 //! takes the strongest LM class in the order of Monty's `performance_options`, the first
 //! LM on ties.
+//!
+//! The classes and the outcome record are the stream's types ([`stream::Performance`],
+//! [`stream::Outcome`]); the rule that makes them from detections is here:
+//! [`performance_of`], and the outcome of one LM ([`outcome_of`]) or of an episode of
+//! several ([`episode_outcome`]).
 
-use cmp_messages::geometry::geodesic_angle;
-use cmp_messages::Rot3;
-use serde::{Deserialize, Serialize};
+use cmp_messages::geometry::{geodesic_angle, quat_to_wxyz, to_euler_xyz_deg};
+use cmp_messages::{Quat, Rot3};
+use stream::Outcome;
 
 use crate::lm::{Detection, TerminalState};
 
-/// An episode's or one LM's performance class, weakest first: the derived order is
-/// Monty's `performance_options` ranking (`patch_off_object < ... < confused_mlh <
-/// correct_mlh < no_match < confused < correct`; the classes an evidence LM never gets,
-/// such as `no_label` or an unconverted `time_out`, are left out).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Performance {
-    /// The LM never received an on-object observation.
-    PatchOffObject,
-    /// Time-out; the MLH object is not the target (or there is none).
-    ConfusedMlh,
-    /// Time-out; the MLH object is the target.
-    CorrectMlh,
-    /// No object was possible.
-    NoMatch,
-    /// `match` on another object.
-    Confused,
-    /// `match` on the target.
-    Correct,
-}
+/// An episode's or one LM's performance class: the stream's type, made by
+/// [`performance_of`].
+pub use stream::Performance;
 
-impl Performance {
-    /// One LM's class for an episode showing `target` (the module rule).
-    pub fn of(detection: &Detection, target: &str) -> Self {
-        if !detection.saw_object {
-            return Self::PatchOffObject;
-        }
-        match detection.terminal_state {
-            TerminalState::Match if detection.object.as_deref() == Some(target) => Self::Correct,
-            TerminalState::Match => Self::Confused,
-            TerminalState::NoMatch => Self::NoMatch,
-            TerminalState::TimeOut if detection.mlh_object.as_deref() == Some(target) => {
-                Self::CorrectMlh
-            }
-            TerminalState::TimeOut => Self::ConfusedMlh,
-        }
+/// One LM's class for an episode showing `target` (the module rule).
+pub fn performance_of(detection: &Detection, target: &str) -> Performance {
+    if !detection.saw_object {
+        return Performance::PatchOffObject;
     }
-
-    /// Counts towards "% Correct" (correct + correct_mlh).
-    pub fn is_correct(self) -> bool {
-        matches!(self, Self::Correct | Self::CorrectMlh)
-    }
-
-    /// Counts towards "% Used MLH" (correct_mlh + confused_mlh).
-    pub fn used_mlh(self) -> bool {
-        matches!(self, Self::CorrectMlh | Self::ConfusedMlh)
-    }
-
-    /// The report and stream name.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Correct => "correct",
-            Self::Confused => "confused",
-            Self::CorrectMlh => "correct_mlh",
-            Self::ConfusedMlh => "confused_mlh",
-            Self::NoMatch => "no_match",
-            Self::PatchOffObject => "patch_off_object",
+    match detection.terminal_state {
+        TerminalState::Match if detection.object.as_deref() == Some(target) => Performance::Correct,
+        TerminalState::Match => Performance::Confused,
+        TerminalState::NoMatch => Performance::NoMatch,
+        TerminalState::TimeOut if detection.mlh_object.as_deref() == Some(target) => {
+            Performance::CorrectMlh
         }
+        TerminalState::TimeOut => Performance::ConfusedMlh,
     }
 }
 
@@ -122,7 +86,7 @@ pub fn episode_performance(
     detections
         .iter()
         .enumerate()
-        .map(|(i, d)| (i, Performance::of(d, target)))
+        .map(|(i, d)| (i, performance_of(d, target)))
         .max_by_key(|&(i, p)| (p, std::cmp::Reverse(i)))
 }
 
@@ -135,9 +99,88 @@ pub fn episode_rotation_error(
 ) -> Option<f64> {
     let errors: Vec<f64> = detections
         .iter()
-        .filter_map(|d| rotation_error(d, Performance::of(d, target), true_body_from_model))
+        .filter_map(|d| rotation_error(d, performance_of(d, target), true_body_from_model))
         .collect();
     (!errors.is_empty()).then(|| errors.iter().sum::<f64>() / errors.len() as f64)
+}
+
+fn wxyz(r: &Rot3) -> [f64; 4] {
+    quat_to_wxyz(&Quat::from_rotation_matrix(r))
+}
+
+/// ALGORITHM.md 4.4: Euler degrees rounded to 3 decimals, mod 360.
+fn rounded_euler_xyz_deg(r: &Rot3) -> [f64; 3] {
+    to_euler_xyz_deg(r).map(|a| ((a.rem_euclid(360.0)) * 1000.0).round() / 1000.0)
+}
+
+/// The outcome of `detection` for an episode showing `object` at `true_rotation`,
+/// scored by [`performance_of`]: the reported object and pose are the match's, or on a
+/// time-out the MLH's.
+pub fn outcome_of(
+    detection: &Detection,
+    object: &str,
+    true_rotation: Option<&Rot3>,
+    env_steps: usize,
+) -> Outcome {
+    let performance = performance_of(detection, object);
+    let pose = reported_pose(detection, performance);
+    Outcome {
+        terminal_state: detection.terminal_state,
+        detected_object: reported_object(detection, performance).map(str::to_owned),
+        performance,
+        rotation_quat_wxyz: pose.as_ref().map(wxyz),
+        rotation_euler_xyz_deg: pose.as_ref().map(rounded_euler_xyz_deg),
+        symmetric_rotations_quat_wxyz: (performance == Performance::Correct
+            || performance == Performance::Confused)
+            .then_some(&detection.symmetric_rotations)
+            .filter(|s| !s.is_empty())
+            .map(|s| s.iter().map(wxyz).collect()),
+        rotation_error_deg: true_rotation
+            .and_then(|t| rotation_error(detection, performance, t))
+            .map(f64::to_degrees),
+        lm_steps: detection.lm_steps,
+        env_steps,
+    }
+}
+
+/// The combined outcome of several LMs' detections (ALGORITHM.md 5.4, 8.9), as the
+/// multi-LM evaluation episode reports it: the strongest LM class
+/// ([`episode_performance`], first LM on ties) with that LM's terminal state, object and
+/// pose (`time_out` and `confused_mlh` without detections); the rotation error is the
+/// mean over the LMs that have one ([`episode_rotation_error`]). `lm_steps` is the
+/// episode's matching steps: the env steps at which at least one LM processed features.
+pub fn episode_outcome(
+    detections: &[&Detection],
+    object: &str,
+    true_rotation: Option<&Rot3>,
+    lm_steps: usize,
+    env_steps: usize,
+) -> Outcome {
+    let Some((index, performance)) = episode_performance(detections, object) else {
+        return Outcome {
+            terminal_state: TerminalState::TimeOut,
+            detected_object: None,
+            performance: Performance::ConfusedMlh,
+            rotation_quat_wxyz: None,
+            rotation_euler_xyz_deg: None,
+            symmetric_rotations_quat_wxyz: None,
+            rotation_error_deg: None,
+            lm_steps,
+            env_steps,
+        };
+    };
+    let one = outcome_of(detections[index], object, None, env_steps);
+    Outcome {
+        rotation_error_deg: if performance.is_correct() {
+            true_rotation
+                .and_then(|t| episode_rotation_error(detections, object, t))
+                .map(f64::to_degrees)
+        } else {
+            None
+        },
+        lm_steps,
+        ..one
+    }
 }
 
 #[cfg(test)]
@@ -162,7 +205,7 @@ mod tests {
     #[test]
     fn one_rule_per_terminal_state() {
         use TerminalState::*;
-        let of = |d: Detection| Performance::of(&d, "mug");
+        let of = |d: Detection| performance_of(&d, "mug");
         assert_eq!(
             of(detection(Match, Some("mug"), Some("mug"))),
             Performance::Correct

@@ -8,7 +8,7 @@
 //! the goal-state generators (6.7: the most confident proposal of the LMs that
 //! processed wins, the first on ties), jumps and their undo (7.7), the policy step, the
 //! step limits, the evidence trace of LM 0, recording, and the one outcome rule of 8.9
-//! (`learning_module::outcome`, through `stream::Outcome::from_detections`).
+//! (`learning_module::outcome::episode_outcome`, through `EpisodeLms::outcome`).
 
 use std::sync::Arc;
 use std::time::Instant;

@@ -138,9 +138,9 @@ pub struct RecordedEpisode {
     pub states: Vec<(usize, usize, State)>,
     /// The episode's outcome (evaluation only): with several LMs the combined label of
     /// ALGORITHM.md 5.4, `lm_steps` counting the steps on which any LM processed.
-    pub outcome: Option<learning_module::stream::Outcome>,
+    pub outcome: Option<stream::Outcome>,
     /// With several LMs, each LM's outcome (when every LM has a detection).
-    pub per_lm: Option<Vec<learning_module::stream::Outcome>>,
+    pub per_lm: Option<Vec<stream::Outcome>>,
     /// Environment steps of the episode.
     pub env_steps: usize,
 }

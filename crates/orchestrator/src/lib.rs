@@ -1,5 +1,7 @@
 //! The orchestrator: experiment configs, training and evaluation episodes on the real
-//! environment, per-episode results, summaries and reports (ALGORITHM.md sections 8, 9).
+//! environment, per-episode results, summaries and reports (ALGORITHM.md sections 8, 9),
+//! and the observation stream of a run: recorded ([`record`]) and replayed through the
+//! learning modules alone ([`replay`], STREAM.md).
 //!
 //! Invariant: the only library crate that wires modules together and touches files and
 //! clocks (results, model cache, timings). Episodes run in parallel with one environment
@@ -11,6 +13,7 @@ pub mod engine;
 pub mod episode;
 pub mod lock;
 pub mod record;
+pub mod replay;
 pub mod report;
 pub mod results;
 pub mod results_folder;

@@ -8,16 +8,16 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use cmp_messages::geometry::{from_euler_xyz_deg, quat_to_wxyz};
-use learning_module::replay::{header_config, voting_header_config};
-use learning_module::stream::{
+use nalgebra::UnitQuaternion;
+use safe_write::AtomicFile;
+use stream::{
     EpisodeEnd, EpisodeStart, GroundTruth, Header, Line, LmEntry, Mode, Producer, StateLine,
     StreamWriter,
 };
-use nalgebra::UnitQuaternion;
-use safe_write::AtomicFile;
 
 use crate::config::ExperimentConfig;
 use crate::episode::{RecordedEpisode, OBJECT_POSITION};
+use crate::replay::{header_config, voting_header_config};
 use crate::setup::RunError;
 
 /// The id of LM `i` in the stream.

@@ -4,11 +4,11 @@
 
 use std::path::Path;
 
-use learning_module::replay::{run as replay, ReplayOptions};
-use learning_module::stream::{Line, StreamReader};
 use learning_module::ModelStore;
 use orchestrator::config::ExperimentConfig;
+use orchestrator::replay::{run as replay, ReplayOptions};
 use orchestrator::run::{run_experiment, RunPaths};
+use stream::{Line, StreamReader};
 
 mod support;
 

@@ -155,7 +155,7 @@ impl Neighbours {
     }
 
     /// Number found by the last query.
-    #[cfg(test)]
+    #[cfg(any(test, feature = "bench-internals"))]
     pub(crate) fn len(&self) -> usize {
         self.len
     }
@@ -597,59 +597,16 @@ const fn pack_tables() -> ([[i32; 8]; 16], [[i32; 4]; 16]) {
 
 #[cfg(test)]
 mod tests {
+    use super::bench_internals::{cloud, test_index};
     use super::select::{lanes_below, lanes_below_portable, BUCKETS, BUCKET_PAD, MASK_LANES};
     use super::*;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
-    /// A mug-like cloud: cylinder side (radius 3.5 cm, height 9 cm) and two discs.
-    fn cloud(rng: &mut ChaCha8Rng, n: usize) -> Vec<[f64; 3]> {
-        let (r, h) = (0.035, 0.09);
-        let tau = std::f64::consts::TAU;
-        let side = tau * r * h;
-        let disc = std::f64::consts::PI * r * r;
-        (0..n)
-            .map(|_| {
-                let pick = rng.gen::<f64>() * (side + 2.0 * disc);
-                if pick < side {
-                    let t = rng.gen::<f64>() * tau;
-                    [
-                        r * t.cos(),
-                        1.5 + rng.gen_range(-h / 2.0..h / 2.0),
-                        r * t.sin(),
-                    ]
-                } else {
-                    let (rr, t) = (r * rng.gen::<f64>().sqrt(), rng.gen::<f64>() * tau);
-                    let y = if pick < side + disc {
-                        -h / 2.0
-                    } else {
-                        h / 2.0
-                    };
-                    [rr * t.cos(), 1.5 + y, rr * t.sin()]
-                }
-            })
-            .collect()
-    }
-
     /// The sort key of a candidate: by squared distance, then point index. Squared
     /// distances are finite and `>= +0` here, so their bit patterns order like the values.
     fn key(distance_sq: f64, index: u32, slot: u32) -> u128 {
         (u128::from(distance_sq.to_bits()) << 64) | (u128::from(index) << 32) | u128::from(slot)
-    }
-
-    fn test_index(points: &[[f64; 3]], cell: f64) -> NeighbourIndex {
-        let n = points.len();
-        NeighbourIndex::new(
-            PointColumns {
-                locations: points,
-                normals: &vec![[0.0, 0.0, 1.0]; n],
-                dir1: &vec![[1.0, 0.0, 0.0]; n],
-                pose_fully_defined: &vec![true; n],
-                hsv: &vec![None; n],
-                principal_curvatures_log: &vec![None; n],
-            },
-            cell,
-        )
     }
 
     /// The keys of a query's result in [`brute`]'s form, sorted, after checking that
@@ -889,70 +846,118 @@ mod tests {
             assert_eq!(got, expected, "n {n} k {k} distinct {distinct}");
         }
     }
+}
 
-    /// Not a test: `cargo test --release -p learning-module --lib neighbour_query_speed
-    /// -- --ignored --nocapture` prints the cost of one query (k = 10, r = 1 cm) on a
-    /// 2000-point mug near its surface, through the main grid and through the halo
-    /// lists (`LM_QUERIES`, default 100000, and `LM_CELLS` change the query count and
-    /// the main-grid voxels).
-    #[test]
-    #[ignore]
-    fn neighbour_query_speed() {
-        let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let points = cloud(&mut rng, 2000);
-        let count: usize = std::env::var("LM_QUERIES")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(100_000);
-        const ROUNDS: usize = 15;
-        let queries: Vec<[f64; 3]> = (0..count)
+/// The unit tests' mug-like cloud and index builder, and handles on an index for the
+/// `neighbour_query` benchmark (`benches/neighbour_query.rs`). Compiled only for the
+/// unit tests and with the non-default `bench-internals` feature (which re-exports it
+/// from the crate root): nothing here is public in a normal build. It follows the unit
+/// tests because it is test and benchmark code (outside the size limits of `cargo xtask
+/// tidy`).
+#[cfg(any(test, feature = "bench-internals"))]
+#[doc(hidden)]
+pub mod bench_internals {
+    use rand::Rng;
+    use rand_chacha::ChaCha8Rng;
+
+    use super::{halo::Halo, NeighbourIndex, Neighbours, PointColumns};
+
+    /// A mug-like cloud: cylinder side (radius 3.5 cm, height 9 cm) and two discs.
+    pub fn cloud(rng: &mut ChaCha8Rng, n: usize) -> Vec<[f64; 3]> {
+        let (r, h) = (0.035, 0.09);
+        let tau = std::f64::consts::TAU;
+        let side = tau * r * h;
+        let disc = std::f64::consts::PI * r * r;
+        (0..n)
             .map(|_| {
-                let p = points[rng.gen_range(0..points.len())];
-                p.map(|v| v + rng.gen_range(-0.006..0.006))
-            })
-            .collect();
-        let cells: Vec<f64> = std::env::var("LM_CELLS")
-            .map_or(vec![0.005, 0.0067, 0.01, 0.02], |v| {
-                v.split(',').map(|c| c.parse().unwrap()).collect()
-            });
-        // Both modes interleaved, the fastest of several rounds: steadier on a shared
-        // machine.
-        for cell in cells {
-            let index = test_index(&points, cell);
-            let halo = Halo::new(&index, 0.01).expect("small model");
-            println!(
-                "halo lists: {} slots ({:.0} per point), {} voxels",
-                halo.slots.len(),
-                halo.slots.len() as f64 / points.len() as f64,
-                halo.starts.len() - 1
-            );
-            let mut out = Neighbours::default();
-            index.nearest_within_cached(&queries[0], 10, 0.01, &mut out);
-            let modes = ["main grid", "halo lists"];
-            let mut best = [f64::INFINITY; 2];
-            let mut found = [0usize; 2];
-            for _ in 0..ROUNDS {
-                for (m, best) in best.iter_mut().enumerate() {
-                    found[m] = 0;
-                    let t = std::time::Instant::now();
-                    for q in &queries {
-                        if m == 0 {
-                            index.nearest_within(q, 10, 0.01, &mut out);
-                        } else {
-                            index.nearest_within_cached(q, 10, 0.01, &mut out);
-                        }
-                        found[m] += out.len();
-                    }
-                    *best = best.min(t.elapsed().as_secs_f64() * 1e9 / queries.len() as f64);
+                let pick = rng.gen::<f64>() * (side + 2.0 * disc);
+                if pick < side {
+                    let t = rng.gen::<f64>() * tau;
+                    [
+                        r * t.cos(),
+                        1.5 + rng.gen_range(-h / 2.0..h / 2.0),
+                        r * t.sin(),
+                    ]
+                } else {
+                    let (rr, t) = (r * rng.gen::<f64>().sqrt(), rng.gen::<f64>() * tau);
+                    let y = if pick < side + disc {
+                        -h / 2.0
+                    } else {
+                        h / 2.0
+                    };
+                    [rr * t.cos(), 1.5 + y, rr * t.sin()]
                 }
-            }
-            for (m, mode) in modes.iter().enumerate() {
-                println!(
-                    "cell {cell}, {mode}: {:.0} ns/query (fastest of {ROUNDS}), {:.2} found",
-                    best[m],
-                    found[m] as f64 / queries.len() as f64
-                );
-            }
+            })
+            .collect()
+    }
+
+    /// An index over `points` with the same normal, edge direction and (no) features at
+    /// every point.
+    pub(crate) fn test_index(points: &[[f64; 3]], cell: f64) -> NeighbourIndex {
+        let n = points.len();
+        NeighbourIndex::new(
+            PointColumns {
+                locations: points,
+                normals: &vec![[0.0, 0.0, 1.0]; n],
+                dir1: &vec![[1.0, 0.0, 0.0]; n],
+                pose_fully_defined: &vec![true; n],
+                hsv: &vec![None; n],
+                principal_curvatures_log: &vec![None; n],
+            },
+            cell,
+        )
+    }
+
+    /// A `NeighbourIndex` built by `test_index`, for the benchmark.
+    #[derive(Debug)]
+    pub struct Index(NeighbourIndex);
+
+    impl Index {
+        /// `test_index` over `points` with voxels of about `cell` m.
+        pub fn new(points: &[[f64; 3]], cell: f64) -> Self {
+            Self(test_index(points, cell))
+        }
+
+        /// The main grid's query (`NeighbourIndex::nearest_within`).
+        #[inline]
+        pub fn nearest_within(&self, query: &[f64; 3], k: usize, radius: f64, out: &mut Found) {
+            self.0.nearest_within(query, k, radius, &mut out.0);
+        }
+
+        /// The halo lists' query (`NeighbourIndex::nearest_within_cached`).
+        #[inline]
+        pub fn nearest_within_cached(
+            &self,
+            query: &[f64; 3],
+            k: usize,
+            radius: f64,
+            out: &mut Found,
+        ) {
+            self.0.nearest_within_cached(query, k, radius, &mut out.0);
+        }
+
+        /// The sizes of halo lists of `radius` built afresh: (slots, voxels), or `None`
+        /// when the model is too large for them.
+        pub fn halo_sizes(&self, radius: f64) -> Option<(usize, usize)> {
+            Halo::new(&self.0, radius).map(|halo| (halo.slots.len(), halo.starts.len() - 1))
+        }
+    }
+
+    /// The reusable found buffer of [`Index`]'s queries.
+    #[derive(Debug, Default)]
+    pub struct Found(Neighbours);
+
+    impl Found {
+        /// Number found by the last query.
+        #[inline]
+        pub fn len(&self) -> usize {
+            self.0.len()
+        }
+
+        /// True when the last query found nothing.
+        #[inline]
+        pub fn is_empty(&self) -> bool {
+            self.0.is_empty()
         }
     }
 }

@@ -3,9 +3,9 @@
 
 use std::path::{Path, PathBuf};
 
-use learning_module::stream::{Line, Mode, StreamReader};
 use orchestrator::results::EpisodeResult;
 use orchestrator::run::RunPaths;
+use stream::{Line, Mode, StreamReader};
 
 /// The parts of a result that do not depend on timing (the rotation error to a
 /// micro-degree).

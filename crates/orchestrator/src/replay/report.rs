@@ -2,9 +2,7 @@
 //! replay's outcome beside the recording run's, and the totals.
 
 use serde::{Deserialize, Serialize};
-
-use crate::lm::TerminalState;
-use crate::stream::Performance;
+use stream::{Performance, TerminalState};
 
 /// The producing run's outcome, for comparison.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -3,11 +3,11 @@
 //! (object, terminal state, steps, rotation error bits), so that an optimisation can be
 //! checked to leave results unchanged on recorded input.
 //!
-//! `cargo run --release -p learning-module --example replay_fingerprint -- STREAM.jsonl [key=value ...]`
+//! `cargo run --release -p orchestrator --example replay_fingerprint -- STREAM.jsonl [key=value ...]`
 
 use std::path::Path;
 
-use learning_module::replay::{run, ReplayOptions};
+use orchestrator::replay::{run, ReplayOptions};
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();

@@ -1,9 +1,9 @@
 //! Replay of an observation stream through the learning modules alone (STREAM.md
 //! "Replay"): train on the train episodes, evaluate the eval episodes, report. Streams
 //! of one LM and of several LMs that vote (ALGORITHM.md section 5) are replayed; the
-//! evaluation runs the same LM stepping and end-of-step checks as the orchestrator's
-//! episode engine ([`crate::episode`]), so it reproduces the recorded episodes step for
-//! step.
+//! evaluation runs the same LM stepping and end-of-step checks as the episode engine
+//! ([`crate::engine`]): both drive the LM side of an episode, [`EpisodeLms`], so a
+//! replay reproduces the recorded episodes step for step.
 //!
 //! Timings cover only learning-module work: reading and parsing lines is outside the
 //! timed sections.
@@ -15,18 +15,12 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use cmp_messages::{Features, MorphologicalFeatures, Rot3, SenderType, State, Vec3};
+use learning_module::episode::EpisodeLms;
+use learning_module::stats::{mean, median};
+use learning_module::voting::VotingConfig;
+use learning_module::{Learner, LearningModule, LmError, ModelStore, Observation};
+use stream::{EpisodeEnd, EpisodeStart, Header, Line, Mode, StateLine, StreamError, StreamReader};
 use thiserror::Error;
-
-use crate::episode::EpisodeLms;
-use crate::learner::Learner;
-use crate::lm::LearningModule;
-use crate::observation::Observation;
-use crate::store::ModelStore;
-use crate::stream::{
-    EpisodeEnd, EpisodeStart, Header, Line, Mode, StateLine, StreamError, StreamReader,
-};
-use crate::voting::VotingConfig;
-use crate::LmError;
 
 mod config;
 mod report;
@@ -97,8 +91,6 @@ pub enum ReplayError {
         source: LmError,
     },
 }
-
-use crate::stats::{mean, median};
 
 /// The lines of one env step of an eval episode: `(line number, LM index, line)`,
 /// never empty.
@@ -225,7 +217,7 @@ impl Evaluator {
 /// LM `i` of the header learns from its own train lines into its own model store (with
 /// several LMs all in the shared model frame of the episode ground truth). Evaluation
 /// runs the LM side of the orchestrator's episode engine ([`EpisodeLms`]): one LM with
-/// the single-LM terminal rule, or several voting ([`crate::voting::VotingLms`], config
+/// the single-LM terminal rule, or several voting ([`learning_module::voting::VotingLms`], config
 /// from `lm.vote_displacement`, `terminal.match_count` and the header's
 /// `vote_matrix`). Eval lines are processed one env-step group at a time with the
 /// engine's end-of-step checks, so an episode ends at the env step where the recorded

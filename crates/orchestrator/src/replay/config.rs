@@ -5,9 +5,10 @@ use std::path::Path;
 
 use serde::Serialize;
 
+use learning_module::voting::{VoteDisplacement, VotingConfig};
+use learning_module::{ConfigError, LearnerConfig, LmConfig};
+
 use super::ReplayError;
-use crate::config::{LearnerConfig, LmConfig};
-use crate::voting::{VoteDisplacement, VotingConfig};
 
 /// Replay options: config overrides applied over the header's `config`.
 #[derive(Debug, Clone, Default)]
@@ -166,7 +167,7 @@ pub(super) fn configs(
         path,
     )?;
     lm.terminal = terminal;
-    let invalid = |e: crate::ConfigError| ReplayError::Config {
+    let invalid = |e: ConfigError| ReplayError::Config {
         path: path.to_path_buf(),
         key: e.key.clone(),
         message: e.to_string(),
@@ -227,7 +228,7 @@ pub(super) fn voting_config(
 }
 
 /// The stream's header `config` for a run with these configs (the inverse of what
-/// [`run`] reads): `learning`, `lm` (without `terminal`) and `terminal`.
+/// [`super::run`] reads): `learning`, `lm` (without `terminal`) and `terminal`.
 pub fn header_config(
     learner: &LearnerConfig,
     lm: &LmConfig,
@@ -252,7 +253,7 @@ pub fn header_config(
 
 /// [`header_config`] for several LMs that vote: adds `lm.vote_displacement` and sets
 /// `terminal.match_count` to `voting.min_lms_match`. The vote matrix is not part of
-/// `config`: it goes into the header's [`crate::stream::Header::vote_matrix`].
+/// `config`: it goes into the header's [`stream::Header::vote_matrix`].
 pub fn voting_header_config(
     learner: &LearnerConfig,
     lm: &LmConfig,

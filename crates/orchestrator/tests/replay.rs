@@ -2,28 +2,29 @@
 //! for one LM and for several LMs that vote, and the report has the STREAM.md `--json`
 //! shape.
 
-mod support;
+// The learning module's synthetic objects and walks, shared with its own tests.
+#[path = "../../learning-module/tests/support/synthetic.rs"]
+mod synthetic;
 
 use std::io::Write;
 use std::sync::Arc;
 
 use cmp_messages::geometry::{from_euler_xyz_deg, quat_to_wxyz, sample_uniform_rotation, Quat};
 use cmp_messages::{Rot3, State, Vec3};
-use learning_module::replay::{
-    self, header_config, voting_header_config, ReplayError, ReplayOptions,
-};
-use learning_module::stream::{
-    EpisodeEnd, EpisodeStart, GroundTruth, Header, Line, LmEntry, Mode, Outcome, Performance,
-    Producer, StateLine, StreamWriter,
-};
+use learning_module::outcome::{episode_outcome, outcome_of};
 use learning_module::voting::{VoteDisplacement, VotingConfig, VotingLms};
 use learning_module::{
     Detection, Learner, LearnerConfig, LearningModule, LmConfig, ModelStore, TerminalConfig,
     TerminalState,
 };
+use orchestrator::replay::{self, header_config, voting_header_config, ReplayError, ReplayOptions};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use support::*;
+use stream::{
+    EpisodeEnd, EpisodeStart, GroundTruth, Header, Line, LmEntry, Mode, Outcome, Performance,
+    Producer, StateLine, StreamReader, StreamWriter,
+};
+use synthetic::*;
 
 /// The names of the three synthetic objects every stream here holds, in memory order.
 fn object_names() -> Vec<String> {
@@ -35,7 +36,7 @@ fn object_names() -> Vec<String> {
 
 fn producer() -> Producer {
     Producer {
-        name: "learning-module tests".into(),
+        name: "orchestrator replay tests".into(),
         version: "0".into(),
         git: None,
     }
@@ -227,8 +228,7 @@ fn produce() -> (Vec<u8>, Vec<Outcome>) {
             }
         }
         let detection = lm.time_out().clone();
-        let outcome =
-            Outcome::from_detection(&detection, &object.name, Some(&body_from_model), env_steps);
+        let outcome = outcome_of(&detection, &object.name, Some(&body_from_model), env_steps);
         w.write(&eval_end(episode, &object.name, outcome.clone(), None))
             .unwrap();
         outcomes.push(outcome);
@@ -321,7 +321,7 @@ fn replay_reproduces_the_run_that_wrote_the_stream() {
     assert!(slow
         .per_episode
         .iter()
-        .all(|e| e.terminal_state != learning_module::TerminalState::Match));
+        .all(|e| e.terminal_state != TerminalState::Match));
     let mut bad = ReplayOptions::default();
     bad.set("lm.max_neighbours=3").unwrap();
     let err = replay::run(&path, &bad).unwrap_err();
@@ -506,13 +506,7 @@ fn produce_episode(
     let refs: Vec<&Detection> = per_lm.iter().collect();
     // The producer scores with the one outcome rule; what is tested is the replay's
     // driving of the LMs from the stream.
-    let outcome = learning_module::stream::Outcome::from_detections(
-        &refs,
-        object,
-        Some(truth),
-        matching_steps,
-        env_steps,
-    );
+    let outcome = episode_outcome(&refs, object, Some(truth), matching_steps, env_steps);
     Produced {
         detected_object: outcome.detected_object,
         terminal_state: outcome.terminal_state,
@@ -629,9 +623,7 @@ fn produce_multi() -> (
         let per_lm = result
             .per_lm
             .iter()
-            .map(|d| {
-                Outcome::from_detection(d, &object.name, Some(&body_from_model), result.env_steps)
-            })
+            .map(|d| outcome_of(d, &object.name, Some(&body_from_model), result.env_steps))
             .collect();
         w.write(&eval_end(episode, &object.name, outcome, Some(per_lm)))
             .unwrap();
@@ -866,7 +858,7 @@ proptest::proptest! {
     #[test]
     fn stream_reading_never_panics(bytes in byte_mutations::damaged(short_streams())) {
         if let Ok((_, mut reader)) =
-            learning_module::stream::StreamReader::new(std::io::BufReader::new(&bytes[..]))
+            StreamReader::new(std::io::BufReader::new(&bytes[..]))
         {
             loop {
                 match reader.next_line() {
