@@ -3,6 +3,15 @@
 //!
 //! All faces of all groups go into one mesh, because MuJoCo reads only the first shape of
 //! an OBJ (MUJOCO.md section 4). Polygons become triangle fans. Normals are dropped.
+//!
+//! Why our own reader and not the `tobj` crate, which parses the same subset (as read in
+//! its source for issue 20): its `LoadError` is a bare tag ("position parse error") with
+//! no line, token or file, where ours names the file, the 1-based line and what was
+//! expected there (and the MTL and texture names carry their lines into later errors);
+//! it reads positions and UVs as `f32`, where the normalisation here (centring, rotation)
+//! runs in `f64` on the values as written; and a face token with a fourth `/` part and a
+//! relative index reaches a `panic!` in its index parser, where every malformed input
+//! must give an error (the byte-mutation property tests feed it 10,000 damaged files).
 
 use std::collections::BTreeMap;
 use std::fs;
