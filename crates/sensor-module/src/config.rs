@@ -300,6 +300,15 @@ impl SensorModuleConfig {
     /// Checks every number against its range and the cross-field rules. The error names
     /// the offending key.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        self.validate_features()?;
+        self.validate_extraction()?;
+        self.validate_filter()?;
+        self.validate_noise()
+    }
+
+    /// `features`: no feature twice, the pose features present, and `new_colour` only
+    /// with `hsv`.
+    fn validate_features(&self) -> Result<(), ConfigError> {
         for (i, feature) in self.features.iter().enumerate() {
             if self.features[..i].contains(feature) {
                 return Err(ConfigError::Invalid {
@@ -316,6 +325,17 @@ impl SensorModuleConfig {
                 });
             }
         }
+        if self.new_colour && !self.has(FeatureName::Hsv) {
+            return Err(ConfigError::Invalid {
+                key: "new_colour".into(),
+                reason: "needs 'hsv' in `features`".into(),
+            });
+        }
+        Ok(())
+    }
+
+    /// The feature extraction's parameters (2.3, 2.4) and the depth clip.
+    fn validate_extraction(&self) -> Result<(), ConfigError> {
         check_range(
             "pc1_is_pc2_threshold",
             self.pc1_is_pc2_threshold,
@@ -330,7 +350,12 @@ impl SensorModuleConfig {
             "curvature_neighbor_patch_frac",
             self.curvature_neighbor_patch_frac,
         )?;
-        check_positive("clip_value_m", self.clip_value_m)?;
+        check_positive("clip_value_m", self.clip_value_m)
+    }
+
+    /// The feature-change filter (2.6): non-negative thresholds, each on a configured
+    /// feature.
+    fn validate_filter(&self) -> Result<(), ConfigError> {
         for (i, threshold) in self.delta_thresholds.iter().flatten().enumerate() {
             let key = format!("delta_thresholds[{i}].{}", threshold.key());
             for value in threshold.values() {
@@ -345,6 +370,11 @@ impl SensorModuleConfig {
                 }
             }
         }
+        Ok(())
+    }
+
+    /// The noise (2.7): non-negative sigmas, a flip probability in [0, 1].
+    fn validate_noise(&self) -> Result<(), ConfigError> {
         let noise = &self.noise_params;
         let sigmas = [
             ("noise_params.location_sigma_m", noise.location_sigma_m),
@@ -365,12 +395,6 @@ impl SensorModuleConfig {
         }
         if let Some(p) = noise.pose_fully_defined_flip_prob {
             check_range("noise_params.pose_fully_defined_flip_prob", p, 0.0, 1.0)?;
-        }
-        if self.new_colour && !self.has(FeatureName::Hsv) {
-            return Err(ConfigError::Invalid {
-                key: "new_colour".into(),
-                reason: "needs 'hsv' in `features`".into(),
-            });
         }
         Ok(())
     }
