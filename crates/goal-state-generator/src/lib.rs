@@ -309,12 +309,12 @@ fn most_distinguishing_point(
 mod tests {
     use super::*;
     use cmp_messages::PoseVectors;
-    use learning_module::Observation;
+    use learning_module::FeatureObservation;
 
     fn model(id: &str, points: &[[f64; 3]]) -> ObjectModel {
-        let observations: Vec<Observation> = points
+        let observations: Vec<FeatureObservation> = points
             .iter()
-            .map(|p| Observation {
+            .map(|p| FeatureObservation {
                 location: Vec3::from(*p),
                 pose_vectors: PoseVectors::new(Vec3::z(), Vec3::x(), Vec3::y()),
                 pose_fully_defined: true,

@@ -4,7 +4,7 @@
 use cmp_messages::{Rot3, State, Vec3};
 
 use crate::config::LearnerConfig;
-use crate::observation::Observation;
+use crate::observation::FeatureObservation;
 use crate::store::ModelStore;
 use crate::LmError;
 
@@ -13,7 +13,7 @@ use crate::LmError;
 #[derive(Debug, Clone)]
 pub struct Learner {
     config: LearnerConfig,
-    buffer: Vec<Observation>,
+    buffer: Vec<FeatureObservation>,
 }
 
 impl Learner {
@@ -37,7 +37,7 @@ impl Learner {
         if !state.pass_message {
             return Ok(false);
         }
-        match Observation::from_state(state)? {
+        match FeatureObservation::from_state(state)? {
             Some(o) => {
                 self.buffer.push(o);
                 Ok(true)
@@ -47,7 +47,7 @@ impl Learner {
     }
 
     /// The observations buffered so far this episode.
-    pub fn buffered(&self) -> &[Observation] {
+    pub fn buffered(&self) -> &[FeatureObservation] {
         &self.buffer
     }
 

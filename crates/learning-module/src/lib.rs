@@ -46,7 +46,7 @@ pub use hypotheses::Hypotheses;
 pub use learner::Learner;
 pub use lm::{Detection, LearningModule, Mlh, StepResult, TerminalState};
 pub use model::ObjectModel;
-pub use observation::Observation;
+pub use observation::FeatureObservation;
 pub use store::{ModelStore, StoreError};
 /// The observation-stream format (STREAM.md), for the paths `learning_module::stream::...`.
 pub use stream;

@@ -19,7 +19,7 @@ use crate::hypotheses::{
     burst_sample_points, candidate_frames, feature_evidence_in_slots, feature_evidence_of,
     point_order, rotation_angle_between, row_major, to_matrix, Hypotheses, Query, RowMajor3,
 };
-use crate::observation::Observation;
+use crate::observation::FeatureObservation;
 use crate::store::ModelStore;
 use crate::LmError;
 
@@ -260,7 +260,7 @@ impl LearningModule {
         let location = state.location.ok_or_else(|| LmError::MissingLocation {
             sender: state.sender_id.clone(),
         })?;
-        let observation = Observation::from_state(state)?;
+        let observation = FeatureObservation::from_state(state)?;
         // 4.2: displace by the movement since the last received State. On a processed
         // step the displacement is fused into the evidence pass (same arithmetic).
         let displacement = self
@@ -297,7 +297,7 @@ impl LearningModule {
         Ok(self.result(true, updated))
     }
 
-    fn query(&self, observation: &Observation) -> Query {
+    fn query(&self, observation: &FeatureObservation) -> Query {
         let c = &self.config;
         let features = FeatureEvidence::new(
             &QueryFeatures {
@@ -318,7 +318,7 @@ impl LearningModule {
     }
 
     /// ALGORITHM.md 4.1: hypotheses at every stored point times every candidate frame.
-    fn initialise(&mut self, observation: &Observation) {
+    fn initialise(&mut self, observation: &FeatureObservation) {
         let query = self.query(observation);
         let candidates: Vec<Mat3> = candidate_frames(observation, self.config.umbilical_num_poses);
         let store = &self.store;
@@ -338,7 +338,11 @@ impl LearningModule {
     /// hypotheses with a low slope, test all the others (4.3 with "all"), append this
     /// step's samples during a burst, and record the evidence in the slope trackers.
     /// The first processed step always starts a burst (no slopes yet).
-    fn burst_step(&mut self, observation: &Observation, displacement: Option<&Vec3>) -> usize {
+    fn burst_step(
+        &mut self,
+        observation: &FeatureObservation,
+        displacement: Option<&Vec3>,
+    ) -> usize {
         let b = self.config.burst.clone();
         let best_slope = self
             .hypotheses
@@ -394,7 +398,11 @@ impl LearningModule {
     }
 
     /// ALGORITHM.md 4.3 for every object; returns the number of hypotheses tested.
-    fn update_evidence(&mut self, observation: &Observation, displacement: Option<&Vec3>) -> usize {
+    fn update_evidence(
+        &mut self,
+        observation: &FeatureObservation,
+        displacement: Option<&Vec3>,
+    ) -> usize {
         let query = self.query(observation);
         let config = &self.config;
         let e_max = self.mlh.as_ref().map(|m| m.evidence);

@@ -7,7 +7,7 @@ use kiddo::SquaredEuclidean;
 use crate::config::{GraphDeltaThresholds, LearnerConfig};
 use crate::evidence::hue_difference;
 use crate::neighbours::{NeighbourIndex, Neighbours, PointColumns, DEFAULT_CELL};
-use crate::observation::Observation;
+use crate::observation::FeatureObservation;
 
 type Tree = kiddo::ImmutableKdTree<f64, 3>;
 
@@ -49,13 +49,13 @@ impl PartialEq for ObjectModel {
 /// `(body_from_model, position)` mapped into M:
 /// `x_M = R^T (x_B - p_obj) + p_first`, `P_M = P_B R` (rows rotated by `R^T`).
 pub fn observation_in_model(
-    observation: &Observation,
+    observation: &FeatureObservation,
     body_from_model: &Rot3,
     position: &Vec3,
     first_position: &Vec3,
-) -> Observation {
+) -> FeatureObservation {
     let model_from_body = body_from_model.inverse();
-    Observation {
+    FeatureObservation {
         location: model_from_body * (observation.location - position) + first_position,
         pose_vectors: observation.pose_vectors.rotated(&model_from_body),
         ..*observation
@@ -85,7 +85,7 @@ impl ObjectModel {
     pub fn from_points(
         id: impl Into<String>,
         first_position: Vec3,
-        points: &[Observation],
+        points: &[FeatureObservation],
     ) -> Self {
         let mut model = Self::new(id, first_position);
         for p in points {
@@ -146,8 +146,8 @@ impl ObjectModel {
     }
 
     /// Point `i` as an observation record in M.
-    pub fn point(&self, i: usize) -> Observation {
-        Observation {
+    pub fn point(&self, i: usize) -> FeatureObservation {
+        FeatureObservation {
             location: self.locations[i].into(),
             pose_vectors: PoseVectors::new(
                 self.normals[i].into(),
@@ -170,7 +170,7 @@ impl ObjectModel {
         .as_matrix()
     }
 
-    fn push(&mut self, p: &Observation) {
+    fn push(&mut self, p: &FeatureObservation) {
         self.locations.push(p.location.into());
         self.normals.push(p.pose_vectors.normal.into());
         self.dir1.push(p.pose_vectors.dir1.into());
@@ -205,7 +205,7 @@ impl ObjectModel {
     /// with an accepted point (old points first, never re-checked), in order, then
     /// rebuilds the k-d tree. Returns the number of points accepted. With `max_nodes_per_graph`,
     /// points past the cap are not accepted.
-    pub fn extend(&mut self, points: &[Observation], config: &LearnerConfig) -> usize {
+    pub fn extend(&mut self, points: &[FeatureObservation], config: &LearnerConfig) -> usize {
         let t = &config.graph_delta_thresholds;
         let before = self.len();
         // The tree over accepted points grows as points are accepted; a grid over the
@@ -237,7 +237,7 @@ impl ObjectModel {
 
     /// The feature criteria of 3.4 for accepted point `a` against new point `q`; a
     /// criterion counts only when its key is present.
-    fn is_redundant(&self, a: usize, q: &Observation, t: &GraphDeltaThresholds) -> bool {
+    fn is_redundant(&self, a: usize, q: &FeatureObservation, t: &GraphDeltaThresholds) -> bool {
         let n_a = Vec3::from(self.normals[a]);
         let cos = n_a.dot(&q.pose_vectors.normal).clamp(-1.0, 1.0);
         if cos.acos() > t.normal_threshold_rad() {
@@ -374,10 +374,10 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
-    fn point(location: [f64; 3], normal: [f64; 3], hue: f64) -> Observation {
+    fn point(location: [f64; 3], normal: [f64; 3], hue: f64) -> FeatureObservation {
         let n = Vec3::from(normal).normalize();
         let d1 = n.cross(&Vec3::new(0.3, 0.5, 0.7)).normalize();
-        Observation {
+        FeatureObservation {
             location: location.into(),
             pose_vectors: PoseVectors::new(n, d1, n.cross(&d1)),
             pose_fully_defined: true,
@@ -390,7 +390,7 @@ mod tests {
     fn nearest_neighbours_equal_brute_force() {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         // Random cloud plus a planar patch with a shared coordinate (box-face data).
-        let mut pts: Vec<Observation> = (0..1500)
+        let mut pts: Vec<FeatureObservation> = (0..1500)
             .map(|_| {
                 point(
                     [
@@ -492,7 +492,7 @@ mod tests {
         clouds.push(cube(&mut rng, 500, 50.0, [0.0, 0.0, 0.0]));
         clouds.push(vec![[0.0, 0.0, 0.0]]);
         for cloud in &clouds {
-            let pts: Vec<Observation> = cloud
+            let pts: Vec<FeatureObservation> = cloud
                 .iter()
                 .map(|p| point(*p, [0.0, 0.0, 1.0], 0.1))
                 .collect();
@@ -598,7 +598,7 @@ mod tests {
         let p_obj = Vec3::new(0.0, 1.5, 0.0);
         let p_first = Vec3::new(0.1, 1.4, 0.0);
         let in_model = point([0.01, 0.02, 0.03], [0.0, 0.0, 1.0], 0.5);
-        let in_body = Observation {
+        let in_body = FeatureObservation {
             location: r * (in_model.location - p_first) + p_obj,
             pose_vectors: in_model.pose_vectors.rotated(&r),
             ..in_model

@@ -6,10 +6,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::LmError;
 
-/// One processed percept: location in the body frame, pose vectors and the matching
-/// features. Models hold the same record in the model frame (3.6).
+/// One feature observation, the LM's input (the spec's term; distinct from the
+/// environment's `Observation`, the rendered images): location in the body frame, pose
+/// vectors and the matching features. Models hold the same record in the model frame (3.6).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Observation {
+pub struct FeatureObservation {
     /// Location (body frame for a percept, model frame for a stored point), metres.
     pub location: Vec3,
     /// Rows `n`, `d1`, `d2`.
@@ -22,7 +23,7 @@ pub struct Observation {
     pub principal_curvatures_log: Option<[f64; 2]>,
 }
 
-impl Observation {
+impl FeatureObservation {
     /// The observation a State carries when it processes features; `Ok(None)` for a
     /// location-only State. A processed State must validate (cmp-messages) and have a
     /// location.

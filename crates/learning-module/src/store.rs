@@ -30,7 +30,7 @@ use thiserror::Error;
 
 use crate::config::LearnerConfig;
 use crate::model::{observation_in_model, ObjectModel};
-use crate::observation::Observation;
+use crate::observation::FeatureObservation;
 
 const MAGIC: &[u8; 8] = b"TBSLMMDL";
 /// The model file format version this crate writes and reads.
@@ -161,7 +161,7 @@ impl ModelStore {
         object: &str,
         body_from_model: &Rot3,
         position: &Vec3,
-        observations: &[Observation],
+        observations: &[FeatureObservation],
     ) -> usize {
         let index = match self.models.iter().position(|m| m.id() == object) {
             Some(i) => i,
@@ -172,7 +172,7 @@ impl ModelStore {
         };
         let model = &mut self.models[index];
         let first_position = model.first_position();
-        let in_model: Vec<Observation> = observations
+        let in_model: Vec<FeatureObservation> = observations
             .iter()
             .map(|o| observation_in_model(o, body_from_model, position, &first_position))
             .collect();
@@ -369,7 +369,7 @@ impl<'a> Reader<'a> {
     }
 
     /// An object's points: the u32 count, then each point.
-    fn points(&mut self) -> Result<Vec<Observation>, StoreError> {
+    fn points(&mut self) -> Result<Vec<FeatureObservation>, StoreError> {
         let n = self.u32()? as usize;
         // A point takes at least 97 bytes: no more can fit in the payload.
         let mut points = Vec::with_capacity(n.min(self.bytes.len() / 97));
@@ -380,7 +380,7 @@ impl<'a> Reader<'a> {
     }
 
     /// One point: location, pose vectors, the flag byte and the optional features.
-    fn point(&mut self) -> Result<Observation, StoreError> {
+    fn point(&mut self) -> Result<FeatureObservation, StoreError> {
         let location = Vec3::from(self.f64s::<3>()?);
         let rows = [self.f64s::<3>()?, self.f64s::<3>()?, self.f64s::<3>()?];
         let flag_offset = self.pos;
@@ -398,7 +398,7 @@ impl<'a> Reader<'a> {
         } else {
             None
         };
-        Ok(Observation {
+        Ok(FeatureObservation {
             location,
             pose_vectors: PoseVectors::from(rows),
             pose_fully_defined: flags & 1 != 0,
@@ -430,11 +430,11 @@ mod tests {
 
     fn store() -> ModelStore {
         let mut s = ModelStore::new();
-        let pts: Vec<Observation> = (0..50)
+        let pts: Vec<FeatureObservation> = (0..50)
             .map(|i| {
                 let t = i as f64 * 0.1;
                 let n = Vec3::new(t.cos(), t.sin(), 0.0);
-                Observation {
+                FeatureObservation {
                     location: n * 0.03 + Vec3::new(0.0, 0.0, 0.001 * i as f64),
                     pose_vectors: PoseVectors::new(n, Vec3::z(), n.cross(&Vec3::z())),
                     pose_fully_defined: i % 3 != 0,

@@ -15,7 +15,7 @@ use crate::evidence::{
 };
 use crate::model::ObjectModel;
 use crate::neighbours::{NeighbourIndex, Neighbours};
-use crate::observation::Observation;
+use crate::observation::FeatureObservation;
 
 mod step;
 
@@ -584,7 +584,7 @@ pub fn row_major(m: &Mat3) -> RowMajor3 {
 /// fully defined, otherwise `umbilical_num_poses` frames around the normal,
 /// `d1' = cos(a) d1 + sin(a) d2` and `d2' = n x d1'`, the first (a = 0) included: Monty's
 /// `get_more_directions_in_plane` replaces the sensed `d2` by `n x d1` there too.
-pub fn candidate_frames(observation: &Observation, umbilical_num_poses: usize) -> Vec<Mat3> {
+pub fn candidate_frames(observation: &FeatureObservation, umbilical_num_poses: usize) -> Vec<Mat3> {
     let p = &observation.pose_vectors;
     if observation.pose_fully_defined {
         let flipped = cmp_messages::PoseVectors::new(p.normal, -p.dir1, -p.dir2);
@@ -668,7 +668,7 @@ pub fn rotation_angle_between(a: &RowMajor3, b: &RowMajor3) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::observation::Observation;
+    use crate::observation::FeatureObservation;
     use cmp_messages::geometry::from_euler_xyz_deg;
     use cmp_messages::PoseVectors;
 
@@ -736,7 +736,7 @@ mod tests {
         let model = ObjectModel::from_points(
             "m",
             Vec3::zeros(),
-            &[0.0, 1.0, 2.0].map(|x| Observation {
+            &[0.0, 1.0, 2.0].map(|x| FeatureObservation {
                 location: Vec3::new(x, 0.0, 0.0),
                 pose_vectors: PoseVectors::new(Vec3::z(), Vec3::x(), Vec3::y()),
                 pose_fully_defined: true,
@@ -826,7 +826,7 @@ mod tests {
         let n = Vec3::new(0.0, 0.6, 0.8);
         let d1 = Vec3::new(1.0, 0.0, 0.0);
         let stored = PoseVectors::new(n, d1, n.cross(&d1));
-        let sensed = Observation {
+        let sensed = FeatureObservation {
             location: Vec3::zeros(),
             pose_vectors: stored.rotated(&body_from_model),
             pose_fully_defined: true,
@@ -840,7 +840,7 @@ mod tests {
         assert!(err < 1e-12, "{err}");
         // Umbilical: 8 frames 45 degrees apart about the normal, all right-handed.
         let umbilical = candidate_frames(
-            &Observation {
+            &FeatureObservation {
                 pose_fully_defined: false,
                 ..sensed
             },
@@ -862,7 +862,7 @@ mod tests {
         let n = Vec3::new(0.0, 0.6, 0.8);
         let d1 = Vec3::new(1.0, 0.0, 0.0);
         let d2 = -n.cross(&d1) + Vec3::new(0.0, 0.01, 0.0);
-        let sensed = Observation {
+        let sensed = FeatureObservation {
             location: Vec3::zeros(),
             pose_vectors: PoseVectors::new(n, d1, d2),
             pose_fully_defined: false,

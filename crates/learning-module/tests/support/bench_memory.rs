@@ -5,7 +5,7 @@
 use cmp_messages::geometry::sample_uniform_rotation;
 use cmp_messages::State;
 use learning_module::{
-    EvidenceThreshold, HypothesesUpdater, LmConfig, ModelStore, ObjectModel, Observation,
+    EvidenceThreshold, FeatureObservation, HypothesesUpdater, LmConfig, ModelStore, ObjectModel,
 };
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -45,9 +45,9 @@ pub fn memory(
         if i == 0 {
             walk_cloud = scaled[points..].to_vec();
         }
-        let observations: Vec<Observation> = scaled[..points]
+        let observations: Vec<FeatureObservation> = scaled[..points]
             .iter()
-            .map(|p| Observation {
+            .map(|p| FeatureObservation {
                 location: p.location + object_position(),
                 pose_vectors: p.pose_vectors(),
                 pose_fully_defined: p.pose_fully_defined(),

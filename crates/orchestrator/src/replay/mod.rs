@@ -18,7 +18,7 @@ use cmp_messages::{Features, MorphologicalFeatures, Rot3, SenderType, State, Vec
 use learning_module::episode::EpisodeLms;
 use learning_module::stats::{mean, median};
 use learning_module::voting::VotingConfig;
-use learning_module::{Learner, LearningModule, LmError, ModelStore, Observation};
+use learning_module::{FeatureObservation, Learner, LearningModule, LmError, ModelStore};
 use stream::{EpisodeEnd, EpisodeStart, Header, Line, Mode, StateLine, StreamError, StreamReader};
 use thiserror::Error;
 
@@ -193,7 +193,7 @@ impl Evaluator {
                 .iter()
                 .find(|(_, _, l)| {
                     let s = l.to_state();
-                    s.location.is_none() || Observation::from_state(&s).is_err()
+                    s.location.is_none() || FeatureObservation::from_state(&s).is_err()
                 })
                 .map_or(group.lines[0].0, |(n, _, _)| *n);
             ReplayError::Lm {
