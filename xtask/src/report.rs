@@ -15,15 +15,24 @@ const EVIDENCE_PLOTS: usize = 3;
 /// Objects drawn in an evidence plot.
 const EVIDENCE_TOP_K: usize = 5;
 
+/// The source commit of a run, read when it starts: a long run's tree may move on
+/// before its report is written, and the figures belong to the code that ran.
+pub fn commit_now() -> String {
+    provenance::commit(&crate::run_benchmark::workspace_root())
+}
+
+/// Writes the report of `summaries` and `episodes`, measured at `commit` (from
+/// [`commit_now`] at the start of the run).
 pub fn write_all(
     out: &Path,
     summaries: &[ExperimentSummary],
     episodes: &[EpisodeResult],
+    commit: &str,
 ) -> Result<()> {
     // Every figure carries where it was measured (issue 19: provenance).
     let (machine, commit, date) = (
         provenance::machine(),
-        provenance::commit(&crate::run_benchmark::workspace_root()),
+        commit.to_owned(),
         provenance::utc_date(),
     );
     let summaries: Vec<ExperimentSummary> = summaries

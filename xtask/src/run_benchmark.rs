@@ -108,6 +108,7 @@ fn load_configs(names: &[String]) -> Result<Vec<ExperimentConfig>> {
 }
 
 pub fn run(options: Options) -> Result<()> {
+    let commit = crate::report::commit_now();
     if let Some(threads) = options.threads {
         rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -141,7 +142,7 @@ pub fn run(options: Options) -> Result<()> {
         summaries.extend(outcome.summaries);
         episodes.extend(outcome.episodes);
     }
-    crate::report::write_all(&paths.out_dir, &summaries, &episodes)?;
+    crate::report::write_all(&paths.out_dir, &summaries, &episodes, &commit)?;
     Ok(())
 }
 
@@ -307,7 +308,7 @@ pub fn interim_report(configs: &[String], out: Option<PathBuf>) -> Result<()> {
     }
     let dir = out.join("interim");
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    crate::report::write_all(&dir, &summaries, &episodes)?;
+    crate::report::write_all(&dir, &summaries, &episodes, &crate::report::commit_now())?;
     eprintln!("interim report in {}", dir.display());
     Ok(())
 }
