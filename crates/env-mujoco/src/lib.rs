@@ -8,7 +8,6 @@
 //! one environment per worker thread.
 #![allow(unsafe_code)]
 
-mod agent;
 mod chunks;
 mod gl;
 mod handlers;
@@ -17,14 +16,14 @@ mod scene;
 use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
 
-use cmp_messages::geometry::{quat_to_wxyz, transform, Rot3, Transform, Vec3};
-use cmp_messages::{Action, AgentState, SensorState};
+use cmp_messages::geometry::{quat_to_wxyz, Rot3, Transform, Vec3};
+use cmp_messages::{Action, AgentState};
 use environment::{AgentKind, CameraImage, Environment, ObjectPlacement, Observation};
 use nalgebra::{Matrix3, UnitQuaternion};
 use object_assets::ObjectAsset;
 use thiserror::Error;
 
-pub use agent::AgentPose;
+pub use environment::agent::AgentPose;
 pub use environment::config::{
     DirectionalLight, EnvConfig, Lighting, ObjectSource, SensorSpec, DEFAULT_RENDER_CHUNK_M,
     RENDER_CHUNK_RANGE_M,
@@ -297,24 +296,8 @@ impl MujocoEnv {
 
     /// The current agent state (pose and sensors).
     fn current_agent_state(&self) -> AgentState {
-        let mount_rotation = cmp_messages::geometry::rot_x(self.agent.sensor_pitch_rad);
-        AgentState {
-            agent_id: self.config.agent_id.clone(),
-            body_from_agent: self.agent.body_from_agent(),
-            sensor_pitch_rad: self.agent.sensor_pitch_rad,
-            sensors: self
-                .config
-                .sensors
-                .iter()
-                .map(|s| SensorState {
-                    sensor_id: s.id.clone(),
-                    agent_from_sensor: transform(
-                        mount_rotation,
-                        mount_rotation * Vec3::from(s.offset_m),
-                    ),
-                })
-                .collect(),
-        }
+        self.agent
+            .state(&self.config.agent_id, &self.config.sensors)
     }
 
     /// Writes the poses, runs kinematics and renders every sensor.
@@ -566,6 +549,17 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), EnvError> {
 /// cache; no renderer is needed. Its `source_digest` identifies what it was made from.
 pub fn object_asset(config: &EnvConfig, name: &str) -> Result<ObjectAsset, EnvError> {
     Ok(config.object_asset(name)?)
+}
+
+impl From<environment::agent::ActionError> for EnvError {
+    fn from(e: environment::agent::ActionError) -> Self {
+        match e {
+            environment::agent::ActionError::Unsupported { agent, action } => {
+                Self::UnsupportedAction { agent, action }
+            }
+            environment::agent::ActionError::Invalid(message) => Self::InvalidAction(message),
+        }
+    }
 }
 
 impl From<environment::config::ConfigError> for EnvError {

@@ -10,6 +10,7 @@
 //! Invariant: no simulator types appear here. `env-mujoco` implements the trait and a
 //! [`Backend`]; nothing else needs to know MuJoCo exists.
 
+pub mod agent;
 pub mod config;
 pub mod mask;
 

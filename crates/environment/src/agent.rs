@@ -1,14 +1,42 @@
 //! Agent kinematics: how each action moves the agent and its sensor mount
-//! (ALGORITHM.md section 1 "Actions" and 7.2). Pure math; no MuJoCo here.
+//! (ALGORITHM.md section 1 "Actions" and 7.2), shared by every backend so that all obey
+//! the same code, and the agent state a backend reports. Pure math.
 
 use cmp_messages::geometry::{
     quat_from_wxyz, rot_x, rot_y, to_euler_xyz_deg, transform, Transform, Vec3,
 };
-use cmp_messages::{Action, Quat};
-use environment::AgentKind;
+use cmp_messages::{Action, AgentState, Quat, SensorState};
 use nalgebra::UnitQuaternion;
 
-use crate::EnvError;
+use crate::config::SensorSpec;
+use crate::AgentKind;
+
+/// An action the agent cannot take.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ActionError {
+    /// An action this agent kind does not have.
+    Unsupported {
+        /// The agent kind.
+        agent: AgentKind,
+        /// The action, formatted.
+        action: String,
+    },
+    /// An action with unusable values.
+    Invalid(String),
+}
+
+impl std::fmt::Display for ActionError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Unsupported { agent, action } => {
+                write!(f, "the {agent:?} agent has no action {action}")
+            }
+            Self::Invalid(message) => write!(f, "invalid action: {message}"),
+        }
+    }
+}
+
+impl std::error::Error for ActionError {}
 
 /// The pose of an agent and its sensor mount in the body frame B.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -28,6 +56,27 @@ impl AgentPose {
             position,
             rotation: Quat::identity(),
             sensor_pitch_rad: 0.0,
+        }
+    }
+
+    /// The agent state a backend reports: this pose, and each of `sensors` on the
+    /// pitched mount at its offset.
+    pub fn state(&self, agent_id: &str, sensors: &[SensorSpec]) -> AgentState {
+        let mount_rotation = rot_x(self.sensor_pitch_rad);
+        AgentState {
+            agent_id: agent_id.to_owned(),
+            body_from_agent: self.body_from_agent(),
+            sensor_pitch_rad: self.sensor_pitch_rad,
+            sensors: sensors
+                .iter()
+                .map(|s| SensorState {
+                    sensor_id: s.id.clone(),
+                    agent_from_sensor: transform(
+                        mount_rotation,
+                        mount_rotation * Vec3::from(s.offset_m),
+                    ),
+                })
+                .collect(),
         }
     }
 
@@ -53,7 +102,7 @@ impl AgentPose {
 
     /// Applies one action. Angles are degrees and distances metres, as in the action
     /// API; an action the agent kind does not have is an error.
-    pub fn apply(&mut self, kind: AgentKind, action: &Action) -> Result<(), EnvError> {
+    pub fn apply(&mut self, kind: AgentKind, action: &Action) -> Result<(), ActionError> {
         let applied = self.apply_common(action)
             || if kind == AgentKind::Distant {
                 self.apply_distant(action)
@@ -61,7 +110,7 @@ impl AgentPose {
                 self.apply_surface(action)
             };
         if !applied {
-            return Err(EnvError::UnsupportedAction {
+            return Err(ActionError::Unsupported {
                 agent: kind,
                 action: format!("{action:?}"),
             });
@@ -69,7 +118,7 @@ impl AgentPose {
         if !self.position.iter().all(|v| v.is_finite())
             || !self.rotation.coords.iter().all(|v| v.is_finite())
         {
-            return Err(EnvError::InvalidAction(format!(
+            return Err(ActionError::Invalid(format!(
                 "{action:?} produced a non-finite pose"
             )));
         }
