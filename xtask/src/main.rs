@@ -3,6 +3,7 @@
 mod bench_env;
 mod replay_table;
 mod report;
+mod rss;
 mod run_benchmark;
 mod run_episode;
 mod soak;

@@ -129,7 +129,8 @@ pub fn run(options: Options) -> Result<()> {
     for (config, arg) in loaded.iter().zip(names) {
         let (train_bar, eval_bar) = (Mutex::new(None), Mutex::new(None));
         let progress = |event| bars.show(&config.name, &train_bar, &eval_bar, event);
-        let outcome = run_experiment(config, &paths, &progress).with_context(|| {
+        crate::rss::reset_peak();
+        let mut outcome = run_experiment(config, &paths, &progress).with_context(|| {
             format!(
                 "running experiment '{}' of {}",
                 config.name,
@@ -138,6 +139,10 @@ pub fn run(options: Options) -> Result<()> {
         })?;
         if let Some(bar) = eval_bar.lock().expect("progress lock").take() {
             bar.finish();
+        }
+        let peak = crate::rss::peak_mib();
+        for summary in &mut outcome.summaries {
+            summary.peak_rss_mib = peak;
         }
         summaries.extend(outcome.summaries);
         episodes.extend(outcome.episodes);

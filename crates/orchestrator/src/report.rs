@@ -66,7 +66,7 @@ pub enum ReportError {
 }
 
 /// The columns of [`markdown_table`], in order.
-const TABLE_COLUMNS: [&str; 14] = [
+const TABLE_COLUMNS: [&str; 15] = [
     "Experiment",
     "% Correct",
     "% Used MLH",
@@ -81,6 +81,7 @@ const TABLE_COLUMNS: [&str; 14] = [
     "Episodes",
     "LM step (ms)",
     "Render step (ms)",
+    "Peak RSS (MiB)",
 ];
 
 /// A Markdown benchmark table in the style of Monty's `benchmarks/*.csv` tables
@@ -114,7 +115,7 @@ pub fn markdown_table(summaries: &[ExperimentSummary]) -> String {
 }
 
 /// The cells of one table row, in [`TABLE_COLUMNS`] order.
-fn table_row(summary: &ExperimentSummary) -> [String; 14] {
+fn table_row(summary: &ExperimentSummary) -> [String; 15] {
     let rotation = |deg: Option<f64>| deg.map_or_else(|| "n/a".to_owned(), |d| format!("{d:.2}"));
     [
         summary.experiment.replace('|', "\\|"),
@@ -136,6 +137,9 @@ fn table_row(summary: &ExperimentSummary) -> [String; 14] {
         summary.episodes.to_string(),
         format!("{:.2}", summary.lm_step_ms_median),
         format!("{:.2}", summary.render_step_ms_median),
+        summary
+            .peak_rss_mib
+            .map_or_else(|| "n/a".to_owned(), |m| format!("{m:.0}")),
     ]
 }
 
@@ -256,6 +260,7 @@ pub(crate) mod tests {
             machine: "test CPU, 2 logical CPUs".to_owned(),
             commit: "0123456789ab".to_owned(),
             date: "2026-12-23".to_owned(),
+            peak_rss_mib: (accuracy_pct > 99.0).then_some(812.4),
         }
     }
 
@@ -278,18 +283,19 @@ pub(crate) mod tests {
             lines[0],
             "| Experiment | % Correct | % Used MLH | Match Steps (mean) | Match Steps (median) \
              | LM Steps (mean) | LM Steps (median) | Rot. Err mean (deg) | Rot. Err median (deg) \
-             | Run Time (min) | Ep. Time (s) | Episodes | LM step (ms) | Render step (ms) |"
+             | Run Time (min) | Ep. Time (s) | Episodes | LM step (ms) | Render step (ms) \
+             | Peak RSS (MiB) |"
         );
-        assert_eq!(lines[1], format!("|{}", "---|".repeat(14)));
+        assert_eq!(lines[1], format!("|{}", "---|".repeat(15)));
         assert_eq!(
             lines[2],
             "| base_config_10distinctobj_dist_agent | 98.57 | 2.14 | 31.2 | 29 | 25.5 | 24 | 11.29 \
-             | 10.29 | 12.6 | 5.13 | 140 | 12.35 | 2.50 |"
+             | 10.29 | 12.6 | 5.13 | 140 | 12.35 | 2.50 | n/a |"
         );
         assert_eq!(
             lines[3],
             "| randrot_noise_10simobj_surf_agent | 100.00 | 2.14 | 31.2 | 29 | 25.5 | 24 | n/a | n/a \
-             | 12.6 | 5.13 | 140 | 12.35 | 2.50 |"
+             | 12.6 | 5.13 | 140 | 12.35 | 2.50 | 812 |"
         );
         let table_rows = lines.iter().filter(|l| l.starts_with('|')).count();
         assert_eq!(table_rows, 2 + 2);

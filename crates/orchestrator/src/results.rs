@@ -127,6 +127,11 @@ pub struct ExperimentSummary {
     /// The UTC date the summary was written, `YYYY-MM-DD`.
     #[serde(default)]
     pub date: String,
+    /// The run's peak resident memory while this experiment ran, MiB (the OS's high-water
+    /// mark, reset when the experiment starts), filled in by the tool that runs it; `None`
+    /// where the OS does not report it, and for interim reports.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub peak_rss_mib: Option<f64>,
 }
 
 /// The mean and median of every summary: the learning module's, so that the run and
@@ -193,6 +198,7 @@ impl ExperimentSummary {
             machine: String::new(),
             commit: String::new(),
             date: String::new(),
+            peak_rss_mib: None,
         }
     }
 }
