@@ -196,7 +196,7 @@ impl MujocoEnv {
                 known: known.join(", "),
             });
         }
-        let asset = object_asset(&self.config, name)?;
+        let asset = self.config.object_asset(name)?;
         self.assets.insert(name.to_owned(), asset.clone());
         Ok(asset)
     }
@@ -543,14 +543,6 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), EnvError> {
     })
 }
 
-/// The default cache directory: `$TBS_CACHE_DIR`, else `target/tbs-assets` in the
-/// workspace this crate was built from.
-/// Object `name` from the configured source, imported into (or found in) the asset
-/// cache; no renderer is needed. Its `source_digest` identifies what it was made from.
-pub fn object_asset(config: &EnvConfig, name: &str) -> Result<ObjectAsset, EnvError> {
-    Ok(config.object_asset(name)?)
-}
-
 impl From<environment::agent::ActionError> for EnvError {
     fn from(e: environment::agent::ActionError) -> Self {
         match e {
@@ -571,6 +563,8 @@ impl From<environment::config::ConfigError> for EnvError {
     }
 }
 
+/// The default cache directory: `$TBS_CACHE_DIR`, else `target/tbs-assets` in the
+/// workspace this crate was built from.
 pub fn default_cache_dir() -> PathBuf {
     std::env::var_os("TBS_CACHE_DIR")
         .map(PathBuf::from)

@@ -8,8 +8,8 @@
 //! Invariant: `learning-module` never sees simulator types; it consumes CMP States
 //! only. It does no IO except the explicit save/load ([`ModelStore::save`],
 //! [`ModelStore::load`]). It holds no observation-stream format and no replay: the
-//! format is the `stream` crate (re-exported as [`stream`], whose `Outcome`,
-//! `TerminalState` and `Performance` this crate's episodes report), and the replay of a
+//! format is the `stream` crate (whose `Outcome`, `TerminalState` and `Performance`
+//! this crate's episodes report), and the replay of a
 //! stream is `orchestrator::replay`, which runs [`episode::EpisodeLms`]. Inference is a
 //! pure function of (models, config, States), so a run can be replayed exactly, and its
 //! result does not depend on the number of threads.
@@ -48,8 +48,6 @@ pub use lm::{Detection, LearningModule, Mlh, StepResult, TerminalState};
 pub use model::ObjectModel;
 pub use observation::FeatureObservation;
 pub use store::{ModelStore, StoreError};
-/// The observation-stream format (STREAM.md), for the paths `learning_module::stream::...`.
-pub use stream;
 
 use thiserror::Error;
 

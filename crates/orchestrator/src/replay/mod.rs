@@ -117,6 +117,11 @@ struct EvalEpisode {
 }
 
 impl EvalEpisode {
+    /// The first env step after the last group processed (0 before any).
+    fn first_unseen_env_step(&self) -> usize {
+        self.last_env_step.map_or(0, |p| p + 1)
+    }
+
     fn new(start: EpisodeStart) -> Self {
         Self {
             start,
@@ -174,7 +179,7 @@ impl Evaluator {
         if episode.finished {
             return Ok(());
         }
-        let first_unseen = episode.last_env_step.map_or(0, |p| p + 1);
+        let first_unseen = episode.first_unseen_env_step();
         episode.last_env_step = Some(group.env_step);
         if self.lms.end_within_skipped(first_unseen, group.env_step) {
             episode.finished = true;
@@ -489,7 +494,7 @@ impl<'a> Replay<'a> {
         // agent's motor-only steps): when the episode_end says how many env steps the
         // producer took, their checks run too.
         if let (false, Some(o)) = (episode.finished, &end.outcome) {
-            let first_unseen = episode.last_env_step.map_or(0, |p| p + 1);
+            let first_unseen = episode.first_unseen_env_step();
             if v.lms.end_within_skipped(first_unseen, o.env_steps + 1) {
                 episode.finished = true;
                 episode.env_steps = o.env_steps;
