@@ -1,11 +1,13 @@
 //! `cargo xtask`: the project's task runner (benchmarks, replays, experiment runs).
 
 mod bench_env;
+mod merge;
 mod replay_table;
 mod report;
 mod rss;
 mod run_benchmark;
 mod run_episode;
+mod slurm;
 mod soak;
 mod tidy;
 
@@ -80,6 +82,14 @@ enum Command {
     /// Train and evaluate experiments (configs/NAME.toml), writing OUT/episodes.jsonl,
     /// OUT/summary.md, OUT/summary.json and plots. A killed run resumes.
     RunBenchmark(run_benchmark::Options),
+    /// Merge the shards of a sharded run (`run-benchmark --shard I/N`) in OUT: the model
+    /// files from the objects' checkpoints, OUT/episodes.jsonl in canonical order, and the
+    /// run's summaries and plots. Refuses, naming it, when anything is missing.
+    Merge(merge::Options),
+    /// Run an experiment on a Slurm cluster as job arrays (`submit`), and follow it
+    /// (`status`).
+    #[command(subcommand)]
+    Slurm(slurm::SlurmCommand),
 }
 
 fn main() -> Result<()> {
@@ -112,6 +122,8 @@ fn main() -> Result<()> {
         Command::Tidy => tidy::run(&run_benchmark::workspace_root()),
         Command::KillSoak(options) => soak::run(options),
         Command::RunBenchmark(options) => run_benchmark::run(options),
+        Command::Merge(options) => merge::run(options),
+        Command::Slurm(command) => slurm::run(command),
     }
 }
 

@@ -9,7 +9,7 @@ use std::sync::Mutex;
 use anyhow::{bail, Context, Result};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use orchestrator::config::ExperimentConfig;
-use orchestrator::run::{run_experiment, Progress, RunPaths};
+use orchestrator::run::{run_experiment_in, Progress, RunPaths, RunScope, Stage};
 
 /// The folder that relative defaults (`configs/`, `models/`, `out/`, `target/tbs-assets`,
 /// `../shared/ycb`) resolve against: the workspace root found from the current
@@ -75,6 +75,25 @@ pub struct Options {
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Run only shard I of N (`I/N`, 0 <= I < N): the objects and the episodes whose
+    /// index is congruent to I mod N; episodes go to OUT/episodes.shard-I-of-N.jsonl,
+    /// and `cargo xtask merge OUT` assembles the run. `slurm` takes I and N from the
+    /// Slurm array task (SLURM_ARRAY_TASK_ID, SLURM_ARRAY_TASK_COUNT).
+    #[arg(long, value_name = "I/N")]
+    pub shard: Option<String>,
+    /// Run only one stage: `train` (the models; a shard's object checkpoints) or
+    /// `evaluate` (on models trained before). Default: both.
+    #[arg(long, value_enum)]
+    pub stage: Option<StageArg>,
+}
+
+/// `--stage`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum StageArg {
+    /// Training only.
+    Train,
+    /// Evaluation only.
+    Evaluate,
 }
 
 /// The default paths: YCB from `--ycb-dir` or `../shared/ycb`, assets in
@@ -114,6 +133,18 @@ pub fn run(options: Options) -> Result<()> {
             .num_threads(threads)
             .build_global()?;
     }
+    let scope = RunScope {
+        shard: options
+            .shard
+            .as_deref()
+            .map(orchestrator::shard::Shard::parse)
+            .transpose()?,
+        stage: match options.stage {
+            None => Stage::All,
+            Some(StageArg::Train) => Stage::Train,
+            Some(StageArg::Evaluate) => Stage::Evaluate,
+        },
+    };
     let loaded = load_configs(&options.configs)?;
     let configs = options.configs.clone();
     let paths = run_paths(options, loaded.len())?;
@@ -130,13 +161,14 @@ pub fn run(options: Options) -> Result<()> {
         let (train_bar, eval_bar) = (Mutex::new(None), Mutex::new(None));
         let progress = |event| bars.show(&config.name, &train_bar, &eval_bar, event);
         crate::rss::reset_peak();
-        let mut outcome = run_experiment(config, &paths, &progress).with_context(|| {
-            format!(
-                "running experiment '{}' of {}",
-                config.name,
-                config_path(arg).display()
-            )
-        })?;
+        let mut outcome =
+            run_experiment_in(config, &paths, scope, &progress).with_context(|| {
+                format!(
+                    "running experiment '{}' of {}",
+                    config.name,
+                    config_path(arg).display()
+                )
+            })?;
         if let Some(bar) = eval_bar.lock().expect("progress lock").take() {
             bar.finish();
         }
@@ -146,6 +178,28 @@ pub fn run(options: Options) -> Result<()> {
         }
         summaries.extend(outcome.summaries);
         episodes.extend(outcome.episodes);
+    }
+    if scope.shard.is_some() || scope.stage != Stage::All {
+        // A part of a run: the report is the merge's (or a whole run's) to write.
+        let what = match scope.shard {
+            Some(shard) => format!("shard {shard}"),
+            None => "this stage".to_owned(),
+        };
+        let stage = match scope.stage {
+            Stage::Train => "trained",
+            _ => "evaluated",
+        };
+        eprintln!(
+            "{what} {stage}: {} episodes in {}{}",
+            episodes.len(),
+            paths.out_dir.display(),
+            if scope.shard.is_some() {
+                "; when every shard has finished, `cargo xtask merge OUT` writes the run's report"
+            } else {
+                ""
+            }
+        );
+        return Ok(());
     }
     crate::report::write_all(&paths.out_dir, &summaries, &episodes, &commit)?;
     Ok(())

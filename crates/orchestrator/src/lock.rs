@@ -52,6 +52,27 @@ pub fn try_lock(
     what: &'static str,
     option: &'static str,
 ) -> Result<Lock, LockError> {
+    take(lock_path, target, (what, option), false)
+}
+
+/// Takes a shared hold of the lock of `target`: any number of shared holders, and no
+/// exclusive one, at a time (the shards of one run share their results folder and the
+/// checkpoints of their training).
+pub fn try_lock_shared(
+    lock_path: &Path,
+    target: &Path,
+    what: &'static str,
+    option: &'static str,
+) -> Result<Lock, LockError> {
+    take(lock_path, target, (what, option), true)
+}
+
+fn take(
+    lock_path: &Path,
+    target: &Path,
+    (what, option): (&'static str, &'static str),
+    shared: bool,
+) -> Result<Lock, LockError> {
     let io = |source| LockError::Io {
         path: lock_path.to_owned(),
         source,
@@ -63,7 +84,12 @@ pub fn try_lock(
         .truncate(false)
         .open(lock_path)
         .map_err(io)?;
-    match file.try_lock() {
+    let taken = if shared {
+        file.try_lock_shared()
+    } else {
+        file.try_lock()
+    };
+    match taken {
         Ok(()) => {}
         Err(TryLockError::WouldBlock) => {
             let mut holder = String::new();
@@ -96,6 +122,13 @@ pub fn lock_results_folder(dir: &Path) -> Result<Lock, LockError> {
     try_lock(&dir.join(".lock"), dir, "results folder", "--out")
 }
 
+/// A shard's shared hold of a results folder (`DIR/.lock`): the shards of a run write
+/// files of their own there, side by side, and an unsharded run or a merge waits for
+/// none of them.
+pub fn lock_results_folder_shared(dir: &Path) -> Result<Lock, LockError> {
+    try_lock_shared(&dir.join(".lock"), dir, "results folder", "--out")
+}
+
 /// The folder of the per-object checkpoints of the training that writes `model_file`.
 pub fn checkpoint_dir(model_file: &Path) -> PathBuf {
     let stem = model_file
@@ -117,6 +150,18 @@ pub fn lock_model(model: &Path) -> Result<Lock, LockError> {
     try_lock(&dir.join(".lock"), model, "model file", "--models-dir")
 }
 
+/// A training shard's shared hold of the model lock (see [`lock_model`]): shards train
+/// other objects of the same model side by side; an unsharded training or the assembly
+/// of the model file waits for none of them.
+pub fn lock_model_shared(model: &Path) -> Result<Lock, LockError> {
+    let dir = checkpoint_dir(model);
+    std::fs::create_dir_all(&dir).map_err(|source| LockError::Io {
+        path: dir.clone(),
+        source,
+    })?;
+    try_lock_shared(&dir.join(".lock"), model, "model file", "--models-dir")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -132,5 +177,17 @@ mod tests {
         );
         drop(first);
         lock_results_folder(dir.path()).expect("free again once released");
+    }
+
+    #[test]
+    fn shared_holders_coexist_and_keep_an_exclusive_one_out() {
+        let dir = tempfile::tempdir().unwrap();
+        let a = lock_results_folder_shared(dir.path()).unwrap();
+        let b = lock_results_folder_shared(dir.path()).expect("a second shard");
+        assert!(lock_results_folder(dir.path()).is_err());
+        drop((a, b));
+        let whole = lock_results_folder(dir.path()).unwrap();
+        assert!(lock_results_folder_shared(dir.path()).is_err());
+        drop(whole);
     }
 }

@@ -9,8 +9,10 @@ use std::sync::Mutex;
 
 use crate::config::ExperimentConfig;
 use crate::episode::EpisodeSpec;
+use crate::lock::{lock_results_folder, lock_results_folder_shared, try_lock, Lock};
 use crate::results::{EpisodeResult, ExperimentSummary};
 use crate::setup::{condition_label, condition_options, file_err, RunError};
+use crate::shard::{shard_records, Shard, ShardTimes};
 
 /// The episodes of `experiment` that `OUT/episodes.jsonl` at `results_path` holds (none
 /// when the file does not exist); see [`read_finished_episodes`].
@@ -147,20 +149,111 @@ pub(crate) fn in_episode_order(mut episodes: Vec<EpisodeResult>) -> Vec<EpisodeR
 }
 
 /// A results folder belongs to one version of each experiment's config: resuming with a
-/// changed config would mix incomparable episodes.
-pub(crate) fn check_config_unchanged(
-    config: &ExperimentConfig,
-    out_dir: &Path,
-) -> Result<(), RunError> {
-    let (path, json, stored) = stored_config(config, out_dir);
-    match stored {
+/// changed config would mix incomparable episodes. `path` is the record
+/// (`NAME.config.json`, or a shard's), written when there is none.
+pub(crate) fn check_config_record(config: &ExperimentConfig, path: &Path) -> Result<(), RunError> {
+    let json = serde_json::to_string_pretty(config).expect("configs serialise");
+    match std::fs::read_to_string(path) {
         Ok(previous) if previous == json => Ok(()),
         Ok(_) => Err(file_err(
-            &path,
+            path,
             "the config changed since this results folder was written; use another --out or delete the folder",
         )),
-        Err(_) => safe_write::write_atomic(&path, json.as_bytes()).map_err(|e| file_err(&path, e)),
+        Err(_) => safe_write::write_atomic(path, json.as_bytes()).map_err(|e| file_err(path, e)),
     }
+}
+
+/// Takes `out_dir` for a run of `config` (whole, or shard `shard`), returning the locks
+/// held while it runs: the folder's own lock (exclusive for a whole run, shared among
+/// shards) and a shard's lock of its own. Refuses a folder whose results are of another
+/// kind: a shard run one with an unsharded (or merged) run of the experiment or with
+/// shards of another count or config; an unsharded run one with shards not merged yet
+/// (see [`crate::shard`]). Writes the config record.
+pub(crate) fn claim_folder(
+    config: &ExperimentConfig,
+    out_dir: &Path,
+    shard: Option<Shard>,
+) -> Result<Vec<Lock>, RunError> {
+    let name = &config.name;
+    let whole_record = out_dir.join(format!("{name}.config.json"));
+    let shards = shard_records(out_dir, name).map_err(|e| file_err(out_dir, e))?;
+    let Some(shard) = shard else {
+        let folder = lock_results_folder(out_dir)?;
+        if let (Some((first, path)), false) = (shards.first(), whole_record.is_file()) {
+            return Err(file_err(
+                path,
+                format!(
+                    "this results folder holds shard {first} of a sharded run of '{name}', not \
+                     merged yet: merge it (`cargo xtask merge {}`), or use another --out",
+                    out_dir.display()
+                ),
+            ));
+        }
+        check_config_record(config, &whole_record)?;
+        return Ok(vec![folder]);
+    };
+    let folder = lock_results_folder_shared(out_dir)?;
+    let own = try_lock(
+        &shard.lock_path(out_dir),
+        &shard.results_path(out_dir),
+        "shard results file",
+        "--out or --shard",
+    )?;
+    if whole_record.is_file() {
+        return Err(file_err(
+            &whole_record,
+            format!(
+                "this results folder holds an unsharded (or already merged) run of '{name}'; \
+                 shard {shard} needs a folder of its run's shards only: use another --out"
+            ),
+        ));
+    }
+    let own_record = shard.config_path(out_dir, name);
+    for (other, path) in &shards {
+        if other.count() != shard.count() {
+            return Err(file_err(
+                path,
+                format!(
+                    "this results folder holds shard {other} of a run of '{name}' in {} shards; \
+                     shard {shard} is of a run in {}: use another --out",
+                    other.count(),
+                    shard.count()
+                ),
+            ));
+        }
+    }
+    check_config_record(config, &own_record)?;
+    let json = serde_json::to_string_pretty(config).expect("configs serialise");
+    for (other, path) in shards.iter().filter(|(s, _)| *s != shard) {
+        if std::fs::read_to_string(path).is_ok_and(|text| text != json) {
+            return Err(file_err(
+                path,
+                format!(
+                    "shard {other} of '{name}' ran with another version of the config than \
+                     shard {shard}: shards of one run share one config; use another --out"
+                ),
+            ));
+        }
+    }
+    Ok(vec![folder, own])
+}
+
+/// Changes a shard's record of its run times (`NAME.shard-I-of-N.times.json`) by
+/// `change`; a record that is missing or unreadable starts afresh.
+pub(crate) fn update_shard_times(
+    out_dir: &Path,
+    experiment: &str,
+    shard: Shard,
+    change: impl FnOnce(&mut ShardTimes),
+) -> Result<(), RunError> {
+    let path = shard.times_path(out_dir, experiment);
+    let mut times: ShardTimes = std::fs::read(&path)
+        .ok()
+        .and_then(|bytes| serde_json::from_slice(&bytes).ok())
+        .unwrap_or_default();
+    change(&mut times);
+    let json = serde_json::to_vec_pretty(&times).expect("times serialise");
+    safe_write::write_atomic(&path, &json).map_err(|e| file_err(&path, e))
 }
 
 /// `OUT/episodes.jsonl` opened for appending: every result is one line written with one

@@ -15,7 +15,7 @@ use crate::config::ExperimentConfig;
 use crate::episode::EpisodeSpec;
 use crate::results::{EpisodeResult, ExperimentSummary};
 use crate::results_folder::{
-    check_config_unchanged, check_earlier_episodes, finished_episodes, in_episode_order,
+    check_earlier_episodes, claim_folder, finished_episodes, in_episode_order, update_shard_times,
     ResultsFile,
 };
 pub use crate::results_folder::{interim_summaries, read_finished_episodes};
@@ -27,8 +27,10 @@ pub use crate::setup::{
     RunPaths,
 };
 use crate::setup::{file_err, objects, with_env};
+use crate::shard::Shard;
 pub use crate::training::{
-    checkpoint_dir, model_path, model_paths, object_digests, train, training_env_config, Trained,
+    assemble_models, checkpoint_dir, load_trained, model_path, model_paths, object_digests, train,
+    train_shard, training_env_config, Trained,
 };
 
 /// A finished experiment.
@@ -40,16 +42,63 @@ pub struct ExperimentOutcome {
     pub episodes: Vec<EpisodeResult>,
 }
 
+/// Which part of a run a process does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Stage {
+    /// Training (or the cached models), then evaluation.
+    #[default]
+    All,
+    /// Training only: the model files, or a shard's object checkpoints.
+    Train,
+    /// Evaluation only, on models trained before (an error names the objects that are
+    /// not).
+    Evaluate,
+}
+
+/// What part of a run of an experiment a process does: which stages, and of which
+/// shard (all of the run when `None`).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RunScope {
+    /// The shard, or the whole run.
+    pub shard: Option<Shard>,
+    /// The stages.
+    pub stage: Stage,
+}
+
 /// Runs every condition of `config`, resuming from `OUT/episodes.jsonl`.
 pub fn run_experiment(
     config: &ExperimentConfig,
     paths: &RunPaths,
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<ExperimentOutcome, RunError> {
+    run_experiment_in(config, paths, RunScope::default(), progress)
+}
+
+/// Runs the part `scope` of a run of `config`: the stages it names, of the whole run or
+/// of one shard (whose episodes go to `OUT/episodes.shard-I-of-N.jsonl`, see
+/// [`crate::shard`]), resuming what an earlier run of the same part finished. The
+/// outcome holds the episodes evaluated (none for [`Stage::Train`]), the shard's only
+/// for a shard.
+pub fn run_experiment_in(
+    config: &ExperimentConfig,
+    paths: &RunPaths,
+    scope: RunScope,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<ExperimentOutcome, RunError> {
     let started = Instant::now();
     // Unknown objects are reported before anything is written, so that the corrected
     // config can use the same results folder.
     let training_objects = objects(config, &training_env_config(config, paths)?)?;
+    if let (Some(record), true) = (
+        &paths.record,
+        scope.shard.is_some() || scope.stage != Stage::All,
+    ) {
+        return Err(file_err(
+            record,
+            "--record writes the stream of a whole run, training and evaluation: it cannot \
+             be combined with --shard or --stage",
+        ));
+    }
     // The stream is written as the run goes, into a temporary file beside its target
     // (checked here, before anything is written).
     let recorder = paths
@@ -61,13 +110,23 @@ pub fn run_experiment(
         .transpose()?
         .map(Mutex::new);
     std::fs::create_dir_all(&paths.out_dir).map_err(|e| file_err(&paths.out_dir, e))?;
-    let _folder = crate::lock::lock_results_folder(&paths.out_dir)?;
-    check_config_unchanged(config, &paths.out_dir)?;
-    let results_path = paths.out_dir.join("episodes.jsonl");
+    let _folder = claim_folder(config, &paths.out_dir, scope.shard)?;
+    if scope.stage == Stage::Train {
+        train_only(config, paths, scope.shard, progress)?;
+        return Ok(ExperimentOutcome {
+            summaries: Vec::new(),
+            episodes: Vec::new(),
+        });
+    }
+    let results_path = match scope.shard {
+        Some(shard) => shard.results_path(&paths.out_dir),
+        None => paths.out_dir.join("episodes.jsonl"),
+    };
     let previous = finished_episodes(&results_path, &config.name)?;
     check_recording(config, paths, &results_path, &previous)?;
     let run = Run {
         paths,
+        scope,
         progress,
         recorder,
         results: ResultsFile::open(&results_path)?,
@@ -83,7 +142,7 @@ pub fn run_experiment(
         let (slot, train_secs) = match trainings.iter().position(|(k, _)| *k == ids) {
             Some(slot) => (slot, 0.0),
             None => {
-                let mut trained = train(&condition_config, paths, progress)?;
+                let mut trained = run.models(&condition_config)?;
                 // The stream holds the first training (all of it comes before any
                 // evaluation episode).
                 if let (Some(recorder), true) = (&run.recorder, trainings.is_empty()) {
@@ -119,6 +178,47 @@ pub fn run_experiment(
     })
 }
 
+/// [`Stage::Train`]: every training setup of `config`'s conditions, whole or the
+/// shard's objects.
+fn train_only(
+    config: &ExperimentConfig,
+    paths: &RunPaths,
+    shard: Option<Shard>,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<(), RunError> {
+    let mut setups: Vec<Vec<String>> = Vec::new();
+    for index in 0..config.evaluation.len() {
+        let condition_config = config.for_condition(index);
+        let ids = condition_config.training_patch_ids();
+        if setups.contains(&ids) {
+            continue;
+        }
+        setups.push(ids);
+        match shard {
+            None => drop(train(&condition_config, paths, progress)?),
+            Some(shard) => drop(shard_training(&condition_config, paths, shard, progress)?),
+        }
+    }
+    Ok(())
+}
+
+/// A shard's training of `config`'s setup, its time recorded for the merge.
+fn shard_training(
+    config: &ExperimentConfig,
+    paths: &RunPaths,
+    shard: Shard,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<f64, RunError> {
+    let start = crate::shard::unix_now();
+    let secs = train_shard(config, paths, shard, progress)?;
+    if secs > 0.0 {
+        update_shard_times(&paths.out_dir, &config.name, shard, |times| {
+            times.training = Some([start, crate::shard::unix_now()]);
+        })?;
+    }
+    Ok(secs)
+}
+
 /// `--record` writes one stream: every condition needs the same number of LMs (one
 /// header), and the results folder no earlier episodes of this experiment.
 fn check_recording(
@@ -152,6 +252,7 @@ fn check_recording(
 /// episodes an earlier run finished.
 struct Run<'a> {
     paths: &'a RunPaths,
+    scope: RunScope,
     progress: &'a (dyn Fn(Progress) + Sync),
     recorder: Option<Mutex<crate::record::StreamRecorder>>,
     results: ResultsFile,
@@ -159,6 +260,20 @@ struct Run<'a> {
 }
 
 impl Run<'_> {
+    /// The models of `config` (one condition's), trained as the run's scope says.
+    fn models(&self, config: &ExperimentConfig) -> Result<Trained, RunError> {
+        let (paths, progress) = (self.paths, self.progress);
+        match (self.scope.shard, self.scope.stage) {
+            (None, Stage::All) => train(config, paths, progress),
+            (Some(shard), Stage::All) => {
+                let secs = shard_training(config, paths, shard, progress)?;
+                let trained = load_trained(config, paths, progress)?;
+                Ok(Trained { secs, ..trained })
+            }
+            (_, Stage::Evaluate | Stage::Train) => load_trained(config, paths, progress),
+        }
+    }
+
     /// Runs condition `index` of `config` (already `for_condition(index)`) on `stores`,
     /// resuming its finished episodes; `timing` is the condition's start and its
     /// training time.
@@ -172,7 +287,11 @@ impl Run<'_> {
         let eval = &config.evaluation[index];
         let env_config = eval_env_config(config, eval.agent, self.paths)?;
         let objects = objects(config, &env_config)?;
-        let specs = episode_specs(config, index, &objects);
+        let mut specs = episode_specs(config, index, &objects);
+        if let Some(shard) = self.scope.shard {
+            specs.retain(|s| shard.holds(s.episode));
+        }
+        let eval_start = crate::shard::unix_now();
         let earlier: Vec<EpisodeResult> = self
             .previous
             .iter()
@@ -190,8 +309,15 @@ impl Run<'_> {
             .iter()
             .filter(|s| !done.contains(&s.episode))
             .collect();
+        let ran = !todo.is_empty();
         let fresh = self.episodes(config, index, stores, &env_config, todo)?;
         let episodes = in_episode_order(earlier.into_iter().chain(fresh).collect());
+        if let (Some(shard), true) = (self.scope.shard, ran) {
+            update_shard_times(&self.paths.out_dir, &config.name, shard, |times| {
+                let span = [eval_start, crate::shard::unix_now()];
+                times.conditions.insert(eval.name.clone(), span);
+            })?;
+        }
         // The wall time includes this condition's training (none when shared).
         let (started, train_secs) = timing;
         let wall = started.elapsed().as_secs_f64();

@@ -59,6 +59,25 @@ pub enum RunError {
     /// Another run holds the results folder or the model being trained.
     #[error(transparent)]
     Lock(#[from] crate::lock::LockError),
+    /// Evaluation without training found objects with neither a model file nor
+    /// checkpoints.
+    #[error(
+        "the models of {missing} are not trained yet (no model file {model}, no checkpoints \
+         in {checkpoints}): run the training first (every training shard, or --stage train)",
+        model = model.display(),
+        checkpoints = checkpoints.display()
+    )]
+    NotTrained {
+        /// The (first) model file.
+        model: PathBuf,
+        /// Its checkpoint folder.
+        checkpoints: PathBuf,
+        /// The objects, comma-separated.
+        missing: String,
+    },
+    /// A bad shard, or a shard mixed with other runs in one results folder.
+    #[error(transparent)]
+    Shard(#[from] crate::shard::ShardError),
 }
 
 /// Where a run reads and writes, and the environment backend it runs on.

@@ -18,6 +18,7 @@ pub use crate::setup::checkpoint_dir;
 use crate::setup::{
     env_config, eval_env_config, file_err, objects, with_env, Progress, RunError, RunPaths,
 };
+use crate::shard::Shard;
 
 /// Each object's `source_digest`, importing it into the asset cache first if needed (in
 /// parallel): a missing or damaged source file is reported here, before any training.
@@ -194,21 +195,98 @@ fn check_objects(store: &ModelStore, objects: &[String], path: &Path) -> Result<
     ))
 }
 
+/// The model files of a training setup and where its per-object checkpoints go.
+struct Setup {
+    env_config: EnvConfig,
+    objects: Vec<String>,
+    /// One per LM that learns.
+    model_files: Vec<PathBuf>,
+    checkpoint_dir: PathBuf,
+    /// Per object (in order), its checkpoint files.
+    checkpoints: Vec<Vec<PathBuf>>,
+}
+
+impl Setup {
+    fn of(config: &ExperimentConfig, paths: &RunPaths) -> Result<Self, RunError> {
+        let env_config = training_env_config(config, paths)?;
+        let objects = objects(config, &env_config)?;
+        let data = object_digests(&env_config, &objects)?;
+        let model_files = model_paths(config, &objects, &data, &env_config, &paths.models_dir);
+        let checkpoint_dir = checkpoint_dir(&model_files[0]);
+        let checkpoints = (objects.iter().enumerate())
+            .map(|(i, o)| object_checkpoints(&checkpoint_dir, i, o, model_files.len()))
+            .collect();
+        Ok(Self {
+            env_config,
+            objects,
+            model_files,
+            checkpoint_dir,
+            checkpoints,
+        })
+    }
+
+    fn model_files_exist(&self) -> bool {
+        self.model_files.iter().all(|p| p.is_file())
+    }
+
+    /// Object `i`'s models: from its checkpoints when `resume` and they are there (and
+    /// sound), else trained and checkpointed.
+    fn object_models(
+        &self,
+        config: &ExperimentConfig,
+        paths: &RunPaths,
+        i: usize,
+        resume: bool,
+        progress: &(dyn Fn(Progress) + Sync),
+    ) -> Result<(Vec<ModelStore>, Vec<RecordedEpisode>), RunError> {
+        let files = &self.checkpoints[i];
+        let object = &self.objects[i];
+        if resume && files.iter().all(|p| p.is_file()) {
+            if let Some(stores) = load_all(files, std::slice::from_ref(object))? {
+                return Ok((stores, Vec::new()));
+            }
+        }
+        let training = &config.training;
+        let rotations = resolve_rotations(
+            &training.rotations,
+            &training.rotations_euler_xyz_deg,
+            config.seed,
+        )
+        .map_err(|m| file_err(&self.model_files[0], m))?;
+        let object = ObjectTraining {
+            backend: paths.backend.as_ref(),
+            config,
+            env_config: &self.env_config,
+            object,
+            index: i,
+            record: paths.record.is_some(),
+        };
+        let trained = object.train(&rotations, files)?;
+        progress(Progress::ObjectTrained);
+        Ok(trained)
+    }
+
+    /// The objects whose checkpoints are not all there.
+    fn unfinished(&self) -> Vec<&str> {
+        (self.objects.iter().zip(&self.checkpoints))
+            .filter(|(_, files)| !files.iter().all(|p| p.is_file()))
+            .map(|(o, _)| o.as_str())
+            .collect()
+    }
+}
+
 /// Trains (or loads from the cache) the models of `config`.
 pub fn train(
     config: &ExperimentConfig,
     paths: &RunPaths,
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<Trained, RunError> {
-    let env_config = training_env_config(config, paths)?;
-    let objects = objects(config, &env_config)?;
-    let data = object_digests(&env_config, &objects)?;
-    let model_files = model_paths(config, &objects, &data, &env_config, &paths.models_dir);
-    let path = model_files[0].clone();
+    let setup = Setup::of(config, paths)?;
+    let path = setup.model_files[0].clone();
     let record = paths.record.is_some();
-    if model_files.iter().all(|p| p.is_file()) && !record {
+    if setup.model_files_exist() && !record {
         // None: a damaged file was moved aside, so train again.
-        if let Some(stores) = load_all(&model_files, &objects)? {
+        if let Some(stores) = load_all(&setup.model_files, &setup.objects)? {
             progress(Progress::ModelsCached { path });
             return Ok(Trained {
                 stores: stores.into_iter().map(Arc::new).collect(),
@@ -217,63 +295,174 @@ pub fn train(
             });
         }
     }
-    let training = &config.training;
-    let rotations = resolve_rotations(
-        &training.rotations,
-        &training.rotations_euler_xyz_deg,
-        config.seed,
-    )
-    .map_err(|m| file_err(&path, m))?;
     // Held while this setup's checkpoints and model files are written.
     let _model = crate::lock::lock_model(&path)?;
     // Each object's models are checkpointed as soon as they are finished, so a killed
     // run trains only the objects it had not finished. Recording needs every episode's
     // States, so it trains every object again.
-    let checkpoint_dir = checkpoint_dir(&path);
-    let checkpoints: Vec<Vec<PathBuf>> = (objects.iter().enumerate())
-        .map(|(i, o)| object_checkpoints(&checkpoint_dir, i, o, model_files.len()))
-        .collect();
-    let resumable = |files: &[PathBuf]| !record && files.iter().all(|p| p.is_file());
     progress(Progress::TrainingStarted {
-        objects: objects.len(),
-        done: checkpoints.iter().filter(|f| resumable(f)).count(),
+        objects: setup.objects.len(),
+        done: if record {
+            0
+        } else {
+            setup.objects.len() - setup.unfinished().len()
+        },
     });
-    std::fs::create_dir_all(&checkpoint_dir).map_err(|e| file_err(&checkpoint_dir, e))?;
+    let checkpoint_dir = &setup.checkpoint_dir;
+    std::fs::create_dir_all(checkpoint_dir).map_err(|e| file_err(checkpoint_dir, e))?;
     let started = Instant::now();
-    let per_object: Vec<(Vec<ModelStore>, Vec<RecordedEpisode>)> = objects
-        .par_iter()
-        .enumerate()
-        .map(|(i, object)| {
-            let files = &checkpoints[i];
-            if resumable(files) {
-                if let Some(stores) = load_all(files, std::slice::from_ref(object))? {
-                    return Ok((stores, Vec::new()));
-                }
-            }
-            let object = ObjectTraining {
-                backend: paths.backend.as_ref(),
-                config,
-                env_config: &env_config,
-                object,
-                index: i,
-                record,
-            };
-            let trained = object.train(&rotations, files)?;
-            progress(Progress::ObjectTrained);
-            Ok(trained)
-        })
+    let per_object: Vec<(Vec<ModelStore>, Vec<RecordedEpisode>)> = (0..setup.objects.len())
+        .into_par_iter()
+        .map(|i| setup.object_models(config, paths, i, !record, progress))
         .collect::<Result<_, RunError>>()?;
-    let (stores, recorded) = merge(per_object, model_files.len());
-    std::fs::create_dir_all(&paths.models_dir).map_err(|e| file_err(&paths.models_dir, e))?;
-    (stores.iter().zip(&model_files)).try_for_each(|(store, path)| store.save(path))?;
-    // The finished model files make the checkpoints redundant; a failure to remove them
-    // costs disk space only.
-    let _ = std::fs::remove_dir_all(&checkpoint_dir);
+    let (stores, recorded) = merge(per_object, setup.model_files.len());
+    save_models(&setup, &stores, paths)?;
     Ok(Trained {
         stores: stores.into_iter().map(Arc::new).collect(),
         secs: started.elapsed().as_secs_f64(),
         recorded,
     })
+}
+
+/// Writes the model files and removes the checkpoints they make redundant (a failure to
+/// remove them costs disk space only).
+fn save_models(setup: &Setup, stores: &[ModelStore], paths: &RunPaths) -> Result<(), RunError> {
+    std::fs::create_dir_all(&paths.models_dir).map_err(|e| file_err(&paths.models_dir, e))?;
+    (stores.iter().zip(&setup.model_files)).try_for_each(|(store, path)| store.save(path))?;
+    let _ = std::fs::remove_dir_all(&setup.checkpoint_dir);
+    Ok(())
+}
+
+/// Trains shard `shard`'s objects of `config` (those whose index is congruent to the
+/// shard's mod the number of shards) into their per-object checkpoints, resuming the
+/// ones a killed run finished; the model file is assembled later from every shard's
+/// checkpoints ([`load_trained`], [`assemble_models`]). Nothing is trained when the
+/// model file exists. Returns the training's wall time, seconds.
+pub fn train_shard(
+    config: &ExperimentConfig,
+    paths: &RunPaths,
+    shard: Shard,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<f64, RunError> {
+    let setup = Setup::of(config, paths)?;
+    if setup.model_files_exist() {
+        progress(Progress::ModelsCached {
+            path: setup.model_files[0].clone(),
+        });
+        return Ok(0.0);
+    }
+    // Shared with the other shards; no unsharded training of this setup meanwhile.
+    let _model = crate::lock::lock_model_shared(&setup.model_files[0])?;
+    let mine: Vec<usize> = (0..setup.objects.len())
+        .filter(|&i| shard.holds(i))
+        .collect();
+    let unfinished = setup.unfinished();
+    progress(Progress::TrainingStarted {
+        objects: mine.len(),
+        done: (mine.iter())
+            .filter(|&&i| !unfinished.contains(&setup.objects[i].as_str()))
+            .count(),
+    });
+    let started = Instant::now();
+    mine.par_iter()
+        .map(|&i| {
+            setup
+                .object_models(config, paths, i, true, progress)
+                .map(drop)
+        })
+        .collect::<Result<(), RunError>>()?;
+    Ok(started.elapsed().as_secs_f64())
+}
+
+/// The trained models of `config`, without training: from the model files, or (after a
+/// sharded training) from every object's checkpoints; an error naming the objects not
+/// trained yet otherwise.
+pub fn load_trained(
+    config: &ExperimentConfig,
+    paths: &RunPaths,
+    progress: &(dyn Fn(Progress) + Sync),
+) -> Result<Trained, RunError> {
+    let setup = Setup::of(config, paths)?;
+    let loaded = if setup.model_files_exist() {
+        load_all(&setup.model_files, &setup.objects)?
+    } else {
+        None
+    };
+    let stores = match loaded {
+        Some(stores) => {
+            progress(Progress::ModelsCached {
+                path: setup.model_files[0].clone(),
+            });
+            stores
+        }
+        None => from_checkpoints(&setup)?,
+    };
+    Ok(Trained {
+        stores: stores.into_iter().map(Arc::new).collect(),
+        secs: 0.0,
+        recorded: Vec::new(),
+    })
+}
+
+/// Every object's checkpoints merged into one store per LM (what the model files will
+/// hold), or an error naming the objects not trained yet.
+fn from_checkpoints(setup: &Setup) -> Result<Vec<ModelStore>, RunError> {
+    let unfinished = setup.unfinished();
+    if !unfinished.is_empty() {
+        return Err(RunError::NotTrained {
+            model: setup.model_files[0].clone(),
+            checkpoints: setup.checkpoint_dir.clone(),
+            missing: unfinished.join(", "),
+        });
+    }
+    let per_object = (setup.objects.iter().zip(&setup.checkpoints))
+        .map(|(object, files)| {
+            let stores = load_all(files, std::slice::from_ref(object))?;
+            // A damaged checkpoint was moved aside: its object must be trained again.
+            stores.map(|s| (s, Vec::new())).ok_or(RunError::NotTrained {
+                model: setup.model_files[0].clone(),
+                checkpoints: setup.checkpoint_dir.clone(),
+                missing: object.clone(),
+            })
+        })
+        .collect::<Result<Vec<_>, RunError>>()?;
+    Ok(merge(per_object, setup.model_files.len()).0)
+}
+
+/// Of shard `shard`'s objects of `config`, how many are trained (all when the model file
+/// exists, else those with every checkpoint), and how many there are.
+pub fn trained_objects(
+    config: &ExperimentConfig,
+    paths: &RunPaths,
+    shard: Shard,
+) -> Result<(usize, usize), RunError> {
+    let setup = Setup::of(config, paths)?;
+    let mine: Vec<usize> = (0..setup.objects.len())
+        .filter(|&i| shard.holds(i))
+        .collect();
+    if setup.model_files_exist() {
+        return Ok((mine.len(), mine.len()));
+    }
+    let done = (mine.iter())
+        .filter(|&&i| setup.checkpoints[i].iter().all(|p| p.is_file()))
+        .count();
+    Ok((done, mine.len()))
+}
+
+/// After a sharded training: writes `config`'s model files from every object's
+/// checkpoints (the same bytes an unsharded training writes) and removes the
+/// checkpoints. Nothing to do when the model files exist. Returns the first model file.
+pub fn assemble_models(config: &ExperimentConfig, paths: &RunPaths) -> Result<PathBuf, RunError> {
+    let setup = Setup::of(config, paths)?;
+    let path = setup.model_files[0].clone();
+    if setup.model_files_exist() {
+        return Ok(path);
+    }
+    // Refused while a training shard still writes checkpoints.
+    let _model = crate::lock::lock_model(&path)?;
+    let stores = from_checkpoints(&setup)?;
+    save_models(&setup, &stores, paths)?;
+    Ok(path)
 }
 
 /// Loads the model files (or checkpoints) `files`, each checked to hold the models of
