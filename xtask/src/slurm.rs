@@ -2,7 +2,8 @@
 //! job scripts to `OUT/slurm/` and submits them with the real `sbatch`: a training
 //! array (one task per shard, `run-benchmark --shard slurm --stage train`), an
 //! evaluation array that starts when every training task has succeeded (`afterok`), and
-//! a merge job after that. Tasks are requeueable and resume from their shard files, so
+//! a merge job when every evaluation task has ended (`afterany`: it checks the shards
+//! itself). Tasks are requeueable and resume from their shard files, so
 //! a preempted or requeued task redoes only what it had not finished. Slurm allocates,
 //! queues and retries; the project only splits the work and merges it.
 
@@ -161,8 +162,11 @@ fn submit(options: SubmitOptions) -> Result<()> {
     let evaluate = jobs.write("evaluate")?;
     let merge = jobs.write("merge")?;
     let train_id = sbatch(&train, None)?;
-    let evaluate_id = sbatch(&evaluate, Some(&train_id))?;
-    let merge_id = sbatch(&merge, Some(&evaluate_id))?;
+    let evaluate_id = sbatch(&evaluate, Some(("afterok", &train_id)))?;
+    // `afterany`: Slurm never releases an `afterok` job once a task of the array failed
+    // or was cancelled, even after that task was requeued and succeeded; the merge checks
+    // that every episode is there itself, and says which shard to run again if not.
+    let merge_id = sbatch(&merge, Some(("afterany", &evaluate_id)))?;
     let record = json!({
         "shards": options.shards,
         "configs": config_files,
@@ -331,12 +335,13 @@ impl JobScripts<'_> {
     }
 }
 
-/// Submits `script` (after every task of `after` has succeeded), returning the job id.
-fn sbatch(script: &Path, after: Option<&str>) -> Result<String> {
+/// Submits `script`, after the job `after.1` by the dependency type `after.0`
+/// (`afterok`: every task succeeded; `afterany`: every task ended), returning the job id.
+fn sbatch(script: &Path, after: Option<(&str, &str)>) -> Result<String> {
     let mut command = Command::new("sbatch");
     command.arg("--parsable");
-    if let Some(after) = after {
-        command.arg(format!("--dependency=afterok:{after}"));
+    if let Some((kind, job)) = after {
+        command.arg(format!("--dependency={kind}:{job}"));
     }
     let output = command
         .arg(script)
