@@ -82,6 +82,51 @@ struct Folders {
     ycb: Option<PathBuf>,
 }
 
+impl Folders {
+    /// The folders of `options` (with the defaults), absolute, and checked to be shared
+    /// with the compute nodes unless `--assume-shared`.
+    fn of(options: &SubmitOptions, root: &Path) -> Result<Self> {
+        let defaults = default_paths(options.ycb_dir.clone());
+        let out = (options.out.clone()).unwrap_or_else(|| root.join("out").join("benchmark"));
+        let folders = Folders {
+            out: absolute(&out)?,
+            models: absolute(&options.models_dir.clone().unwrap_or(defaults.models_dir))?,
+            cache: absolute(&options.cache_dir.clone().unwrap_or(defaults.cache_dir))?,
+            ycb: defaults.ycb_dir.map(|d| d.canonicalize()).transpose()?,
+        };
+        if !options.assume_shared {
+            let nodes = cluster_nodes();
+            let mut dirs = vec![("--out", &folders.out), ("--models-dir", &folders.models)];
+            dirs.push(("--cache-dir", &folders.cache));
+            if let Some(ycb) = &folders.ycb {
+                dirs.push(("--ycb-dir", ycb));
+            }
+            for (option, dir) in dirs {
+                check_shared(option, dir, &nodes)?;
+            }
+        }
+        Ok(folders)
+    }
+}
+
+/// Copies the configs `names` (validated) into `dir` as `NAME.toml`: the jobs run the
+/// configs as they were submitted.
+fn copy_configs(names: &[String], dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut files = Vec::new();
+    for name in names {
+        let source = config_path(name);
+        let config = orchestrator::config::ExperimentConfig::load(&source)
+            .with_context(|| format!("loading config '{name}'"))?;
+        let text =
+            std::fs::read(&source).with_context(|| format!("reading {}", source.display()))?;
+        let copy = dir.join(format!("{}.toml", config.name));
+        safe_write::write_atomic(&copy, &text)
+            .with_context(|| format!("writing {}", copy.display()))?;
+        files.push(copy);
+    }
+    Ok(files)
+}
+
 fn absolute(path: &Path) -> Result<PathBuf> {
     std::fs::create_dir_all(path).with_context(|| format!("creating {}", path.display()))?;
     path.canonicalize()
@@ -104,30 +149,8 @@ fn submit(options: SubmitOptions) -> Result<()> {
     } else {
         options.configs.clone()
     };
-    let defaults = default_paths(options.ycb_dir.clone());
     let root = workspace_root();
-    let folders = Folders {
-        out: absolute(
-            &options
-                .out
-                .clone()
-                .unwrap_or_else(|| root.join("out").join("benchmark")),
-        )?,
-        models: absolute(&options.models_dir.clone().unwrap_or(defaults.models_dir))?,
-        cache: absolute(&options.cache_dir.clone().unwrap_or(defaults.cache_dir))?,
-        ycb: defaults.ycb_dir.map(|d| d.canonicalize()).transpose()?,
-    };
-    if !options.assume_shared {
-        let nodes = cluster_nodes();
-        let mut dirs = vec![("--out", &folders.out), ("--models-dir", &folders.models)];
-        dirs.push(("--cache-dir", &folders.cache));
-        if let Some(ycb) = &folders.ycb {
-            dirs.push(("--ycb-dir", ycb));
-        }
-        for (option, dir) in dirs {
-            check_shared(option, dir, &nodes)?;
-        }
-    }
+    let folders = Folders::of(&options, &root)?;
     let slurm_dir = folders.out.join("slurm");
     for sub in ["configs", "logs"] {
         let dir = slurm_dir.join(sub);
@@ -135,20 +158,7 @@ fn submit(options: SubmitOptions) -> Result<()> {
     }
     // The configs and the binary as they are now: the jobs run what was submitted, even
     // if the tree is edited or rebuilt while they wait in the queue.
-    let mut config_files = Vec::new();
-    for name in &names {
-        let source = config_path(name);
-        let config = orchestrator::config::ExperimentConfig::load(&source)
-            .with_context(|| format!("loading config '{name}'"))?;
-        let text =
-            std::fs::read(&source).with_context(|| format!("reading {}", source.display()))?;
-        let copy = slurm_dir
-            .join("configs")
-            .join(format!("{}.toml", config.name));
-        safe_write::write_atomic(&copy, &text)
-            .with_context(|| format!("writing {}", copy.display()))?;
-        config_files.push(copy);
-    }
+    let config_files = copy_configs(&names, &slurm_dir.join("configs"))?;
     let binary = slurm_dir.join("xtask");
     copy_binary(&binary)?;
     let jobs = JobScripts {
@@ -518,9 +528,9 @@ fn status(out: &Path) -> Result<()> {
         let path = PathBuf::from(config.as_str().unwrap_or_default());
         let config = orchestrator::config::ExperimentConfig::load(&path)
             .with_context(|| format!("loading {}", path.display()))?;
-        for index in 0..shards {
+        let all = orchestrator::merge::shard_progress(&config, &paths, shards)?;
+        for (index, progress) in all.iter().enumerate() {
             let shard = orchestrator::shard::Shard::new(index, shards)?;
-            let progress = orchestrator::merge::shard_progress(&config, &paths, shard)?;
             let state = |job: &str| {
                 queue
                     .get(&format!("{job}_{index}"))

@@ -192,4 +192,15 @@ fn bad_shards_and_mixed_results_folders_are_refused() {
     assert!(nothing.contains("holds no shards"), "{nothing}");
     let never = refused(xtask(&["merge", &out.to_string_lossy()]));
     assert!(never.contains("shard 2/3 of 'shards' never ran"), "{never}");
+
+    // `slurm submit` without Slurm's commands says so before writing anything.
+    let no_slurm = std::process::Command::new(env!("CARGO_BIN_EXE_xtask"))
+        .args(["slurm", "submit", "--shards", "2", "--out"])
+        .arg(dir.path().join("never"))
+        .env("PATH", dir.path().join("no-such-bin"))
+        .output()
+        .unwrap();
+    let e = refused(no_slurm);
+    assert!(e.contains("sbatch is not installed"), "{e}");
+    assert!(!dir.path().join("never").exists());
 }

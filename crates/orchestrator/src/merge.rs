@@ -285,30 +285,38 @@ pub struct ShardProgress {
     pub episodes: usize,
 }
 
-/// Shard `shard`'s progress on `config`, from its files in `paths`.
+/// The progress of each of the `count` shards of a run of `config`, from their files in
+/// `paths`.
 pub fn shard_progress(
     config: &ExperimentConfig,
     paths: &RunPaths,
-    shard: Shard,
-) -> Result<ShardProgress, RunError> {
-    let (objects_trained, shard_objects) =
-        crate::training::trained_objects(&config.for_condition(0), paths, shard)?;
-    let finished = finished_episodes(&shard.results_path(&paths.out_dir), &config.name)?;
-    let (mut episodes_done, mut episodes) = (0, 0);
+    count: usize,
+) -> Result<Vec<ShardProgress>, RunError> {
+    let trained = crate::training::trained_objects(&config.for_condition(0), paths)?;
+    let mut specs = Vec::new();
     for (index, eval) in config.evaluation.iter().enumerate() {
         let condition = config.for_condition(index);
         let env_config = eval_env_config(&condition, eval.agent, paths)?;
-        let specs = episode_specs(&condition, index, &objects(&condition, &env_config)?);
-        episodes += specs.iter().filter(|s| shard.holds(s.episode)).count();
-        episodes_done += finished
-            .iter()
-            .filter(|r| r.condition == eval.name && shard.holds(r.episode))
-            .count();
+        specs.extend(episode_specs(
+            &condition,
+            index,
+            &objects(&condition, &env_config)?,
+        ));
     }
-    Ok(ShardProgress {
-        objects_trained,
-        objects: shard_objects,
-        episodes_done,
-        episodes,
-    })
+    (0..count)
+        .map(|index| {
+            let shard = Shard::new(index, count)?;
+            let finished = finished_episodes(&shard.results_path(&paths.out_dir), &config.name)?;
+            let mine = |i: &usize| shard.holds(*i);
+            Ok(ShardProgress {
+                objects_trained: (0..trained.len())
+                    .filter(mine)
+                    .filter(|&i| trained[i])
+                    .count(),
+                objects: (0..trained.len()).filter(mine).count(),
+                episodes_done: finished.iter().filter(|r| shard.holds(r.episode)).count(),
+                episodes: specs.iter().filter(|s| shard.holds(s.episode)).count(),
+            })
+        })
+        .collect()
 }

@@ -337,7 +337,8 @@ fn save_models(setup: &Setup, stores: &[ModelStore], paths: &RunPaths) -> Result
 /// shard's mod the number of shards) into their per-object checkpoints, resuming the
 /// ones a killed run finished; the model file is assembled later from every shard's
 /// checkpoints ([`load_trained`], [`assemble_models`]). Nothing is trained when the
-/// model file exists. Returns the training's wall time, seconds.
+/// model file exists. Returns the training's wall time, seconds (0 when every object of
+/// the shard was trained before).
 pub fn train_shard(
     config: &ExperimentConfig,
     paths: &RunPaths,
@@ -357,11 +358,12 @@ pub fn train_shard(
         .filter(|&i| shard.holds(i))
         .collect();
     let unfinished = setup.unfinished();
+    let todo = (mine.iter())
+        .filter(|&&i| unfinished.contains(&setup.objects[i].as_str()))
+        .count();
     progress(Progress::TrainingStarted {
         objects: mine.len(),
-        done: (mine.iter())
-            .filter(|&&i| !unfinished.contains(&setup.objects[i].as_str()))
-            .count(),
+        done: mine.len() - todo,
     });
     let started = Instant::now();
     mine.par_iter()
@@ -371,7 +373,12 @@ pub fn train_shard(
                 .map(drop)
         })
         .collect::<Result<(), RunError>>()?;
-    Ok(started.elapsed().as_secs_f64())
+    // Only a training that trained something has a time (the merge's training span).
+    Ok(if todo == 0 {
+        0.0
+    } else {
+        started.elapsed().as_secs_f64()
+    })
 }
 
 /// The trained models of `config`, without training: from the model files, or (after a
@@ -429,24 +436,14 @@ fn from_checkpoints(setup: &Setup) -> Result<Vec<ModelStore>, RunError> {
     Ok(merge(per_object, setup.model_files.len()).0)
 }
 
-/// Of shard `shard`'s objects of `config`, how many are trained (all when the model file
-/// exists, else those with every checkpoint), and how many there are.
-pub fn trained_objects(
-    config: &ExperimentConfig,
-    paths: &RunPaths,
-    shard: Shard,
-) -> Result<(usize, usize), RunError> {
+/// Whether each object of `config` is trained: all when the model files exist, else
+/// those with every checkpoint.
+pub fn trained_objects(config: &ExperimentConfig, paths: &RunPaths) -> Result<Vec<bool>, RunError> {
     let setup = Setup::of(config, paths)?;
-    let mine: Vec<usize> = (0..setup.objects.len())
-        .filter(|&i| shard.holds(i))
-        .collect();
-    if setup.model_files_exist() {
-        return Ok((mine.len(), mine.len()));
-    }
-    let done = (mine.iter())
-        .filter(|&&i| setup.checkpoints[i].iter().all(|p| p.is_file()))
-        .count();
-    Ok((done, mine.len()))
+    let all = setup.model_files_exist();
+    Ok((setup.checkpoints.iter())
+        .map(|files| all || files.iter().all(|p| p.is_file()))
+        .collect())
 }
 
 /// After a sharded training: writes `config`'s model files from every object's
