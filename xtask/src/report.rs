@@ -18,8 +18,18 @@ const EVIDENCE_TOP_K: usize = 5;
 /// The source commit of a run, read when it starts: a long run's tree may move on
 /// before its report is written, and the figures belong to the code that ran.
 pub fn commit_now() -> String {
+    // A job submitted by `slurm submit` runs away from the checkout; the commit it was
+    // submitted from comes with it.
+    if let Ok(commit) = std::env::var(SOURCE_COMMIT_VAR) {
+        if !commit.trim().is_empty() {
+            return commit.trim().to_owned();
+        }
+    }
     provenance::commit(&crate::run_benchmark::workspace_root())
 }
+
+/// The environment variable that gives [`commit_now`] the source commit.
+pub const SOURCE_COMMIT_VAR: &str = "TBS_SOURCE_COMMIT";
 
 /// Writes the report of `summaries` and `episodes`, measured at `commit` (from
 /// [`commit_now`] at the start of the run).

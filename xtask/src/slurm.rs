@@ -94,6 +94,17 @@ impl Folders {
             cache: absolute(&options.cache_dir.clone().unwrap_or(defaults.cache_dir))?,
             ycb: defaults.ycb_dir.map(|d| d.canonicalize()).transpose()?,
         };
+        // `#SBATCH --output=` takes no quotes, and `%` is a file-name pattern there.
+        let logs = folders.out.to_string_lossy();
+        if logs
+            .chars()
+            .any(|c| c.is_whitespace() || "%'\"\\".contains(c))
+        {
+            bail!(
+                "--out {logs}: Slurm's log-file paths cannot hold spaces, quotes, backslashes \
+                 or %: use a results folder without them"
+            );
+        }
         if !options.assume_shared {
             let nodes = cluster_nodes();
             let mut dirs = vec![("--out", &folders.out), ("--models-dir", &folders.models)];
@@ -159,24 +170,28 @@ fn submit(options: SubmitOptions) -> Result<()> {
     // The configs and the binary as they are now: the jobs run what was submitted, even
     // if the tree is edited or rebuilt while they wait in the queue.
     let config_files = copy_configs(&names, &slurm_dir.join("configs"))?;
+    import_assets(&config_files, &folders)?;
     let binary = slurm_dir.join("xtask");
     copy_binary(&binary)?;
+    let commit = crate::report::commit_now();
     let jobs = JobScripts {
         options: &options,
         folders: &folders,
         binary: &binary,
         configs: &config_files,
-        root: &root,
+        commit: &commit,
     };
     let train = jobs.write("train")?;
     let evaluate = jobs.write("evaluate")?;
     let merge = jobs.write("merge")?;
     let train_id = sbatch(&train, None)?;
-    let evaluate_id = sbatch(&evaluate, Some(("afterok", &train_id)))?;
+    let evaluate_id =
+        sbatch(&evaluate, Some(("afterok", &train_id))).inspect_err(|_| scancel(&[&train_id]))?;
     // `afterany`: Slurm never releases an `afterok` job once a task of the array failed
     // or was cancelled, even after that task was requeued and succeeded; the merge checks
     // that every episode is there itself, and says which shard to run again if not.
-    let merge_id = sbatch(&merge, Some(("afterany", &evaluate_id)))?;
+    let merge_id = sbatch(&merge, Some(("afterany", &evaluate_id)))
+        .inspect_err(|_| scancel(&[&train_id, &evaluate_id]))?;
     let record = json!({
         "shards": options.shards,
         "configs": config_files,
@@ -200,6 +215,31 @@ fn submit(options: SubmitOptions) -> Result<()> {
         slurm_dir.display(),
         folders.out.display()
     );
+    Ok(())
+}
+
+/// Cancels the jobs `ids` of a submission that failed half-way (best effort).
+fn scancel(ids: &[&str]) {
+    let _ = Command::new("scancel").args(ids).output();
+}
+
+/// Imports the objects of every config into the (shared) asset cache before the jobs
+/// start: N shards would otherwise each convert every object, and a missing source file
+/// is better reported now than by every task.
+fn import_assets(configs: &[PathBuf], folders: &Folders) -> Result<()> {
+    let paths = orchestrator::run::RunPaths {
+        cache_dir: folders.cache.clone(),
+        models_dir: folders.models.clone(),
+        out_dir: folders.out.clone(),
+        ycb_dir: folders.ycb.clone(),
+        ..default_paths(None)
+    };
+    for path in configs {
+        let config = orchestrator::config::ExperimentConfig::load(path)
+            .with_context(|| format!("loading {}", path.display()))?;
+        orchestrator::run::import_assets(&config, &paths)
+            .with_context(|| format!("importing the objects of '{}'", config.name))?;
+    }
     Ok(())
 }
 
@@ -270,7 +310,8 @@ struct JobScripts<'a> {
     folders: &'a Folders,
     binary: &'a Path,
     configs: &'a [PathBuf],
-    root: &'a Path,
+    /// The source commit, for the merge's report.
+    commit: &'a str,
 }
 
 impl JobScripts<'_> {
@@ -306,6 +347,10 @@ impl JobScripts<'_> {
             lines.push("#SBATCH --cpus-per-task=1".to_owned());
             lines.push(format!("#SBATCH --output={}/{kind}-%j.log", logs.display()));
         }
+        if kind == "evaluate" {
+            // A failed training task would otherwise leave it pending for ever.
+            lines.push("#SBATCH --kill-on-invalid-dep=yes".to_owned());
+        }
         // A requeued task appends to its log and resumes from its shard files.
         lines.push("#SBATCH --requeue".to_owned());
         lines.push("#SBATCH --open-mode=append".to_owned());
@@ -321,12 +366,21 @@ impl JobScripts<'_> {
             o.shards
         ));
         lines.push("set -euo pipefail".to_owned());
-        lines.push(format!("cd {}", quote_path(self.root)));
+        // Every path below is absolute; the checkout need not be on the compute nodes.
+        lines.push(format!("cd {}", quote_path(&f.out)));
+        lines.push(format!(
+            "export {}={}",
+            crate::report::SOURCE_COMMIT_VAR,
+            quote(self.commit)
+        ));
         let mut command = vec![quote_path(self.binary)];
         if array {
             command.push("run-benchmark".to_owned());
             command.extend(self.configs.iter().map(|c| quote_path(c)));
-            command.extend(["--shard", "slurm", "--stage", kind].map(str::to_owned));
+            // The shard from the task id, the count as submitted: one task can also be
+            // submitted again alone (`sbatch --array=2 ...`).
+            command.push(format!("--shard \"${{SLURM_ARRAY_TASK_ID}}/{}\"", o.shards));
+            command.extend(["--stage", kind].map(str::to_owned));
             command.push("--threads \"${SLURM_CPUS_PER_TASK:-1}\"".to_owned());
         } else {
             command.push("merge".to_owned());
@@ -573,7 +627,7 @@ fn queue_states(jobs: &serde_json::Value) -> std::collections::BTreeMap<String, 
     }
     let list = ids.iter().map(|(_, id)| *id).collect::<Vec<_>>().join(",");
     let Ok(output) = Command::new("squeue")
-        .args(["-h", "--array", "-j", &list, "-o", "%i %T"])
+        .args(["-h", "--array", "-j", &list, "-o", "%i %T %r"])
         .output()
     else {
         return states;
@@ -664,7 +718,7 @@ mod tests {
             folders: &folders,
             binary: Path::new("/shared/out dir/slurm/xtask"),
             configs: &configs,
-            root: Path::new("/src"),
+            commit: "abc123",
         };
         let train = jobs.script("train");
         for expected in [
@@ -674,7 +728,8 @@ mod tests {
             "#SBATCH --partition=debug",
             "#SBATCH --time=01:00:00",
             "#SBATCH --account=lab",
-            "'/shared/out dir/slurm/configs/quick.toml' --shard slurm --stage train",
+            "'/shared/out dir/slurm/configs/quick.toml' --shard \"${SLURM_ARRAY_TASK_ID}/3\" --stage train",
+            "export TBS_SOURCE_COMMIT=abc123",
             "--threads \"${SLURM_CPUS_PER_TASK:-1}\"",
             "--ycb-dir /shared/ycb",
         ] {

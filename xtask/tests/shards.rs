@@ -156,7 +156,27 @@ fn bad_shards_and_mixed_results_folders_are_refused() {
         let e = refused(run(&config, &out, &models, &["--shard", shard]));
         assert!(e.contains(expected), "--shard {shard}: {e}");
     }
-    let slurm = refused(run(&config, &out, &models, &["--shard", "slurm"]));
+    let mut outside = std::process::Command::new(env!("CARGO_BIN_EXE_xtask"));
+    for var in [
+        "SLURM_ARRAY_TASK_ID",
+        "SLURM_ARRAY_TASK_COUNT",
+        "SLURM_ARRAY_TASK_MIN",
+    ] {
+        outside.env_remove(var);
+    }
+    let slurm = refused(
+        outside
+            .args([
+                "run-benchmark",
+                &config.to_string_lossy(),
+                "--shard",
+                "slurm",
+            ])
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap(),
+    );
     assert!(slurm.contains("SLURM_ARRAY_TASK_ID is not set"), "{slurm}");
 
     // A folder with shards of 3 that are not merged: no unsharded run, no shard of 2.

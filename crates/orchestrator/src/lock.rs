@@ -109,12 +109,37 @@ fn take(
     }
     file.set_len(0).map_err(io)?;
     file.seek(SeekFrom::Start(0)).map_err(io)?;
-    write!(file, "{}", std::process::id()).map_err(io)?;
+    // The host too: on a shared filesystem the holder may run on another node.
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
+    match host.trim() {
+        "" => write!(file, "{}", std::process::id()),
+        host => write!(file, "{} on {host}", std::process::id()),
+    }
+    .map_err(io)?;
     file.flush().map_err(io)?;
     Ok(Lock {
         _file: file,
         path: lock_path.to_owned(),
     })
+}
+
+/// A short exclusive hold of `DIR/.claim.lock`, waited for: the checks and records with
+/// which a run claims a results folder are made by one run at a time.
+pub fn claim_results_folder(dir: &Path) -> Result<Lock, LockError> {
+    let path = dir.join(".claim.lock");
+    let io = |source| LockError::Io {
+        path: path.clone(),
+        source,
+    };
+    let file = OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .map_err(io)?;
+    file.lock().map_err(io)?;
+    Ok(Lock { _file: file, path })
 }
 
 /// The lock of a results folder (`DIR/.lock`).
@@ -123,8 +148,8 @@ pub fn lock_results_folder(dir: &Path) -> Result<Lock, LockError> {
 }
 
 /// A shard's shared hold of a results folder (`DIR/.lock`): the shards of a run write
-/// files of their own there, side by side, and an unsharded run or a merge waits for
-/// none of them.
+/// files of their own there, side by side, and an unsharded run or a merge is refused
+/// while any of them runs.
 pub fn lock_results_folder_shared(dir: &Path) -> Result<Lock, LockError> {
     try_lock_shared(&dir.join(".lock"), dir, "results folder", "--out")
 }
@@ -150,9 +175,9 @@ pub fn lock_model(model: &Path) -> Result<Lock, LockError> {
     try_lock(&dir.join(".lock"), model, "model file", "--models-dir")
 }
 
-/// A training shard's shared hold of the model lock (see [`lock_model`]): shards train
-/// other objects of the same model side by side; an unsharded training or the assembly
-/// of the model file waits for none of them.
+/// A shard's shared hold of the model lock (see [`lock_model`]): shards train other
+/// objects of the same model side by side, or read its checkpoints; an unsharded
+/// training or the assembly of the model file is refused while any of them does.
 pub fn lock_model_shared(model: &Path) -> Result<Lock, LockError> {
     let dir = checkpoint_dir(model);
     std::fs::create_dir_all(&dir).map_err(|source| LockError::Io {

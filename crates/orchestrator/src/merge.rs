@@ -103,40 +103,45 @@ pub fn merge_experiment(experiment: &str, paths: &RunPaths) -> Result<Experiment
     // Refused while a shard still runs.
     let _folder = crate::lock::lock_results_folder(out_dir)?;
     let (config, count) = shard_config(out_dir, experiment)?;
+    let whole_record = out_dir.join(format!("{experiment}.config.json"));
+    check_merged_record(&config, &whole_record)?;
     let shards: Vec<Shard> = (0..count)
         .map(|i| Shard::new(i, count))
         .collect::<Result<_, _>>()?;
-    let mut setups: Vec<Vec<String>> = Vec::new();
-    let mut train_secs = Vec::new();
-    let times = read_times(out_dir, experiment, &shards);
-    for index in 0..config.evaluation.len() {
-        let condition = config.for_condition(index);
-        let ids = condition.training_patch_ids();
-        if setups.contains(&ids) {
-            train_secs.push(0.0);
-            continue;
-        }
-        crate::training::assemble_models(&condition, paths)?;
-        setups.push(ids);
-        train_secs.push(span(times.iter().filter_map(|t| t.training)));
-    }
     let by_shard = shards
         .iter()
         .map(|s| finished_episodes(&s.results_path(out_dir), experiment))
         .collect::<Result<Vec<_>, _>>()?;
+    // Every episode is checked to be there before anything is written or removed.
+    let per_condition = (0..config.evaluation.len())
+        .map(|index| {
+            let condition = config.for_condition(index);
+            condition_episodes(&condition, index, paths, &shards, &by_shard)
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let times = read_times(out_dir, experiment, &shards);
+    let mut setups: Vec<Vec<String>> = Vec::new();
     let (mut summaries, mut all) = (Vec::new(), Vec::new());
-    for (index, eval) in config.evaluation.iter().enumerate() {
+    for (index, episodes) in per_condition.into_iter().enumerate() {
         let condition = config.for_condition(index);
-        let episodes = condition_episodes(&condition, index, paths, &shards, &by_shard)?;
-        // From the first start to the last end, with the training when it is this
-        // condition's (its shards may have trained and evaluated in one go).
-        let trained_here = train_secs[index] > 0.0;
-        let wall = span(times.iter().flat_map(|t| {
-            let training = t.training.filter(|_| trained_here);
-            training
-                .into_iter()
-                .chain(t.conditions.get(&eval.name).copied())
-        }));
+        let ids = condition.training_patch_ids();
+        // A condition's training is the first of its setup (the later ones share it).
+        let training: Vec<[f64; 2]> = if setups.contains(&ids) {
+            Vec::new()
+        } else {
+            crate::training::assemble_models(&condition, paths)?;
+            let key = crate::shard::setup_key(&ids);
+            setups.push(ids);
+            times
+                .iter()
+                .filter_map(|t| t.training.get(&key).copied())
+                .collect()
+        };
+        let name = &config.evaluation[index].name;
+        let evaluation = times.iter().filter_map(|t| t.conditions.get(name).copied());
+        // From the first start to the last end, training included (a shard may have
+        // trained and evaluated in one go).
+        let wall = span(training.iter().copied().chain(evaluation));
         let options = format!(
             "{}; merged from {count} shards: run time is from the first shard's start to the \
              last one's end (training included), for the last run of each",
@@ -146,17 +151,30 @@ pub fn merge_experiment(experiment: &str, paths: &RunPaths) -> Result<Experiment
             &condition_label(&condition, index),
             &episodes,
             wall,
-            train_secs[index],
+            span(training.into_iter()),
             &options,
         ));
         all.extend(episodes);
     }
     write_episodes(out_dir, experiment, &all)?;
-    check_config_record(&config, &out_dir.join(format!("{experiment}.config.json")))?;
+    check_config_record(&config, &whole_record)?;
     Ok(ExperimentOutcome {
         summaries,
         episodes: all,
     })
+}
+
+/// An earlier merge's record of the config (`NAME.config.json`) must be the shards'.
+fn check_merged_record(config: &ExperimentConfig, path: &Path) -> Result<(), RunError> {
+    let json = serde_json::to_string_pretty(config).expect("configs serialise");
+    match std::fs::read_to_string(path) {
+        Ok(text) if text != json => Err(file_err(
+            path,
+            "records another version of the config than the shards ran with: these are the \
+             results of another run; use another --out for one of them",
+        )),
+        _ => Ok(()),
+    }
 }
 
 /// Condition `index`'s episodes from the shards' results, each checked to be an episode

@@ -9,7 +9,9 @@ use std::sync::Mutex;
 
 use crate::config::ExperimentConfig;
 use crate::episode::EpisodeSpec;
-use crate::lock::{lock_results_folder, lock_results_folder_shared, try_lock, Lock};
+use crate::lock::{
+    claim_results_folder, lock_results_folder, lock_results_folder_shared, try_lock, Lock,
+};
 use crate::results::{EpisodeResult, ExperimentSummary};
 use crate::setup::{condition_label, condition_options, file_err, RunError};
 use crate::shard::{shard_records, Shard, ShardTimes};
@@ -176,9 +178,11 @@ pub(crate) fn claim_folder(
 ) -> Result<Vec<Lock>, RunError> {
     let name = &config.name;
     let whole_record = out_dir.join(format!("{name}.config.json"));
-    let shards = shard_records(out_dir, name).map_err(|e| file_err(out_dir, e))?;
+    // Shards starting together check and write their records one at a time.
+    let _claim = claim_results_folder(out_dir)?;
     let Some(shard) = shard else {
         let folder = lock_results_folder(out_dir)?;
+        let shards = shard_records(out_dir, name).map_err(|e| file_err(out_dir, e))?;
         if let (Some((first, path)), false) = (shards.first(), whole_record.is_file()) {
             return Err(file_err(
                 path,
@@ -193,6 +197,7 @@ pub(crate) fn claim_folder(
         return Ok(vec![folder]);
     };
     let folder = lock_results_folder_shared(out_dir)?;
+    let shards = shard_records(out_dir, name).map_err(|e| file_err(out_dir, e))?;
     let own = try_lock(
         &shard.lock_path(out_dir),
         &shard.results_path(out_dir),

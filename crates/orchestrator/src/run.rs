@@ -178,6 +178,23 @@ pub fn run_experiment_in(
     })
 }
 
+/// Imports every object of `config` (training and every condition) into the asset
+/// cache, so that the shards of a run start on a warm cache (and a missing source file
+/// is reported before anything is submitted). Returns the number of objects.
+pub fn import_assets(config: &ExperimentConfig, paths: &RunPaths) -> Result<usize, RunError> {
+    let mut count = 0;
+    for index in 0..config.evaluation.len() {
+        let condition = config.for_condition(index);
+        let training = training_env_config(&condition, paths)?;
+        let eval = eval_env_config(&condition, condition.evaluation[index].agent, paths)?;
+        for env_config in [training, eval] {
+            let names = objects(&condition, &env_config)?;
+            count = count.max(object_digests(&env_config, &names)?.len());
+        }
+    }
+    Ok(count)
+}
+
 /// [`Stage::Train`]: every training setup of `config`'s conditions, whole or the
 /// shard's objects.
 fn train_only(
@@ -213,7 +230,10 @@ fn shard_training(
     let secs = train_shard(config, paths, shard, progress)?;
     if secs > 0.0 {
         update_shard_times(&paths.out_dir, &config.name, shard, |times| {
-            times.training = Some([start, crate::shard::unix_now()]);
+            let key = crate::shard::setup_key(&config.training_patch_ids());
+            times
+                .training
+                .insert(key, [start, crate::shard::unix_now()]);
         })?;
     }
     Ok(secs)

@@ -402,7 +402,15 @@ pub fn load_trained(
             });
             stores
         }
-        None => from_checkpoints(&setup)?,
+        None => {
+            // Held while reading: no assembly removes the checkpoints meanwhile.
+            let _model = crate::lock::lock_model_shared(&setup.model_files[0])?;
+            match load_all(&setup.model_files, &setup.objects) {
+                // Assembled since the check above.
+                Ok(Some(stores)) if setup.model_files_exist() => stores,
+                _ => from_checkpoints(&setup)?,
+            }
+        }
     };
     Ok(Trained {
         stores: stores.into_iter().map(Arc::new).collect(),
