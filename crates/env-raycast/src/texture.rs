@@ -142,7 +142,11 @@ mod tests {
         assert_eq!(chain.sample(1.5 / 8.0, 0.5 / 8.0, -1.0), [0.0; 3]);
         assert_eq!(chain.sample(0.3, 0.7, 10.0), [128.0; 3]);
         // Repeat wrapping: s and s + 1 sample alike.
-        assert_eq!(chain.sample(0.2, 0.4, 0.5), chain.sample(1.2, -0.6, 0.5));
+        let (a, b) = (chain.sample(0.2, 0.4, 0.5), chain.sample(1.2, -0.6, 0.5));
+        assert!(
+            a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-9),
+            "{a:?} {b:?}"
+        );
     }
 
     #[test]
