@@ -6,7 +6,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use cmp_messages::geometry::transform;
 use cmp_messages::{Action, Rot3, Vec3};
-use env_mujoco::{EnvConfig, MujocoEnv, ObjectSource};
+use env_mujoco::{EnvConfig, ObjectSource};
 use environment::{Environment, ObjectPlacement};
 
 pub fn run(
@@ -14,7 +14,9 @@ pub fn run(
     object: &str,
     steps: usize,
     cache_dir: Option<PathBuf>,
+    backend: Option<&str>,
 ) -> Result<()> {
+    let kind = crate::run_benchmark::backend_option(backend)?.unwrap_or_default();
     let source = match ycb_dir {
         Some(dir) => ObjectSource::Ycb { dir },
         None => ObjectSource::Builtin,
@@ -27,7 +29,9 @@ pub fn run(
         cache_dir.unwrap_or_else(|| crate::run_benchmark::default_paths(None).cache_dir);
     let config = EnvConfig::distant(source, cache_dir);
     let started = Instant::now();
-    let mut env = MujocoEnv::new(config).context("creating the MuJoCo environment")?;
+    let mut env = crate::run_benchmark::backend(kind)
+        .make(&config)
+        .with_context(|| format!("creating the {} environment", kind.name()))?;
     let placement = ObjectPlacement {
         object: object.into(),
         body_from_model: transform(Rot3::identity(), Vec3::new(0.0, 1.5, 0.0)),
@@ -58,7 +62,8 @@ pub fn run(
     }
     let elapsed = started.elapsed().as_secs_f64();
     println!(
-        "bench-env: {label}, object '{object}': setup {:.2} s; {steps} steps in {elapsed:.3} s = {:.0} steps/s ({:.3} ms/step, patch + view finder 64x64); centre on object in {on_object}/{steps} steps",
+        "bench-env: {} backend, {label}, object '{object}': setup {:.2} s; {steps} steps in {elapsed:.3} s = {:.0} steps/s ({:.3} ms/step, patch + view finder 64x64); centre on object in {on_object}/{steps} steps",
+        kind.name(),
         setup.as_secs_f64(),
         steps as f64 / elapsed,
         1000.0 * elapsed / steps as f64,

@@ -47,6 +47,9 @@ enum Command {
         /// Cache directory for converted assets (default: target/tbs-assets).
         #[arg(long)]
         cache_dir: Option<PathBuf>,
+        /// The environment backend: `mujoco` (default) or `raycast`.
+        #[arg(long, value_name = "NAME")]
+        backend: Option<String>,
     },
     /// Replay a recorded observation stream (STREAM.md) through the learning module
     /// alone: train on its training lines, evaluate its episodes, print the report.
@@ -111,7 +114,8 @@ fn main() -> Result<()> {
             object,
             steps,
             cache_dir,
-        } => bench_env::run(ycb_dir, &object, steps, cache_dir),
+            backend,
+        } => bench_env::run(ycb_dir, &object, steps, cache_dir, backend.as_deref()),
         Command::RunEpisode(options) => run_episode::run(options),
         Command::Replay {
             stream,

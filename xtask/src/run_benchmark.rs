@@ -8,7 +8,7 @@ use std::sync::Mutex;
 
 use anyhow::{bail, Context, Result};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
-use orchestrator::config::ExperimentConfig;
+use orchestrator::config::{BackendKind, ExperimentConfig};
 use orchestrator::run::{run_experiment_in, Progress, RunPaths, RunScope, Stage};
 
 /// The folder that relative defaults (`configs/`, `models/`, `out/`, `target/tbs-assets`,
@@ -81,6 +81,10 @@ pub struct Options {
     /// Slurm array task (SLURM_ARRAY_TASK_ID, SLURM_ARRAY_TASK_COUNT).
     #[arg(long, value_name = "I/N")]
     pub shard: Option<String>,
+    /// The environment backend, overriding each config's `[environment] backend`:
+    /// `mujoco` or `raycast`.
+    #[arg(long, value_name = "NAME")]
+    pub backend: Option<String>,
     /// Run only one stage: `train` (the models; a shard's object checkpoints) or
     /// `evaluate` (on models trained before). Default: both.
     #[arg(long, value_enum)]
@@ -113,6 +117,20 @@ pub fn default_paths(ycb_dir: Option<PathBuf>) -> RunPaths {
     }
 }
 
+/// The environment backend of `kind`.
+pub fn backend(kind: BackendKind) -> std::sync::Arc<dyn environment::Backend> {
+    match kind {
+        BackendKind::Mujoco => std::sync::Arc::new(env_mujoco::MujocoBackend),
+        BackendKind::Raycast => std::sync::Arc::new(env_raycast::RaycastBackend),
+    }
+}
+
+/// `--backend NAME`, parsed (an error names the allowed values).
+pub fn backend_option(name: Option<&str>) -> Result<Option<BackendKind>> {
+    name.map(|n| BackendKind::parse(n).map_err(|e| anyhow::anyhow!("--backend {n}: {e}")))
+        .transpose()
+}
+
 /// The configs named on the command line (default `quick`), loaded and validated.
 fn load_configs(names: &[String]) -> Result<Vec<ExperimentConfig>> {
     let quick = ["quick".to_string()];
@@ -133,19 +151,11 @@ pub fn run(options: Options) -> Result<()> {
             .num_threads(threads)
             .build_global()?;
     }
-    let scope = RunScope {
-        shard: options
-            .shard
-            .as_deref()
-            .map(orchestrator::shard::Shard::parse)
-            .transpose()?,
-        stage: match options.stage {
-            None => Stage::All,
-            Some(StageArg::Train) => Stage::Train,
-            Some(StageArg::Evaluate) => Stage::Evaluate,
-        },
-    };
-    let loaded = load_configs(&options.configs)?;
+    let scope = scope_of(&options)?;
+    let mut loaded = load_configs(&options.configs)?;
+    if let Some(kind) = backend_option(options.backend.as_deref())? {
+        loaded.iter_mut().for_each(|c| c.environment.backend = kind);
+    }
     let configs = options.configs.clone();
     let paths = run_paths(options, loaded.len())?;
     let bars = Bars::new();
@@ -158,6 +168,10 @@ pub fn run(options: Options) -> Result<()> {
         &configs[..]
     };
     for (config, arg) in loaded.iter().zip(names) {
+        let paths = RunPaths {
+            backend: backend(config.environment.backend),
+            ..paths.clone()
+        };
         let (train_bar, eval_bar) = (Mutex::new(None), Mutex::new(None));
         let progress = |event| bars.show(&config.name, &train_bar, &eval_bar, event);
         crate::rss::reset_peak();
@@ -181,28 +195,47 @@ pub fn run(options: Options) -> Result<()> {
     }
     if scope.shard.is_some() || scope.stage != Stage::All {
         // A part of a run: the report is the merge's (or a whole run's) to write.
-        let what = match scope.shard {
-            Some(shard) => format!("shard {shard}"),
-            None => "this stage".to_owned(),
-        };
-        let stage = match scope.stage {
-            Stage::Train => "trained",
-            _ => "evaluated",
-        };
-        eprintln!(
-            "{what} {stage}: {} episodes in {}{}",
-            episodes.len(),
-            paths.out_dir.display(),
-            if scope.shard.is_some() {
-                "; when every shard has finished, `cargo xtask merge OUT` writes the run's report"
-            } else {
-                ""
-            }
-        );
+        say_part_done(scope, episodes.len(), &paths.out_dir);
         return Ok(());
     }
     crate::report::write_all(&paths.out_dir, &summaries, &episodes, &commit)?;
     Ok(())
+}
+
+/// `--shard` and `--stage`.
+fn scope_of(options: &Options) -> Result<RunScope> {
+    Ok(RunScope {
+        shard: (options.shard.as_deref())
+            .map(orchestrator::shard::Shard::parse)
+            .transpose()?,
+        stage: match options.stage {
+            None => Stage::All,
+            Some(StageArg::Train) => Stage::Train,
+            Some(StageArg::Evaluate) => Stage::Evaluate,
+        },
+    })
+}
+
+/// What a run of part of an experiment (a shard, a stage) did.
+fn say_part_done(scope: RunScope, episodes: usize, out: &Path) {
+    let what = match scope.shard {
+        Some(shard) => format!("shard {shard}"),
+        None => "this stage".to_owned(),
+    };
+    let stage = match scope.stage {
+        Stage::Train => "trained",
+        _ => "evaluated",
+    };
+    let merge = match scope.shard {
+        Some(_) => {
+            "; when every shard has finished, `cargo xtask merge OUT` writes the run's report"
+        }
+        None => "",
+    };
+    eprintln!(
+        "{what} {stage}: {episodes} episodes in {}{merge}",
+        out.display()
+    );
 }
 
 /// The run's paths from the options and the defaults, checked before any work (the

@@ -38,12 +38,18 @@ pub struct Options {
     /// Output folder (default out/episodes).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// The environment backend (`mujoco` or `raycast`), overriding the config's.
+    #[arg(long, value_name = "NAME")]
+    pub backend: Option<String>,
 }
 
 pub fn run(options: Options) -> Result<()> {
     let path = config_path(&options.config);
-    let config = orchestrator::config::ExperimentConfig::load(&path)
+    let mut config = orchestrator::config::ExperimentConfig::load(&path)
         .with_context(|| format!("loading config '{}'", options.config))?;
+    if let Some(kind) = crate::run_benchmark::backend_option(options.backend.as_deref())? {
+        config.environment.backend = kind;
+    }
     let condition = match &options.condition {
         None => 0,
         Some(name) => config
@@ -70,6 +76,7 @@ pub fn run(options: Options) -> Result<()> {
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let paths = RunPaths {
         out_dir: out.clone(),
+        backend: crate::run_benchmark::backend(config.environment.backend),
         ..default_paths(options.ycb_dir)
     };
     let progress = |event: Progress| {

@@ -511,6 +511,43 @@ mod tests {
         );
     }
 
+    /// Issue 24: the backend is part of the model key (models trained on other images
+    /// are never reused), and a MuJoCo config's key and record are as they were.
+    #[test]
+    fn the_backend_is_in_the_model_key_and_mujoco_keys_are_unchanged() {
+        let text = "name = \"t\"\n[objects]\nsource = \"builtin\"\n[training]\n\
+                    agent = \"distant\"\n[[evaluation]]\nagent = \"distant\"\n\
+                    rotations = \"evaluation_5\"\n";
+        let path = Path::new("configs/t.toml");
+        let plain = ExperimentConfig::parse(text, path).unwrap();
+        let mujoco = ExperimentConfig::parse(
+            &format!("{text}[environment]\nbackend = \"mujoco\"\n"),
+            path,
+        )
+        .unwrap();
+        let raycast = ExperimentConfig::parse(
+            &format!("{text}[environment]\nbackend = \"raycast\"\n"),
+            path,
+        )
+        .unwrap();
+        assert_eq!(
+            raycast.environment.backend,
+            crate::config::BackendKind::Raycast
+        );
+        let env = EnvConfig::distant(ObjectSource::Builtin, "cache");
+        let objects = vec!["mug".to_owned()];
+        let data = vec!["d".to_owned()];
+        let key = |c: &ExperimentConfig| model_path(c, &objects, &data, &env, Path::new("models"));
+        assert_eq!(key(&plain), key(&mujoco));
+        assert_ne!(key(&plain), key(&raycast));
+        // The default is not written into results-folder records.
+        let json = serde_json::to_string(&mujoco).unwrap();
+        assert!(!json.contains("environment"), "{json}");
+        assert!(serde_json::to_string(&raycast)
+            .unwrap()
+            .contains("\"raycast\""));
+    }
+
     /// The surface agent's patch is limited to the sensor module's clip, the same in
     /// training and evaluation (several surface patches are rejected by config
     /// validation); the view finder and distant-agent sensors are not; the limit leaves

@@ -45,6 +45,10 @@ struct TrainingKey<'a> {
     /// with chunks get keys of their own (whole-mesh keys are as they were).
     #[serde(skip_serializing_if = "Option::is_none")]
     render_chunk_m: Option<f64>,
+    /// The backend, when it is not MuJoCo (MuJoCo keys are as they were): models
+    /// trained on other images get keys of their own.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    backend: Option<&'static str>,
 }
 
 /// The training environment: the central patch, or with per-LM models one patch per LM.
@@ -116,6 +120,10 @@ pub fn model_path(
             })
             .collect(),
         render_chunk_m: env_config.render_chunk_m,
+        backend: match config.environment.backend {
+            crate::config::BackendKind::Mujoco => None,
+            other => Some(other.name()),
+        },
     };
     let json = serde_json::to_vec(&key).expect("training keys serialise");
     let digest = Sha256::digest(&json);

@@ -320,6 +320,58 @@ pub struct ExperimentConfig {
     /// Evidence traces are kept for this many episodes per condition.
     #[serde(default = "default_traced")]
     pub traced_episodes: usize,
+    /// The environment backend. Left out of records at its default, so that results
+    /// folders and model keys of MuJoCo runs are as they were.
+    #[serde(default, skip_serializing_if = "EnvironmentConfig::is_default")]
+    pub environment: EnvironmentConfig,
+}
+
+/// `[environment]`: which backend renders the scenes.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvironmentConfig {
+    /// `mujoco` (default) or `raycast`.
+    #[serde(default)]
+    pub backend: BackendKind,
+}
+
+impl EnvironmentConfig {
+    fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+}
+
+/// An environment backend.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BackendKind {
+    /// MuJoCo 2.2 rendering through EGL (`env-mujoco`).
+    #[default]
+    Mujoco,
+    /// Pure-Rust ray casting (`env-raycast`).
+    Raycast,
+}
+
+impl BackendKind {
+    /// Every backend, by config name.
+    pub const ALL: [(&'static str, BackendKind); 2] = [
+        ("mujoco", BackendKind::Mujoco),
+        ("raycast", BackendKind::Raycast),
+    ];
+
+    /// The config name.
+    pub fn name(self) -> &'static str {
+        match self {
+            BackendKind::Mujoco => "mujoco",
+            BackendKind::Raycast => "raycast",
+        }
+    }
+
+    /// The backend of config name `name`, or an error naming the allowed ones.
+    pub fn parse(name: &str) -> Result<Self, String> {
+        (Self::ALL.iter().find(|(n, _)| *n == name).map(|(_, b)| *b))
+            .ok_or_else(|| format!("unknown backend '{name}': expected mujoco or raycast"))
+    }
 }
 
 fn default_seed() -> u64 {
