@@ -307,19 +307,7 @@ impl MujocoEnv {
 
     /// The indices of the sensors named in `ids`, in sensor order.
     fn sensor_indices(&self, ids: &[&str]) -> Result<Vec<usize>, EnvError> {
-        if let Some(unknown) = ids
-            .iter()
-            .find(|id| !self.config.sensors.iter().any(|s| s.id == **id))
-        {
-            let known: Vec<&str> = self.config.sensors.iter().map(|s| s.id.as_str()).collect();
-            return Err(EnvError::InvalidAction(format!(
-                "no sensor '{unknown}' on this agent (it has: {})",
-                known.join(", ")
-            )));
-        }
-        Ok((0..self.config.sensors.len())
-            .filter(|&i| ids.contains(&self.config.sensors[i].id.as_str()))
-            .collect())
+        (self.config.sensor_indices(ids)).map_err(EnvError::InvalidAction)
     }
 
     /// Writes the poses, runs kinematics and renders the sensors at `indices` (all when
@@ -477,17 +465,8 @@ impl MujocoEnv {
         if self.placement.is_none() {
             return Err(EnvError::NotReset);
         }
-        for action in actions {
-            if action.agent_id() != self.config.agent_id {
-                return Err(EnvError::InvalidAction(format!(
-                    "action for agent '{}' but this environment's agent is '{}'",
-                    action.agent_id(),
-                    self.config.agent_id
-                )));
-            }
-            self.agent.apply(self.config.agent, action)?;
-        }
-        Ok(())
+        let (kind, agent_id) = (self.config.agent, &self.config.agent_id);
+        Ok(self.agent.apply_all(kind, agent_id, actions)?)
     }
 }
 

@@ -132,31 +132,12 @@ impl RaycastEnv {
         if self.placement.is_none() {
             return Err(EnvError::NotReset);
         }
-        for action in actions {
-            if action.agent_id() != self.config.agent_id {
-                return Err(EnvError::InvalidAction(format!(
-                    "action for agent '{}' but this environment's agent is '{}'",
-                    action.agent_id(),
-                    self.config.agent_id
-                )));
-            }
-            self.agent.apply(self.config.agent, action)?;
-        }
-        Ok(())
+        let (kind, agent_id) = (self.config.agent, &self.config.agent_id);
+        Ok(self.agent.apply_all(kind, agent_id, actions)?)
     }
 
     fn sensor_indices(&self, ids: &[&str]) -> Result<Vec<usize>, EnvError> {
-        let sensors = &self.config.sensors;
-        if let Some(unknown) = ids.iter().find(|id| !sensors.iter().any(|s| s.id == **id)) {
-            let known: Vec<&str> = sensors.iter().map(|s| s.id.as_str()).collect();
-            return Err(EnvError::InvalidAction(format!(
-                "no sensor '{unknown}' on this agent (it has: {})",
-                known.join(", ")
-            )));
-        }
-        Ok((0..sensors.len())
-            .filter(|&i| ids.contains(&sensors[i].id.as_str()))
-            .collect())
+        (self.config.sensor_indices(ids)).map_err(EnvError::InvalidAction)
     }
 
     fn render_only(&mut self, indices: Option<&[usize]>) -> Result<Observation, EnvError> {

@@ -100,6 +100,26 @@ impl AgentPose {
         self.rotation *= UnitQuaternion::from_rotation_matrix(&local);
     }
 
+    /// Applies `actions` in order for the agent `agent_id` of kind `kind`; an action
+    /// of another agent is an error (and the ones after it are not applied).
+    pub fn apply_all(
+        &mut self,
+        kind: AgentKind,
+        agent_id: &str,
+        actions: &[Action],
+    ) -> Result<(), ActionError> {
+        for action in actions {
+            if action.agent_id() != agent_id {
+                return Err(ActionError::Invalid(format!(
+                    "action for agent '{}' but this environment's agent is '{agent_id}'",
+                    action.agent_id()
+                )));
+            }
+            self.apply(kind, action)?;
+        }
+        Ok(())
+    }
+
     /// Applies one action. Angles are degrees and distances metres, as in the action
     /// API; an action the agent kind does not have is an error.
     pub fn apply(&mut self, kind: AgentKind, action: &Action) -> Result<(), ActionError> {
@@ -234,6 +254,30 @@ impl AgentPose {
 mod tests {
     use super::*;
     use approx::assert_relative_eq;
+
+    #[test]
+    fn actions_of_another_agent_are_refused_and_stop_the_rest() {
+        let mut pose = AgentPose::at(Vec3::zeros());
+        let turn = |id: &str| Action::TurnLeft {
+            agent_id: id.into(),
+            rotation_degrees: 10.0,
+        };
+        let e = pose
+            .apply_all(
+                AgentKind::Distant,
+                "agent_0",
+                &[turn("agent_1"), turn("agent_0")],
+            )
+            .unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "invalid action: action for agent 'agent_1' but this environment's agent is 'agent_0'"
+        );
+        assert_eq!(pose, AgentPose::at(Vec3::zeros()));
+        pose.apply_all(AgentKind::Distant, "agent_0", &[turn("agent_0")])
+            .unwrap();
+        assert_ne!(pose, AgentPose::at(Vec3::zeros()));
+    }
 
     fn agent() -> String {
         "agent_0".into()

@@ -277,6 +277,22 @@ impl EnvConfig {
 }
 
 impl EnvConfig {
+    /// The indices of the sensors named in `ids`, in sensor order, or a message naming
+    /// the first unknown one and the agent's sensors.
+    pub fn sensor_indices(&self, ids: &[&str]) -> Result<Vec<usize>, String> {
+        let sensors = &self.sensors;
+        if let Some(unknown) = ids.iter().find(|id| !sensors.iter().any(|s| s.id == **id)) {
+            let known: Vec<&str> = sensors.iter().map(|s| s.id.as_str()).collect();
+            return Err(format!(
+                "no sensor '{unknown}' on this agent (it has: {})",
+                known.join(", ")
+            ));
+        }
+        Ok((0..sensors.len())
+            .filter(|&i| ids.contains(&sensors[i].id.as_str()))
+            .collect())
+    }
+
     /// Object `name` from the configured source, imported into (or found in) the asset
     /// cache; no renderer is needed. Its `source_digest` identifies what it was made from.
     pub fn object_asset(&self, name: &str) -> Result<ObjectAsset, object_assets::AssetError> {
@@ -290,6 +306,21 @@ impl EnvConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn sensors_are_found_in_sensor_order_and_an_unknown_one_is_named() {
+        let config = EnvConfig::distant(ObjectSource::Builtin, "cache");
+        assert_eq!(
+            config.sensor_indices(&["view_finder", "patch"]).unwrap(),
+            vec![0, 1]
+        );
+        assert_eq!(config.sensor_indices(&["view_finder"]).unwrap(), vec![1]);
+        let e = config.sensor_indices(&["patch", "eye"]).unwrap_err();
+        assert_eq!(
+            e,
+            "no sensor 'eye' on this agent (it has: patch, view_finder)"
+        );
+    }
 
     #[test]
     fn a_bad_max_depth_is_named_in_the_error() {
