@@ -12,30 +12,21 @@ use std::path::{Path, PathBuf};
 use crate::config::ExperimentConfig;
 use crate::results::{EpisodeResult, ExperimentSummary};
 use crate::results_folder::{
-    check_config_record, check_earlier_episodes, finished_episodes, in_episode_order,
+    check_config_record, check_earlier_episodes, config_json, finished_episodes, in_episode_order,
 };
 use crate::run::ExperimentOutcome;
 use crate::setup::{
     condition_label, condition_options, episode_specs, eval_env_config, file_err, objects,
     RunError, RunPaths,
 };
-use crate::shard::{shard_records, Shard, ShardTimes};
+use crate::shard::{all_shard_records, shard_records, Shard, ShardTimes};
 
 /// The experiments with shard records in `out_dir`, by name.
 pub fn sharded_experiments(out_dir: &Path) -> Result<Vec<String>, RunError> {
-    let entries = std::fs::read_dir(out_dir).map_err(|e| file_err(out_dir, e))?;
-    let mut names = std::collections::BTreeSet::new();
-    for entry in entries {
-        let entry = entry.map_err(|e| file_err(out_dir, e))?;
-        let file = entry.file_name();
-        let Some(file) = file.to_str() else { continue };
-        if let Some((name, rest)) = file.rsplit_once(".shard-") {
-            if rest.ends_with(".config.json") {
-                names.insert(name.to_owned());
-            }
-        }
-    }
-    Ok(names.into_iter().collect())
+    let records = all_shard_records(out_dir).map_err(|e| file_err(out_dir, e))?;
+    let mut names: Vec<String> = records.into_iter().map(|(name, _, _)| name).collect();
+    names.dedup();
+    Ok(names)
 }
 
 /// The config the shards of `experiment` in `out_dir` ran with, and their count, after
@@ -166,9 +157,8 @@ pub fn merge_experiment(experiment: &str, paths: &RunPaths) -> Result<Experiment
 
 /// An earlier merge's record of the config (`NAME.config.json`) must be the shards'.
 fn check_merged_record(config: &ExperimentConfig, path: &Path) -> Result<(), RunError> {
-    let json = serde_json::to_string_pretty(config).expect("configs serialise");
     match std::fs::read_to_string(path) {
-        Ok(text) if text != json => Err(file_err(
+        Ok(text) if text != config_json(config) => Err(file_err(
             path,
             "records another version of the config than the shards ran with: these are the \
              results of another run; use another --out for one of them",

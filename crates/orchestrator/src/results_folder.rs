@@ -138,9 +138,14 @@ fn stored_config(
     out_dir: &Path,
 ) -> (PathBuf, String, std::io::Result<String>) {
     let path = out_dir.join(format!("{}.config.json", config.name));
-    let json = serde_json::to_string_pretty(config).expect("configs serialise");
+    let json = config_json(config);
     let stored = std::fs::read_to_string(&path);
     (path, json, stored)
+}
+
+/// `config` as the results folder records it.
+pub(crate) fn config_json(config: &ExperimentConfig) -> String {
+    serde_json::to_string_pretty(config).expect("configs serialise")
 }
 
 /// A condition's episodes in episode order, each once.
@@ -154,7 +159,7 @@ pub(crate) fn in_episode_order(mut episodes: Vec<EpisodeResult>) -> Vec<EpisodeR
 /// changed config would mix incomparable episodes. `path` is the record
 /// (`NAME.config.json`, or a shard's), written when there is none.
 pub(crate) fn check_config_record(config: &ExperimentConfig, path: &Path) -> Result<(), RunError> {
-    let json = serde_json::to_string_pretty(config).expect("configs serialise");
+    let json = config_json(config);
     match std::fs::read_to_string(path) {
         Ok(previous) if previous == json => Ok(()),
         Ok(_) => Err(file_err(
@@ -228,7 +233,7 @@ pub(crate) fn claim_folder(
         }
     }
     check_config_record(config, &own_record)?;
-    let json = serde_json::to_string_pretty(config).expect("configs serialise");
+    let json = config_json(config);
     for (other, path) in shards.iter().filter(|(s, _)| *s != shard) {
         if std::fs::read_to_string(path).is_ok_and(|text| text != json) {
             return Err(file_err(

@@ -151,10 +151,9 @@ impl fmt::Display for Shard {
     }
 }
 
-/// The shards of experiment `experiment` that have a config record in `out_dir`, with
-/// the record's path, in shard order.
-pub fn shard_records(out_dir: &Path, experiment: &str) -> std::io::Result<Vec<(Shard, PathBuf)>> {
-    let prefix = format!("{experiment}.shard-");
+/// Every shard config record in `out_dir` (`NAME.shard-I-of-N.config.json`): the
+/// experiment, the shard and the record's path, sorted.
+pub fn all_shard_records(out_dir: &Path) -> std::io::Result<Vec<(String, Shard, PathBuf)>> {
     let mut found = Vec::new();
     let entries = match std::fs::read_dir(out_dir) {
         Ok(entries) => entries,
@@ -164,24 +163,34 @@ pub fn shard_records(out_dir: &Path, experiment: &str) -> std::io::Result<Vec<(S
     for entry in entries {
         let entry = entry?;
         let name = entry.file_name();
-        let Some(name) = name.to_str() else { continue };
-        let Some(label) = name
-            .strip_prefix(&prefix)
-            .and_then(|rest| rest.strip_suffix(".config.json"))
-        else {
+        let Some((experiment, shard)) = name.to_str().and_then(parse_record_name) else {
             continue;
         };
-        let Some((i, n)) = label.split_once("-of-") else {
-            continue;
-        };
-        if let (Ok(i), Ok(n)) = (i.parse(), n.parse()) {
-            if let Ok(shard) = Shard::new(i, n) {
-                found.push((shard, entry.path()));
-            }
-        }
+        found.push((experiment.to_owned(), shard, entry.path()));
     }
     found.sort();
     Ok(found)
+}
+
+/// The shards of experiment `experiment` that have a config record in `out_dir`, with
+/// the record's path, in shard order.
+pub fn shard_records(out_dir: &Path, experiment: &str) -> std::io::Result<Vec<(Shard, PathBuf)>> {
+    Ok(all_shard_records(out_dir)?
+        .into_iter()
+        .filter(|(name, _, _)| name == experiment)
+        .map(|(_, shard, path)| (shard, path))
+        .collect())
+}
+
+/// The experiment and shard of a config record's file name, as
+/// [`Shard::config_path`] writes it.
+fn parse_record_name(file: &str) -> Option<(&str, Shard)> {
+    let (experiment, label) = file.strip_suffix(".config.json")?.rsplit_once(".shard-")?;
+    let (i, n) = label.split_once("-of-")?;
+    Some((
+        experiment,
+        Shard::new(i.parse().ok()?, n.parse().ok()?).ok()?,
+    ))
 }
 
 /// When a shard's stages ran (seconds since the Unix epoch), for the merged summary's
