@@ -10,6 +10,7 @@
 //! Invariant: no `unsafe`; an environment is `Send + Sync` and its scenes are shared
 //! read-only, so images of several sensors could be rendered side by side.
 
+mod cast;
 mod render;
 mod scene;
 mod texture;
@@ -24,6 +25,7 @@ use environment::agent::{ActionError, AgentPose};
 use environment::config::EnvConfig;
 use environment::{CameraImage, Environment, ObjectPlacement, Observation};
 
+pub use cast::{pixel_hits, Pinhole};
 pub use render::{render, View};
 pub use scene::{Hit, Scene};
 pub use texture::MipChain;

@@ -12,7 +12,8 @@ use cmp_messages::Vec3;
 use environment::config::{Lighting, SensorSpec};
 use environment::CameraImage;
 
-use crate::scene::{Hit, Scene};
+use crate::cast::{pixel_hits, Pinhole};
+use crate::scene::Scene;
 use crate::texture::fast_log2;
 
 /// What a camera sees: the scene, where the object and the camera are, the lights and
@@ -44,13 +45,24 @@ pub fn render(view: &View, sensor: &SensorSpec, body_from_camera: Transform) -> 
     let (mut rgb, mut depth_m) = (vec![0; 3 * w * h], vec![view.clip_m.1 as f32; w * h]);
     let model_from_camera = view.body_from_model.inverse() * body_from_camera;
     let origin = model_from_camera.translation.vector;
+    let dirs: Vec<Vec3> = (0..w * h)
+        .map(|i| model_from_camera.rotation * image.point_in_camera(i / w, i % w, 1.0))
+        .collect();
+    let camera = Pinhole {
+        origin,
+        rotation: model_from_camera.rotation,
+        size: (w, h),
+        focal_px: image.focal_px(),
+        clip_m: view.clip_m,
+    };
+    let hits = pixel_hits(view.scene, &camera, &dirs);
+    let shade = Shading::new(view, &model_from_camera);
+    // The ray of any pixel position, also those of a quad beyond the image's edge.
     let dir =
         |row: usize, col: usize| model_from_camera.rotation * image.point_in_camera(row, col, 1.0);
-    let (near, far) = view.clip_m;
-    let hits: Vec<Option<Hit>> = (0..w * h)
-        .map(|i| view.scene.cast(&origin, &dir(i / w, i % w), near, far))
-        .collect();
-    let shade = Shading::new(view, &model_from_camera);
+    // The level of detail of each 2x2 quad, for the triangle it was last computed for.
+    let quads_per_row = w.div_ceil(2);
+    let mut quad_lods: Vec<Option<(u32, f64)>> = vec![None; quads_per_row * h.div_ceil(2)];
     for (i, hit) in hits.iter().enumerate() {
         let Some(hit) = hit else { continue };
         let (row, col) = (i / w, i % w);
@@ -58,19 +70,26 @@ pub fn render(view: &View, sensor: &SensorSpec, body_from_camera: Transform) -> 
         let lit = shade.lit(view.scene, hit.triangle);
         let texel = match &view.scene.texture {
             Some(texture) if view.scene.textured() => {
-                let uv = view
-                    .scene
-                    .uv_on_plane(hit.triangle, &origin, &dir(row, col));
-                let lod = quad_lod(
-                    view.scene,
-                    hit.triangle,
-                    &origin,
-                    &dir,
-                    (row, col),
-                    texture.size(),
-                );
-                uv.map(|[u, v]| texture.sample(u, 1.0 - v, lod).map(|c| c / 255.0))
-                    .unwrap_or([1.0; 3])
+                let [u, v] = view.scene.uv_at(hit.triangle, hit.barycentric);
+                let quad = &mut quad_lods[(row / 2) * quads_per_row + col / 2];
+                let lod = match *quad {
+                    Some((triangle, lod)) if triangle == hit.triangle => lod,
+                    _ => {
+                        let triangle = hit.triangle;
+                        // On the triangle's plane at pixel (r, c): from that pixel's hit
+                        // if it is on this triangle (the same arithmetic), else computed.
+                        let uv = |r: usize, c: usize| match hits.get(r * w + c) {
+                            Some(Some(other)) if r < h && c < w && other.triangle == triangle => {
+                                Some(view.scene.uv_at(triangle, other.barycentric))
+                            }
+                            _ => view.scene.uv_on_plane(triangle, &origin, &dir(r, c)),
+                        };
+                        let lod = quad_lod(uv, (row, col), texture.size());
+                        *quad = Some((hit.triangle, lod));
+                        lod
+                    }
+                };
+                texture.sample(u, 1.0 - v, lod).map(|c| c / 255.0)
             }
             _ => [1.0; 3],
         };
@@ -124,20 +143,17 @@ impl Shading {
     }
 }
 
-/// The texture's level of detail at pixel `(row, col)` on triangle `i`, as OpenGL picks
+/// The texture's level of detail at pixel `(row, col)` on a triangle whose texture
+/// coordinates at any pixel position `uv` gives, as OpenGL picks
 /// it once per 2x2 pixel quad: from the differences of the texture coordinates (in
 /// texels of level 0) across the quad, on the triangle's plane, `0.5 log2(rho^2)` with
 /// `rho^2` the larger squared length of the two differences.
 fn quad_lod(
-    scene: &Scene,
-    i: u32,
-    origin: &Vec3,
-    dir: &impl Fn(usize, usize) -> Vec3,
+    uv: impl Fn(usize, usize) -> Option<[f64; 2]>,
     (row, col): (usize, usize),
     (tw, th): (usize, usize),
 ) -> f64 {
     let (r0, c0) = (row & !1, col & !1);
-    let uv = |r: usize, c: usize| scene.uv_on_plane(i, origin, &dir(r, c));
     let (Some(a), Some(b), Some(c)) = (uv(r0, c0), uv(r0, c0 + 1), uv(r0 + 1, c0)) else {
         return 0.0;
     };

@@ -23,6 +23,8 @@ pub struct Hit {
     pub triangle: u32,
     /// The ray parameter: with a direction of camera z = -1, the planar depth (m).
     pub t: f64,
+    /// The hit's barycentric weights of the triangle's second and third corners.
+    pub barycentric: [f64; 2],
 }
 
 /// An object's geometry and appearance.
@@ -107,7 +109,22 @@ impl Scene {
             let t = front_hit(&self.corners[i as usize], origin, dir)?;
             (t >= near && t <= best).then_some(t)
         })?;
-        Some(Hit { triangle, t })
+        let barycentric = self.barycentric(triangle, origin, dir);
+        Some(Hit {
+            triangle,
+            t,
+            barycentric,
+        })
+    }
+
+    /// The bounding-volume hierarchy over the triangles (leaf `i` is triangle `i`).
+    pub(crate) fn bvh(&self) -> &Bvh {
+        &self.bvh
+    }
+
+    /// Triangle `i`'s corners, model frame.
+    pub(crate) fn corners(&self, i: u32) -> &[Vec3; 3] {
+        &self.corners[i as usize]
     }
 
     /// Triangle `i`'s unit normal, model frame.
@@ -119,21 +136,34 @@ impl Scene {
     /// triangle or not, as a GPU extrapolates a triangle's attributes to the pixels of
     /// its 2x2 quads), or `None` for an untextured scene or a ray parallel to the plane.
     pub fn uv_on_plane(&self, i: u32, origin: &Vec3, dir: &Vec3) -> Option<[f64; 2]> {
-        let uvs = self.uvs.as_ref()?;
+        self.uvs.as_ref()?;
+        let [a, b, c] = &self.corners[i as usize];
+        let det = (b - a).dot(&dir.cross(&(c - a)));
+        (det.abs() >= f64::MIN_POSITIVE).then(|| self.uv_at(i, self.barycentric(i, origin, dir)))
+    }
+
+    /// The barycentric weights of triangle `i`'s second and third corners where the ray
+    /// meets its plane (the arithmetic of `front_hit`; not finite for a ray parallel to
+    /// it).
+    fn barycentric(&self, i: u32, origin: &Vec3, dir: &Vec3) -> [f64; 2] {
         let [a, b, c] = &self.corners[i as usize];
         let (e1, e2) = (b - a, c - a);
         let p = dir.cross(&e2);
         let det = e1.dot(&p);
-        if det.abs() < f64::MIN_POSITIVE {
-            return None;
-        }
         let s = origin - a;
-        let b1 = s.dot(&p) / det;
         let q = s.cross(&e1);
-        let b2 = dir.dot(&q) / det;
+        [s.dot(&p) / det, dir.dot(&q) / det]
+    }
+
+    /// The texture coordinates at barycentric weights `[b1, b2]` of triangle `i` (0 for
+    /// an untextured scene).
+    pub fn uv_at(&self, i: u32, [b1, b2]: [f64; 2]) -> [f64; 2] {
+        let Some(uvs) = &self.uvs else {
+            return [0.0; 2];
+        };
         let [t0, t1, t2] = uvs[i as usize];
         let b0 = 1.0 - b1 - b2;
-        Some([0, 1].map(|k| b0 * t0[k] + b1 * t1[k] + b2 * t2[k]))
+        [0, 1].map(|k| b0 * t0[k] + b1 * t1[k] + b2 * t2[k])
     }
 
     /// Whether the scene has a texture to sample.
@@ -144,7 +174,7 @@ impl Scene {
 
 /// The ray parameter of a hit on the front face (counter-clockwise seen from the ray's
 /// origin) of the triangle `[a, b, c]` (Moller-Trumbore, double precision).
-fn front_hit([a, b, c]: &[Vec3; 3], origin: &Vec3, dir: &Vec3) -> Option<f64> {
+pub(crate) fn front_hit([a, b, c]: &[Vec3; 3], origin: &Vec3, dir: &Vec3) -> Option<f64> {
     let (e1, e2) = (b - a, c - a);
     let p = dir.cross(&e2);
     let det = e1.dot(&p);
@@ -163,6 +193,54 @@ fn front_hit([a, b, c]: &[Vec3; 3], origin: &Vec3, dir: &Vec3) -> Option<f64> {
         return None;
     }
     Some(e2.dot(&q) / det)
+}
+
+/// The parts of the Moller-Trumbore test of one triangle that depend on the ray's
+/// origin only, for many rays from one camera centre (the same arithmetic, so the same
+/// result as `front_hit`).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct FromOrigin {
+    e1: Vec3,
+    e2: Vec3,
+    s: Vec3,
+    q: Vec3,
+    e2_q: f64,
+}
+
+impl FromOrigin {
+    pub(crate) fn new([a, b, c]: &[Vec3; 3], origin: &Vec3) -> Self {
+        let (e1, e2) = (b - a, c - a);
+        let s = origin - a;
+        let q = s.cross(&e1);
+        Self {
+            e1,
+            e2,
+            s,
+            q,
+            e2_q: e2.dot(&q),
+        }
+    }
+
+    /// The ray parameter of a front-face hit along `dir` and its barycentric weights
+    /// (as `Scene::cast` gives them).
+    #[inline]
+    pub(crate) fn front_hit(&self, dir: &Vec3) -> Option<(f64, [f64; 2])> {
+        let p = dir.cross(&self.e2);
+        let det = self.e1.dot(&p);
+        // det = -dir . (e1 x e2): positive for a face turned towards the ray.
+        if det <= 0.0 {
+            return None;
+        }
+        let u = self.s.dot(&p);
+        if u < 0.0 || u > det {
+            return None;
+        }
+        let v = dir.dot(&self.q);
+        if v < 0.0 || u + v > det {
+            return None;
+        }
+        Some((self.e2_q / det, [u / det, v / det]))
+    }
 }
 
 fn load_texture(path: &Path) -> Result<MipChain, EnvError> {

@@ -20,21 +20,20 @@ struct Level {
 }
 
 impl Level {
-    fn texel(&self, x: i64, y: i64) -> [f64; 3] {
-        let x = x.rem_euclid(self.width as i64) as usize;
-        let y = y.rem_euclid(self.height as i64) as usize;
-        self.texels[y * self.width + x].map(f64::from)
-    }
-
     /// Bilinear sample at texture coordinates (s, t), repeat wrapping.
     fn bilinear(&self, s: f64, t: f64) -> [f64; 3] {
         let x = s * self.width as f64 - 0.5;
         let y = t * self.height as f64 - 0.5;
         let (x0, y0) = (x.floor(), y.floor());
         let (fx, fy) = (x - x0, y - y0);
-        let (x0, y0) = (x0 as i64, y0 as i64);
-        let (a, b) = (self.texel(x0, y0), self.texel(x0 + 1, y0));
-        let (c, d) = (self.texel(x0, y0 + 1), self.texel(x0 + 1, y0 + 1));
+        let wrap = |i: f64, n: usize| {
+            let i = (i as i64).rem_euclid(n as i64) as usize;
+            [i, if i + 1 == n { 0 } else { i + 1 }]
+        };
+        let ([x0, x1], [y0, y1]) = (wrap(x0, self.width), wrap(y0, self.height));
+        let texel = |x: usize, y: usize| self.texels[y * self.width + x].map(f64::from);
+        let (a, b) = (texel(x0, y0), texel(x1, y0));
+        let (c, d) = (texel(x0, y1), texel(x1, y1));
         [0, 1, 2].map(|k| {
             let top = a[k] + (b[k] - a[k]) * fx;
             let bottom = c[k] + (d[k] - c[k]) * fx;
@@ -117,8 +116,13 @@ pub fn fast_log2(x: f64) -> f64 {
     if x <= 0.0 || x.is_nan() {
         return f64::NEG_INFINITY;
     }
-    let e = x.log2().floor();
-    e - 1.0 + x / e.exp2()
+    let e = if x.is_normal() {
+        // The binary exponent: floor(log2 x), without rounding near powers of two.
+        ((x.to_bits() >> 52) & 0x7ff) as i32 - 1023
+    } else {
+        x.log2().floor() as i32
+    };
+    f64::from(e) - 1.0 + x / 2f64.powi(e)
 }
 
 #[cfg(test)]
