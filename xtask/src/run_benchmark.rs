@@ -85,6 +85,11 @@ pub struct Options {
     /// `mujoco` or `raycast`.
     #[arg(long, value_name = "NAME")]
     pub backend: Option<String>,
+    /// The backend the models are trained on, when it is not the evaluation's (e.g.
+    /// `--backend raycast --train-backend mujoco`: MuJoCo-trained models evaluated on
+    /// ray-cast images), overriding `[environment] train_backend`.
+    #[arg(long, value_name = "NAME")]
+    pub train_backend: Option<String>,
     /// Run only one stage: `train` (the models; a shard's object checkpoints) or
     /// `evaluate` (on models trained before). Default: both.
     #[arg(long, value_enum)]
@@ -107,6 +112,7 @@ pub fn default_paths(ycb_dir: Option<PathBuf>) -> RunPaths {
     let default_ycb = root.join("../shared/ycb");
     RunPaths {
         backend: std::sync::Arc::new(env_mujoco::MujocoBackend),
+        train_backend: None,
         ycb_dir: ycb_dir.or_else(|| default_ycb.is_dir().then_some(default_ycb)),
         cache_dir: std::env::var_os("TBS_CACHE_DIR")
             .map(PathBuf::from)
@@ -123,6 +129,28 @@ pub fn backend(kind: BackendKind) -> std::sync::Arc<dyn environment::Backend> {
         BackendKind::Mujoco => std::sync::Arc::new(env_mujoco::MujocoBackend),
         BackendKind::Raycast => std::sync::Arc::new(env_raycast::RaycastBackend),
     }
+}
+
+/// `--backend` and `--train-backend` over `config`'s `[environment]`; a training
+/// backend equal to the evaluation's is left out (the same run as without it).
+pub fn override_backends(
+    config: &mut ExperimentConfig,
+    backend: Option<&str>,
+    train_backend: Option<&str>,
+) -> Result<()> {
+    let env = &mut config.environment;
+    if let Some(kind) = backend_option(backend)? {
+        env.backend = kind;
+    }
+    if let Some(name) = train_backend {
+        let kind =
+            BackendKind::parse(name).map_err(|e| anyhow::anyhow!("--train-backend {name}: {e}"))?;
+        env.train_backend = Some(kind);
+    }
+    if env.train_backend == Some(env.backend) {
+        env.train_backend = None;
+    }
+    Ok(())
 }
 
 /// `--backend NAME`, parsed (an error names the allowed values).
@@ -153,8 +181,12 @@ pub fn run(options: Options) -> Result<()> {
     }
     let scope = scope_of(&options)?;
     let mut loaded = load_configs(&options.configs)?;
-    if let Some(kind) = backend_option(options.backend.as_deref())? {
-        loaded.iter_mut().for_each(|c| c.environment.backend = kind);
+    for config in &mut loaded {
+        override_backends(
+            config,
+            options.backend.as_deref(),
+            options.train_backend.as_deref(),
+        )?;
     }
     let configs = options.configs.clone();
     let paths = run_paths(options, loaded.len())?;
@@ -170,6 +202,7 @@ pub fn run(options: Options) -> Result<()> {
     for (config, arg) in loaded.iter().zip(names) {
         let paths = RunPaths {
             backend: backend(config.environment.backend),
+            train_backend: config.environment.train_backend.map(backend),
             ..paths.clone()
         };
         let (train_bar, eval_bar) = (Mutex::new(None), Mutex::new(None));

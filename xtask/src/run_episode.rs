@@ -47,9 +47,7 @@ pub fn run(options: Options) -> Result<()> {
     let path = config_path(&options.config);
     let mut config = orchestrator::config::ExperimentConfig::load(&path)
         .with_context(|| format!("loading config '{}'", options.config))?;
-    if let Some(kind) = crate::run_benchmark::backend_option(options.backend.as_deref())? {
-        config.environment.backend = kind;
-    }
+    crate::run_benchmark::override_backends(&mut config, options.backend.as_deref(), None)?;
     let condition = match &options.condition {
         None => 0,
         Some(name) => config
@@ -77,6 +75,7 @@ pub fn run(options: Options) -> Result<()> {
     let paths = RunPaths {
         out_dir: out.clone(),
         backend: crate::run_benchmark::backend(config.environment.backend),
+        train_backend: (config.environment.train_backend).map(crate::run_benchmark::backend),
         ..default_paths(options.ycb_dir)
     };
     let progress = |event: Progress| {

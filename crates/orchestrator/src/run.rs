@@ -86,6 +86,7 @@ pub fn run_experiment_in(
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<ExperimentOutcome, RunError> {
     let started = Instant::now();
+    paths.check_backends(config)?;
     // Unknown objects are reported before anything is written, so that the corrected
     // config can use the same results folder.
     let training_objects = objects(config, &training_env_config(config, paths)?)?;
@@ -546,6 +547,55 @@ mod tests {
         assert!(serde_json::to_string(&raycast)
             .unwrap()
             .contains("\"raycast\""));
+        // Models trained on MuJoCo and evaluated on raycast are MuJoCo's models, and the
+        // reverse raycast's.
+        let parse = |env: &str| {
+            ExperimentConfig::parse(&format!("{text}[environment]\n{env}\n"), path).unwrap()
+        };
+        let transfer = parse("backend = \"raycast\"\ntrain_backend = \"mujoco\"");
+        let reverse = parse("train_backend = \"raycast\"");
+        assert_eq!(key(&transfer), key(&plain));
+        assert_eq!(key(&reverse), key(&raycast));
+        assert_eq!(
+            transfer.environment.training(),
+            crate::config::BackendKind::Mujoco
+        );
+        let bad = ExperimentConfig::parse(
+            &format!("{text}[environment]\ntrain_backend = \"gl\"\n"),
+            path,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            bad.contains("train_backend") && bad.contains("mujoco") && bad.contains("raycast"),
+            "{bad}"
+        );
+    }
+
+    /// A run refuses backends other than its config's, naming the key (models would be
+    /// filed under the key of a backend that did not train them).
+    #[test]
+    fn a_run_checks_its_backends_against_the_config() {
+        let text = "name = \"t\"\n[objects]\nsource = \"builtin\"\n[training]\n\
+                    agent = \"distant\"\n[[evaluation]]\nagent = \"distant\"\n\
+                    rotations = \"evaluation_5\"\n[environment]\ntrain_backend = \"raycast\"\n";
+        let config = ExperimentConfig::parse(text, Path::new("configs/t.toml")).unwrap();
+        let paths = |train: Option<Arc<dyn environment::Backend>>| RunPaths {
+            backend: Arc::new(env_mujoco::MujocoBackend),
+            train_backend: train,
+            ycb_dir: None,
+            cache_dir: "cache".into(),
+            models_dir: "models".into(),
+            out_dir: "out".into(),
+            record: None,
+        };
+        let err = paths(None).check_backends(&config).unwrap_err().to_string();
+        assert!(
+            err.contains("train_backend = \"raycast\"") && err.contains("mujoco backend"),
+            "{err}"
+        );
+        let raycast: Arc<dyn environment::Backend> = Arc::new(env_raycast::RaycastBackend);
+        paths(Some(raycast)).check_backends(&config).unwrap();
     }
 
     /// The surface agent's patch is limited to the sensor module's clip, the same in
@@ -562,6 +612,7 @@ mod tests {
                     rotations = \"evaluation_5\"\n";
         let paths = RunPaths {
             backend: Arc::new(env_mujoco::MujocoBackend),
+            train_backend: None,
             ycb_dir: None,
             cache_dir: PathBuf::from("cache"),
             models_dir: PathBuf::from("models"),

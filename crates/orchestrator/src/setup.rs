@@ -17,6 +17,39 @@ use crate::seeds::{episode_seed, monty_random_rotation};
 
 pub use crate::lock::checkpoint_dir;
 
+impl RunPaths {
+    /// The backend that renders the training episodes.
+    pub fn training_backend(&self) -> &dyn Backend {
+        self.train_backend
+            .as_deref()
+            .unwrap_or(self.backend.as_ref())
+    }
+
+    /// An error unless the backends are the ones `config`'s `[environment]` names (a
+    /// model key names the training backend, so a mismatch would file models under the
+    /// wrong key).
+    pub fn check_backends(&self, config: &ExperimentConfig) -> Result<(), RunError> {
+        let env = &config.environment;
+        for (key, wanted, given) in [
+            ("backend", env.backend.name(), self.backend.name()),
+            (
+                "train_backend",
+                env.training().name(),
+                self.training_backend().name(),
+            ),
+        ] {
+            if wanted != given {
+                return Err(RunError::Backend(format!(
+                    "experiment '{}' has [environment] {key} = \"{wanted}\" but runs on the \
+                     {given} backend",
+                    config.name
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Errors of a run.
 #[derive(Debug, Error)]
 pub enum RunError {
@@ -53,6 +86,9 @@ pub enum RunError {
         /// The missing names.
         missing: String,
     },
+    /// The backends given do not match the config's.
+    #[error("{0}")]
+    Backend(String),
     /// A YCB experiment without a YCB directory.
     #[error("experiment '{0}' uses YCB objects: pass --ycb-dir DIR")]
     NoYcbDir(String),
@@ -85,6 +121,9 @@ pub enum RunError {
 pub struct RunPaths {
     /// The environment backend (e.g. `env_mujoco::MujocoBackend`), chosen by the caller.
     pub backend: Arc<dyn Backend>,
+    /// The backend of the training episodes, when it is not `backend` (the config's
+    /// `[environment] train_backend`).
+    pub train_backend: Option<Arc<dyn Backend>>,
     /// YCB directory (for `source = "ycb"`).
     pub ycb_dir: Option<PathBuf>,
     /// Converted assets.

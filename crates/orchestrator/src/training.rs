@@ -120,7 +120,7 @@ pub fn model_path(
             })
             .collect(),
         render_chunk_m: env_config.render_chunk_m,
-        backend: match config.environment.backend {
+        backend: match config.environment.training() {
             crate::config::BackendKind::Mujoco => None,
             other => Some(other.name()),
         },
@@ -262,7 +262,7 @@ impl Setup {
         )
         .map_err(|m| file_err(&self.model_files[0], m))?;
         let object = ObjectTraining {
-            backend: paths.backend.as_ref(),
+            backend: paths.training_backend(),
             config,
             env_config: &self.env_config,
             object,

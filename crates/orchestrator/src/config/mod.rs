@@ -333,11 +333,20 @@ pub struct EnvironmentConfig {
     /// `mujoco` (default) or `raycast`.
     #[serde(default)]
     pub backend: BackendKind,
+    /// The backend the models are trained on, when it is not `backend`: models trained
+    /// on one backend's images and evaluated on the other's (sim-to-sim transfer).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train_backend: Option<BackendKind>,
 }
 
 impl EnvironmentConfig {
     fn is_default(&self) -> bool {
         *self == Self::default()
+    }
+
+    /// The backend that renders the training episodes.
+    pub fn training(&self) -> BackendKind {
+        self.train_backend.unwrap_or(self.backend)
     }
 }
 

@@ -62,6 +62,7 @@ pub fn ycb_dir() -> PathBuf {
 pub fn run_paths(root: &Path, out: &str) -> RunPaths {
     RunPaths {
         backend: std::sync::Arc::new(env_mujoco::MujocoBackend),
+        train_backend: None,
         ycb_dir: None,
         cache_dir: root.join("cache"),
         models_dir: root.join("models"),
