@@ -6,7 +6,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use cmp_messages::geometry::transform;
 use cmp_messages::{Action, Rot3, Vec3};
-use env_mujoco::{EnvConfig, ObjectSource};
+use environment::config::{EnvConfig, ObjectSource};
 use environment::{Environment, ObjectPlacement};
 
 pub fn run(
@@ -29,7 +29,7 @@ pub fn run(
         cache_dir.unwrap_or_else(|| crate::run_benchmark::default_paths(None).cache_dir);
     let config = EnvConfig::distant(source, cache_dir);
     let started = Instant::now();
-    let mut env = crate::run_benchmark::backend(kind)
+    let mut env = crate::run_benchmark::backend(kind)?
         .make(&config)
         .with_context(|| format!("creating the {} environment", kind.name()))?;
     let placement = ObjectPlacement {

@@ -111,7 +111,8 @@ pub fn default_paths(ycb_dir: Option<PathBuf>) -> RunPaths {
     let root = workspace_root();
     let default_ycb = root.join("../shared/ycb");
     RunPaths {
-        backend: std::sync::Arc::new(env_mujoco::MujocoBackend),
+        // Replaced per config by the runs that render (merge and slurm render nothing).
+        backend: std::sync::Arc::new(env_raycast::RaycastBackend),
         train_backend: None,
         ycb_dir: ycb_dir.or_else(|| default_ycb.is_dir().then_some(default_ycb)),
         cache_dir: std::env::var_os("TBS_CACHE_DIR")
@@ -123,12 +124,10 @@ pub fn default_paths(ycb_dir: Option<PathBuf>) -> RunPaths {
     }
 }
 
-/// The environment backend of `kind`.
-pub fn backend(kind: BackendKind) -> std::sync::Arc<dyn environment::Backend> {
-    match kind {
-        BackendKind::Mujoco => std::sync::Arc::new(env_mujoco::MujocoBackend),
-        BackendKind::Raycast => std::sync::Arc::new(env_raycast::RaycastBackend),
-    }
+/// The environment backend of `kind` (an error names the feature a build without it
+/// lacks).
+pub fn backend(kind: BackendKind) -> Result<std::sync::Arc<dyn environment::Backend>> {
+    Ok(orchestrator::backends::backend(kind)?)
 }
 
 /// `--backend` and `--train-backend` over `config`'s `[environment]`; a training
@@ -201,8 +200,10 @@ pub fn run(options: Options) -> Result<()> {
     };
     for (config, arg) in loaded.iter().zip(names) {
         let paths = RunPaths {
-            backend: backend(config.environment.backend),
-            train_backend: config.environment.train_backend.map(backend),
+            backend: backend(config.environment.backend)
+                .with_context(|| format!("experiment '{}'", config.name))?,
+            train_backend: (config.environment.train_backend.map(backend).transpose())
+                .with_context(|| format!("experiment '{}'", config.name))?,
             ..paths.clone()
         };
         let (train_bar, eval_bar) = (Mutex::new(None), Mutex::new(None));

@@ -74,8 +74,10 @@ pub fn run(options: Options) -> Result<()> {
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let paths = RunPaths {
         out_dir: out.clone(),
-        backend: crate::run_benchmark::backend(config.environment.backend),
-        train_backend: (config.environment.train_backend).map(crate::run_benchmark::backend),
+        backend: crate::run_benchmark::backend(config.environment.backend)?,
+        train_backend: (config.environment.train_backend)
+            .map(crate::run_benchmark::backend)
+            .transpose()?,
         ..default_paths(options.ycb_dir)
     };
     let progress = |event: Progress| {

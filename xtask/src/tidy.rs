@@ -5,8 +5,9 @@
 //!   render with MuJoCo): no core crate depends on the simulator (`env-mujoco`,
 //!   `mujoco-sys`) or on the terminal and plotting crates (`indicatif`, `plotters`), and
 //!   the motor system reads messages, not the sensor module (`motor-system` does not
-//!   depend on `sensor-module`), and the runner names no backend (`orchestrator` does
-//!   not depend on `env-mujoco`; its tests may).
+//!   depend on `sensor-module`), and the runner names no backend (`orchestrator` has
+//!   `env-mujoco` only as the optional dependency of its `mujoco` feature, named in
+//!   `src/backends.rs` alone, where callers get their backends).
 //! - **`unsafe`** only in the MuJoCo crates: no other crate's sources use the keyword or
 //!   allow `unsafe_code`.
 //! - **Sizes** ([`sizes`]): no source file over 700 lines and no function over 80 lines
@@ -39,18 +40,22 @@ pub const CORE: [&str; 7] = [
 pub const FORBIDDEN_FOR_CORE: [&str; 4] = ["env-mujoco", "mujoco-sys", "indicatif", "plotters"];
 
 /// Edges forbidden besides those of [`FORBIDDEN_FOR_CORE`]: (crate, dependency, why).
-pub const FORBIDDEN_EDGES: [(&str, &str, &str); 2] = [
-    (
-        "motor-system",
-        "sensor-module",
-        "the motor policies read CMP messages (PatchReading) and the environment's on-object mask",
-    ),
-    (
-        "orchestrator",
-        "env-mujoco",
-        "the runner gets its environments from the backend its caller passes in (RunPaths::backend)",
-    ),
-];
+pub const FORBIDDEN_EDGES: [(&str, &str, &str); 1] = [(
+    "motor-system",
+    "sensor-module",
+    "the motor policies read CMP messages (PatchReading) and the environment's on-object mask",
+)];
+
+/// Edges allowed only as an optional dependency (behind a feature) that one source file
+/// alone names: (crate, dependency, that file under the crate's folder, why).
+pub const OPTIONAL_EDGES: [(&str, &str, &str, &str); 1] = [(
+    "orchestrator",
+    "env-mujoco",
+    "src/backends.rs",
+    "the runner gets its environments from the backend its caller passes in \
+     (RunPaths::backend); backends.rs is where callers get them, MuJoCo only with the \
+     `mujoco` feature",
+)];
 
 /// The only crates whose sources may use `unsafe`.
 pub const UNSAFE_ALLOWED: [&str; 2] = ["mujoco-sys", "env-mujoco"];
@@ -62,6 +67,8 @@ struct Crate {
     dir: PathBuf,
     /// Names of its normal (not dev, not build) dependencies.
     normal_deps: BTreeSet<String>,
+    /// Those of them that are optional (behind a feature).
+    optional_deps: BTreeSet<String>,
 }
 
 /// Runs every check on the workspace at `root`; the error lists every violation.
@@ -72,6 +79,7 @@ pub fn run(root: &Path) -> Result<()> {
         .with_context(|| format!("reading {}", architecture.display()))?;
     let mut problems = Vec::new();
     problems.extend(edge_problems(&crates));
+    problems.extend(optional_edge_problems(&crates)?);
     for c in &crates {
         if !UNSAFE_ALLOWED.contains(&c.name.as_str()) {
             problems.extend(unsafe_problems(&c.name, &c.dir.join("src"))?);
@@ -144,13 +152,16 @@ fn workspace_crates(root: &Path) -> Result<Vec<Crate>> {
             let manifest = p["manifest_path"]
                 .as_str()
                 .context("a package without a manifest path")?;
-            let normal_deps = p["dependencies"]
-                .as_array()
-                .into_iter()
-                .flatten()
+            let normal: Vec<&Value> = (p["dependencies"].as_array().into_iter().flatten())
                 .filter(|d| d["kind"].is_null())
-                .filter_map(|d| d["name"].as_str().map(str::to_owned))
                 .collect();
+            let names = |optional_only: bool| {
+                (normal.iter())
+                    .filter(|d| !optional_only || d["optional"].as_bool() == Some(true))
+                    .filter_map(|d| d["name"].as_str().map(str::to_owned))
+                    .collect()
+            };
+            let (normal_deps, optional_deps) = (names(false), names(true));
             Ok(Crate {
                 name: name.to_owned(),
                 dir: Path::new(manifest)
@@ -158,6 +169,7 @@ fn workspace_crates(root: &Path) -> Result<Vec<Crate>> {
                     .context("a manifest path without a folder")?
                     .to_owned(),
                 normal_deps,
+                optional_deps,
             })
         })
         .collect()
@@ -184,7 +196,47 @@ fn edge_problems(crates: &[Crate]) -> Vec<String> {
             problems.push(format!("{from} depends on {to}: {why}"));
         }
     }
+    for (from, to, _, why) in OPTIONAL_EDGES {
+        if (crates.iter())
+            .any(|c| c.name == from && c.normal_deps.contains(to) && !c.optional_deps.contains(to))
+        {
+            problems.push(format!(
+                "{from} depends on {to} other than as an optional dependency: {why}"
+            ));
+        }
+    }
     problems
+}
+
+/// Source files of an [`OPTIONAL_EDGES`] crate, other than the one allowed, that name
+/// the dependency (its Rust name, outside comments and strings).
+fn optional_edge_problems(crates: &[Crate]) -> Result<Vec<String>> {
+    let mut problems = Vec::new();
+    for (from, to, allowed, why) in OPTIONAL_EDGES {
+        let Some(c) = crates.iter().find(|c| c.name == from) else {
+            continue;
+        };
+        let rust_name = to.replace('-', "_");
+        let mut files = Vec::new();
+        collect_rs(&c.dir.join("src"), &mut files)?;
+        for file in files.iter().filter(|f| !f.ends_with(allowed)) {
+            let text = std::fs::read_to_string(file)
+                .with_context(|| format!("reading {}", file.display()))?;
+            for (i, line) in text.lines().enumerate() {
+                let code = strip_strings(line.split("//").next().unwrap_or(""));
+                if (code.split(|c: char| !(c.is_alphanumeric() || c == '_')))
+                    .any(|w| w == rust_name)
+                {
+                    problems.push(format!(
+                        "{}:{}: {from} names {rust_name} outside {allowed}: {why}",
+                        file.display(),
+                        i + 1
+                    ));
+                }
+            }
+        }
+    }
+    Ok(problems)
 }
 
 /// The `unsafe` keyword (outside comments and string literals, roughly: the text before
@@ -275,6 +327,7 @@ mod tests {
             name: name.into(),
             dir: PathBuf::from(name),
             normal_deps: deps.iter().map(|d| d.to_string()).collect(),
+            optional_deps: BTreeSet::new(),
         }
     }
 
@@ -290,7 +343,37 @@ mod tests {
         assert_eq!(problems.len(), 3, "{problems:?}");
         assert!(problems[0].starts_with("learning-module depends on env-mujoco"));
         assert!(problems[1].starts_with("motor-system depends on sensor-module"));
-        assert!(problems[2].starts_with("orchestrator depends on env-mujoco"));
+        assert!(problems[2].starts_with("orchestrator depends on env-mujoco other than"));
+        // As an optional dependency it may, but only backends.rs may name it.
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(dir.path().join("src")).unwrap();
+        std::fs::write(
+            dir.path().join("src/backends.rs"),
+            "fn m() { env_mujoco::MujocoBackend; }\n",
+        )
+        .unwrap();
+        std::fs::write(
+            dir.path().join("src/run.rs"),
+            "// env_mujoco in a comment\nlet s = \"env_mujoco\";\n",
+        )
+        .unwrap();
+        let mut orchestrator = krate("orchestrator", &["env-mujoco"]);
+        orchestrator.dir = dir.path().to_owned();
+        orchestrator.optional_deps.insert("env-mujoco".into());
+        let crates = [orchestrator];
+        assert!(edge_problems(&crates).is_empty());
+        assert!(optional_edge_problems(&crates).unwrap().is_empty());
+        std::fs::write(
+            dir.path().join("src/run.rs"),
+            "fn f() {\n    let b = env_mujoco::MujocoBackend;\n}\n",
+        )
+        .unwrap();
+        let problems = optional_edge_problems(&crates).unwrap();
+        assert_eq!(problems.len(), 1, "{problems:?}");
+        assert!(
+            problems[0].contains("run.rs:2: orchestrator names env_mujoco"),
+            "{problems:?}"
+        );
     }
 
     #[test]

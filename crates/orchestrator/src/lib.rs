@@ -8,6 +8,7 @@
 //! per worker thread; results are identical to a serial run with the same seed, because
 //! every random choice is seeded from the episode's index, never from the worker.
 
+pub mod backends;
 pub mod config;
 pub mod engine;
 pub mod episode;

@@ -581,7 +581,7 @@ mod tests {
                     rotations = \"evaluation_5\"\n[environment]\ntrain_backend = \"raycast\"\n";
         let config = ExperimentConfig::parse(text, Path::new("configs/t.toml")).unwrap();
         let paths = |train: Option<Arc<dyn environment::Backend>>| RunPaths {
-            backend: Arc::new(env_mujoco::MujocoBackend),
+            backend: Arc::new(env_raycast::RaycastBackend),
             train_backend: train,
             ycb_dir: None,
             cache_dir: "cache".into(),
@@ -589,13 +589,22 @@ mod tests {
             out_dir: "out".into(),
             record: None,
         };
+        // The config's backend is MuJoCo (the default), trained on raycast.
         let err = paths(None).check_backends(&config).unwrap_err().to_string();
         assert!(
-            err.contains("train_backend = \"raycast\"") && err.contains("mujoco backend"),
+            err.contains("backend = \"mujoco\"") && err.contains("raycast backend"),
             "{err}"
         );
-        let raycast: Arc<dyn environment::Backend> = Arc::new(env_raycast::RaycastBackend);
-        paths(Some(raycast)).check_backends(&config).unwrap();
+        let mut config = config;
+        config.environment.backend = crate::config::BackendKind::Raycast;
+        config.environment.train_backend = Some(crate::config::BackendKind::Mujoco);
+        let err = paths(None).check_backends(&config).unwrap_err().to_string();
+        assert!(
+            err.contains("train_backend = \"mujoco\"") && err.contains("raycast backend"),
+            "{err}"
+        );
+        config.environment.train_backend = None;
+        paths(None).check_backends(&config).unwrap();
     }
 
     /// The surface agent's patch is limited to the sensor module's clip, the same in
@@ -611,7 +620,7 @@ mod tests {
                     agent = \"surface\"\n[[evaluation]]\nagent = \"surface\"\n\
                     rotations = \"evaluation_5\"\n";
         let paths = RunPaths {
-            backend: Arc::new(env_mujoco::MujocoBackend),
+            backend: Arc::new(env_raycast::RaycastBackend),
             train_backend: None,
             ycb_dir: None,
             cache_dir: PathBuf::from("cache"),

@@ -3,6 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
+use orchestrator::config::BackendKind;
 use orchestrator::results::EpisodeResult;
 use orchestrator::run::RunPaths;
 use stream::{Line, Mode, StreamReader};
@@ -61,7 +62,9 @@ pub fn ycb_dir() -> PathBuf {
 /// YCB objects and without recording; tests set those fields as they need.
 pub fn run_paths(root: &Path, out: &str) -> RunPaths {
     RunPaths {
-        backend: std::sync::Arc::new(env_mujoco::MujocoBackend),
+        // MuJoCo where the build has it (the tests that need it require the feature).
+        backend: orchestrator::backends::backend(BackendKind::Mujoco)
+            .unwrap_or_else(|_| std::sync::Arc::new(env_raycast::RaycastBackend)),
         train_backend: None,
         ycb_dir: None,
         cache_dir: root.join("cache"),
