@@ -2,6 +2,7 @@
 
 mod bench_env;
 mod merge;
+mod model_info;
 mod replay_table;
 mod report;
 mod rss;
@@ -33,24 +34,8 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Measure environment steps per second (distant agent: turn + render patch and
-    /// view finder) on one core.
-    BenchEnv {
-        /// YCB directory (official google_16k layout); default: the built-in objects.
-        #[arg(long)]
-        ycb_dir: Option<PathBuf>,
-        /// Object to place.
-        #[arg(long, default_value = "mug")]
-        object: String,
-        /// Steps to time.
-        #[arg(long, default_value_t = 2000)]
-        steps: usize,
-        /// Cache directory for converted assets (default: target/tbs-assets).
-        #[arg(long)]
-        cache_dir: Option<PathBuf>,
-        /// The environment backend: `mujoco` (default) or `raycast`.
-        #[arg(long, value_name = "NAME")]
-        backend: Option<String>,
-    },
+    /// view finder), on one environment or several side by side.
+    BenchEnv(bench_env::Options),
     /// Replay a recorded observation stream (STREAM.md) through the learning module
     /// alone: train on its training lines, evaluate its episodes, print the report.
     Replay {
@@ -79,6 +64,9 @@ enum Command {
     /// its training and evaluation and resumed each time; check that the resumed run's
     /// episodes and model files equal the uninterrupted run's. Writes DIR/soak.json.
     KillSoak(soak::Options),
+    /// What model files hold: objects, points per object, values per point, file size and
+    /// the parameter count by the paper's definition (ALGORITHM.md 8.10).
+    ModelInfo(model_info::Options),
     /// Check the code map of docs/ARCHITECTURE.md: forbidden dependency edges, `unsafe`
     /// outside the MuJoCo crates, crates missing from the map. Run by `cargo test`.
     Tidy,
@@ -109,13 +97,8 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
-        Command::BenchEnv {
-            ycb_dir,
-            object,
-            steps,
-            cache_dir,
-            backend,
-        } => bench_env::run(ycb_dir, &object, steps, cache_dir, backend.as_deref()),
+        Command::BenchEnv(options) => bench_env::run(options),
+        Command::ModelInfo(options) => model_info::run(options),
         Command::RunEpisode(options) => run_episode::run(options),
         Command::Replay {
             stream,

@@ -8,7 +8,7 @@
 //! The agent's kinematics are `environment::agent`, the same code as env-mujoco's.
 //!
 //! Invariant: no `unsafe`; an environment is `Send + Sync` and its scenes are shared
-//! read-only, so images of several sensors could be rendered side by side.
+//! read-only; the images of a step's sensors are rendered side by side (rayon).
 
 mod cast;
 mod render;
@@ -22,8 +22,9 @@ use std::sync::Arc;
 use cmp_messages::geometry::Transform;
 use cmp_messages::{Action, AgentState};
 use environment::agent::{ActionError, AgentPose};
-use environment::config::EnvConfig;
+use environment::config::{EnvConfig, SensorSpec};
 use environment::{CameraImage, Environment, ObjectPlacement, Observation};
+use rayon::prelude::*;
 
 pub use cast::{pixel_hits, Pinhole};
 pub use render::{render, View};
@@ -153,18 +154,25 @@ impl RaycastEnv {
             clip_m: (self.config.znear_m, self.config.zfar_m),
         };
         let mount = self.agent.body_from_mount();
-        let images: Vec<CameraImage> = (self.config.sensors.iter().enumerate())
+        let sensors: Vec<&SensorSpec> = (self.config.sensors.iter().enumerate())
             .filter(|(i, _)| indices.is_none_or(|wanted| wanted.contains(i)))
-            .map(|(_, sensor)| {
-                let offset =
-                    nalgebra::Translation3::from(cmp_messages::Vec3::from(sensor.offset_m));
-                render(
-                    &view,
-                    sensor,
-                    mount * Transform::from_parts(offset, Default::default()),
-                )
-            })
+            .map(|(_, sensor)| sensor)
             .collect();
+        let render_one = |sensor: &&SensorSpec| {
+            let offset = nalgebra::Translation3::from(cmp_messages::Vec3::from(sensor.offset_m));
+            render(
+                &view,
+                sensor,
+                mount * Transform::from_parts(offset, Default::default()),
+            )
+        };
+        // Side by side on the current rayon pool (each image is its own; same images in
+        // the same order either way).
+        let images: Vec<CameraImage> = if sensors.len() > 1 {
+            sensors.par_iter().map(render_one).collect()
+        } else {
+            sensors.iter().map(render_one).collect()
+        };
         Ok(Observation {
             images,
             agent: self.agent_state(),

@@ -4,6 +4,9 @@
 //! Every test drives the policies exactly as `orchestrator::episode` does (GetGoodView,
 //! then the policy, one environment step per decision), and measures the result in the
 //! rendered images or in the learning module.
+//!
+//! Needs MuJoCo: renders with env-mujoco, so it runs only with the orchestrator's
+//! `mujoco` feature (on by default; its `[[test]]` entry requires it).
 
 use std::path::Path;
 use std::sync::Arc;

@@ -1,6 +1,9 @@
 //! Several LMs on the real environment with two built-in objects: every LM learns its own
 //! models from its own patch (ALGORITHM.md 3.2), and a recorded multi-LM run replays
 //! through the learning modules alone with the same outcomes (STREAM.md).
+//!
+//! Needs MuJoCo: renders with env-mujoco, so it runs only with the orchestrator's
+//! `mujoco` feature (on by default; its `[[test]]` entry requires it).
 
 use std::path::Path;
 

@@ -4,6 +4,9 @@
 //! [`byte_mutations::CASES`] cases each. Also the two results-file defects the
 //! properties look for: an episode written twice, and a result that is not one of the
 //! experiment's episodes.
+//!
+//! Needs MuJoCo: renders with env-mujoco, so it runs only with the orchestrator's
+//! `mujoco` feature (on by default; its `[[test]]` entry requires it).
 
 use std::path::{Path, PathBuf};
 

@@ -1,6 +1,9 @@
 //! Whole-experiment behaviour on the real environment with two built-in objects:
 //! parallel results equal serial ones, a finished run resumes without re-running, and a
 //! killed training resumes from its per-object checkpoints.
+//!
+//! Needs MuJoCo: renders with env-mujoco, so it runs only with the orchestrator's
+//! `mujoco` feature (on by default; its `[[test]]` entry requires it).
 
 use std::path::Path;
 

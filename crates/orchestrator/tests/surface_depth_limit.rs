@@ -2,6 +2,9 @@
 //! (`run.rs`, `limit_patch_depth`): leaving out the chunks beyond it changes no model and
 //! no evaluation result. Checked here against patches without the limit, on the built-in
 //! objects, training and a noisy evaluation with hypothesis testing.
+//!
+//! Needs MuJoCo: renders with env-mujoco, so it runs only with the orchestrator's
+//! `mujoco` feature (on by default; its `[[test]]` entry requires it).
 
 use std::path::Path;
 use std::sync::Arc;

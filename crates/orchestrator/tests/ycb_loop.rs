@@ -1,6 +1,9 @@
 //! The whole loop on real YCB meshes from `../shared/ycb` (issue 6, for CI): a tiny
 //! config of 3 objects and 2 rotations is trained and evaluated end to end, and the
 //! outcome file `episodes.jsonl` is checked line by line.
+//!
+//! Needs MuJoCo: renders with env-mujoco, so it runs only with the orchestrator's
+//! `mujoco` feature (on by default; its `[[test]]` entry requires it).
 
 use std::collections::BTreeSet;
 use std::path::Path;
