@@ -8,6 +8,8 @@
 //!   depend on `sensor-module`), and the runner names no backend (`orchestrator` has
 //!   `env-mujoco` only as the optional dependency of its `mujoco` feature, named in
 //!   `src/backends.rs` alone, where callers get their backends).
+//! - **Builds without MuJoCo**: `xtask` without its `mujoco` feature pulls in neither
+//!   `env-mujoco` nor `mujoco-sys` (`cargo tree`).
 //! - **`unsafe`** only in the MuJoCo crates: no other crate's sources use the keyword or
 //!   allow `unsafe_code`.
 //! - **Sizes** ([`sizes`]): no source file over 700 lines and no function over 80 lines
@@ -80,6 +82,7 @@ pub fn run(root: &Path) -> Result<()> {
     let mut problems = Vec::new();
     problems.extend(edge_problems(&crates));
     problems.extend(optional_edge_problems(&crates)?);
+    problems.extend(without_mujoco_problems(root)?);
     for c in &crates {
         if !UNSAFE_ALLOWED.contains(&c.name.as_str()) {
             problems.extend(unsafe_problems(&c.name, &c.dir.join("src"))?);
@@ -119,6 +122,54 @@ pub fn run(root: &Path) -> Result<()> {
         "{} tidy problem(s); see docs/ARCHITECTURE.md",
         problems.len()
     )
+}
+
+/// The crates that link MuJoCo or GL.
+pub const MUJOCO_CRATES: [&str; 2] = ["env-mujoco", "mujoco-sys"];
+
+/// A build of xtask without its `mujoco` feature must pull in no MuJoCo crate (from
+/// `cargo tree`, normal dependencies).
+fn without_mujoco_problems(root: &Path) -> Result<Vec<String>> {
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let output = Command::new(cargo)
+        .args([
+            "tree",
+            "-p",
+            "xtask",
+            "--no-default-features",
+            "-e",
+            "normal",
+        ])
+        .args(["--prefix", "none", "--offline"])
+        .current_dir(root)
+        .output()
+        .context("running cargo tree")?;
+    if !output.status.success() {
+        bail!(
+            "cargo tree failed: {}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+    }
+    Ok(without_mujoco_problems_in(&String::from_utf8_lossy(
+        &output.stdout,
+    )))
+}
+
+fn without_mujoco_problems_in(tree: &str) -> Vec<String> {
+    let mut found: Vec<&str> = (tree.lines())
+        .filter_map(|line| line.split_whitespace().next())
+        .filter(|name| MUJOCO_CRATES.contains(name))
+        .collect();
+    found.sort_unstable();
+    found.dedup();
+    (found.into_iter())
+        .map(|name| {
+            format!(
+                "xtask without its `mujoco` feature depends on {name}: a build without MuJoCo \
+                 must link no libmujoco or EGL (make the dependency optional behind `mujoco`)"
+            )
+        })
+        .collect()
 }
 
 fn workspace_crates(root: &Path) -> Result<Vec<Crate>> {
@@ -372,6 +423,18 @@ mod tests {
         assert_eq!(problems.len(), 1, "{problems:?}");
         assert!(
             problems[0].contains("run.rs:2: orchestrator names env_mujoco"),
+            "{problems:?}"
+        );
+    }
+
+    #[test]
+    fn a_mujoco_crate_in_the_featureless_tree_is_a_problem() {
+        assert!(without_mujoco_problems_in("xtask v0.1.0\nenv-raycast v0.1.0\n").is_empty());
+        let problems =
+            without_mujoco_problems_in("xtask v0.1.0\nenv-mujoco v0.1.0\nmujoco-sys v0.1.0\n");
+        assert_eq!(problems.len(), 2, "{problems:?}");
+        assert!(
+            problems[0].contains("depends on env-mujoco"),
             "{problems:?}"
         );
     }
