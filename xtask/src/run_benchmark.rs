@@ -45,12 +45,39 @@ pub fn config_path(name: &str) -> PathBuf {
         .join(format!("{name}.toml"))
 }
 
-fn bar_style() -> ProgressStyle {
+/// A bar whose time left is [`mean_eta`] from position `start` (where this run began).
+fn bar_style(start: u64) -> ProgressStyle {
     ProgressStyle::with_template(
-        "{prefix:>28} [{bar:30}] {pos}/{len} {msg} ({elapsed}, {eta} left)",
+        "{prefix:>28} [{bar:30}] {pos}/{len} {msg} ({elapsed}, {left} left)",
     )
     .expect("valid template")
+    .with_key(
+        "left",
+        move |state: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
+            let left = mean_eta(
+                state.elapsed(),
+                state.pos().saturating_sub(start),
+                state.len().unwrap_or(0).saturating_sub(state.pos()),
+            );
+            let _ = match left {
+                Some(left) => write!(w, "{}", indicatif::HumanDuration(left)),
+                None => write!(w, "?"),
+            };
+        },
+    )
     .progress_chars("=> ")
+}
+
+/// The time left at this run's mean rate so far: `elapsed x remaining / done` (`None`
+/// before the first item is done). Objects differ several-fold in training cost and
+/// finish two at a time, so indicatif's recent-rate estimate swung between 3 and 16
+/// minutes from one object to the next.
+fn mean_eta(
+    elapsed: std::time::Duration,
+    done: u64,
+    remaining: u64,
+) -> Option<std::time::Duration> {
+    (done > 0).then(|| elapsed.mul_f64(remaining as f64 / done as f64))
 }
 
 #[derive(Debug, clap::Args)]
@@ -306,6 +333,8 @@ fn run_paths(options: Options, configs: usize) -> Result<RunPaths> {
 struct Bars {
     multi: MultiProgress,
     plain: bool,
+    /// Where each bar (by prefix) began in this run.
+    starts: Mutex<std::collections::HashMap<String, u64>>,
 }
 
 impl Bars {
@@ -313,6 +342,7 @@ impl Bars {
         Self {
             multi: MultiProgress::new(),
             plain: !std::io::stderr().is_terminal(),
+            starts: Mutex::new(std::collections::HashMap::new()),
         }
     }
 
@@ -329,13 +359,22 @@ impl Bars {
         if !self.plain {
             return;
         }
-        let eta = bar.eta().as_secs_f64();
-        let left = if bar.position() >= bar.length().unwrap_or(0) {
-            String::new()
-        } else if eta >= 90.0 {
-            format!(", about {:.0} min left", eta / 60.0)
-        } else {
-            format!(", about {eta:.0} s left")
+        let start = (self.starts.lock().expect("progress lock"))
+            .get(&bar.prefix())
+            .copied()
+            .unwrap_or(0);
+        let (position, length) = (bar.position(), bar.length().unwrap_or(0));
+        let eta = mean_eta(
+            bar.elapsed(),
+            position.saturating_sub(start),
+            length.saturating_sub(position),
+        )
+        .map(|d| d.as_secs_f64());
+        let left = match eta {
+            None => String::new(),
+            Some(_) if position >= length => String::new(),
+            Some(eta) if eta >= 90.0 => format!(", about {:.0} min left", eta / 60.0),
+            Some(eta) => format!(", about {eta:.0} s left"),
         };
         eprintln!(
             "{}: {}/{} {what} ({:.0} s{left})",
@@ -346,9 +385,19 @@ impl Bars {
         );
     }
 
-    fn new_bar(&self, len: usize, prefix: String, message: &'static str) -> ProgressBar {
+    /// A bar of `len` items, `done` of them done by an earlier run (the time left counts
+    /// only this run's).
+    fn new_bar(
+        &self,
+        len: usize,
+        done: usize,
+        prefix: String,
+        message: &'static str,
+    ) -> ProgressBar {
         let bar = self.multi.add(ProgressBar::new(len as u64));
-        bar.set_style(bar_style());
+        bar.set_style(bar_style(done as u64));
+        bar.set_position(done as u64);
+        (self.starts.lock().expect("progress lock")).insert(prefix.clone(), done as u64);
         bar.set_prefix(prefix);
         bar.set_message(message);
         bar
@@ -364,11 +413,8 @@ impl Bars {
     ) {
         match event {
             Progress::TrainingStarted { objects, done } => {
-                let bar = self.new_bar(objects, format!("{name}: training"), "objects");
+                let bar = self.new_bar(objects, done, format!("{name}: training"), "objects");
                 if done > 0 {
-                    bar.set_position(done as u64);
-                    // The estimate of the time left counts only this run's objects.
-                    bar.reset_eta();
                     self.say(format!(
                         "{name}: {done} of {objects} objects already trained by an earlier run"
                     ));
@@ -392,9 +438,7 @@ impl Bars {
                 if let Some(bar) = train_bar.lock().expect("progress lock").take() {
                     bar.finish();
                 }
-                let bar = self.new_bar(episodes, condition, "episodes");
-                bar.set_position(done as u64);
-                bar.reset_eta();
+                let bar = self.new_bar(episodes, done, condition, "episodes");
                 *eval_bar.lock().expect("progress lock") = Some(bar);
             }
             Progress::EpisodeFinished(result) => {
@@ -437,6 +481,26 @@ pub fn interim_report(configs: &[String], out: Option<PathBuf>) -> Result<()> {
     crate::report::write_all(&dir, &summaries, &episodes, &crate::report::commit_now())?;
     eprintln!("interim report in {}", dir.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod eta_tests {
+    use super::mean_eta;
+    use std::time::Duration;
+
+    #[test]
+    fn the_time_left_is_at_the_mean_rate_of_this_run() {
+        assert_eq!(mean_eta(Duration::from_secs(10), 0, 5), None);
+        // 4 done in 100 s, 6 left: 150 s, however unevenly the 4 arrived.
+        assert_eq!(
+            mean_eta(Duration::from_secs(100), 4, 6),
+            Some(Duration::from_secs(150))
+        );
+        assert_eq!(
+            mean_eta(Duration::from_secs(100), 4, 0),
+            Some(Duration::ZERO)
+        );
+    }
 }
 
 #[cfg(test)]
