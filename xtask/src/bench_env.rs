@@ -33,7 +33,8 @@ pub struct Options {
     /// them; MuJoCo renders one at a time).
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
-    /// Environments stepped side by side, each on a thread of its own.
+    /// Environments stepped side by side, each on a pool thread of its own (at most
+    /// `--threads`).
     #[arg(long, default_value_t = 1)]
     pub envs: usize,
 }
@@ -48,6 +49,14 @@ struct Timed {
 pub fn run(options: Options) -> Result<()> {
     if options.threads == 0 || options.envs == 0 {
         bail!("--threads and --envs must be at least 1");
+    }
+    if options.envs > options.threads {
+        bail!(
+            "--envs {} needs --threads {} or more: each environment steps on a pool thread \
+             of its own (fewer threads would run them one after another)",
+            options.envs,
+            options.envs
+        );
     }
     let kind =
         crate::run_benchmark::backend_option(options.backend.as_deref())?.unwrap_or_default();

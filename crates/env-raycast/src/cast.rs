@@ -142,16 +142,27 @@ const PER_RAY_ABOVE_TRIANGLES_PER_PIXEL: f64 = 8.0;
 /// The nearest front-facing hit of each pixel's ray (row-major), the ray of pixel `i`
 /// being `origin + t dirs[i]` with `near <= t <= far`.
 pub fn pixel_hits(scene: &Scene, camera: &Pinhole, dirs: &[Vec3]) -> Vec<Option<Hit>> {
-    let (w, h) = camera.size;
-    debug_assert_eq!(dirs.len(), w * h);
+    debug_assert_eq!(dirs.len(), camera.size.0 * camera.size.1);
     let (near, far) = camera.clip_m;
-    let frustum = camera.frustum();
     let camera_from_model = camera.rotation.inverse().to_rotation_matrix().into_inner();
     if camera.triangles_per_pixel(scene, &camera_from_model) > PER_RAY_ABOVE_TRIANGLES_PER_PIXEL {
         return (dirs.iter())
             .map(|dir| scene.cast(&camera.origin, dir, near, far))
             .collect();
     }
+    hits_by_triangle(scene, camera, dirs, &camera_from_model)
+}
+
+/// [`pixel_hits`] triangle by triangle, whatever the triangles' size.
+fn hits_by_triangle(
+    scene: &Scene,
+    camera: &Pinhole,
+    dirs: &[Vec3],
+    camera_from_model: &Matrix3<f64>,
+) -> Vec<Option<Hit>> {
+    let (w, h) = camera.size;
+    let (near, far) = camera.clip_m;
+    let frustum = camera.frustum();
     let mut best: Vec<Option<Hit>> = vec![None; w * h];
     for triangle in scene.bvh().leaves(|node| camera.may_see(&frustum, node)) {
         let corners = scene.corners(triangle);
@@ -159,7 +170,7 @@ pub fn pixel_hits(scene: &Scene, camera: &Pinhole, dirs: &[Vec3]) -> Vec<Option<
         if towards < -BACK_FACE_SLACK_M {
             continue;
         }
-        let (rows, cols) = camera.pixel_box(&camera_from_model, corners);
+        let (rows, cols) = camera.pixel_box(camera_from_model, corners);
         let test = FromOrigin::new(corners, &camera.origin);
         for row in rows[0]..rows[1] {
             for col in cols[0]..cols[1] {
@@ -220,7 +231,18 @@ mod tests {
                         rotation * Vec3::new(x, y, -1.0)
                     })
                     .collect();
-                let fast = pixel_hits(&scene, &camera, &dirs);
+                // Triangle by triangle even where the mesh is finer than the pixels (the
+                // far camera), where pixel_hits itself would cast per ray.
+                let inverse = rotation.inverse().to_rotation_matrix().into_inner();
+                let fast = hits_by_triangle(&scene, &camera, &dirs, &inverse);
+                let dispatched = pixel_hits(&scene, &camera, &dirs);
+                assert_eq!(
+                    fast.iter().map(|h| h.map(|h| h.t)).collect::<Vec<_>>(),
+                    dispatched
+                        .iter()
+                        .map(|h| h.map(|h| h.t))
+                        .collect::<Vec<_>>()
+                );
                 for (i, hit) in fast.iter().enumerate() {
                     let slow = scene.cast(&camera.origin, &dirs[i], 0.005, 100.0);
                     assert_eq!(

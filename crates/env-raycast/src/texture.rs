@@ -122,7 +122,7 @@ pub fn fast_log2(x: f64) -> f64 {
     } else {
         x.log2().floor() as i32
     };
-    f64::from(e) - 1.0 + x / 2f64.powi(e)
+    f64::from(e) - 1.0 + x / f64::from(e).exp2()
 }
 
 #[cfg(test)]

@@ -14,8 +14,8 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use cmp_messages::geometry::from_euler_xyz_deg;
-use cmp_messages::{Action, State};
-use environment::{AgentKind, Environment, Observation};
+use cmp_messages::{Action, AgentState, State};
+use environment::{AgentKind, CameraImage, Environment, ObjectPlacement, Observation};
 use goal_state_generator::{GoalStateGenerator, Proposal};
 use learning_module::episode::EpisodeLms;
 use learning_module::{LearningModule, ModelStore};
@@ -34,12 +34,60 @@ use crate::episode::{
 };
 use crate::results::{mean, median, EpisodeResult, TraceStep};
 
+/// An environment whose calls are timed: `ms` adds up their wall time.
+struct TimedEnv<'a, E> {
+    env: &'a mut E,
+    ms: f64,
+}
+
+impl<E: Environment> TimedEnv<'_, E> {
+    fn timed<T>(&mut self, call: impl FnOnce(&mut E) -> T) -> T {
+        let t = Instant::now();
+        let out = call(self.env);
+        self.ms += t.elapsed().as_secs_f64() * 1e3;
+        out
+    }
+}
+
+impl<E: Environment> Environment for TimedEnv<'_, E> {
+    type Error = E::Error;
+
+    fn object_names(&self) -> Vec<String> {
+        self.env.object_names()
+    }
+
+    fn reset(&mut self, placement: &ObjectPlacement) -> Result<Observation, E::Error> {
+        self.timed(|env| env.reset(placement))
+    }
+
+    fn step(&mut self, actions: &[Action]) -> Result<Observation, E::Error> {
+        self.timed(|env| env.step(actions))
+    }
+
+    fn step_rendering(
+        &mut self,
+        actions: &[Action],
+        sensors: &[&str],
+    ) -> Result<Observation, E::Error> {
+        self.timed(|env| env.step_rendering(actions, sensors))
+    }
+
+    fn render_sensor(&mut self, sensor_id: &str) -> Result<CameraImage, E::Error> {
+        self.timed(|env| env.render_sensor(sensor_id))
+    }
+
+    fn agent_state(&self) -> AgentState {
+        self.env.agent_state()
+    }
+}
+
 /// The per-episode measurements.
 #[derive(Default)]
 struct Tally {
     lm_ms: Vec<f64>,
     sm_ms: Vec<f64>,
     render_ms: Vec<f64>,
+    policy_ms: Vec<f64>,
     hypotheses: Vec<f64>,
     env_steps: usize,
     jumps: usize,
@@ -249,8 +297,12 @@ impl<'a> Episode<'a> {
         percepts: &[Percept],
         processed: &[usize],
     ) -> Result<(), EpisodeError> {
+        // The environment's time (every render and move of this step) and the rest: the
+        // motor policy's and the goal-state generators' time.
+        let t = Instant::now();
+        let mut env = TimedEnv { env, ms: 0.0 };
         if self.policy.proposes() {
-            let finder = view_finder(env, &mut self.obs)?;
+            let finder = view_finder(&mut env, &mut self.obs)?;
             self.policy.propose(finder, &mut self.rng);
         }
         let best = if self.eval.hypothesis_testing {
@@ -258,12 +310,13 @@ impl<'a> Episode<'a> {
         } else {
             None
         };
-        let t = Instant::now();
         match best.as_ref().and_then(|p| jump_actions(AGENT, &p.goal)) {
-            Some(jump) => self.jump(env, &jump)?,
-            None => self.policy_step(env, &states[0], &percepts[0])?,
+            Some(jump) => self.jump(&mut env, &jump)?,
+            None => self.policy_step(&mut env, &states[0], &percepts[0])?,
         }
-        self.tally.render_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        let total_ms = t.elapsed().as_secs_f64() * 1e3;
+        self.tally.render_ms.push(env.ms);
+        self.tally.policy_ms.push((total_ms - env.ms).max(0.0));
         self.tally.env_steps += 1;
         Ok(())
     }
@@ -389,6 +442,7 @@ fn finish(
         lm_step_ms_mean: mean(&tally.lm_ms).unwrap_or(0.0),
         render_step_ms_median: median(&tally.render_ms).unwrap_or(0.0),
         sm_step_ms_median: median(&tally.sm_ms).unwrap_or(0.0),
+        policy_step_ms_median: median(&tally.policy_ms).unwrap_or(0.0),
         trace_objects: if spec.traced { object_ids } else { Vec::new() },
         trace: tally.trace,
     };

@@ -66,7 +66,7 @@ pub enum ReportError {
 }
 
 /// The columns of [`markdown_table`], in order.
-const TABLE_COLUMNS: [&str; 15] = [
+const TABLE_COLUMNS: [&str; 17] = [
     "Experiment",
     "% Correct",
     "% Used MLH",
@@ -81,6 +81,8 @@ const TABLE_COLUMNS: [&str; 15] = [
     "Episodes",
     "LM step (ms)",
     "Render step (ms)",
+    "SM step (ms)",
+    "Policy step (ms)",
     "Peak RSS (MiB)",
 ];
 
@@ -115,7 +117,7 @@ pub fn markdown_table(summaries: &[ExperimentSummary]) -> String {
 }
 
 /// The cells of one table row, in [`TABLE_COLUMNS`] order.
-fn table_row(summary: &ExperimentSummary) -> [String; 15] {
+fn table_row(summary: &ExperimentSummary) -> [String; 17] {
     let rotation = |deg: Option<f64>| deg.map_or_else(|| "n/a".to_owned(), |d| format!("{d:.2}"));
     [
         summary.experiment.replace('|', "\\|"),
@@ -137,6 +139,8 @@ fn table_row(summary: &ExperimentSummary) -> [String; 15] {
         summary.episodes.to_string(),
         format!("{:.2}", summary.lm_step_ms_median),
         format!("{:.2}", summary.render_step_ms_median),
+        format!("{:.2}", summary.sm_step_ms_median),
+        format!("{:.2}", summary.policy_step_ms_median),
         summary
             .peak_rss_mib
             .map_or_else(|| "n/a".to_owned(), |m| format!("{m:.0}")),
@@ -209,6 +213,7 @@ pub(crate) mod tests {
             lm_step_ms_mean: 13.0,
             render_step_ms_median: 3.0,
             sm_step_ms_median: 0.5,
+            policy_step_ms_median: 0.25,
             trace_objects: Vec::new(),
             trace: Vec::new(),
         }
@@ -256,6 +261,8 @@ pub(crate) mod tests {
             episode_secs_mean: 5.126,
             lm_step_ms_median: 12.3456,
             render_step_ms_median: 2.5,
+            sm_step_ms_median: 0.75,
+            policy_step_ms_median: 0.5,
             options: "agent=dist, noise=none".to_owned(),
             machine: "test CPU, 2 logical CPUs".to_owned(),
             commit: "0123456789ab".to_owned(),
@@ -284,18 +291,18 @@ pub(crate) mod tests {
             "| Experiment | % Correct | % Used MLH | Match Steps (mean) | Match Steps (median) \
              | LM Steps (mean) | LM Steps (median) | Rot. Err mean (deg) | Rot. Err median (deg) \
              | Run Time (min) | Ep. Time (s) | Episodes | LM step (ms) | Render step (ms) \
-             | Peak RSS (MiB) |"
+             | SM step (ms) | Policy step (ms) | Peak RSS (MiB) |"
         );
-        assert_eq!(lines[1], format!("|{}", "---|".repeat(15)));
+        assert_eq!(lines[1], format!("|{}", "---|".repeat(17)));
         assert_eq!(
             lines[2],
             "| base_config_10distinctobj_dist_agent | 98.57 | 2.14 | 31.2 | 29 | 25.5 | 24 | 11.29 \
-             | 10.29 | 12.6 | 5.13 | 140 | 12.35 | 2.50 | n/a |"
+             | 10.29 | 12.6 | 5.13 | 140 | 12.35 | 2.50 | 0.75 | 0.50 | n/a |"
         );
         assert_eq!(
             lines[3],
             "| randrot_noise_10simobj_surf_agent | 100.00 | 2.14 | 31.2 | 29 | 25.5 | 24 | n/a | n/a \
-             | 12.6 | 5.13 | 140 | 12.35 | 2.50 | 812 |"
+             | 12.6 | 5.13 | 140 | 12.35 | 2.50 | 0.75 | 0.50 | 812 |"
         );
         let table_rows = lines.iter().filter(|l| l.starts_with('|')).count();
         assert_eq!(table_rows, 2 + 2);

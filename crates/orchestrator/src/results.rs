@@ -66,10 +66,16 @@ pub struct EpisodeResult {
     pub lm_step_ms_median: f64,
     /// Mean learning-module time per processed step, milliseconds.
     pub lm_step_ms_mean: f64,
-    /// Median render (environment step) time, milliseconds (all patches of a step).
+    /// Median environment time per step (its moves and renders, all sensors),
+    /// milliseconds.
     pub render_step_ms_median: f64,
     /// Median sensor-module time per step, milliseconds (all patches' SMs of a step).
     pub sm_step_ms_median: f64,
+    /// Median motor-policy and goal-state-generator time per step, milliseconds (the
+    /// step's time outside the environment, the SMs and the LMs). 0 in files written
+    /// before it was measured.
+    #[serde(default)]
+    pub policy_step_ms_median: f64,
     /// Object names of the evidence trace columns (empty when no trace was kept).
     #[serde(default)]
     pub trace_objects: Vec<String>,
@@ -115,6 +121,12 @@ pub struct ExperimentSummary {
     pub lm_step_ms_median: f64,
     /// Median environment step time, milliseconds.
     pub render_step_ms_median: f64,
+    /// Median sensor-module time per step, milliseconds.
+    #[serde(default)]
+    pub sm_step_ms_median: f64,
+    /// Median motor-policy and goal-state-generator time per step, milliseconds.
+    #[serde(default)]
+    pub policy_step_ms_median: f64,
     /// Options the run used (agent, policy, noise, hypothesis testing, ...).
     pub options: String,
     /// Where the figures were measured: the machine line (CPU, logical CPUs,
@@ -175,6 +187,8 @@ impl ExperimentSummary {
         let secs: Vec<f64> = episodes.iter().map(|e| e.episode_secs).collect();
         let lm: Vec<f64> = episodes.iter().map(|e| e.lm_step_ms_median).collect();
         let render: Vec<f64> = episodes.iter().map(|e| e.render_step_ms_median).collect();
+        let sm: Vec<f64> = episodes.iter().map(|e| e.sm_step_ms_median).collect();
+        let policy: Vec<f64> = (episodes.iter()).map(|e| e.policy_step_ms_median).collect();
         Self {
             experiment: experiment.to_owned(),
             episodes: n,
@@ -194,6 +208,8 @@ impl ExperimentSummary {
             episode_secs_mean: mean(&secs).unwrap_or(0.0),
             lm_step_ms_median: median(&lm).unwrap_or(0.0),
             render_step_ms_median: median(&render).unwrap_or(0.0),
+            sm_step_ms_median: median(&sm).unwrap_or(0.0),
+            policy_step_ms_median: median(&policy).unwrap_or(0.0),
             options: options.to_owned(),
             machine: String::new(),
             commit: String::new(),

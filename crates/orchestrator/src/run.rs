@@ -429,6 +429,7 @@ pub fn run_single_episode(
     episode: usize,
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<EpisodeResult, RunError> {
+    paths.check_backends(config)?;
     let trained = train(config, paths, progress)?;
     let eval = &config.evaluation[condition];
     let env_config = eval_env_config(config, eval.agent, paths)?;

@@ -289,6 +289,7 @@ pub fn train(
     paths: &RunPaths,
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<Trained, RunError> {
+    paths.check_backends(config)?;
     let setup = Setup::of(config, paths)?;
     let path = setup.model_files[0].clone();
     let record = paths.record.is_some();
@@ -353,6 +354,7 @@ pub fn train_shard(
     shard: Shard,
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<f64, RunError> {
+    paths.check_backends(config)?;
     let setup = Setup::of(config, paths)?;
     if setup.model_files_exist() {
         progress(Progress::ModelsCached {

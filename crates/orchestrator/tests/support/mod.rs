@@ -36,6 +36,7 @@ pub fn assert_timings_fit_the_episode(r: &EpisodeResult) {
     let parts = [
         ("render", r.render_step_ms_median, r.env_steps),
         ("sensor module", r.sm_step_ms_median, r.env_steps),
+        ("policy", r.policy_step_ms_median, r.env_steps),
         ("learning module", r.lm_step_ms_median, r.matching_steps),
     ];
     for (name, median_ms, steps) in parts {
