@@ -148,7 +148,10 @@ pub struct EnvConfig {
     pub cache_dir: PathBuf,
     /// Side of the square PNG textures made from YCB textures.
     pub texture_size: u32,
-    /// How many compiled scenes (one per object) to keep loaded.
+    /// How many compiled scenes (one per object) to keep loaded. Default 1: training
+    /// and evaluation visit the objects one after another on each worker, and a MuJoCo
+    /// scene holds tens of MiB (its model and GL context): with 8, the 77-object distant
+    /// evaluation peaked at 1972 MiB against 687 with 1, in the same time.
     pub scene_cache_size: usize,
     /// Edge (m) of the grid cells by which object meshes are split into chunks for
     /// frustum culling (default [`DEFAULT_RENDER_CHUNK_M`]), or `None` to render each
@@ -188,7 +191,7 @@ impl EnvConfig {
             objects,
             cache_dir: cache_dir.into(),
             texture_size: 1024,
-            scene_cache_size: 8,
+            scene_cache_size: 1,
             render_chunk_m: default_render_chunk_m(),
         }
     }
