@@ -95,20 +95,33 @@ impl Pinhole {
     /// The mesh's triangles per pixel of its bounding box's projection (not clipped to
     /// the image), or 0 when the box reaches before the near plane.
     fn triangles_per_pixel(&self, scene: &Scene, camera_from_model: &Matrix3<f64>) -> f64 {
-        let aabb = scene.bvh().root_aabb();
+        let corners = scene.bvh().root_aabb().vertices().map(|p| p.coords);
+        match self.projected_box(camera_from_model, &corners) {
+            Some(([c0, c1], [r0, r1])) => {
+                f64::from(scene.bvh().leaf_count()) / ((c1 - c0) * (r1 - r0)).max(1.0)
+            }
+            None => 0.0,
+        }
+    }
+
+    /// The bounding box (columns, rows; not clipped to the image) of the projections
+    /// of model-frame `points`, or `None` when one lies before the near plane.
+    fn projected_box(
+        &self,
+        camera_from_model: &Matrix3<f64>,
+        points: &[Vec3],
+    ) -> Option<([f64; 2], [f64; 2])> {
         let mut cols = [f64::INFINITY, f64::NEG_INFINITY];
         let mut rows = cols;
-        for corner in aabb.vertices() {
-            let c = camera_from_model * (corner.coords - self.origin);
-            let (col, row, depth) = self.project(&c);
+        for p in points {
+            let (col, row, depth) = self.project(&(camera_from_model * (p - self.origin)));
             if depth < self.clip_m.0 {
-                return 0.0;
+                return None;
             }
             cols = [cols[0].min(col), cols[1].max(col)];
             rows = [rows[0].min(row), rows[1].max(row)];
         }
-        let area = (cols[1] - cols[0]) * (rows[1] - rows[0]);
-        f64::from(scene.bvh().leaf_count()) / area.max(1.0)
+        Some((cols, rows))
     }
 
     /// The pixel rectangle (rows, cols; end exclusive) that triangle `corners`' rays
@@ -120,17 +133,10 @@ impl Pinhole {
         corners: &[Vec3; 3],
     ) -> ([usize; 2], [usize; 2]) {
         let (w, h) = self.size;
-        let mut cols = [f64::INFINITY, f64::NEG_INFINITY];
-        let mut rows = cols;
-        for p in corners {
-            let (col, row, depth) = self.project(&(camera_from_model * (p - self.origin)));
-            if depth < self.clip_m.0 {
-                return ([0, h], [0, w]);
-            }
-            cols = [cols[0].min(col), cols[1].max(col)];
-            rows = [rows[0].min(row), rows[1].max(row)];
+        match self.projected_box(camera_from_model, corners) {
+            Some((cols, rows)) => (Self::span(rows, h), Self::span(cols, w)),
+            None => ([0, h], [0, w]),
         }
-        (Self::span(rows, h), Self::span(cols, w))
     }
 }
 
