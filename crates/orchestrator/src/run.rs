@@ -467,11 +467,14 @@ mod tests {
     use environment::AgentKind;
     use std::path::PathBuf;
 
+    /// The smallest distant-agent config the key tests vary.
+    const DISTANT_CONFIG: &str = "name = \"t\"\n[objects]\nsource = \"builtin\"\n[training]\n\
+                                  agent = \"distant\"\n[[evaluation]]\nagent = \"distant\"\n\
+                                  rotations = \"evaluation_5\"\n";
+
     #[test]
     fn saccade_settings_do_not_change_the_model_key() {
-        let text = "name = \"t\"\n[objects]\nsource = \"builtin\"\n[training]\n\
-                    agent = \"distant\"\n[[evaluation]]\nagent = \"distant\"\n\
-                    rotations = \"evaluation_5\"\n";
+        let text = DISTANT_CONFIG;
         let path = Path::new("configs/t.toml");
         let plain = ExperimentConfig::parse(text, path).unwrap();
         let saccades = ExperimentConfig::parse(
@@ -517,9 +520,7 @@ mod tests {
     /// are never reused), and a MuJoCo config's key and record are as they were.
     #[test]
     fn the_backend_is_in_the_model_key_and_mujoco_keys_are_unchanged() {
-        let text = "name = \"t\"\n[objects]\nsource = \"builtin\"\n[training]\n\
-                    agent = \"distant\"\n[[evaluation]]\nagent = \"distant\"\n\
-                    rotations = \"evaluation_5\"\n";
+        let text = DISTANT_CONFIG;
         let path = Path::new("configs/t.toml");
         let plain = ExperimentConfig::parse(text, path).unwrap();
         let mujoco = ExperimentConfig::parse(
