@@ -203,6 +203,43 @@ pub const TRAINING_ROTATIONS_EULER_XYZ_DEG: [[f64; 3]; 14] = [
     [325.0, 225.0, 0.0],
 ];
 
+/// The paper's few-shot training rotations (`TRAIN_ROTATIONS_32`, ALGORITHM.md 8.1): the
+/// 14 of [`TRAINING_ROTATIONS_EULER_XYZ_DEG`] in order, then 18 more. Epoch `e` of the
+/// few-shot pretraining shows every object at rotation `e`.
+pub const TRAINING_ROTATIONS_32_EULER_XYZ_DEG: [[f64; 3]; 32] = {
+    let mut all = [[0.0; 3]; 32];
+    let mut i = 0;
+    while i < 14 {
+        all[i] = TRAINING_ROTATIONS_EULER_XYZ_DEG[i];
+        i += 1;
+    }
+    let more: [[f64; 3]; 18] = [
+        [305.0, 143.0, 316.0],
+        [63.0, 302.0, 307.0],
+        [286.0, 207.0, 136.0],
+        [164.0, 2.0, 181.0],
+        [276.0, 68.0, 121.0],
+        [114.0, 88.0, 272.0],
+        [152.0, 206.0, 301.0],
+        [242.0, 226.0, 282.0],
+        [235.0, 321.0, 32.0],
+        [33.0, 243.0, 166.0],
+        [65.0, 298.0, 9.0],
+        [185.0, 14.0, 224.0],
+        [259.0, 249.0, 53.0],
+        [113.0, 8.0, 73.0],
+        [20.0, 158.0, 74.0],
+        [289.0, 327.0, 94.0],
+        [148.0, 181.0, 282.0],
+        [240.0, 143.0, 10.0],
+    ];
+    while i < 32 {
+        all[i] = more[i - 14];
+        i += 1;
+    }
+    all
+};
+
 /// The paper's 5 novel evaluation rotations (`RANDOM_ROTATIONS_5`, ALGORITHM.md 8.1).
 pub const EVALUATION_ROTATIONS_5_EULER_XYZ_DEG: [[f64; 3]; 5] = [
     [19.0, 339.0, 301.0],
@@ -477,6 +514,11 @@ mod tests {
         assert_eq!(TRAINING_ROTATIONS_EULER_XYZ_DEG.len(), 14);
         assert_eq!(TRAINING_ROTATIONS_EULER_XYZ_DEG[6], [35.0, 45.0, 0.0]);
         assert_eq!(EVALUATION_ROTATIONS_5_EULER_XYZ_DEG.len(), 5);
+        let all = TRAINING_ROTATIONS_32_EULER_XYZ_DEG;
+        assert_eq!(all[..14], TRAINING_ROTATIONS_EULER_XYZ_DEG);
+        assert_eq!(all[14], [305.0, 143.0, 316.0]);
+        assert_eq!(all[22], [235.0, 321.0, 32.0]);
+        assert_eq!(all[31], [240.0, 143.0, 10.0]);
     }
 
     #[test]

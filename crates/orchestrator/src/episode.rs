@@ -329,16 +329,22 @@ impl Exploration<'_> {
 /// Learns the training episodes of `object`, sorted by epoch, into fresh stores holding
 /// only it, one per patch (ALGORITHM.md 3.2: with several patches every LM learns from its
 /// own patch; the locations are all in B, so the models share one frame); also returns
-/// the recorded episodes, in the same order.
+/// the recorded episodes, in the same order, and a copy of the stores after each epoch
+/// count of `after` (the checkpoints of a few-shot training, ALGORITHM.md 8.8).
 pub fn learn_episodes(
     object: &str,
     mut episodes: Vec<TrainingEpisode>,
-) -> (Vec<ModelStore>, Vec<RecordedEpisode>) {
+    after: &[usize],
+) -> (Vec<ModelStore>, Vec<RecordedEpisode>, Vec<Vec<ModelStore>>) {
     episodes.sort_by_key(|e| e.epoch);
     let lms = episodes.first().map_or(0, |e| e.learners.len());
     let mut stores: Vec<ModelStore> = (0..lms).map(|_| ModelStore::new()).collect();
     let mut recorded = Vec::new();
-    for mut episode in episodes {
+    let mut snapshots = Vec::new();
+    for (learned, mut episode) in episodes.into_iter().enumerate() {
+        if after.contains(&learned) {
+            snapshots.push(stores.clone());
+        }
         let body_from_model = from_euler_xyz_deg(episode.rotation_deg);
         let mut added = 0;
         for (learner, store) in episode.learners.iter_mut().zip(&mut stores) {
@@ -359,7 +365,7 @@ pub fn learn_episodes(
         );
         recorded.extend(episode.recorded);
     }
-    (stores, recorded)
+    (stores, recorded, snapshots)
 }
 
 /// The decision of `policy` on a step that sensed `state` and `percept` on the first

@@ -111,17 +111,17 @@ pub fn merge_experiment(experiment: &str, paths: &RunPaths) -> Result<Experiment
         })
         .collect::<Result<Vec<_>, _>>()?;
     let times = read_times(out_dir, experiment, &shards);
-    let mut setups: Vec<Vec<String>> = Vec::new();
+    let mut setups: Vec<crate::config::TrainingSetup> = Vec::new();
     let (mut summaries, mut all) = (Vec::new(), Vec::new());
     for (index, episodes) in per_condition.into_iter().enumerate() {
         let condition = config.for_condition(index);
-        let ids = condition.training_patch_ids();
+        let ids = condition.training_setup();
         // A condition's training is the first of its setup (the later ones share it).
         let training: Vec<[f64; 2]> = if setups.contains(&ids) {
             Vec::new()
         } else {
             crate::training::assemble_models(&condition, paths)?;
-            let key = crate::shard::setup_key(&ids);
+            let key = ids.key();
             setups.push(ids);
             times
                 .iter()

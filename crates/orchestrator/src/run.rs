@@ -11,7 +11,7 @@ use environment::config::EnvConfig;
 use learning_module::ModelStore;
 use rayon::prelude::*;
 
-use crate::config::ExperimentConfig;
+use crate::config::{ExperimentConfig, TrainingSetup};
 use crate::episode::EpisodeSpec;
 use crate::results::{EpisodeResult, ExperimentSummary};
 use crate::results_folder::{
@@ -135,11 +135,11 @@ pub fn run_experiment_in(
     };
     let (mut summaries, mut all) = (Vec::new(), Vec::new());
     // Conditions with the same training setup share one training (and its models).
-    let mut trainings: Vec<(Vec<String>, Trained)> = Vec::new();
+    let mut trainings: Vec<(TrainingSetup, Trained)> = Vec::new();
     for index in 0..config.evaluation.len() {
         let condition_started = Instant::now();
         let condition_config = config.for_condition(index);
-        let ids = condition_config.training_patch_ids();
+        let ids = condition_config.training_setup();
         let (slot, train_secs) = match trainings.iter().position(|(k, _)| *k == ids) {
             Some(slot) => (slot, 0.0),
             None => {
@@ -204,10 +204,10 @@ fn train_only(
     shard: Option<Shard>,
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<(), RunError> {
-    let mut setups: Vec<Vec<String>> = Vec::new();
+    let mut setups: Vec<TrainingSetup> = Vec::new();
     for index in 0..config.evaluation.len() {
         let condition_config = config.for_condition(index);
-        let ids = condition_config.training_patch_ids();
+        let ids = condition_config.training_setup();
         if setups.contains(&ids) {
             continue;
         }
@@ -231,7 +231,7 @@ fn shard_training(
     let secs = train_shard(config, paths, shard, progress)?;
     if secs > 0.0 {
         update_shard_times(&paths.out_dir, &config.name, shard, |times| {
-            let key = crate::shard::setup_key(&config.training_patch_ids());
+            let key = config.training_setup().key();
             times
                 .training
                 .insert(key, [start, crate::shard::unix_now()]);

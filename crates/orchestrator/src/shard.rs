@@ -197,17 +197,12 @@ fn parse_record_name(file: &str) -> Option<(&str, Shard)> {
 /// run and training times. A resumed stage records its last run only.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct ShardTimes {
-    /// Each training setup's training (by [`setup_key`]): start and end.
+    /// Each training setup's training (by [`crate::config::TrainingSetup::key`]): start and end.
     #[serde(default)]
     pub training: std::collections::BTreeMap<String, [f64; 2]>,
     /// Each evaluated condition (by name): start and end.
     #[serde(default)]
     pub conditions: std::collections::BTreeMap<String, [f64; 2]>,
-}
-
-/// The name of a training setup in [`ShardTimes`]: its LMs' patch ids.
-pub fn setup_key(patch_ids: &[String]) -> String {
-    patch_ids.join(",")
 }
 
 /// Seconds since the Unix epoch.

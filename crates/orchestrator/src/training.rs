@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 use sha2::{Digest, Sha256};
 
-use crate::config::{resolve_rotations, ExperimentConfig, ObjectSourceKind};
+use crate::config::{ExperimentConfig, ObjectSourceKind};
 use crate::episode::{learn_episodes, training_episode, training_sm_config, RecordedEpisode};
 pub use crate::setup::checkpoint_dir;
 use crate::setup::{
@@ -103,12 +103,19 @@ pub fn model_path(
         salience: Default::default(),
         ..config.motor.clone()
     };
+    // The checkpoints change no model of this setup; the epochs are part of the key only
+    // when they leave rotations out.
+    let training = crate::config::TrainingConfig {
+        epochs: config.training_epochs_below_all(),
+        checkpoints: Vec::new(),
+        ..config.training.clone()
+    };
     let key = TrainingKey {
         format: 2,
         source: config.objects.source,
         objects,
         data,
-        training: &config.training,
+        training: &training,
         motor: &motor,
         sm: training_sm_config(config.training.agent),
         sensors: env_config
@@ -207,11 +214,16 @@ fn check_objects(store: &ModelStore, objects: &[String], path: &Path) -> Result<
 struct Setup {
     env_config: EnvConfig,
     objects: Vec<String>,
+    /// The rotations trained, in epoch order.
+    rotations: Vec<[f64; 3]>,
     /// One per LM that learns.
     model_files: Vec<PathBuf>,
     checkpoint_dir: PathBuf,
     /// Per object (in order), its checkpoint files.
     checkpoints: Vec<Vec<PathBuf>>,
+    /// The setups of `[training] checkpoints`: this one after fewer epochs, written by
+    /// this one's training (ascending epochs).
+    earlier: Vec<Setup>,
 }
 
 impl Setup {
@@ -219,22 +231,57 @@ impl Setup {
         let env_config = training_env_config(config, paths)?;
         let objects = objects(config, &env_config)?;
         let data = object_digests(&env_config, &objects)?;
-        let model_files = model_paths(config, &objects, &data, &env_config, &paths.models_dir);
+        Self::with(config, paths, env_config, objects, &data)
+    }
+
+    fn with(
+        config: &ExperimentConfig,
+        paths: &RunPaths,
+        env_config: EnvConfig,
+        objects: Vec<String>,
+        data: &[String],
+    ) -> Result<Self, RunError> {
+        let model_files = model_paths(config, &objects, data, &env_config, &paths.models_dir);
+        let rotations = config
+            .training_rotations()
+            .map_err(|m| file_err(&model_files[0], m))?;
         let checkpoint_dir = checkpoint_dir(&model_files[0]);
         let checkpoints = (objects.iter().enumerate())
             .map(|(i, o)| object_checkpoints(&checkpoint_dir, i, o, model_files.len()))
             .collect();
+        let earlier = match config.training.epochs {
+            Some(_) => Vec::new(),
+            None => (config.training.checkpoints.iter())
+                .filter(|&&e| e < rotations.len())
+                .map(|&e| {
+                    let mut fewer = config.clone();
+                    fewer.training.epochs = Some(e);
+                    fewer.training.checkpoints.clear();
+                    Self::with(&fewer, paths, env_config.clone(), objects.clone(), data)
+                })
+                .collect::<Result<_, _>>()?,
+        };
         Ok(Self {
             env_config,
             objects,
+            rotations,
             model_files,
             checkpoint_dir,
             checkpoints,
+            earlier,
         })
     }
 
     fn model_files_exist(&self) -> bool {
         self.model_files.iter().all(|p| p.is_file())
+            && self.earlier.iter().all(Self::model_files_exist)
+    }
+
+    /// Whether object `i`'s checkpoints, this setup's and the earlier epochs', are all
+    /// there.
+    fn object_done(&self, i: usize) -> bool {
+        self.checkpoints[i].iter().all(|p| p.is_file())
+            && self.earlier.iter().all(|e| e.object_done(i))
     }
 
     /// Object `i`'s models: from its checkpoints when `resume` and they are there (and
@@ -249,18 +296,11 @@ impl Setup {
     ) -> Result<(Vec<ModelStore>, Vec<RecordedEpisode>), RunError> {
         let files = &self.checkpoints[i];
         let object = &self.objects[i];
-        if resume && files.iter().all(|p| p.is_file()) {
+        if resume && self.object_done(i) {
             if let Some(stores) = load_all(files, std::slice::from_ref(object))? {
                 return Ok((stores, Vec::new()));
             }
         }
-        let training = &config.training;
-        let rotations = resolve_rotations(
-            &training.rotations,
-            &training.rotations_euler_xyz_deg,
-            config.seed,
-        )
-        .map_err(|m| file_err(&self.model_files[0], m))?;
         let object = ObjectTraining {
             backend: paths.training_backend(),
             config,
@@ -269,17 +309,38 @@ impl Setup {
             index: i,
             record: paths.record.is_some(),
         };
-        let trained = object.train(&rotations, files)?;
+        let earlier: Vec<(usize, &[PathBuf])> = (self.earlier.iter())
+            .map(|e| (e.rotations.len(), e.checkpoints[i].as_slice()))
+            .collect();
+        let trained = object.train(&self.rotations, files, &earlier)?;
         progress(Progress::ObjectTrained);
         Ok(trained)
     }
 
     /// The objects whose checkpoints are not all there.
     fn unfinished(&self) -> Vec<&str> {
-        (self.objects.iter().zip(&self.checkpoints))
-            .filter(|(_, files)| !files.iter().all(|p| p.is_file()))
-            .map(|(o, _)| o.as_str())
+        (0..self.objects.len())
+            .filter(|&i| !self.object_done(i))
+            .map(|i| self.objects[i].as_str())
             .collect()
+    }
+
+    /// Creates the folders of this setup's checkpoints and the earlier epochs'.
+    fn create_checkpoint_dirs(&self) -> Result<(), RunError> {
+        let dir = &self.checkpoint_dir;
+        std::fs::create_dir_all(dir).map_err(|e| file_err(dir, e))?;
+        self.earlier.iter().try_for_each(Self::create_checkpoint_dirs)
+    }
+
+    /// Writes the model files of the earlier epochs from their objects' checkpoints.
+    fn save_earlier(&self, paths: &RunPaths) -> Result<(), RunError> {
+        for earlier in &self.earlier {
+            if !earlier.model_files_exist() {
+                let stores = from_checkpoints(earlier)?;
+                save_models(earlier, &stores, paths)?;
+            }
+        }
+        Ok(())
     }
 }
 
@@ -293,6 +354,19 @@ pub fn train(
     let setup = Setup::of(config, paths)?;
     let path = setup.model_files[0].clone();
     let record = paths.record.is_some();
+    // A checkpoint of `[training] checkpoints` is written by the full training.
+    if let (Some(epochs), false) = (config.training.epochs, setup.model_files_exist() || record) {
+        if config.training.checkpoints.contains(&epochs) {
+            let mut full = config.clone();
+            full.training.epochs = None;
+            let trained = train(&full, paths, progress)?;
+            let loaded = load_trained(config, paths, &|_| {})?;
+            return Ok(Trained {
+                secs: trained.secs,
+                ..loaded
+            });
+        }
+    }
     if setup.model_files_exist() && !record {
         // None: a damaged file was moved aside, so train again.
         if let Some(stores) = load_all(&setup.model_files, &setup.objects)? {
@@ -317,14 +391,14 @@ pub fn train(
             setup.objects.len() - setup.unfinished().len()
         },
     });
-    let checkpoint_dir = &setup.checkpoint_dir;
-    std::fs::create_dir_all(checkpoint_dir).map_err(|e| file_err(checkpoint_dir, e))?;
+    setup.create_checkpoint_dirs()?;
     let started = Instant::now();
     let per_object: Vec<(Vec<ModelStore>, Vec<RecordedEpisode>)> = (0..setup.objects.len())
         .into_par_iter()
         .map(|i| setup.object_models(config, paths, i, !record, progress))
         .collect::<Result<_, RunError>>()?;
     let (stores, recorded) = merge(per_object, setup.model_files.len());
+    setup.save_earlier(paths)?;
     save_models(&setup, &stores, paths)?;
     Ok(Trained {
         stores: stores.into_iter().map(Arc::new).collect(),
@@ -356,6 +430,13 @@ pub fn train_shard(
 ) -> Result<f64, RunError> {
     paths.check_backends(config)?;
     let setup = Setup::of(config, paths)?;
+    if let (Some(epochs), false) = (config.training.epochs, setup.model_files_exist()) {
+        if config.training.checkpoints.contains(&epochs) {
+            let mut full = config.clone();
+            full.training.epochs = None;
+            return train_shard(&full, paths, shard, progress);
+        }
+    }
     if setup.model_files_exist() {
         progress(Progress::ModelsCached {
             path: setup.model_files[0].clone(),
@@ -364,6 +445,7 @@ pub fn train_shard(
     }
     // Shared with the other shards; no unsharded training of this setup meanwhile.
     let _model = crate::lock::lock_model_shared(&setup.model_files[0])?;
+    setup.create_checkpoint_dirs()?;
     let mine: Vec<usize> = (0..setup.objects.len())
         .filter(|&i| shard.holds(i))
         .collect();
@@ -476,6 +558,7 @@ pub fn assemble_models(config: &ExperimentConfig, paths: &RunPaths) -> Result<Pa
     // Refused while a training shard still writes checkpoints.
     let _model = crate::lock::lock_model(&path)?;
     let stores = from_checkpoints(&setup)?;
+    setup.save_earlier(paths)?;
     save_models(&setup, &stores, paths)?;
     Ok(path)
 }
@@ -511,10 +594,13 @@ impl ObjectTraining<'_> {
     /// models in `files` (one per LM). The episodes of one object run in parallel too
     /// (they do not depend on each other), so no worker idles while the last objects
     /// finish; they are learned in epoch order.
+    /// `earlier`: (epochs, files) of the checkpoints after fewer epochs, written from the
+    /// models learned from the first episodes.
     fn train(
         &self,
         rotations: &[[f64; 3]],
         files: &[PathBuf],
+        earlier: &[(usize, &[PathBuf])],
     ) -> Result<(Vec<ModelStore>, Vec<RecordedEpisode>), RunError> {
         let object = self.object;
         let episodes = rotations
@@ -532,11 +618,17 @@ impl ObjectTraining<'_> {
                 })
             })
             .collect::<Result<Vec<_>, RunError>>()?;
-        let trained = learn_episodes(object, episodes);
-        for (store, file) in trained.0.iter().zip(files) {
+        let after: Vec<usize> = earlier.iter().map(|(e, _)| *e).collect();
+        let (stores, recorded, snapshots) = learn_episodes(object, episodes, &after);
+        for (snapshot, (_, files)) in snapshots.iter().zip(earlier) {
+            for (store, file) in snapshot.iter().zip(*files) {
+                store.save(file)?;
+            }
+        }
+        for (store, file) in stores.iter().zip(files) {
             store.save(file)?;
         }
-        Ok(trained)
+        Ok((stores, recorded))
     }
 }
 

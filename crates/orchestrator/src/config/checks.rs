@@ -213,12 +213,13 @@ impl ExperimentConfig {
 
     /// Training rotations, step counts and the learner.
     fn check_training(&self, invalid: Invalid) -> Result<(), ConfigError> {
-        resolve_rotations(
+        let rotations = resolve_rotations(
             &self.training.rotations,
             &self.training.rotations_euler_xyz_deg,
             self.seed,
         )
         .map_err(|m| invalid("training", 0, "rotations", m))?;
+        self.check_epochs(rotations.len(), invalid)?;
         if self.training.num_exploratory_steps == 0 {
             return Err(invalid(
                 "training",
@@ -239,6 +240,39 @@ impl ExperimentConfig {
             .learning
             .validate()
             .map_err(|e| invalid("training.learning", 0, &e.key, e.to_string()))?;
+        Ok(())
+    }
+
+    /// `[training] epochs` and `checkpoints` within the `n` rotations (checkpoints
+    /// ascending, without `epochs`), and every condition's `checkpoint` one of them.
+    fn check_epochs(&self, n: usize, invalid: Invalid) -> Result<(), ConfigError> {
+        let training = &self.training;
+        let within = |e: usize| (1..=n).contains(&e);
+        if let Some(e) = training.epochs.filter(|&e| !within(e)) {
+            let m = format!("{e} epochs of {n} rotations: expected 1 to {n}");
+            return Err(invalid("training", 0, "epochs", m));
+        }
+        let c = &training.checkpoints;
+        if !c.is_empty() && training.epochs.is_some() {
+            let m = "checkpoints are written by a training of every rotation: leave out `epochs`";
+            return Err(invalid("training", 0, "checkpoints", m.into()));
+        }
+        if c.iter().any(|&e| !(1..n).contains(&e)) || c.windows(2).any(|w| w[0] >= w[1]) {
+            let m = format!(
+                "{c:?}: expected ascending epoch counts from 1 to {} (the {n} rotations' full training is always written)",
+                n.saturating_sub(1)
+            );
+            return Err(invalid("training", 0, "checkpoints", m));
+        }
+        for (i, eval) in self.evaluation.iter().enumerate() {
+            let Some(e) = eval.checkpoint else { continue };
+            if e != n && !c.contains(&e) {
+                let m = format!(
+                    "no checkpoint after {e} epochs: expected {n} (all rotations) or one of [training] checkpoints {c:?}"
+                );
+                return Err(invalid("evaluation", i, "checkpoint", m));
+            }
+        }
         Ok(())
     }
 

@@ -4,7 +4,8 @@
 use std::path::{Path, PathBuf};
 
 use cmp_messages::geometry::{
-    EVALUATION_ROTATIONS_5_EULER_XYZ_DEG, TRAINING_ROTATIONS_EULER_XYZ_DEG,
+    EVALUATION_ROTATIONS_5_EULER_XYZ_DEG, TRAINING_ROTATIONS_32_EULER_XYZ_DEG,
+    TRAINING_ROTATIONS_EULER_XYZ_DEG,
 };
 use environment::AgentKind;
 use goal_state_generator::GsgConfig;
@@ -198,12 +199,24 @@ pub const YCB_77: [&str; 77] = [
 pub struct TrainingConfig {
     /// `distant` (spiral scan) or `surface`.
     pub agent: AgentKind,
-    /// `training_14`, `training_first_3`, or `custom` with `rotations_euler_xyz_deg`.
+    /// `training_14`, `training_first_3`, `training_32` (the few-shot list), or
+    /// `custom` with `rotations_euler_xyz_deg`; epoch `e` shows every object at rotation
+    /// `e` of the list.
     #[serde(default = "default_training_rotations")]
     pub rotations: String,
     /// Explicit rotations for `rotations = "custom"`.
     #[serde(default)]
     pub rotations_euler_xyz_deg: Vec<[f64; 3]>,
+    /// Train on the first `epochs` rotations of the list only (default: all of them).
+    /// A condition's `checkpoint` sets it; part of the model key when set.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub epochs: Option<usize>,
+    /// Also write the models after each of these epoch counts (ascending, each below
+    /// the number of rotations): model files like any other, those of this setup with
+    /// `epochs` set, so a later run of that setup loads them. Not part of the model
+    /// key: they change no model of the full training.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub checkpoints: Vec<usize>,
     /// Stop after this many processed steps (`num_exploratory_steps`).
     #[serde(default = "default_exploratory_steps")]
     pub num_exploratory_steps: usize,
@@ -271,6 +284,11 @@ pub struct EvaluationConfig {
     /// `salience_saccades` (Monty HEAD's benchmarks, 7.4b).
     #[serde(default, skip_serializing_if = "DistantPolicy::is_default")]
     pub distant_policy: DistantPolicy,
+    /// Evaluate the models after this many training epochs (the first `checkpoint`
+    /// rotations of `[training] rotations`, one of `[training] checkpoints`) instead of
+    /// the fully trained ones (the paper's Fig. 7a).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkpoint: Option<usize>,
 }
 
 fn default_condition() -> String {
@@ -281,6 +299,26 @@ fn default_true() -> bool {
 }
 fn default_noise() -> NoiseKind {
     NoiseKind::Full
+}
+
+/// A training setup of a condition ([`ExperimentConfig::training_setup`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TrainingSetup {
+    /// The patches whose LMs learn.
+    pub patch_ids: Vec<String>,
+    /// The epochs trained, when fewer than the rotations.
+    pub epochs: Option<usize>,
+}
+
+impl TrainingSetup {
+    /// Its name in records (the shard times): the patch ids, and the epochs when set.
+    pub fn key(&self) -> String {
+        let ids = self.patch_ids.join(",");
+        match self.epochs {
+            Some(e) => format!("{ids}@{e}"),
+            None => ids,
+        }
+    }
 }
 
 /// A whole experiment.
@@ -443,6 +481,7 @@ pub fn resolve_rotations(
     match name {
         "training_14" => Ok(TRAINING_ROTATIONS_EULER_XYZ_DEG.to_vec()),
         "training_first_3" => Ok(TRAINING_ROTATIONS_EULER_XYZ_DEG[..3].to_vec()),
+        "training_32" => Ok(TRAINING_ROTATIONS_32_EULER_XYZ_DEG.to_vec()),
         "evaluation_5" => Ok(EVALUATION_ROTATIONS_5_EULER_XYZ_DEG.to_vec()),
         "custom" if !custom.is_empty() => Ok(custom.to_vec()),
         "custom" => Err("`custom` needs a non-empty rotations_euler_xyz_deg".into()),
@@ -452,7 +491,7 @@ pub fn resolve_rotations(
                 .and_then(|n| n.parse::<usize>().ok())
                 .filter(|n| *n > 0)
                 .ok_or_else(|| {
-                    format!("unknown rotation list '{other}': expected training_14, training_first_3, evaluation_5, random_N or custom")
+                    format!("unknown rotation list '{other}': expected training_14, training_first_3, training_32, evaluation_5, random_N or custom")
                 })?;
             if count > MAX_RANDOM_ROTATIONS {
                 return Err(format!(
@@ -531,7 +570,47 @@ impl ExperimentConfig {
         if let Some(count) = self.evaluation[index].patches {
             config.patches.count = count;
         }
+        if let Some(epochs) = self.evaluation[index].checkpoint {
+            config.training.epochs = Some(epochs);
+        }
+        config.training.epochs = config.training_epochs_below_all();
         config
+    }
+
+    /// The training rotations, in epoch order: the first `epochs` of the list.
+    pub fn training_rotations(&self) -> Result<Vec<[f64; 3]>, String> {
+        let training = &self.training;
+        let mut rotations = resolve_rotations(
+            &training.rotations,
+            &training.rotations_euler_xyz_deg,
+            self.seed,
+        )?;
+        if let Some(epochs) = training.epochs {
+            rotations.truncate(epochs);
+        }
+        Ok(rotations)
+    }
+
+    /// `[training] epochs` when it leaves rotations out; `None` when it asks for all of
+    /// them (so that such a training shares the full training's key and files).
+    pub(crate) fn training_epochs_below_all(&self) -> Option<usize> {
+        let epochs = self.training.epochs?;
+        let all = resolve_rotations(
+            &self.training.rotations,
+            &self.training.rotations_euler_xyz_deg,
+            self.seed,
+        )
+        .map_or(usize::MAX, |r| r.len());
+        (epochs < all).then_some(epochs)
+    }
+
+    /// What tells the training setups of conditions apart: the LMs' patches and the
+    /// epoch count. Conditions with equal setups share one training.
+    pub fn training_setup(&self) -> TrainingSetup {
+        TrainingSetup {
+            patch_ids: self.training_patch_ids(),
+            epochs: self.training.epochs,
+        }
     }
 
     /// The object names this experiment uses, given the source's available objects.
