@@ -121,6 +121,11 @@ pub struct Options {
     /// `evaluate` (on models trained before). Default: both.
     #[arg(long, value_enum)]
     pub stage: Option<StageArg>,
+    /// Continual conditions (`continual = { every = K }`) evaluate after every K-th
+    /// task (and the last) instead of the config's K: a quicker look at the curve. Use
+    /// another --out than the full run's.
+    #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
+    pub tasks: Option<u64>,
 }
 
 /// `--stage`.
@@ -159,6 +164,24 @@ pub fn backend(kind: BackendKind) -> Result<std::sync::Arc<dyn environment::Back
 
 /// `--backend` and `--train-backend` over `config`'s `[environment]`; a training
 /// backend equal to the evaluation's is left out (the same run as without it).
+/// `--tasks K`: every continual condition of `config` evaluates after every K-th task;
+/// an error when it has none.
+pub fn override_task_stride(config: &mut ExperimentConfig, every: usize) -> Result<()> {
+    let mut any = false;
+    for eval in &mut config.evaluation {
+        if let Some(continual) = &mut eval.continual {
+            continual.every = every;
+            any = true;
+        }
+    }
+    anyhow::ensure!(
+        any,
+        "--tasks {every}: experiment '{}' has no continual condition (`continual = {{ every = K }}` in an [[evaluation]] table)",
+        config.name
+    );
+    Ok(())
+}
+
 pub fn override_backends(
     config: &mut ExperimentConfig,
     backend: Option<&str>,
@@ -213,6 +236,9 @@ pub fn run(options: Options) -> Result<()> {
             options.backend.as_deref(),
             options.train_backend.as_deref(),
         )?;
+        if let Some(every) = options.tasks {
+            override_task_stride(config, every as usize)?;
+        }
     }
     let configs = options.configs.clone();
     let paths = run_paths(options, loaded.len())?;

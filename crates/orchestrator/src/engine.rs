@@ -423,6 +423,7 @@ fn finish(
         condition: eval.name.clone(),
         episode: spec.episode,
         epoch: spec.epoch,
+        task: spec.task,
         object: spec.object.clone(),
         rotation_euler_xyz_deg: spec.rotation_deg,
         terminal_state: outcome.terminal_state.as_str().to_owned(),

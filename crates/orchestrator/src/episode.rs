@@ -333,21 +333,34 @@ impl Exploration<'_> {
 /// count of `after` (the checkpoints of a few-shot training, ALGORITHM.md 8.8).
 pub fn learn_episodes(
     object: &str,
-    mut episodes: Vec<TrainingEpisode>,
+    episodes: Vec<TrainingEpisode>,
     after: &[usize],
 ) -> (Vec<ModelStore>, Vec<RecordedEpisode>, Vec<Vec<ModelStore>>) {
-    episodes.sort_by_key(|e| e.epoch);
     let lms = episodes.first().map_or(0, |e| e.learners.len());
     let mut stores: Vec<ModelStore> = (0..lms).map(|_| ModelStore::new()).collect();
+    let (recorded, snapshots) = learn_into(&mut stores, object, episodes, after);
+    (stores, recorded, snapshots)
+}
+
+/// [`learn_episodes`] into `stores` (one per patch), which may hold other objects'
+/// models: learning `object` changes only its own (continual learning, ALGORITHM.md
+/// 8.8).
+pub fn learn_into(
+    stores: &mut [ModelStore],
+    object: &str,
+    mut episodes: Vec<TrainingEpisode>,
+    after: &[usize],
+) -> (Vec<RecordedEpisode>, Vec<Vec<ModelStore>>) {
+    episodes.sort_by_key(|e| e.epoch);
     let mut recorded = Vec::new();
     let mut snapshots = Vec::new();
     for (learned, mut episode) in episodes.into_iter().enumerate() {
         if after.contains(&learned) {
-            snapshots.push(stores.clone());
+            snapshots.push(stores.to_vec());
         }
         let body_from_model = from_euler_xyz_deg(episode.rotation_deg);
         let mut added = 0;
-        for (learner, store) in episode.learners.iter_mut().zip(&mut stores) {
+        for (learner, store) in episode.learners.iter_mut().zip(stores.iter_mut()) {
             added += learner.finish_episode(
                 store,
                 object,
@@ -365,7 +378,7 @@ pub fn learn_episodes(
         );
         recorded.extend(episode.recorded);
     }
-    (stores, recorded, snapshots)
+    (recorded, snapshots)
 }
 
 /// The decision of `policy` on a step that sensed `state` and `percept` on the first
@@ -414,4 +427,7 @@ pub struct EpisodeSpec {
     pub seed: u64,
     /// Keep the evidence trace.
     pub traced: bool,
+    /// In a continual condition, the task after which it is evaluated (the memory then
+    /// holds the objects of tasks 0 to `task`).
+    pub task: Option<usize>,
 }

@@ -10,6 +10,7 @@
 
 pub mod backends;
 pub mod config;
+pub mod continual;
 pub mod engine;
 pub mod episode;
 pub mod lock;

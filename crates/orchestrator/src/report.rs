@@ -194,6 +194,7 @@ pub(crate) mod tests {
             condition: "base".to_owned(),
             episode: 0,
             epoch: 0,
+            task: None,
             object: object.to_owned(),
             rotation_euler_xyz_deg: [0.0, 90.0, 0.0],
             terminal_state: "match".to_owned(),

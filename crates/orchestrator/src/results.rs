@@ -29,6 +29,10 @@ pub struct EpisodeResult {
     pub episode: usize,
     /// Evaluation epoch (rotation index).
     pub epoch: usize,
+    /// In a continual condition, the task after which the episode evaluated the memory
+    /// (0-based; the memory held the objects of tasks 0 to `task`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub task: Option<usize>,
     /// The object placed.
     pub object: String,
     /// Its `body_from_model` as Euler "xyz" degrees.

@@ -2,7 +2,7 @@
 //! setup), parallel evaluation episodes (one environment per worker thread), results
 //! appended to JSONL as they finish, and resumption of a killed run.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
@@ -143,7 +143,8 @@ pub fn run_experiment_in(
         let (slot, train_secs) = match trainings.iter().position(|(k, _)| *k == ids) {
             Some(slot) => (slot, 0.0),
             None => {
-                let mut trained = run.models(&condition_config)?;
+                let continual = config.evaluation[index].continual.is_some();
+                let mut trained = run.models(&condition_config, continual)?;
                 // The stream holds the first training (all of it comes before any
                 // evaluation episode).
                 if let (Some(recorder), true) = (&run.recorder, trainings.is_empty()) {
@@ -281,10 +282,14 @@ struct Run<'a> {
 }
 
 impl Run<'_> {
-    /// The models of `config` (one condition's), trained as the run's scope says.
-    fn models(&self, config: &ExperimentConfig) -> Result<Trained, RunError> {
+    /// The models of `config` (one condition's), trained as the run's scope says; for a
+    /// `continual` condition one task after another (the same models either way).
+    fn models(&self, config: &ExperimentConfig, continual: bool) -> Result<Trained, RunError> {
         let (paths, progress) = (self.paths, self.progress);
         match (self.scope.shard, self.scope.stage) {
+            (None, Stage::All) if continual => {
+                crate::continual::train_tasks(config, paths, progress)
+            }
             (None, Stage::All) => train(config, paths, progress),
             (Some(shard), Stage::All) => {
                 let secs = shard_training(config, paths, shard, progress)?;
@@ -331,7 +336,10 @@ impl Run<'_> {
             .filter(|s| !done.contains(&s.episode))
             .collect();
         let ran = !todo.is_empty();
-        let fresh = self.episodes(config, index, stores, &env_config, todo)?;
+        let fresh = match eval.continual {
+            None => self.episodes(config, index, stores, &env_config, todo)?,
+            Some(_) => self.task_episodes(config, index, stores, &env_config, todo, &objects)?,
+        };
         let episodes = in_episode_order(earlier.into_iter().chain(fresh).collect());
         if let (Some(shard), true) = (self.scope.shard, ran) {
             update_shard_times(&self.paths.out_dir, &config.name, shard, |times| {
@@ -358,6 +366,35 @@ impl Run<'_> {
             &options,
         );
         Ok((summary, episodes))
+    }
+
+    /// [`Self::episodes`] of a continual condition: each task's on the memory after it
+    /// (the models of the objects of tasks 0 to t, in task order of `objects`).
+    fn task_episodes(
+        &self,
+        config: &ExperimentConfig,
+        index: usize,
+        stores: &[Arc<ModelStore>],
+        env_config: &EnvConfig,
+        todo: Vec<&EpisodeSpec>,
+        objects: &[String],
+    ) -> Result<Vec<EpisodeResult>, RunError> {
+        let order = crate::continual::task_order(objects);
+        let mut by_task: BTreeMap<usize, Vec<&EpisodeSpec>> = BTreeMap::new();
+        for spec in todo {
+            by_task
+                .entry(spec.task.unwrap_or(0))
+                .or_default()
+                .push(spec);
+        }
+        let mut fresh = Vec::new();
+        for (task, specs) in by_task {
+            let memory: Vec<Arc<ModelStore>> = (stores.iter())
+                .map(|s| Arc::new(crate::continual::memory_after_task(s, &order, task)))
+                .collect();
+            fresh.extend(self.episodes(config, index, &memory, env_config, specs)?);
+        }
+        Ok(fresh)
     }
 
     /// Runs the episodes `todo` of condition `index` in parallel, appending each result
@@ -448,6 +485,7 @@ pub fn run_single_episode(
         rotation_deg,
         seed: u64::from(episode_seed(config.seed, episode)),
         traced: true,
+        task: None,
     };
     with_env(paths.backend.as_ref(), &env_config, |env| {
         crate::engine::evaluate(env, config, &trained.stores, &spec, false)

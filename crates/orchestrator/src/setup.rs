@@ -325,11 +325,41 @@ pub(crate) fn objects(
     Ok(names)
 }
 
-/// The episodes of condition `index`, in Monty's order (epoch-major).
+/// The episodes of condition `index`, in Monty's order (epoch-major). A continual
+/// condition has the episodes of each evaluated task in turn, each task's numbered and
+/// seeded as an experiment of its own (its first episode is that experiment's 0) on the
+/// objects of tasks 0 to t.
 pub fn episode_specs(
     config: &ExperimentConfig,
     index: usize,
     objects: &[String],
+) -> Vec<EpisodeSpec> {
+    let Some(continual) = config.evaluation[index].continual else {
+        return experiment_specs(config, index, objects, 0, None);
+    };
+    let order = crate::continual::task_order(objects);
+    let mut specs = Vec::new();
+    for task in crate::continual::evaluated_tasks(order.len(), continual.every) {
+        let first = specs.len();
+        specs.extend(experiment_specs(
+            config,
+            index,
+            &order[..=task],
+            first,
+            Some(task),
+        ));
+    }
+    specs
+}
+
+/// The episodes of one evaluation of condition `index` on `objects`, numbered from
+/// `first`.
+fn experiment_specs(
+    config: &ExperimentConfig,
+    index: usize,
+    objects: &[String],
+    first: usize,
+    task: Option<usize>,
 ) -> Vec<EpisodeSpec> {
     let eval = &config.evaluation[index];
     let random_epochs = eval
@@ -353,12 +383,13 @@ pub fn episode_specs(
                 .unwrap_or_else(|| monty_random_rotation(config.seed, k));
             specs.push(EpisodeSpec {
                 condition: index,
-                episode: k,
+                episode: first + k,
                 epoch,
                 object: object.clone(),
                 rotation_deg,
                 seed: u64::from(episode_seed(config.seed, k)),
-                traced: k < config.traced_episodes,
+                traced: first + k < config.traced_episodes,
+                task,
             });
         }
     }

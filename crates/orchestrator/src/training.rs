@@ -211,23 +211,23 @@ fn check_objects(store: &ModelStore, objects: &[String], path: &Path) -> Result<
 }
 
 /// The model files of a training setup and where its per-object checkpoints go.
-struct Setup {
-    env_config: EnvConfig,
-    objects: Vec<String>,
+pub(crate) struct Setup {
+    pub(crate) env_config: EnvConfig,
+    pub(crate) objects: Vec<String>,
     /// The rotations trained, in epoch order.
-    rotations: Vec<[f64; 3]>,
+    pub(crate) rotations: Vec<[f64; 3]>,
     /// One per LM that learns.
-    model_files: Vec<PathBuf>,
-    checkpoint_dir: PathBuf,
+    pub(crate) model_files: Vec<PathBuf>,
+    pub(crate) checkpoint_dir: PathBuf,
     /// Per object (in order), its checkpoint files.
-    checkpoints: Vec<Vec<PathBuf>>,
+    pub(crate) checkpoints: Vec<Vec<PathBuf>>,
     /// The setups of `[training] checkpoints`: this one after fewer epochs, written by
     /// this one's training (ascending epochs).
     earlier: Vec<Setup>,
 }
 
 impl Setup {
-    fn of(config: &ExperimentConfig, paths: &RunPaths) -> Result<Self, RunError> {
+    pub(crate) fn of(config: &ExperimentConfig, paths: &RunPaths) -> Result<Self, RunError> {
         let env_config = training_env_config(config, paths)?;
         let objects = objects(config, &env_config)?;
         let data = object_digests(&env_config, &objects)?;
@@ -272,7 +272,7 @@ impl Setup {
         })
     }
 
-    fn model_files_exist(&self) -> bool {
+    pub(crate) fn model_files_exist(&self) -> bool {
         self.model_files.iter().all(|p| p.is_file())
             && self.earlier.iter().all(Self::model_files_exist)
     }
@@ -326,10 +326,12 @@ impl Setup {
     }
 
     /// Creates the folders of this setup's checkpoints and the earlier epochs'.
-    fn create_checkpoint_dirs(&self) -> Result<(), RunError> {
+    pub(crate) fn create_checkpoint_dirs(&self) -> Result<(), RunError> {
         let dir = &self.checkpoint_dir;
         std::fs::create_dir_all(dir).map_err(|e| file_err(dir, e))?;
-        self.earlier.iter().try_for_each(Self::create_checkpoint_dirs)
+        self.earlier
+            .iter()
+            .try_for_each(Self::create_checkpoint_dirs)
     }
 
     /// Writes the model files of the earlier epochs from their objects' checkpoints.
@@ -409,7 +411,11 @@ pub fn train(
 
 /// Writes the model files and removes the checkpoints they make redundant (a failure to
 /// remove them costs disk space only).
-fn save_models(setup: &Setup, stores: &[ModelStore], paths: &RunPaths) -> Result<(), RunError> {
+pub(crate) fn save_models(
+    setup: &Setup,
+    stores: &[ModelStore],
+    paths: &RunPaths,
+) -> Result<(), RunError> {
     std::fs::create_dir_all(&paths.models_dir).map_err(|e| file_err(&paths.models_dir, e))?;
     (stores.iter().zip(&setup.model_files)).try_for_each(|(store, path)| store.save(path))?;
     let _ = std::fs::remove_dir_all(&setup.checkpoint_dir);
@@ -565,7 +571,10 @@ pub fn assemble_models(config: &ExperimentConfig, paths: &RunPaths) -> Result<Pa
 
 /// Loads the model files (or checkpoints) `files`, each checked to hold the models of
 /// `objects`; `None` when one was damaged and moved aside (train again).
-fn load_all(files: &[PathBuf], objects: &[String]) -> Result<Option<Vec<ModelStore>>, RunError> {
+pub(crate) fn load_all(
+    files: &[PathBuf],
+    objects: &[String],
+) -> Result<Option<Vec<ModelStore>>, RunError> {
     let loaded = files
         .iter()
         .map(|p| load_or_set_aside(p))
@@ -580,21 +589,21 @@ fn load_all(files: &[PathBuf], objects: &[String]) -> Result<Option<Vec<ModelSto
 }
 
 /// The training of one object.
-struct ObjectTraining<'a> {
-    backend: &'a dyn environment::Backend,
-    config: &'a ExperimentConfig,
-    env_config: &'a EnvConfig,
-    object: &'a str,
-    index: usize,
-    record: bool,
+pub(crate) struct ObjectTraining<'a> {
+    pub(crate) backend: &'a dyn environment::Backend,
+    pub(crate) config: &'a ExperimentConfig,
+    pub(crate) env_config: &'a EnvConfig,
+    pub(crate) object: &'a str,
+    /// Its index in the experiment's object list (it seeds the episodes).
+    pub(crate) index: usize,
+    pub(crate) record: bool,
 }
 
 impl ObjectTraining<'_> {
     /// Runs the object's episodes at `rotations`, learns them and checkpoints the
-    /// models in `files` (one per LM). The episodes of one object run in parallel too
-    /// (they do not depend on each other), so no worker idles while the last objects
-    /// finish; they are learned in epoch order.
-    /// `earlier`: (epochs, files) of the checkpoints after fewer epochs, written from the
+    /// models in `files` (one per LM). The episodes of one object run in parallel too,
+    /// so no worker idles while the last objects finish; they are learned in epoch
+    /// order. `earlier`: (epochs, files) of the checkpoints after fewer epochs, written from the
     /// models learned from the first episodes.
     fn train(
         &self,
@@ -602,8 +611,28 @@ impl ObjectTraining<'_> {
         files: &[PathBuf],
         earlier: &[(usize, &[PathBuf])],
     ) -> Result<(Vec<ModelStore>, Vec<RecordedEpisode>), RunError> {
+        let episodes = self.episodes(rotations)?;
+        let after: Vec<usize> = earlier.iter().map(|(e, _)| *e).collect();
+        let (stores, recorded, snapshots) = learn_episodes(self.object, episodes, &after);
+        for (snapshot, (_, files)) in snapshots.iter().zip(earlier) {
+            for (store, file) in snapshot.iter().zip(*files) {
+                store.save(file)?;
+            }
+        }
+        for (store, file) in stores.iter().zip(files) {
+            store.save(file)?;
+        }
+        Ok((stores, recorded))
+    }
+
+    /// Runs the object's episodes at `rotations` (in parallel: they do not depend on
+    /// each other), in epoch order.
+    pub(crate) fn episodes(
+        &self,
+        rotations: &[[f64; 3]],
+    ) -> Result<Vec<crate::episode::TrainingEpisode>, RunError> {
         let object = self.object;
-        let episodes = rotations
+        rotations
             .par_iter()
             .enumerate()
             .map(|(epoch, rotation)| {
@@ -617,18 +646,7 @@ impl ObjectTraining<'_> {
                     )
                 })
             })
-            .collect::<Result<Vec<_>, RunError>>()?;
-        let after: Vec<usize> = earlier.iter().map(|(e, _)| *e).collect();
-        let (stores, recorded, snapshots) = learn_episodes(object, episodes, &after);
-        for (snapshot, (_, files)) in snapshots.iter().zip(earlier) {
-            for (store, file) in snapshot.iter().zip(*files) {
-                store.save(file)?;
-            }
-        }
-        for (store, file) in stores.iter().zip(files) {
-            store.save(file)?;
-        }
-        Ok((stores, recorded))
+            .collect()
     }
 }
 

@@ -289,6 +289,19 @@ impl ExperimentConfig {
         for (i, eval) in self.evaluation.iter().enumerate() {
             resolve_rotations(&eval.rotations, &eval.rotations_euler_xyz_deg, self.seed)
                 .map_err(|m| invalid("evaluation", i, "rotations", m))?;
+            if let Some(continual) = eval.continual {
+                if continual.every == 0 {
+                    let m = "expected at least 1 (evaluate after every `every`-th task)";
+                    return Err(invalid("evaluation", i, "continual.every", m.into()));
+                }
+                if eval.checkpoint.is_some()
+                    || self.patches.count > 1
+                    || eval.patches.is_some_and(|p| p > 1)
+                {
+                    let m = "continual learning is implemented for one LM trained on all epochs: leave out `checkpoint` and `patches`";
+                    return Err(invalid("evaluation", i, "continual", m.into()));
+                }
+            }
             if eval.terminal.max_eval_steps == 0 || eval.terminal.max_total_steps == 0 {
                 return Err(invalid(
                     "evaluation",

@@ -289,6 +289,25 @@ pub struct EvaluationConfig {
     /// the fully trained ones (the paper's Fig. 7a).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub checkpoint: Option<usize>,
+    /// Continual learning (the paper's Fig. 7b): the objects are learned one per task,
+    /// in alphabetical order, into one memory, and after each evaluated task the memory
+    /// is evaluated on the objects learned so far, at this condition's rotations.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub continual: Option<ContinualConfig>,
+}
+
+/// `[[evaluation]] continual = { every = K }`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContinualConfig {
+    /// Evaluate after every `every`-th task (tasks K, 2K, ... counted from 1) and after
+    /// the last; 1 (the default) evaluates after every task.
+    #[serde(default = "default_every")]
+    pub every: usize,
+}
+
+fn default_every() -> usize {
+    1
 }
 
 fn default_condition() -> String {
