@@ -121,7 +121,7 @@ pub fn merge_experiment(experiment: &str, paths: &RunPaths) -> Result<Experiment
             Vec::new()
         } else {
             crate::training::assemble_models(&condition, paths)?;
-            let key = ids.key();
+            let key = ids.key(&config);
             setups.push(ids);
             times
                 .iter()

@@ -144,7 +144,8 @@ pub fn run_experiment_in(
             Some(slot) => (slot, 0.0),
             None => {
                 let continual = config.evaluation[index].continual.is_some();
-                let mut trained = run.models(&condition_config, continual)?;
+                let key = ids.key(config);
+                let mut trained = run.models(&condition_config, continual, &key)?;
                 // The stream holds the first training (all of it comes before any
                 // evaluation episode).
                 if let (Some(recorder), true) = (&run.recorder, trainings.is_empty()) {
@@ -212,18 +213,23 @@ fn train_only(
         if setups.contains(&ids) {
             continue;
         }
+        let key = ids.key(config);
         setups.push(ids);
         match shard {
             None => drop(train(&condition_config, paths, progress)?),
-            Some(shard) => drop(shard_training(&condition_config, paths, shard, progress)?),
+            Some(shard) => {
+                shard_training(&condition_config, &key, paths, shard, progress)?;
+            }
         }
     }
     Ok(())
 }
 
-/// A shard's training of `config`'s setup, its time recorded for the merge.
+/// A shard's training of `config`'s setup, its time recorded for the merge under `key`
+/// ([`TrainingSetup::key`]).
 fn shard_training(
     config: &ExperimentConfig,
+    key: &str,
     paths: &RunPaths,
     shard: Shard,
     progress: &(dyn Fn(Progress) + Sync),
@@ -232,10 +238,9 @@ fn shard_training(
     let secs = train_shard(config, paths, shard, progress)?;
     if secs > 0.0 {
         update_shard_times(&paths.out_dir, &config.name, shard, |times| {
-            let key = config.training_setup().key();
             times
                 .training
-                .insert(key, [start, crate::shard::unix_now()]);
+                .insert(key.to_owned(), [start, crate::shard::unix_now()]);
         })?;
     }
     Ok(secs)
@@ -284,7 +289,12 @@ struct Run<'a> {
 impl Run<'_> {
     /// The models of `config` (one condition's), trained as the run's scope says; for a
     /// `continual` condition one task after another (the same models either way).
-    fn models(&self, config: &ExperimentConfig, continual: bool) -> Result<Trained, RunError> {
+    fn models(
+        &self,
+        config: &ExperimentConfig,
+        continual: bool,
+        key: &str,
+    ) -> Result<Trained, RunError> {
         let (paths, progress) = (self.paths, self.progress);
         match (self.scope.shard, self.scope.stage) {
             (None, Stage::All) if continual => {
@@ -292,7 +302,7 @@ impl Run<'_> {
             }
             (None, Stage::All) => train(config, paths, progress),
             (Some(shard), Stage::All) => {
-                let secs = shard_training(config, paths, shard, progress)?;
+                let secs = shard_training(config, key, paths, shard, progress)?;
                 let trained = load_trained(config, paths, progress)?;
                 Ok(Trained { secs, ..trained })
             }
@@ -379,7 +389,7 @@ impl Run<'_> {
         todo: Vec<&EpisodeSpec>,
         objects: &[String],
     ) -> Result<Vec<EpisodeResult>, RunError> {
-        let order = crate::continual::task_order(objects);
+        let order = crate::continual::task_order(&config.condition_objects(index, objects));
         let mut by_task: BTreeMap<usize, Vec<&EpisodeSpec>> = BTreeMap::new();
         for spec in todo {
             by_task

@@ -334,10 +334,11 @@ pub fn episode_specs(
     index: usize,
     objects: &[String],
 ) -> Vec<EpisodeSpec> {
+    let objects = config.condition_objects(index, objects);
     let Some(continual) = config.evaluation[index].continual else {
-        return experiment_specs(config, index, objects, 0, None);
+        return experiment_specs(config, index, &objects, 0, None);
     };
-    let order = crate::continual::task_order(objects);
+    let order = crate::continual::task_order(&objects);
     let mut specs = Vec::new();
     for task in crate::continual::evaluated_tasks(order.len(), continual.every) {
         let first = specs.len();

@@ -179,3 +179,39 @@ fn checkpoints_outside_the_rotations_are_refused_naming_the_key() {
         );
     }
 }
+
+/// Issue 21, Fig. 5: a condition with a `training` table of its own is evaluated on
+/// models trained as it says, beside the experiment's.
+#[test]
+fn a_condition_with_its_own_training_gets_its_own_models() {
+    let dir = tempfile::tempdir().unwrap();
+    let conditions = format!(
+        "{ONE_CONDITION}name = \"distant_models\"\n{}name = \"surface_models\"\nagent = \"surface\"\n\
+         training = {{ agent = \"surface\", rotations = \"training_first_3\", num_exploratory_steps = 60 }}\n",
+        ONE_CONDITION.replace("agent = \"distant\"\n", "")
+    );
+    let both = config("", &conditions);
+    let run = paths(dir.path(), "out");
+    let outcome = run_experiment(&both, &run, &|_| {}).unwrap();
+    assert_eq!(outcome.episodes.len(), 4);
+    let names: Vec<String> = model_files(&run.models_dir)
+        .iter()
+        .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names.len(), 2, "{names:?}");
+    assert!(names[0].starts_with("builtin-distant-2obj-"), "{names:?}");
+    assert!(names[1].starts_with("builtin-surface-2obj-"), "{names:?}");
+    // Both trained in this run; each condition has its training time.
+    assert!(outcome.summaries.iter().all(|s| s.train_secs > 0.0));
+    // A bad value in a condition's training table names it.
+    let bad = conditions.replace("num_exploratory_steps = 60", "num_exploratory_steps = 0");
+    let text = format!(
+        "name = \"f\"\n[objects]\nsource = \"builtin\"\n[training]\nagent = \"distant\"\n{bad}"
+    );
+    let err = ExperimentConfig::parse(&text, Path::new("f.toml")).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("evaluation.training.num_exploratory_steps"),
+        "{err}"
+    );
+}

@@ -211,68 +211,82 @@ impl ExperimentConfig {
         Ok(())
     }
 
-    /// Training rotations, step counts and the learner.
+    /// `[training]` and each condition's own `training` table, and every condition's
+    /// `checkpoint` one of its training's checkpoints.
     fn check_training(&self, invalid: Invalid) -> Result<(), ConfigError> {
-        let rotations = resolve_rotations(
-            &self.training.rotations,
-            &self.training.rotations_euler_xyz_deg,
-            self.seed,
-        )
-        .map_err(|m| invalid("training", 0, "rotations", m))?;
-        self.check_epochs(rotations.len(), invalid)?;
-        if self.training.num_exploratory_steps == 0 {
-            return Err(invalid(
-                "training",
-                0,
-                "num_exploratory_steps",
-                "expected at least 1".into(),
-            ));
+        self.check_training_table(&self.training, ("training", 0, ""), invalid)?;
+        for (i, eval) in self.evaluation.iter().enumerate() {
+            if let Some(own) = &eval.training {
+                self.check_training_table(own, ("evaluation", i, "training."), invalid)?;
+            }
+            let training = eval.training.as_ref().unwrap_or(&self.training);
+            let Some(e) = eval.checkpoint else { continue };
+            let n = resolve_rotations(
+                &training.rotations,
+                &training.rotations_euler_xyz_deg,
+                self.seed,
+            )
+            .map_or(0, |r| r.len());
+            let c = &training.checkpoints;
+            if e != n && !c.contains(&e) {
+                let m = format!(
+                    "no checkpoint after {e} epochs: expected {n} (all rotations) or one of the training's checkpoints {c:?}"
+                );
+                return Err(invalid("evaluation", i, "checkpoint", m));
+            }
         }
-        if self.training.max_total_steps == 0 {
-            return Err(invalid(
-                "training",
-                0,
-                "max_total_steps",
-                "expected at least 1".into(),
-            ));
-        }
-        self.training
-            .learning
-            .validate()
-            .map_err(|e| invalid("training.learning", 0, &e.key, e.to_string()))?;
         Ok(())
     }
 
-    /// `[training] epochs` and `checkpoints` within the `n` rotations (checkpoints
-    /// ascending, without `epochs`), and every condition's `checkpoint` one of them.
-    fn check_epochs(&self, n: usize, invalid: Invalid) -> Result<(), ConfigError> {
-        let training = &self.training;
-        let within = |e: usize| (1..=n).contains(&e);
-        if let Some(e) = training.epochs.filter(|&e| !within(e)) {
+    /// One training table, at `(table, index, key prefix)` for the errors.
+    fn check_training_table(
+        &self,
+        training: &TrainingConfig,
+        (table, index, prefix): (&str, usize, &str),
+        invalid: Invalid,
+    ) -> Result<(), ConfigError> {
+        let key = |k: &str| format!("{prefix}{k}");
+        let rotations = resolve_rotations(
+            &training.rotations,
+            &training.rotations_euler_xyz_deg,
+            self.seed,
+        )
+        .map_err(|m| invalid(table, index, &key("rotations"), m))?;
+        let n = rotations.len();
+        for (name, value) in [
+            ("num_exploratory_steps", training.num_exploratory_steps),
+            ("max_total_steps", training.max_total_steps),
+        ] {
+            if value == 0 {
+                return Err(invalid(
+                    table,
+                    index,
+                    &key(name),
+                    "expected at least 1".into(),
+                ));
+            }
+        }
+        if let Some(e) = training.epochs.filter(|&e| !(1..=n).contains(&e)) {
             let m = format!("{e} epochs of {n} rotations: expected 1 to {n}");
-            return Err(invalid("training", 0, "epochs", m));
+            return Err(invalid(table, index, &key("epochs"), m));
         }
         let c = &training.checkpoints;
         if !c.is_empty() && training.epochs.is_some() {
             let m = "checkpoints are written by a training of every rotation: leave out `epochs`";
-            return Err(invalid("training", 0, "checkpoints", m.into()));
+            return Err(invalid(table, index, &key("checkpoints"), m.into()));
         }
         if c.iter().any(|&e| !(1..n).contains(&e)) || c.windows(2).any(|w| w[0] >= w[1]) {
             let m = format!(
                 "{c:?}: expected ascending epoch counts from 1 to {} (the {n} rotations' full training is always written)",
                 n.saturating_sub(1)
             );
-            return Err(invalid("training", 0, "checkpoints", m));
+            return Err(invalid(table, index, &key("checkpoints"), m));
         }
-        for (i, eval) in self.evaluation.iter().enumerate() {
-            let Some(e) = eval.checkpoint else { continue };
-            if e != n && !c.contains(&e) {
-                let m = format!(
-                    "no checkpoint after {e} epochs: expected {n} (all rotations) or one of [training] checkpoints {c:?}"
-                );
-                return Err(invalid("evaluation", i, "checkpoint", m));
-            }
-        }
+        let learning_table = format!("{table}.{prefix}learning");
+        training
+            .learning
+            .validate()
+            .map_err(|e| invalid(&learning_table, index, &e.key, e.to_string()))?;
         Ok(())
     }
 
@@ -289,6 +303,22 @@ impl ExperimentConfig {
         for (i, eval) in self.evaluation.iter().enumerate() {
             resolve_rotations(&eval.rotations, &eval.rotations_euler_xyz_deg, self.seed)
                 .map_err(|m| invalid("evaluation", i, "rotations", m))?;
+            if let Some(list) = &eval.objects {
+                let named = named_object_list(list).ok_or_else(|| {
+                    let m = format!(
+                        "unknown list '{list}': expected distinct_10, similar_10 or ycb_77"
+                    );
+                    invalid("evaluation", i, "objects", m)
+                })?;
+                let trained = self.object_names(&[]);
+                if let Some(o) = named.iter().find(|o| !trained.contains(o)) {
+                    let m = format!(
+                        "'{o}' of '{list}' is not among the experiment's objects ([objects] list = \"{}\"; a condition's objects must be named there)",
+                        self.objects.list
+                    );
+                    return Err(invalid("evaluation", i, "objects", m));
+                }
+            }
             if let Some(continual) = eval.continual {
                 if continual.every == 0 {
                     let m = "expected at least 1 (evaluate after every `every`-th task)";

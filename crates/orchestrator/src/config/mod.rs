@@ -294,6 +294,16 @@ pub struct EvaluationConfig {
     /// is evaluated on the objects learned so far, at this condition's rotations.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub continual: Option<ContinualConfig>,
+    /// This condition's models: trained as this table says instead of `[training]`
+    /// (the paper's Fig. 5 evaluates distant-agent and surface-agent models side by
+    /// side). Conditions with the same training share it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub training: Option<TrainingConfig>,
+    /// Evaluate on these of the experiment's objects only (`distinct_10`, `similar_10`),
+    /// on the models of all of them (the paper's Fig. 4: the 10 similar objects with
+    /// the 77-object model).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub objects: Option<String>,
 }
 
 /// `[[evaluation]] continual = { every = K }`.
@@ -320,23 +330,47 @@ fn default_noise() -> NoiseKind {
     NoiseKind::Full
 }
 
+/// The objects of a named list: `distinct_10`, `similar_10` or `ycb_77`.
+pub fn named_object_list(list: &str) -> Option<Vec<String>> {
+    let names: &[&str] = match list {
+        "distinct_10" => &DISTINCT_10,
+        "similar_10" => &SIMILAR_10,
+        "ycb_77" => &YCB_77,
+        _ => return None,
+    };
+    Some(names.iter().map(|s| s.to_string()).collect())
+}
+
 /// A training setup of a condition ([`ExperimentConfig::training_setup`]).
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct TrainingSetup {
     /// The patches whose LMs learn.
     pub patch_ids: Vec<String>,
-    /// The epochs trained, when fewer than the rotations.
-    pub epochs: Option<usize>,
+    /// The condition's training (the experiment's, with its epochs).
+    pub training: TrainingConfig,
 }
 
 impl TrainingSetup {
-    /// Its name in records (the shard times): the patch ids, and the epochs when set.
-    pub fn key(&self) -> String {
-        let ids = self.patch_ids.join(",");
-        match self.epochs {
-            Some(e) => format!("{ids}@{e}"),
-            None => ids,
+    /// Its name in records (the shard times) of `config`'s run: the patch ids; then
+    /// the epochs when they leave rotations out, and the agent and a digest of the
+    /// training table when it is a condition's own.
+    pub fn key(&self, config: &ExperimentConfig) -> String {
+        let mut key = self.patch_ids.join(",");
+        if let Some(e) = self.training.epochs {
+            key.push_str(&format!("@{e}"));
         }
+        let own = TrainingConfig {
+            epochs: config.training.epochs,
+            ..self.training.clone()
+        };
+        if own != config.training {
+            use sha2::Digest;
+            let json = serde_json::to_vec(&own).expect("training tables serialise");
+            let digest = sha2::Sha256::digest(&json);
+            let hex: String = digest[..4].iter().map(|b| format!("{b:02x}")).collect();
+            key.push_str(&format!("+{:?}-{hex}", own.agent).to_lowercase());
+        }
+        key
     }
 }
 
@@ -589,6 +623,9 @@ impl ExperimentConfig {
         if let Some(count) = self.evaluation[index].patches {
             config.patches.count = count;
         }
+        if let Some(training) = &self.evaluation[index].training {
+            config.training = training.clone();
+        }
         if let Some(epochs) = self.evaluation[index].checkpoint {
             config.training.epochs = Some(epochs);
         }
@@ -628,18 +665,28 @@ impl ExperimentConfig {
     pub fn training_setup(&self) -> TrainingSetup {
         TrainingSetup {
             patch_ids: self.training_patch_ids(),
-            epochs: self.training.epochs,
+            training: self.training.clone(),
         }
     }
 
     /// The object names this experiment uses, given the source's available objects.
     pub fn object_names(&self, available: &[String]) -> Vec<String> {
         match self.objects.list.as_str() {
-            "distinct_10" => DISTINCT_10.iter().map(|s| s.to_string()).collect(),
-            "similar_10" => SIMILAR_10.iter().map(|s| s.to_string()).collect(),
-            "ycb_77" => YCB_77.iter().map(|s| s.to_string()).collect(),
             "custom" => self.objects.names.clone(),
-            _ => available.to_vec(),
+            list => named_object_list(list).unwrap_or_else(|| available.to_vec()),
+        }
+    }
+
+    /// The objects condition `index` is evaluated on, of the experiment's `objects`:
+    /// all of them, or those of the condition's `objects` list, in that list's order.
+    pub fn condition_objects(&self, index: usize, objects: &[String]) -> Vec<String> {
+        match self.evaluation[index]
+            .objects
+            .as_deref()
+            .and_then(named_object_list)
+        {
+            Some(list) => list.into_iter().filter(|o| objects.contains(o)).collect(),
+            None => objects.to_vec(),
         }
     }
 }
