@@ -3,6 +3,7 @@
 mod bench_env;
 mod merge;
 mod model_info;
+mod paper_report;
 mod replay_table;
 mod report;
 mod rss;
@@ -67,6 +68,10 @@ enum Command {
     /// What model files hold: objects, points per object, values per point, file size and
     /// the parameter count by the paper's definition (ALGORITHM.md 8.10).
     ModelInfo(model_info::Options),
+    /// The paper's experiments beside ours: OUT/PAPER.md (one table per figure: the
+    /// paper's number, ours and the difference) and the figure PNGs, from the runs of
+    /// every `paper_*` config in RUNS/NAME, finished or not.
+    PaperReport(paper_report::Options),
     /// Check the code map of docs/ARCHITECTURE.md: forbidden dependency edges, `unsafe`
     /// outside the MuJoCo crates, crates missing from the map. Run by `cargo test`.
     Tidy,
@@ -99,6 +104,7 @@ fn main() -> Result<()> {
     match Cli::parse().command {
         Command::BenchEnv(options) => bench_env::run(options),
         Command::ModelInfo(options) => model_info::run(options),
+        Command::PaperReport(options) => paper_report::run(options),
         Command::RunEpisode(options) => run_episode::run(options),
         Command::Replay {
             stream,

@@ -7,6 +7,7 @@
 //! failure is returned as [`ReportError::Plot`], never a panic.
 
 mod confusion;
+pub mod figures;
 mod plot;
 
 use std::fmt::Write as _;

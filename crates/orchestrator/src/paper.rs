@@ -1,0 +1,631 @@
+//! The paper report (`cargo xtask paper-report`): every `paper_*` experiment's finished
+//! episodes beside the paper's numbers (ALGORITHM.md 9.2), one section per figure, with
+//! its plots. Runs are read from `RUNS/NAME/` (`run-benchmark NAME --out RUNS/NAME`),
+//! partial ones too; a missing run is named with the command that makes it.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use thiserror::Error;
+
+use crate::config::ExperimentConfig;
+use crate::report::figures::{plot_curves, plot_distributions, plot_panels, Curve, Panel};
+use crate::report::{confusion_counts, ReportError};
+use crate::results::{mean, median, EpisodeResult, ExperimentSummary, Performance};
+use crate::setup::{episode_specs, RunError};
+
+/// Why the paper report could not be written.
+#[derive(Debug, Error)]
+pub enum PaperError {
+    /// A run's folder could not be read.
+    #[error(transparent)]
+    Run(#[from] RunError),
+    /// A file of the report could not be written.
+    #[error(transparent)]
+    Report(#[from] ReportError),
+    /// A run's config record is not a config.
+    #[error("{path}: not a config record: {message}")]
+    Record {
+        /// The record.
+        path: PathBuf,
+        /// The parser's message.
+        message: String,
+    },
+}
+
+/// The paper's experiments, in report order.
+pub const PAPER_EXPERIMENTS: [&str; 6] = [
+    "paper_fig3",
+    "paper_fig4_similar",
+    "paper_fig5_policies",
+    "paper_fig6_voting",
+    "paper_fig7_fewshot",
+    "paper_fig7_continual",
+];
+
+/// One experiment's results folder, as far as it got.
+#[derive(Debug, Clone)]
+pub struct PaperRun {
+    /// The folder.
+    pub folder: PathBuf,
+    /// The config the run recorded.
+    pub config: ExperimentConfig,
+    /// Its finished episodes, per condition name, in episode order.
+    pub episodes: BTreeMap<String, Vec<EpisodeResult>>,
+    /// The run's own summaries (`summary.json`) when it finished, else none.
+    pub finished: Vec<ExperimentSummary>,
+}
+
+impl PaperRun {
+    /// The run of experiment `name` in `folder`, or `None` when it has not started (no
+    /// config record there).
+    pub fn load(folder: &Path, name: &str) -> Result<Option<Self>, PaperError> {
+        let record = folder.join(format!("{name}.config.json"));
+        let Ok(text) = std::fs::read_to_string(&record) else {
+            return Ok(None);
+        };
+        let config: ExperimentConfig =
+            serde_json::from_str(&text).map_err(|e| PaperError::Record {
+                path: record.clone(),
+                message: e.to_string(),
+            })?;
+        let (_, episodes) = crate::results_folder::interim_summaries(&config, folder)?;
+        let mut by_condition: BTreeMap<String, Vec<EpisodeResult>> = BTreeMap::new();
+        for e in episodes {
+            by_condition.entry(e.condition.clone()).or_default().push(e);
+        }
+        let finished = std::fs::read_to_string(folder.join("summary.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<Vec<ExperimentSummary>>(&t).ok())
+            .unwrap_or_default();
+        Ok(Some(Self {
+            folder: folder.to_owned(),
+            config,
+            episodes: by_condition,
+            finished,
+        }))
+    }
+
+    /// The episodes of condition `name` finished so far.
+    pub fn condition(&self, name: &str) -> &[EpisodeResult] {
+        self.episodes.get(name).map_or(&[], Vec::as_slice)
+    }
+
+    /// How many episodes condition `name` has in all.
+    pub fn expected(&self, name: &str) -> usize {
+        let objects = self.config.object_names(&[]);
+        (self.config.evaluation.iter().position(|e| e.name == name))
+            .map_or(0, |i| episode_specs(&self.config, i, &objects).len())
+    }
+
+    /// The condition's run time in minutes, when the run finished it.
+    fn minutes(&self, name: &str) -> Option<f64> {
+        let label = format!("{}/{name}", self.config.name);
+        (self.finished.iter())
+            .find(|s| s.experiment == label || s.experiment == self.config.name)
+            .map(|s| s.wall_secs / 60.0)
+    }
+
+    /// Where and on what the run was measured (from its finished summaries).
+    fn provenance(&self) -> String {
+        match self.finished.first() {
+            Some(s) => format!("commit {}, {}, {}", s.commit, s.machine, s.date),
+            None => {
+                "still running or killed: interim figures of the episodes finished so far".into()
+            }
+        }
+    }
+}
+
+/// The figures of one condition's episodes.
+#[derive(Debug, Clone, Default)]
+pub struct Figures {
+    /// Episodes finished.
+    pub episodes: usize,
+    /// % correct (correct + correct_mlh).
+    pub accuracy: f64,
+    /// % of episodes that ended by convergence (a match), not a time-out.
+    pub converged: f64,
+    /// Median and mean matching steps.
+    pub steps: (f64, f64),
+    /// Median and mean rotation error over correct episodes, degrees.
+    pub rotation: (Option<f64>, Option<f64>),
+}
+
+impl Figures {
+    /// The figures of `episodes`.
+    pub fn of(episodes: &[EpisodeResult]) -> Self {
+        let n = episodes.len();
+        let pct = |k: usize| {
+            if n == 0 {
+                0.0
+            } else {
+                100.0 * k as f64 / n as f64
+            }
+        };
+        let correct = (episodes.iter())
+            .filter(|e| {
+                matches!(
+                    e.performance,
+                    Performance::Correct | Performance::CorrectMlh
+                )
+            })
+            .count();
+        let converged = episodes
+            .iter()
+            .filter(|e| e.terminal_state == "match")
+            .count();
+        let steps: Vec<f64> = episodes.iter().map(|e| e.matching_steps as f64).collect();
+        let errors: Vec<f64> = episodes
+            .iter()
+            .filter_map(|e| e.rotation_error_deg)
+            .collect();
+        Self {
+            episodes: n,
+            accuracy: pct(correct),
+            converged: pct(converged),
+            steps: (median(&steps).unwrap_or(0.0), mean(&steps).unwrap_or(0.0)),
+            rotation: (median(&errors), mean(&errors)),
+        }
+    }
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or("n/a".into(), |v| format!("{v:.digits$}"))
+}
+
+fn diff(ours: f64, paper: Option<f64>) -> String {
+    paper.map_or("".into(), |p| format!("{:+.1}", ours - p))
+}
+
+/// The paper report of the runs in `runs` (`RUNS/NAME/` per experiment), written to
+/// `out/PAPER.md` with its plots; `parameters` is the parameter count line of the
+/// distant-agent model, when known. Returns the Markdown.
+pub fn write_report(
+    runs: &Path,
+    out: &Path,
+    parameters: Option<&str>,
+) -> Result<String, PaperError> {
+    std::fs::create_dir_all(out).map_err(|source| ReportError::Io {
+        path: out.to_owned(),
+        source,
+    })?;
+    let mut md = String::new();
+    let _ = writeln!(md, "# The paper's experiments beside ours\n");
+    let _ = writeln!(
+        md,
+        "The paper's numbers are ALGORITHM.md 9.2's (Monty HEAD publishes none of these experiments). \
+         Each section reads `{}/NAME/`; a run still going is reported on the episodes it finished.\n",
+        runs.display()
+    );
+    for name in PAPER_EXPERIMENTS {
+        let folder = runs.join(name);
+        let Some(run) = PaperRun::load(&folder, name)? else {
+            let _ = writeln!(
+                md,
+                "## {name}\n\nNot run yet: `cargo xtask run-benchmark {name} --out {}`\n",
+                folder.display()
+            );
+            continue;
+        };
+        let _ = writeln!(
+            md,
+            "## {name}\n\n{}\n\nMeasured: {}.\n",
+            run.config.description,
+            run.provenance()
+        );
+        match name {
+            "paper_fig3" => fig3(&run, out, &mut md)?,
+            "paper_fig5_policies" => fig5(&run, out, &mut md)?,
+            "paper_fig7_fewshot" => fewshot(&run, out, &mut md)?,
+            "paper_fig7_continual" => crate::paper_continual::continual(&run, out, &mut md)?,
+            _ => plain(&run, out, &mut md)?,
+        }
+    }
+    let _ = writeln!(md, "## Fig. 8: FLOPs and parameters\n");
+    let _ = writeln!(
+        md,
+        "FLOPs: not measured yet (the counters of ALGORITHM.md 8.10 are not built). The paper gives ratios only: \
+         training about 34,000x fewer FLOPs than a ViT-B/16 trained from scratch and about 528,000,000x fewer \
+         than the pre-trained one; 8.10 estimates Monty's training at roughly 2.5e11 FLOPs, and Fig. 8b's axis \
+         puts inference between 4e9 and 5e11 FLOPs per episode.\n"
+    );
+    let _ = writeln!(
+        md,
+        "Parameters (paper: about 4 million): {}\n",
+        parameters.unwrap_or("pass `--model FILE` (the paper_fig3 model) to count them")
+    );
+    crate::report::write_markdown(&out.join("PAPER.md"), &md)?;
+    Ok(md)
+}
+
+/// The condition names of `run`, in config order.
+fn names(run: &PaperRun) -> Vec<String> {
+    run.config
+        .evaluation
+        .iter()
+        .map(|e| e.name.clone())
+        .collect()
+}
+
+/// The standard table: one row per condition with the paper's accuracy and median
+/// rotation error beside ours where given.
+fn table(run: &PaperRun, paper: &[(Option<f64>, Option<f64>, Option<f64>)], md: &mut String) {
+    let _ = writeln!(md, "| condition | episodes | paper % | ours % | diff | paper median rot. err (deg) | ours median / mean (deg) | paper median steps | ours median steps | converged % | run time (min) |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|");
+    for (i, name) in names(run).iter().enumerate() {
+        let f = Figures::of(run.condition(name));
+        let (p_acc, p_rot, p_steps) = paper.get(i).copied().unwrap_or_default();
+        if f.episodes == 0 {
+            let _ = writeln!(
+                md,
+                "| {name} | 0 of {} | {} | not run yet | | {} | | {} | | | |",
+                run.expected(name),
+                opt(p_acc, 1),
+                opt(p_rot, 1),
+                opt(p_steps, 0)
+            );
+            continue;
+        }
+        let _ = writeln!(
+            md,
+            "| {name} | {} of {} | {} | {:.2} | {} | {} | {} / {} | {} | {:.0} | {:.1} | {} |",
+            f.episodes,
+            run.expected(name),
+            opt(p_acc, 1),
+            f.accuracy,
+            diff(f.accuracy, p_acc),
+            opt(p_rot, 1),
+            opt(f.rotation.0, 2),
+            opt(f.rotation.1, 2),
+            opt(p_steps, 0),
+            f.steps.0,
+            f.converged,
+            opt(run.minutes(name), 1),
+        );
+    }
+    md.push('\n');
+}
+
+/// The wrong answers of each condition, by name: "true -> detected (count)".
+fn confusions(run: &PaperRun, md: &mut String) {
+    for name in names(run) {
+        if run.condition(&name).is_empty() {
+            continue;
+        }
+        let (rows, columns, counts) = confusion_counts(run.condition(&name));
+        let mut cells: Vec<(usize, String)> = Vec::new();
+        for (r, row) in counts.iter().enumerate() {
+            for (c, &k) in row.iter().enumerate() {
+                if k > 0 && rows[r] != columns[c] {
+                    cells.push((k, format!("{} -> {} ({k})", rows[r], columns[c])));
+                }
+            }
+        }
+        cells.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
+        let list: Vec<String> = cells.into_iter().map(|c| c.1).collect();
+        let _ = writeln!(
+            md,
+            "Off-diagonal cells of `{name}` (true -> detected, most frequent first): {}\n",
+            if list.is_empty() {
+                "none".to_owned()
+            } else {
+                list.join(", ")
+            }
+        );
+    }
+}
+
+fn accuracy_panels(run: &PaperRun, paper_acc: &[Option<f64>]) -> (Vec<String>, Panel) {
+    let names = names(run);
+    let ours = names
+        .iter()
+        .map(|n| Figures::of(run.condition(n)).accuracy)
+        .collect();
+    let paper = (0..names.len())
+        .map(|i| paper_acc.get(i).copied().flatten())
+        .collect();
+    let panel = Panel {
+        y_desc: "% correct".into(),
+        ours,
+        paper,
+        third: None,
+    };
+    (names, panel)
+}
+
+/// Fig. 3: accuracy and median rotation error beside the paper's, and the rotation
+/// error distributions.
+fn fig3(run: &PaperRun, out: &Path, md: &mut String) -> Result<(), PaperError> {
+    let paper = [
+        (98.6, 0.0),
+        (95.1, 3.0),
+        (93.0, 4.5),
+        (88.1, 6.0),
+        (73.1, 7.0),
+    ];
+    let rows: Vec<_> = paper
+        .iter()
+        .map(|&(a, r)| (Some(a), Some(r), None))
+        .collect();
+    table(run, &rows, md);
+    let (names, accuracy) = accuracy_panels(run, &paper.map(|p| Some(p.0)));
+    let medians: Vec<Option<f64>> = paper.iter().map(|p| Some(p.1)).collect();
+    let errors: Vec<Vec<f64>> = (names.iter())
+        .map(|n| {
+            run.condition(n)
+                .iter()
+                .filter_map(|e| e.rotation_error_deg)
+                .collect()
+        })
+        .collect();
+    let rotation = Panel {
+        y_desc: "median rotation error (deg)".into(),
+        ours: names
+            .iter()
+            .map(|n| Figures::of(run.condition(n)).rotation.0.unwrap_or(0.0))
+            .collect(),
+        paper: medians.clone(),
+        third: None,
+    };
+    plot_panels(
+        &out.join("fig3_accuracy.png"),
+        "Fig. 3: accuracy and rotation error per condition",
+        &names,
+        &[accuracy, rotation],
+    )?;
+    plot_distributions(
+        &out.join("fig3_rotation_errors.png"),
+        "Fig. 3: rotation errors of the correct episodes",
+        "rotation error (deg)",
+        &names,
+        &errors,
+        &medians,
+    )?;
+    let _ = writeln!(
+        md,
+        "![accuracy](fig3_accuracy.png) ![rotation errors](fig3_rotation_errors.png)\n"
+    );
+    confusions(run, md);
+    Ok(())
+}
+
+/// Fig. 5: accuracy, steps and the share of time-outs beside the paper's.
+fn fig5(run: &PaperRun, out: &Path, md: &mut String) -> Result<(), PaperError> {
+    let paper = |name: &str| match name {
+        "surface_nohyp" => (Some(95.6), None, Some(30.0)),
+        "surface_hyp" => (Some(96.4), None, Some(28.0)),
+        _ => (None, None, None),
+    };
+    let rows: Vec<_> = names(run).iter().map(|n| paper(n)).collect();
+    table(run, &rows, md);
+    let names = names(run);
+    let (_, accuracy) = accuracy_panels(run, &rows.iter().map(|r| r.0).collect::<Vec<_>>());
+    let figures: Vec<Figures> = names
+        .iter()
+        .map(|n| Figures::of(run.condition(n)))
+        .collect();
+    let steps = Panel {
+        y_desc: "median steps to convergence".into(),
+        ours: figures.iter().map(|f| f.steps.0).collect(),
+        paper: rows.iter().map(|r| r.2).collect(),
+        third: None,
+    };
+    let converged = Panel {
+        y_desc: "% ended by convergence".into(),
+        ours: figures.iter().map(|f| f.converged).collect(),
+        paper: vec![None; names.len()],
+        third: Some((
+            "% timed out".into(),
+            figures.iter().map(|f| 100.0 - f.converged).collect(),
+        )),
+    };
+    plot_panels(
+        &out.join("fig5_policies.png"),
+        "Fig. 5: model-based policies",
+        &names,
+        &[accuracy, steps, converged],
+    )?;
+    let _ = writeln!(md, "![policies](fig5_policies.png)\n");
+    confusions(run, md);
+    Ok(())
+}
+
+/// Fig. 7a: accuracy and rotation error against the training rotations (log 2).
+fn fewshot(run: &PaperRun, out: &Path, md: &mut String) -> Result<(), PaperError> {
+    let paper = |name: &str| match name {
+        "rotations_1" => (Some(50.0), None, None),
+        "rotations_8" => (Some(88.0), None, None),
+        _ => (None, None, None),
+    };
+    let rows: Vec<_> = names(run).iter().map(|n| paper(n)).collect();
+    table(run, &rows, md);
+    let _ = writeln!(md, "The paper's rotation error after 8 rotations is a **mean**, 46 deg (the table's \"ours\" column gives median / mean).\n");
+    let mut accuracy = Vec::new();
+    let mut rotation = Vec::new();
+    for eval in &run.config.evaluation {
+        let Some(n) = eval.checkpoint else { continue };
+        let f = Figures::of(run.condition(&eval.name));
+        if f.episodes == 0 {
+            continue;
+        }
+        accuracy.push((n as f64, f.accuracy));
+        if let Some(m) = f.rotation.1 {
+            rotation.push((n as f64, m));
+        }
+    }
+    if accuracy.is_empty() {
+        return Ok(());
+    }
+    let panels = [
+        (
+            "% correct".to_owned(),
+            vec![
+                Curve {
+                    label: "ours".into(),
+                    points: accuracy,
+                    paper: false,
+                },
+                Curve {
+                    label: "paper".into(),
+                    points: vec![(1.0, 50.0), (8.0, 88.0)],
+                    paper: true,
+                },
+            ],
+        ),
+        (
+            "mean rotation error (deg)".to_owned(),
+            vec![
+                Curve {
+                    label: "ours".into(),
+                    points: rotation,
+                    paper: false,
+                },
+                Curve {
+                    label: "paper".into(),
+                    points: vec![(8.0, 46.0)],
+                    paper: true,
+                },
+            ],
+        ),
+    ];
+    plot_curves(
+        &out.join("fig7a_fewshot.png"),
+        "Fig. 7a: few-shot learning",
+        "training rotations",
+        true,
+        &panels,
+    )?;
+    let _ = writeln!(md, "![few-shot](fig7a_fewshot.png)\n");
+    confusions(run, md);
+    Ok(())
+}
+
+/// Experiments without numbers in the paper (Figs. 4 and 6): the table and the
+/// confusions.
+fn plain(run: &PaperRun, out: &Path, md: &mut String) -> Result<(), PaperError> {
+    table(run, &[], md);
+    let (names, accuracy) = accuracy_panels(run, &[]);
+    let figures: Vec<Figures> = names
+        .iter()
+        .map(|n| Figures::of(run.condition(n)))
+        .collect();
+    let steps = Panel {
+        y_desc: "median steps".into(),
+        ours: figures.iter().map(|f| f.steps.0).collect(),
+        paper: vec![None; names.len()],
+        third: None,
+    };
+    let file = format!("{}.png", run.config.name);
+    plot_panels(
+        &out.join(&file),
+        &run.config.description,
+        &names,
+        &[accuracy, steps],
+    )?;
+    let _ = writeln!(md, "![{}]({file})\n", run.config.name);
+    confusions(run, md);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::tests::episode;
+    use crate::results_folder::config_json;
+
+    /// A results folder of `config` holding `episodes` (as a run writes them).
+    fn folder(root: &Path, config: &ExperimentConfig, episodes: &[EpisodeResult]) {
+        let dir = root.join(&config.name);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(
+            dir.join(format!("{}.config.json", config.name)),
+            config_json(config),
+        )
+        .unwrap();
+        let lines: String = episodes
+            .iter()
+            .map(|e| serde_json::to_string(e).unwrap() + "\n")
+            .collect();
+        std::fs::write(dir.join("episodes.jsonl"), lines).unwrap();
+    }
+
+    fn shipped(name: &str) -> ExperimentConfig {
+        let path = format!("{}/../../configs/{name}.toml", env!("CARGO_MANIFEST_DIR"));
+        ExperimentConfig::load(Path::new(&path)).unwrap()
+    }
+
+    fn of(
+        config: &ExperimentConfig,
+        condition: &str,
+        k: usize,
+        object: &str,
+        right: bool,
+    ) -> EpisodeResult {
+        let mut e = if right {
+            episode(object, Some(object), Performance::Correct)
+        } else {
+            episode(object, Some("mug"), Performance::Confused)
+        };
+        e.experiment = config.name.clone();
+        e.condition = condition.into();
+        e.episode = k;
+        e.rotation_error_deg = right.then_some(10.0 + k as f64);
+        e
+    }
+
+    #[test]
+    fn the_report_sets_partial_runs_beside_the_paper_and_names_missing_ones() {
+        let root = tempfile::tempdir().unwrap();
+        let fewshot = shipped("paper_fig7_fewshot");
+        // After 1 rotation 1 of 2 episodes right, after 8 both.
+        let episodes = [
+            of(&fewshot, "rotations_1", 0, "bowl", true),
+            of(&fewshot, "rotations_1", 1, "banana", false),
+            of(&fewshot, "rotations_8", 0, "bowl", true),
+            of(&fewshot, "rotations_8", 1, "banana", true),
+        ];
+        folder(root.path(), &fewshot, &episodes);
+        let mut continual = shipped("paper_fig7_continual");
+        continual.evaluation[0].continual = Some(crate::config::ContinualConfig { every: 8 });
+        let order = crate::continual::task_order(&continual.object_names(&[]));
+        // Object 0 is right after task 7 and wrong (taken by mug) after task 15.
+        let mut e0 = of(&continual, "after_task", 0, &order[0], true);
+        e0.task = Some(7);
+        let mut e1 = of(&continual, "after_task", 40, &order[0], false);
+        e1.task = Some(15);
+        folder(root.path(), &continual, &[e0, e1]);
+        let out = root.path().join("report");
+        let md = write_report(root.path(), &out, None).unwrap();
+        assert!(
+            md.contains("| rotations_1 | 2 of 385 | 50.0 | 50.00 | +0.0 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| rotations_8 | 2 of 385 | 88.0 | 100.00 | +12.0 |"),
+            "{md}"
+        );
+        assert!(md.contains("banana -> mug (1)"), "{md}");
+        assert!(
+            md.contains("Not run yet: `cargo xtask run-benchmark paper_fig3 --out"),
+            "{md}"
+        );
+        assert!(md.contains("Lowest point: 0.00 % after task 16"), "{md}");
+        assert!(
+            md.contains(&format!(
+                "- {}: 1/1 after task 8 -> 0/1 after task 16; taken by mug (1)",
+                order[0]
+            )),
+            "{md}"
+        );
+        for png in [
+            "fig7a_fewshot.png",
+            "fig7b_continual.png",
+            "fig7b_matrix.png",
+        ] {
+            assert!(out.join(png).is_file(), "{png}");
+        }
+        assert_eq!(std::fs::read_to_string(out.join("PAPER.md")).unwrap(), md);
+    }
+}

@@ -1,0 +1,455 @@
+//! The plots of the paper report (`cargo xtask paper-report`): values beside the paper's
+//! per condition, distributions per condition, curves against a log-2 axis, and a
+//! heat map.
+
+use std::path::Path;
+
+use plotters::coord::types::RangedCoordf64;
+use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+
+use super::plot::{
+    draw_header, font, input_error, render_png, shorten, Canvas, DrawResult, GREY, HEADER_PX,
+};
+use super::ReportError;
+
+const OURS: RGBColor = RGBColor(31, 119, 180);
+const PAPER: RGBColor = RGBColor(255, 127, 14);
+const THIRD: RGBColor = RGBColor(44, 160, 44);
+
+/// One panel of [`plot_panels`]: per category our value and the paper's (if any).
+#[derive(Debug, Clone)]
+pub struct Panel {
+    /// The y axis.
+    pub y_desc: String,
+    /// Per category, ours.
+    pub ours: Vec<f64>,
+    /// Per category, the paper's, where it gives one.
+    pub paper: Vec<Option<f64>>,
+    /// A third series drawn as a thinner bar (e.g. the share of time-outs), if any.
+    pub third: Option<(String, Vec<f64>)>,
+}
+
+/// Bars of ours (blue) and the paper's (orange) per category, one panel per entry of
+/// `panels`, stacked.
+pub fn plot_panels(
+    path: &Path,
+    title: &str,
+    categories: &[String],
+    panels: &[Panel],
+) -> Result<(), ReportError> {
+    if categories.is_empty() || panels.is_empty() {
+        return Err(input_error(path, "no conditions to plot"));
+    }
+    if panels
+        .iter()
+        .any(|p| p.ours.len() != categories.len() || p.paper.len() != categories.len())
+    {
+        return Err(input_error(
+            path,
+            "a panel's values do not match the conditions",
+        ));
+    }
+    let names: Vec<String> = categories.iter().map(|c| shorten(c, 22)).collect();
+    let height = HEADER_PX + 300 * panels.len() as u32;
+    let width = (180 + 130 * categories.len() as u32).max(700);
+    render_png(path, (width, height), |root| {
+        let (header, body) = root.split_vertically(HEADER_PX);
+        let mut subtitle = "blue bars: ours; orange bars: the paper's".to_owned();
+        for (label, _) in panels.iter().filter_map(|p| p.third.as_ref()) {
+            subtitle.push_str(&format!("; thin green bars: {label}"));
+        }
+        draw_header(&header, title, &subtitle)?;
+        let areas = body.split_evenly((panels.len(), 1));
+        for (area, panel) in areas.iter().zip(panels) {
+            draw_panel(area, &names, panel)?;
+        }
+        Ok(())
+    })
+}
+
+fn draw_panel(area: &Canvas<'_>, names: &[String], panel: &Panel) -> DrawResult {
+    let n = names.len();
+    let top = (panel.ours.iter().copied())
+        .chain(panel.paper.iter().flatten().copied())
+        .chain(panel.third.iter().flat_map(|t| t.1.iter().copied()))
+        .fold(1.0, f64::max)
+        * 1.15;
+    let mut chart = ChartBuilder::on(area)
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(-0.5..(n as f64 - 0.5), 0.0..top)?;
+    let label = |x: &f64| {
+        let i = x.round();
+        if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < n {
+            names[i as usize].clone()
+        } else {
+            String::new()
+        }
+    };
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(n.max(2) * 2 + 1)
+        .x_label_formatter(&label)
+        .y_desc(panel.y_desc.as_str())
+        .label_style(font(13))
+        .axis_desc_style(font(15))
+        .draw()?;
+    let bar = |i: usize, offset: f64, w: f64, v: f64, c: RGBColor| {
+        let x = i as f64 + offset;
+        Rectangle::new([(x - w / 2.0, 0.0), (x + w / 2.0, v)], c.filled())
+    };
+    chart.draw_series((0..n).map(|i| bar(i, -0.17, 0.3, panel.ours[i], OURS)))?;
+    chart
+        .draw_series((0..n).filter_map(|i| panel.paper[i].map(|v| bar(i, 0.17, 0.3, v, PAPER))))?;
+    if let Some((_, third)) = &panel.third {
+        chart.draw_series((0..n).map(|i| bar(i, 0.0, 0.08, third[i], THIRD)))?;
+    }
+    let value = |i: usize, offset: f64, v: f64| {
+        Text::new(
+            format!("{v:.1}"),
+            (i as f64 + offset, v + top * 0.02),
+            font(12).pos(Pos::new(HPos::Center, VPos::Bottom)),
+        )
+    };
+    chart.draw_series((0..n).map(|i| value(i, -0.17, panel.ours[i])))?;
+    chart.draw_series((0..n).filter_map(|i| panel.paper[i].map(|v| value(i, 0.17, v))))?;
+    Ok(())
+}
+
+/// Box plots of `values` per category (box: quartiles; line: median; whiskers: 5th and
+/// 95th percentiles; dots beyond), with the paper's median as an orange tick where given.
+pub fn plot_distributions(
+    path: &Path,
+    title: &str,
+    y_desc: &str,
+    categories: &[String],
+    values: &[Vec<f64>],
+    paper_medians: &[Option<f64>],
+) -> Result<(), ReportError> {
+    if categories.is_empty() || values.len() != categories.len() {
+        return Err(input_error(path, "no distributions to plot"));
+    }
+    let names: Vec<String> = categories.iter().map(|c| shorten(c, 22)).collect();
+    let sorted: Vec<Vec<f64>> = values
+        .iter()
+        .map(|v| {
+            let mut v: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+            v.sort_by(f64::total_cmp);
+            v
+        })
+        .collect();
+    let top = sorted
+        .iter()
+        .filter_map(|v| v.last().copied())
+        .fold(1.0, f64::max)
+        * 1.05;
+    let n = categories.len();
+    let width = (180 + 130 * n as u32).max(700);
+    render_png(path, (width, HEADER_PX + 420), |root| {
+        let (header, body) = root.split_vertically(HEADER_PX);
+        draw_header(&header, title, "box: quartiles, white line: median, whiskers: 5th-95th percentile; orange tick: the paper's median")?;
+        let mut chart = ChartBuilder::on(&body)
+            .margin(15)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d(-0.5..(n as f64 - 0.5), 0.0..top)?;
+        let label = |x: &f64| {
+            let i = x.round();
+            if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < n {
+                names[i as usize].clone()
+            } else {
+                String::new()
+            }
+        };
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(n.max(2) * 2 + 1)
+            .x_label_formatter(&label)
+            .y_desc(y_desc)
+            .label_style(font(13))
+            .axis_desc_style(font(15))
+            .draw()?;
+        for (i, v) in sorted.iter().enumerate() {
+            let paper = paper_medians.get(i).copied().flatten();
+            draw_box(&mut chart, i as f64, v, paper)?;
+        }
+        Ok(())
+    })
+}
+
+type Chart<'a, 'b> = ChartContext<
+    'a,
+    BitMapBackend<'b, plotters::backend::RGBPixel>,
+    Cartesian2d<RangedCoordf64, RangedCoordf64>,
+>;
+
+/// One box of [`plot_distributions`] at `x`: `v` sorted; `paper` the paper's median.
+fn draw_box(chart: &mut Chart<'_, '_>, x: f64, v: &[f64], paper: Option<f64>) -> DrawResult {
+    if v.is_empty() {
+        return Ok(());
+    }
+    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    let (lo, hi) = (q(0.05), q(0.95));
+    chart.draw_series(std::iter::once(PathElement::new(
+        vec![(x, lo), (x, hi)],
+        BLACK.stroke_width(1),
+    )))?;
+    chart.draw_series(std::iter::once(Rectangle::new(
+        [(x - 0.2, q(0.25)), (x + 0.2, q(0.75))],
+        OURS.filled(),
+    )))?;
+    chart.draw_series(std::iter::once(PathElement::new(
+        vec![(x - 0.2, q(0.5)), (x + 0.2, q(0.5))],
+        WHITE.stroke_width(2),
+    )))?;
+    chart.draw_series(
+        v.iter()
+            .filter(|&&y| y < lo || y > hi)
+            .map(|&y| Circle::new((x, y), 2, GREY.filled())),
+    )?;
+    if let Some(m) = paper {
+        chart.draw_series(std::iter::once(PathElement::new(
+            vec![(x + 0.22, m), (x + 0.34, m)],
+            PAPER.stroke_width(3),
+        )))?;
+    }
+    Ok(())
+}
+
+/// One line of [`plot_curves`].
+#[derive(Debug, Clone)]
+pub struct Curve {
+    /// Legend text.
+    pub label: String,
+    /// The points.
+    pub points: Vec<(f64, f64)>,
+    /// Drawn as separate orange markers (the paper's values) instead of a blue line.
+    pub paper: bool,
+}
+
+/// Curves against `x`, one panel per `(y_desc, curves)`; the x axis is log 2 when
+/// `log2_x`.
+pub fn plot_curves(
+    path: &Path,
+    title: &str,
+    x_desc: &str,
+    log2_x: bool,
+    panels: &[(String, Vec<Curve>)],
+) -> Result<(), ReportError> {
+    let xs: Vec<f64> = (panels.iter())
+        .flat_map(|(_, c)| c.iter().flat_map(|c| c.points.iter().map(|p| p.0)))
+        .collect();
+    if xs.is_empty() || (log2_x && xs.iter().any(|&x| x <= 0.0)) {
+        return Err(input_error(
+            path,
+            "no points to plot (or a non-positive x on a log axis)",
+        ));
+    }
+    let tx = |x: f64| if log2_x { x.log2() } else { x };
+    let (x_lo, x_hi) = xs
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(tx(x)), b.max(tx(x)))
+        });
+    let pad = ((x_hi - x_lo) * 0.05).max(0.5);
+    render_png(path, (900, HEADER_PX + 330 * panels.len() as u32), |root| {
+        let (header, body) = root.split_vertically(HEADER_PX);
+        let subtitle = "blue: ours; orange markers: the paper's values";
+        draw_header(&header, title, subtitle)?;
+        let areas = body.split_evenly((panels.len(), 1));
+        for (area, (y_desc, curves)) in areas.iter().zip(panels) {
+            draw_curves(
+                area,
+                (x_desc, y_desc),
+                (x_lo - pad)..(x_hi + pad),
+                log2_x,
+                curves,
+            )?;
+        }
+        Ok(())
+    })
+}
+
+/// One panel of [`plot_curves`] over the (transformed) x range `x`.
+fn draw_curves(
+    area: &Canvas<'_>,
+    (x_desc, y_desc): (&str, &str),
+    x: std::ops::Range<f64>,
+    log2_x: bool,
+    curves: &[Curve],
+) -> DrawResult {
+    let tx = |x: f64| if log2_x { x.log2() } else { x };
+    let top = (curves.iter())
+        .flat_map(|c| c.points.iter().map(|p| p.1))
+        .fold(1.0, f64::max)
+        * 1.12;
+    let mut chart = ChartBuilder::on(area)
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(x, 0.0..top)?;
+    let x_label = |x: &f64| {
+        if log2_x {
+            format!("{}", 2f64.powf(*x).round())
+        } else {
+            format!("{x:.0}")
+        }
+    };
+    chart
+        .configure_mesh()
+        .x_label_formatter(&x_label)
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .label_style(font(13))
+        .axis_desc_style(font(15))
+        .draw()?;
+    for curve in curves {
+        let points: Vec<(f64, f64)> = curve.points.iter().map(|&(x, y)| (tx(x), y)).collect();
+        if curve.paper {
+            chart
+                .draw_series(
+                    points
+                        .iter()
+                        .map(|&p| TriangleMarker::new(p, 8, PAPER.filled())),
+                )?
+                .label(curve.label.as_str())
+                .legend(|(x, y)| TriangleMarker::new((x + 8, y), 6, PAPER.filled()));
+        } else {
+            chart
+                .draw_series(LineSeries::new(points.clone(), OURS.stroke_width(2)))?
+                .label(curve.label.as_str())
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], OURS.stroke_width(2)));
+            chart.draw_series(points.iter().map(|&p| Circle::new(p, 4, OURS.filled())))?;
+        }
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(GREY)
+        .label_font(font(13))
+        .position(SeriesLabelPosition::LowerRight)
+        .draw()?;
+    Ok(())
+}
+
+/// A heat map of `values[row][column]` in [0, 1] (`None`: blank), rows and columns
+/// labelled (every `label_every`-th).
+pub fn plot_heat_map(
+    path: &Path,
+    title: &str,
+    subtitle: &str,
+    (rows, columns): (&[String], &[String]),
+    values: &[Vec<Option<f64>>],
+) -> Result<(), ReportError> {
+    if rows.is_empty() || columns.is_empty() || values.len() != rows.len() {
+        return Err(input_error(path, "no cells to plot"));
+    }
+    let cell = (720 / columns.len().max(rows.len()) as u32).clamp(6, 40);
+    let label_px = 170;
+    let width = label_px + cell * columns.len() as u32 + 40;
+    let height = HEADER_PX + label_px + cell * rows.len() as u32 + 20;
+    let every = (12 / cell as usize).max(1);
+    render_png(path, (width, height), |root| {
+        let (header, body) = root.split_vertically(HEADER_PX);
+        draw_header(&header, title, subtitle)?;
+        let (x0, y0) = (label_px as i32, label_px as i32);
+        let c = cell as i32;
+        for (r, row) in values.iter().enumerate() {
+            for (k, v) in row.iter().enumerate() {
+                let Some(v) = v else { continue };
+                let v = v.clamp(0.0, 1.0);
+                // White (0) to dark blue (1).
+                let shade = |a: u8, b: u8| (f64::from(a) + (f64::from(b) - f64::from(a)) * v) as u8;
+                let colour = RGBColor(shade(255, 8), shade(255, 48), shade(255, 107));
+                let (x, y) = (x0 + k as i32 * c, y0 + r as i32 * c);
+                body.draw(&Rectangle::new(
+                    [(x, y), (x + c - 1, y + c - 1)],
+                    colour.filled(),
+                ))?;
+            }
+        }
+        let style = font(11);
+        for (r, name) in rows.iter().enumerate().filter(|(r, _)| r % every == 0) {
+            let pos = Pos::new(HPos::Right, VPos::Center);
+            body.draw_text(
+                &shorten(name, 24),
+                &style.pos(pos),
+                (x0 - 4, y0 + r as i32 * c + c / 2),
+            )?;
+        }
+        for (k, name) in columns.iter().enumerate().filter(|(k, _)| k % every == 0) {
+            let pos = Pos::new(HPos::Left, VPos::Center);
+            let style = style.transform(FontTransform::Rotate270).pos(pos);
+            body.draw_text(
+                &shorten(name, 24),
+                &style,
+                (x0 + k as i32 * c + c / 2, y0 - 4),
+            )?;
+        }
+        Ok(())
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::plot::tests::inspect_png;
+
+    #[test]
+    fn every_figure_draws_something_and_refuses_empty_input() {
+        let dir = tempfile::tempdir().unwrap();
+        let cats: Vec<String> = ["a", "b"].map(String::from).to_vec();
+        let panel = Panel {
+            y_desc: "% correct".into(),
+            ours: vec![90.0, 80.0],
+            paper: vec![Some(95.0), None],
+            third: Some(("time-outs".into(), vec![5.0, 10.0])),
+        };
+        let p = dir.path().join("bars.png");
+        plot_panels(&p, "t", &cats, &[panel]).unwrap();
+        assert!(inspect_png(&p).2 > 0.01);
+        let p = dir.path().join("box.png");
+        plot_distributions(
+            &p,
+            "t",
+            "deg",
+            &cats,
+            &[vec![1.0, 2.0, 30.0], vec![]],
+            &[Some(3.0), None],
+        )
+        .unwrap();
+        assert!(inspect_png(&p).2 > 0.01);
+        let p = dir.path().join("curve.png");
+        let curves = vec![
+            Curve {
+                label: "ours".into(),
+                points: vec![(1.0, 50.0), (8.0, 90.0)],
+                paper: false,
+            },
+            Curve {
+                label: "paper".into(),
+                points: vec![(1.0, 50.0)],
+                paper: true,
+            },
+        ];
+        plot_curves(&p, "t", "rotations", true, &[("% correct".into(), curves)]).unwrap();
+        assert!(inspect_png(&p).2 > 0.01);
+        let p = dir.path().join("heat.png");
+        plot_heat_map(
+            &p,
+            "t",
+            "s",
+            (&cats, &cats),
+            &[vec![Some(1.0), None], vec![Some(0.5), Some(0.0)]],
+        )
+        .unwrap();
+        assert!(inspect_png(&p).2 > 0.01);
+        assert!(plot_panels(&p, "t", &[], &[]).is_err());
+        assert!(plot_curves(&p, "t", "x", true, &[]).is_err());
+        assert!(plot_heat_map(&p, "t", "s", (&[], &[]), &[]).is_err());
+    }
+}
