@@ -162,8 +162,6 @@ pub fn backend(kind: BackendKind) -> Result<std::sync::Arc<dyn environment::Back
     Ok(orchestrator::backends::backend(kind)?)
 }
 
-/// `--backend` and `--train-backend` over `config`'s `[environment]`; a training
-/// backend equal to the evaluation's is left out (the same run as without it).
 /// `--tasks K`: every continual condition of `config` evaluates after every K-th task;
 /// an error when it has none.
 pub fn override_task_stride(config: &mut ExperimentConfig, every: usize) -> Result<()> {
@@ -182,6 +180,8 @@ pub fn override_task_stride(config: &mut ExperimentConfig, every: usize) -> Resu
     Ok(())
 }
 
+/// `--backend` and `--train-backend` over `config`'s `[environment]`; a training
+/// backend equal to the evaluation's is left out (the same run as without it).
 pub fn override_backends(
     config: &mut ExperimentConfig,
     backend: Option<&str>,

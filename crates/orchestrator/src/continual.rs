@@ -14,26 +14,10 @@ use std::time::Instant;
 
 use learning_module::ModelStore;
 
-use crate::config::ExperimentConfig;
+use crate::config::{task_order, ExperimentConfig};
 use crate::episode::learn_into;
 use crate::setup::{file_err, Progress, RunError, RunPaths};
 use crate::training::{load_all, save_models, train, ObjectTraining, Setup, Trained};
-
-/// The objects in task order: alphabetical.
-pub fn task_order(objects: &[String]) -> Vec<String> {
-    let mut order = objects.to_vec();
-    order.sort();
-    order
-}
-
-/// The tasks (0-based) after which a condition with `every` evaluates, of `tasks`:
-/// every `every`-th counted from 1, and the last.
-pub fn evaluated_tasks(tasks: usize, every: usize) -> Vec<usize> {
-    let every = every.max(1);
-    (0..tasks)
-        .filter(|t| (t + 1) % every == 0 || t + 1 == tasks)
-        .collect()
-}
 
 /// The memory after task `task`: the models of the first `task + 1` objects of `order`,
 /// in the order they were learned.
@@ -132,6 +116,7 @@ pub fn train_tasks(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::evaluated_tasks;
 
     #[test]
     fn tasks_are_alphabetical_and_evaluated_every_kth_and_last() {

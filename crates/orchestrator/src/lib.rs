@@ -16,7 +16,6 @@ pub mod episode;
 pub mod lock;
 pub mod merge;
 pub mod paper;
-mod paper_continual;
 pub mod record;
 pub mod replay;
 pub mod report;

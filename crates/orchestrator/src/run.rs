@@ -389,7 +389,7 @@ impl Run<'_> {
         todo: Vec<&EpisodeSpec>,
         objects: &[String],
     ) -> Result<Vec<EpisodeResult>, RunError> {
-        let order = crate::continual::task_order(&config.condition_objects(index, objects));
+        let order = crate::config::task_order(&config.condition_objects(index, objects));
         let mut by_task: BTreeMap<usize, Vec<&EpisodeSpec>> = BTreeMap::new();
         for spec in todo {
             by_task
@@ -477,6 +477,14 @@ pub fn run_single_episode(
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<EpisodeResult, RunError> {
     paths.check_backends(config)?;
+    if config.evaluation[condition].continual.is_some() {
+        return Err(RunError::Unsupported(format!(
+            "condition '{}' is continual: its episodes are evaluated on the memory after a task; run-episode runs the episodes of the other conditions",
+            config.evaluation[condition].name
+        )));
+    }
+    // The condition's own models (its training, checkpoint or patches).
+    let config = &config.for_condition(condition);
     let trained = train(config, paths, progress)?;
     let eval = &config.evaluation[condition];
     let env_config = eval_env_config(config, eval.agent, paths)?;

@@ -89,6 +89,9 @@ pub enum RunError {
     /// The backends given do not match the config's.
     #[error("{0}")]
     Backend(String),
+    /// What was asked for is not implemented for this kind of condition.
+    #[error("{0}")]
+    Unsupported(String),
     /// A YCB experiment without a YCB directory.
     #[error("experiment '{0}' uses YCB objects: pass --ycb-dir DIR")]
     NoYcbDir(String),
@@ -338,9 +341,9 @@ pub fn episode_specs(
     let Some(continual) = config.evaluation[index].continual else {
         return experiment_specs(config, index, &objects, 0, None);
     };
-    let order = crate::continual::task_order(&objects);
+    let order = crate::config::task_order(&objects);
     let mut specs = Vec::new();
-    for task in crate::continual::evaluated_tasks(order.len(), continual.every) {
+    for task in crate::config::evaluated_tasks(order.len(), continual.every) {
         let first = specs.len();
         specs.extend(experiment_specs(
             config,
@@ -409,7 +412,20 @@ pub fn condition_label(config: &ExperimentConfig, index: usize) -> String {
 /// The options a condition ran with, for the report.
 pub fn condition_options(config: &ExperimentConfig, index: usize) -> String {
     let eval = &config.evaluation[index];
-    format!(
+    let mut extra = String::new();
+    if let Some(epochs) = config.training.epochs {
+        extra.push_str(&format!("; models after {epochs} training epochs"));
+    }
+    if let Some(list) = &eval.objects {
+        extra.push_str(&format!("; evaluated on {list}"));
+    }
+    if let Some(c) = eval.continual {
+        extra.push_str(&format!(
+            "; continual, evaluated after every {}-th task",
+            c.every
+        ));
+    }
+    let options = format!(
         "objects {:?}/{}; training {:?} agent, {} rotations; eval {:?} agent, rotations {}, hypothesis testing {}, noise {:?}{}{}; LM updater {:?}, evidence threshold {:?}, hsv weights {:?}",
         config.objects.source,
         config.objects.list,
@@ -432,5 +448,6 @@ pub fn condition_options(config: &ExperimentConfig, index: usize) -> String {
         config.lm.hypotheses_updater,
         config.lm.evidence_threshold_config,
         config.lm.feature_weights.hsv,
-    )
+    );
+    options + &extra
 }

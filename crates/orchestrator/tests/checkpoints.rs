@@ -215,3 +215,49 @@ fn a_condition_with_its_own_training_gets_its_own_models() {
         "{err}"
     );
 }
+
+/// A sharded run of a checkpointed training merges to the unsharded run's model files,
+/// although the merge writes the earlier epochs' models (and removes their checkpoints)
+/// before the full models; the same state as a training killed between the two.
+#[test]
+fn sharded_checkpoints_merge_to_the_unsharded_model_files() {
+    use orchestrator::run::{run_experiment_in, RunScope, Stage};
+    use orchestrator::shard::Shard;
+    let conditions = format!(
+        "{ONE_CONDITION}name = \"after_1\"\ncheckpoint = 1\n{ONE_CONDITION}name = \"after_3\"\n"
+    );
+    let both = config("checkpoints = [1, 2]", &conditions);
+    let dir = tempfile::tempdir().unwrap();
+    let whole = paths(&dir.path().join("whole"), "out");
+    let unsharded = run_experiment(&both, &whole, &|_| {}).unwrap();
+    let sharded = paths(&dir.path().join("sharded"), "out");
+    // Every shard trains, then every shard evaluates (as the Slurm jobs do).
+    for stage in [Stage::Train, Stage::Evaluate] {
+        for i in 0..2 {
+            let scope = RunScope {
+                shard: Some(Shard::new(i, 2).unwrap()),
+                stage,
+            };
+            run_experiment_in(&both, &sharded, scope, &|_| {}).unwrap();
+        }
+    }
+    let merged = orchestrator::merge::merge_experiment("fewshot", &sharded).unwrap();
+    let (a, b) = (
+        model_files(&whole.models_dir),
+        model_files(&sharded.models_dir),
+    );
+    assert_eq!(a.len(), 3, "{a:?}");
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(x.file_name(), y.file_name());
+        assert_eq!(
+            std::fs::read(x).unwrap(),
+            std::fs::read(y).unwrap(),
+            "{}",
+            x.display()
+        );
+    }
+    let outcome = |e: &Vec<orchestrator::results::EpisodeResult>| -> Vec<String> {
+        e.iter().map(support::outcome).collect()
+    };
+    assert_eq!(outcome(&merged.episodes), outcome(&unsharded.episodes));
+}

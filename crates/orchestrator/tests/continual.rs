@@ -146,6 +146,14 @@ fn a_continual_condition_with_several_lms_or_a_checkpoint_is_refused() {
             "continual = { every = 1 }\npatches = 2",
             "evaluation.continual",
         ),
+        (
+            "continual = { every = 1 }\ncheckpoint = 14",
+            "evaluation.continual",
+        ),
+        (
+            "continual = { every = 1 }\ntraining = { agent = \"distant\", rotations = \"training_first_3\", checkpoints = [1] }",
+            "evaluation.continual",
+        ),
     ] {
         let text = format!(
             "name = \"c\"\n[objects]\nsource = \"builtin\"\n[training]\nagent = \"distant\"\n\

@@ -290,6 +290,60 @@ impl ExperimentConfig {
         Ok(())
     }
 
+    /// A condition's `objects` (a named subset of the experiment's) and `continual`
+    /// (one LM, all epochs, no checkpoints).
+    fn check_subsets(
+        &self,
+        i: usize,
+        eval: &EvaluationConfig,
+        invalid: Invalid,
+    ) -> Result<(), ConfigError> {
+        if let Some(list) = &eval.objects {
+            let named = named_object_list(list).ok_or_else(|| {
+                let m =
+                    format!("unknown list '{list}': expected distinct_10, similar_10 or ycb_77");
+                invalid("evaluation", i, "objects", m)
+            })?;
+            if !matches!(
+                self.objects.list.as_str(),
+                "custom" | "distinct_10" | "similar_10" | "ycb_77"
+            ) {
+                let m = format!(
+                    "a condition's objects are a subset of the experiment's: name those explicitly ([objects] list = \"ycb_77\" or \"custom\"; it is \"{}\")",
+                    self.objects.list
+                );
+                return Err(invalid("evaluation", i, "objects", m));
+            }
+            let trained = self.object_names(&[]);
+            if let Some(o) = named.iter().find(|o| !trained.contains(o)) {
+                let m = format!(
+                    "'{o}' of '{list}' is not among the experiment's objects ([objects] list = \"{}\"; a condition's objects must be named there)",
+                    self.objects.list
+                );
+                return Err(invalid("evaluation", i, "objects", m));
+            }
+        }
+        if let Some(continual) = eval.continual {
+            if continual.every == 0 {
+                let m = "expected at least 1 (evaluate after every `every`-th task)";
+                return Err(invalid("evaluation", i, "continual.every", m.into()));
+            }
+            let training = eval.training.as_ref().unwrap_or(&self.training);
+            if !training.checkpoints.is_empty() {
+                let m = "a continual condition's training writes no checkpoints: leave out `checkpoints` of its training (or give the condition a `training` table of its own)";
+                return Err(invalid("evaluation", i, "continual", m.into()));
+            }
+            if eval.checkpoint.is_some()
+                || self.patches.count > 1
+                || eval.patches.is_some_and(|p| p > 1)
+            {
+                let m = "continual learning is implemented for one LM trained on all epochs: leave out `checkpoint` and `patches`";
+                return Err(invalid("evaluation", i, "continual", m.into()));
+            }
+        }
+        Ok(())
+    }
+
     /// At least one condition; each one's rotations, step limits, policy and name.
     fn check_conditions(&self, invalid: Invalid) -> Result<(), ConfigError> {
         if self.evaluation.is_empty() {
@@ -303,35 +357,7 @@ impl ExperimentConfig {
         for (i, eval) in self.evaluation.iter().enumerate() {
             resolve_rotations(&eval.rotations, &eval.rotations_euler_xyz_deg, self.seed)
                 .map_err(|m| invalid("evaluation", i, "rotations", m))?;
-            if let Some(list) = &eval.objects {
-                let named = named_object_list(list).ok_or_else(|| {
-                    let m = format!(
-                        "unknown list '{list}': expected distinct_10, similar_10 or ycb_77"
-                    );
-                    invalid("evaluation", i, "objects", m)
-                })?;
-                let trained = self.object_names(&[]);
-                if let Some(o) = named.iter().find(|o| !trained.contains(o)) {
-                    let m = format!(
-                        "'{o}' of '{list}' is not among the experiment's objects ([objects] list = \"{}\"; a condition's objects must be named there)",
-                        self.objects.list
-                    );
-                    return Err(invalid("evaluation", i, "objects", m));
-                }
-            }
-            if let Some(continual) = eval.continual {
-                if continual.every == 0 {
-                    let m = "expected at least 1 (evaluate after every `every`-th task)";
-                    return Err(invalid("evaluation", i, "continual.every", m.into()));
-                }
-                if eval.checkpoint.is_some()
-                    || self.patches.count > 1
-                    || eval.patches.is_some_and(|p| p > 1)
-                {
-                    let m = "continual learning is implemented for one LM trained on all epochs: leave out `checkpoint` and `patches`";
-                    return Err(invalid("evaluation", i, "continual", m.into()));
-                }
-            }
+            self.check_subsets(i, eval, invalid)?;
             if eval.terminal.max_eval_steps == 0 || eval.terminal.max_total_steps == 0 {
                 return Err(invalid(
                     "evaluation",

@@ -7,8 +7,8 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
-use crate::continual::task_order;
-use crate::paper::{PaperError, PaperRun};
+use super::{PaperError, PaperRun};
+use crate::config::task_order;
 use crate::report::figures::{plot_curves, plot_heat_map as heat_map, Curve};
 use crate::results::{EpisodeResult, Performance};
 

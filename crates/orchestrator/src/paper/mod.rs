@@ -3,6 +3,8 @@
 //! its plots. Runs are read from `RUNS/NAME/` (`run-benchmark NAME --out RUNS/NAME`),
 //! partial ones too; a missing run is named with the command that makes it.
 
+mod continual;
+
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -129,6 +131,9 @@ pub struct Figures {
     pub converged: f64,
     /// Median and mean matching steps.
     pub steps: (f64, f64),
+    /// Median matching steps of the episodes that converged (the paper's "steps to
+    /// convergence").
+    pub steps_converged: Option<f64>,
     /// Median and mean rotation error over correct episodes, degrees.
     pub rotation: (Option<f64>, Option<f64>),
 }
@@ -161,11 +166,16 @@ impl Figures {
             .iter()
             .filter_map(|e| e.rotation_error_deg)
             .collect();
+        let converged_steps: Vec<f64> = (episodes.iter())
+            .filter(|e| e.terminal_state == "match")
+            .map(|e| e.matching_steps as f64)
+            .collect();
         Self {
             episodes: n,
             accuracy: pct(correct),
             converged: pct(converged),
             steps: (median(&steps).unwrap_or(0.0), mean(&steps).unwrap_or(0.0)),
+            steps_converged: median(&converged_steps),
             rotation: (median(&errors), mean(&errors)),
         }
     }
@@ -202,11 +212,25 @@ pub fn write_report(
     for name in PAPER_EXPERIMENTS {
         let folder = runs.join(name);
         let Some(run) = PaperRun::load(&folder, name)? else {
-            let _ = writeln!(
-                md,
-                "## {name}\n\nNot run yet: `cargo xtask run-benchmark {name} --out {}`\n",
-                folder.display()
-            );
+            let sharded = std::fs::read_dir(&folder)
+                .into_iter()
+                .flatten()
+                .flatten()
+                .any(|e| {
+                    let file = e.file_name().to_string_lossy().into_owned();
+                    file.starts_with(&format!("{name}.shard-")) && file.ends_with(".config.json")
+                });
+            let what = match sharded {
+                true => format!(
+                    "A sharded run, not merged yet: `cargo xtask merge {}`",
+                    folder.display()
+                ),
+                false => format!(
+                    "Not run yet: `cargo xtask run-benchmark {name} --out {}`",
+                    folder.display()
+                ),
+            };
+            let _ = writeln!(md, "## {name}\n\n{what}\n");
             continue;
         };
         let _ = writeln!(
@@ -219,7 +243,7 @@ pub fn write_report(
             "paper_fig3" => fig3(&run, out, &mut md)?,
             "paper_fig5_policies" => fig5(&run, out, &mut md)?,
             "paper_fig7_fewshot" => fewshot(&run, out, &mut md)?,
-            "paper_fig7_continual" => crate::paper_continual::continual(&run, out, &mut md)?,
+            "paper_fig7_continual" => continual::continual(&run, out, &mut md)?,
             _ => plain(&run, out, &mut md)?,
         }
     }
@@ -252,7 +276,7 @@ fn names(run: &PaperRun) -> Vec<String> {
 /// The standard table: one row per condition with the paper's accuracy and median
 /// rotation error beside ours where given.
 fn table(run: &PaperRun, paper: &[(Option<f64>, Option<f64>, Option<f64>)], md: &mut String) {
-    let _ = writeln!(md, "| condition | episodes | paper % | ours % | diff | paper median rot. err (deg) | ours median / mean (deg) | paper median steps | ours median steps | converged % | run time (min) |");
+    let _ = writeln!(md, "| condition | episodes | paper % | ours % | diff | paper median rot. err (deg) | ours median / mean (deg) | paper median steps to convergence | ours median steps: converged / all | converged % | run time (min) |");
     let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|");
     for (i, name) in names(run).iter().enumerate() {
         let f = Figures::of(run.condition(name));
@@ -270,7 +294,7 @@ fn table(run: &PaperRun, paper: &[(Option<f64>, Option<f64>, Option<f64>)], md: 
         }
         let _ = writeln!(
             md,
-            "| {name} | {} of {} | {} | {:.2} | {} | {} | {} / {} | {} | {:.0} | {:.1} | {} |",
+            "| {name} | {} of {} | {} | {:.2} | {} | {} | {} / {} | {} | {} / {:.0} | {:.1} | {} |",
             f.episodes,
             run.expected(name),
             opt(p_acc, 1),
@@ -280,6 +304,7 @@ fn table(run: &PaperRun, paper: &[(Option<f64>, Option<f64>, Option<f64>)], md: 
             opt(f.rotation.0, 2),
             opt(f.rotation.1, 2),
             opt(p_steps, 0),
+            opt(f.steps_converged, 0),
             f.steps.0,
             f.converged,
             opt(run.minutes(name), 1),
@@ -408,7 +433,10 @@ fn fig5(run: &PaperRun, out: &Path, md: &mut String) -> Result<(), PaperError> {
         .collect();
     let steps = Panel {
         y_desc: "median steps to convergence".into(),
-        ours: figures.iter().map(|f| f.steps.0).collect(),
+        ours: figures
+            .iter()
+            .map(|f| f.steps_converged.unwrap_or(0.0))
+            .collect(),
         paper: rows.iter().map(|r| r.2).collect(),
         third: None,
     };
@@ -589,7 +617,7 @@ mod tests {
         folder(root.path(), &fewshot, &episodes);
         let mut continual = shipped("paper_fig7_continual");
         continual.evaluation[0].continual = Some(crate::config::ContinualConfig { every: 8 });
-        let order = crate::continual::task_order(&continual.object_names(&[]));
+        let order = crate::config::task_order(&continual.object_names(&[]));
         // Object 0 is right after task 7 and wrong (taken by mug) after task 15.
         let mut e0 = of(&continual, "after_task", 0, &order[0], true);
         e0.task = Some(7);

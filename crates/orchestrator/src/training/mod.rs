@@ -2,6 +2,8 @@
 //! object's data), training with per-object checkpoints (a killed training resumes), and
 //! loading cached models, checked against the experiment's objects.
 
+mod checkpoints;
+
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
@@ -19,6 +21,7 @@ use crate::setup::{
     env_config, eval_env_config, file_err, objects, with_env, Progress, RunError, RunPaths,
 };
 use crate::shard::Shard;
+pub(crate) use checkpoints::Setup;
 
 /// Each object's `source_digest`, importing it into the asset cache first if needed (in
 /// parallel): a missing or damaged source file is reported here, before any training.
@@ -210,142 +213,6 @@ fn check_objects(store: &ModelStore, objects: &[String], path: &Path) -> Result<
     ))
 }
 
-/// The model files of a training setup and where its per-object checkpoints go.
-pub(crate) struct Setup {
-    pub(crate) env_config: EnvConfig,
-    pub(crate) objects: Vec<String>,
-    /// The rotations trained, in epoch order.
-    pub(crate) rotations: Vec<[f64; 3]>,
-    /// One per LM that learns.
-    pub(crate) model_files: Vec<PathBuf>,
-    pub(crate) checkpoint_dir: PathBuf,
-    /// Per object (in order), its checkpoint files.
-    pub(crate) checkpoints: Vec<Vec<PathBuf>>,
-    /// The setups of `[training] checkpoints`: this one after fewer epochs, written by
-    /// this one's training (ascending epochs).
-    earlier: Vec<Setup>,
-}
-
-impl Setup {
-    pub(crate) fn of(config: &ExperimentConfig, paths: &RunPaths) -> Result<Self, RunError> {
-        let env_config = training_env_config(config, paths)?;
-        let objects = objects(config, &env_config)?;
-        let data = object_digests(&env_config, &objects)?;
-        Self::with(config, paths, env_config, objects, &data)
-    }
-
-    fn with(
-        config: &ExperimentConfig,
-        paths: &RunPaths,
-        env_config: EnvConfig,
-        objects: Vec<String>,
-        data: &[String],
-    ) -> Result<Self, RunError> {
-        let model_files = model_paths(config, &objects, data, &env_config, &paths.models_dir);
-        let rotations = config
-            .training_rotations()
-            .map_err(|m| file_err(&model_files[0], m))?;
-        let checkpoint_dir = checkpoint_dir(&model_files[0]);
-        let checkpoints = (objects.iter().enumerate())
-            .map(|(i, o)| object_checkpoints(&checkpoint_dir, i, o, model_files.len()))
-            .collect();
-        let earlier = match config.training.epochs {
-            Some(_) => Vec::new(),
-            None => (config.training.checkpoints.iter())
-                .filter(|&&e| e < rotations.len())
-                .map(|&e| {
-                    let mut fewer = config.clone();
-                    fewer.training.epochs = Some(e);
-                    fewer.training.checkpoints.clear();
-                    Self::with(&fewer, paths, env_config.clone(), objects.clone(), data)
-                })
-                .collect::<Result<_, _>>()?,
-        };
-        Ok(Self {
-            env_config,
-            objects,
-            rotations,
-            model_files,
-            checkpoint_dir,
-            checkpoints,
-            earlier,
-        })
-    }
-
-    pub(crate) fn model_files_exist(&self) -> bool {
-        self.model_files.iter().all(|p| p.is_file())
-            && self.earlier.iter().all(Self::model_files_exist)
-    }
-
-    /// Whether object `i`'s checkpoints, this setup's and the earlier epochs', are all
-    /// there.
-    fn object_done(&self, i: usize) -> bool {
-        self.checkpoints[i].iter().all(|p| p.is_file())
-            && self.earlier.iter().all(|e| e.object_done(i))
-    }
-
-    /// Object `i`'s models: from its checkpoints when `resume` and they are there (and
-    /// sound), else trained and checkpointed.
-    fn object_models(
-        &self,
-        config: &ExperimentConfig,
-        paths: &RunPaths,
-        i: usize,
-        resume: bool,
-        progress: &(dyn Fn(Progress) + Sync),
-    ) -> Result<(Vec<ModelStore>, Vec<RecordedEpisode>), RunError> {
-        let files = &self.checkpoints[i];
-        let object = &self.objects[i];
-        if resume && self.object_done(i) {
-            if let Some(stores) = load_all(files, std::slice::from_ref(object))? {
-                return Ok((stores, Vec::new()));
-            }
-        }
-        let object = ObjectTraining {
-            backend: paths.training_backend(),
-            config,
-            env_config: &self.env_config,
-            object,
-            index: i,
-            record: paths.record.is_some(),
-        };
-        let earlier: Vec<(usize, &[PathBuf])> = (self.earlier.iter())
-            .map(|e| (e.rotations.len(), e.checkpoints[i].as_slice()))
-            .collect();
-        let trained = object.train(&self.rotations, files, &earlier)?;
-        progress(Progress::ObjectTrained);
-        Ok(trained)
-    }
-
-    /// The objects whose checkpoints are not all there.
-    fn unfinished(&self) -> Vec<&str> {
-        (0..self.objects.len())
-            .filter(|&i| !self.object_done(i))
-            .map(|i| self.objects[i].as_str())
-            .collect()
-    }
-
-    /// Creates the folders of this setup's checkpoints and the earlier epochs'.
-    pub(crate) fn create_checkpoint_dirs(&self) -> Result<(), RunError> {
-        let dir = &self.checkpoint_dir;
-        std::fs::create_dir_all(dir).map_err(|e| file_err(dir, e))?;
-        self.earlier
-            .iter()
-            .try_for_each(Self::create_checkpoint_dirs)
-    }
-
-    /// Writes the model files of the earlier epochs from their objects' checkpoints.
-    fn save_earlier(&self, paths: &RunPaths) -> Result<(), RunError> {
-        for earlier in &self.earlier {
-            if !earlier.model_files_exist() {
-                let stores = from_checkpoints(earlier)?;
-                save_models(earlier, &stores, paths)?;
-            }
-        }
-        Ok(())
-    }
-}
-
 /// Trains (or loads from the cache) the models of `config`.
 pub fn train(
     config: &ExperimentConfig,
@@ -370,6 +237,11 @@ pub fn train(
         }
     }
     if setup.model_files_exist() && !record {
+        // Checkpoints asked for after these models were trained: each is trained as
+        // the setup of its epochs (the same bytes), not the whole training again.
+        for earlier in setup.earlier_missing() {
+            train(&Setup::earlier_config(config, earlier), paths, progress)?;
+        }
         // None: a damaged file was moved aside, so train again.
         if let Some(stores) = load_all(&setup.model_files, &setup.objects)? {
             progress(Progress::ModelsCached { path });
@@ -380,8 +252,9 @@ pub fn train(
             });
         }
     }
-    // Held while this setup's checkpoints and model files are written.
-    let _model = crate::lock::lock_model(&path)?;
+    // Held while this setup's (and the earlier epochs') checkpoints and model files are
+    // written.
+    let _models = setup.lock_all(false)?;
     // Each object's models are checkpointed as soon as they are finished, so a killed
     // run trains only the objects it had not finished. Recording needs every episode's
     // States, so it trains every object again.
@@ -444,13 +317,18 @@ pub fn train_shard(
         }
     }
     if setup.model_files_exist() {
+        let mut secs = 0.0;
+        for earlier in setup.earlier_missing() {
+            let fewer = Setup::earlier_config(config, earlier);
+            secs += train_shard(&fewer, paths, shard, progress)?;
+        }
         progress(Progress::ModelsCached {
             path: setup.model_files[0].clone(),
         });
-        return Ok(0.0);
+        return Ok(secs);
     }
     // Shared with the other shards; no unsharded training of this setup meanwhile.
-    let _model = crate::lock::lock_model_shared(&setup.model_files[0])?;
+    let _models = setup.lock_all(true)?;
     setup.create_checkpoint_dirs()?;
     let mine: Vec<usize> = (0..setup.objects.len())
         .filter(|&i| shard.holds(i))
@@ -558,14 +436,16 @@ pub fn trained_objects(config: &ExperimentConfig, paths: &RunPaths) -> Result<Ve
 pub fn assemble_models(config: &ExperimentConfig, paths: &RunPaths) -> Result<PathBuf, RunError> {
     let setup = Setup::of(config, paths)?;
     let path = setup.model_files[0].clone();
-    if setup.model_files_exist() {
+    if setup.model_files_exist() && setup.earlier_missing().next().is_none() {
         return Ok(path);
     }
     // Refused while a training shard still writes checkpoints.
-    let _model = crate::lock::lock_model(&path)?;
-    let stores = from_checkpoints(&setup)?;
+    let _models = setup.lock_all(false)?;
     setup.save_earlier(paths)?;
-    save_models(&setup, &stores, paths)?;
+    if !setup.model_files_exist() {
+        let stores = from_checkpoints(&setup)?;
+        save_models(&setup, &stores, paths)?;
+    }
     Ok(path)
 }
 
