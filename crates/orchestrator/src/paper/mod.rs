@@ -313,12 +313,16 @@ fn table(run: &PaperRun, paper: &[(Option<f64>, Option<f64>, Option<f64>)], md: 
     md.push('\n');
 }
 
-/// The wrong answers of each condition, by name: "true -> detected (count)".
-fn confusions(run: &PaperRun, md: &mut String) {
+/// Each condition's confusion matrix (named axes) and its wrong answers by name:
+/// "true -> detected (count)".
+fn confusions(run: &PaperRun, out: &Path, md: &mut String) -> Result<(), PaperError> {
     for name in names(run) {
         if run.condition(&name).is_empty() {
             continue;
         }
+        let file = format!("confusion-{}-{name}.png", run.config.name);
+        crate::report::plot_confusion(&out.join(&file), run.condition(&name))?;
+        let _ = writeln!(md, "![confusion of {name}]({file})\n");
         let (rows, columns, counts) = confusion_counts(run.condition(&name));
         let mut cells: Vec<(usize, String)> = Vec::new();
         for (r, row) in counts.iter().enumerate() {
@@ -340,6 +344,7 @@ fn confusions(run: &PaperRun, md: &mut String) {
             }
         );
     }
+    Ok(())
 }
 
 fn accuracy_panels(run: &PaperRun, paper_acc: &[Option<f64>]) -> (Vec<String>, Panel) {
@@ -412,7 +417,7 @@ fn fig3(run: &PaperRun, out: &Path, md: &mut String) -> Result<(), PaperError> {
         md,
         "![accuracy](fig3_accuracy.png) ![rotation errors](fig3_rotation_errors.png)\n"
     );
-    confusions(run, md);
+    confusions(run, out, md)?;
     Ok(())
 }
 
@@ -456,7 +461,7 @@ fn fig5(run: &PaperRun, out: &Path, md: &mut String) -> Result<(), PaperError> {
         &[accuracy, steps, converged],
     )?;
     let _ = writeln!(md, "![policies](fig5_policies.png)\n");
-    confusions(run, md);
+    confusions(run, out, md)?;
     Ok(())
 }
 
@@ -526,7 +531,7 @@ fn fewshot(run: &PaperRun, out: &Path, md: &mut String) -> Result<(), PaperError
         &panels,
     )?;
     let _ = writeln!(md, "![few-shot](fig7a_fewshot.png)\n");
-    confusions(run, md);
+    confusions(run, out, md)?;
     Ok(())
 }
 
@@ -553,7 +558,7 @@ fn plain(run: &PaperRun, out: &Path, md: &mut String) -> Result<(), PaperError> 
         &[accuracy, steps],
     )?;
     let _ = writeln!(md, "![{}]({file})\n", run.config.name);
-    confusions(run, md);
+    confusions(run, out, md)?;
     Ok(())
 }
 

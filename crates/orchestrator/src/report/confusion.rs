@@ -16,8 +16,11 @@ use crate::results::EpisodeResult;
 /// The label of the last column of [`confusion_counts`]: episodes with no detected object.
 pub const NO_DETECTION_LABEL: &str = "none";
 
-/// Up to this many objects the matrix shows names and counts; above it, indices.
-const MAX_NAMED_OBJECTS: usize = 20;
+/// Up to this many objects the matrix shows names and counts.
+const MAX_COUNTED_OBJECTS: usize = 20;
+/// Up to this many objects (the 77 YCB objects) the axes carry names in a small font,
+/// without counts in the cells; above it, indices.
+const MAX_NAMED_OBJECTS: usize = 80;
 /// Longest object name shown on a named matrix.
 const MAX_LABEL_CHARS: usize = 24;
 /// Lightest and darkest shade of a non-zero cell.
@@ -95,8 +98,10 @@ fn shade(count: usize, max_count: usize) -> RGBColor {
 /// Pixel layout of the matrix plot.
 #[derive(Debug, Clone, Copy)]
 struct Layout {
-    /// Whether cells carry names and counts (else indices).
+    /// Whether the axes carry names (else indices).
     named: bool,
+    /// Whether the cells carry their counts (small matrices).
+    counts: bool,
     cell_px: i32,
     /// Top-left corner of the matrix.
     left: i32,
@@ -119,20 +124,20 @@ impl Layout {
         true_labels: &[String],
         detected_labels: &[String],
     ) -> Result<Self, ReportError> {
-        let named = true_labels.len() <= MAX_NAMED_OBJECTS
-            && detected_labels.len() <= MAX_NAMED_OBJECTS + 1;
+        let within = |max: usize| true_labels.len() <= max && detected_labels.len() <= max + 1;
+        let (named, counts) = (within(MAX_NAMED_OBJECTS), within(MAX_COUNTED_OBJECTS));
         let longest = true_labels.len().max(detected_labels.len()).max(1) as i32;
-        let cell_px = if named {
-            40
-        } else {
-            (1000 / longest).clamp(4, 14)
+        let cell_px = match (counts, named) {
+            (true, _) => 40,
+            (false, true) => 14,
+            (false, false) => (1000 / longest).clamp(4, 14),
         };
         let tick_step = if named {
             1
         } else {
             5 * (30 / (5 * cell_px as usize)).max(1)
         };
-        let label_style = label_style(named);
+        let label_style = label_style(named, counts);
         let mut row_label_px = 0;
         let mut column_label_px = text_width(path, NO_DETECTION_LABEL, &label_style)?;
         for (index, label) in true_labels.iter().enumerate() {
@@ -161,6 +166,7 @@ impl Layout {
         let height = top + rows * cell_px + 10 + column_label_px as i32 + 12 + 24 + 16;
         Ok(Self {
             named,
+            counts,
             cell_px,
             left,
             top,
@@ -191,8 +197,12 @@ impl Layout {
     }
 }
 
-fn label_style(named: bool) -> TextStyle<'static> {
-    font(if named { 14 } else { 11 })
+fn label_style(named: bool, counts: bool) -> TextStyle<'static> {
+    font(match (counts, named) {
+        (true, _) => 14,
+        (false, true) => 10,
+        (false, false) => 11,
+    })
 }
 
 /// An axis label: the shortened name on a named matrix, else the index.
@@ -206,8 +216,9 @@ fn axis_label(label: &str, index: usize, named: bool) -> String {
 
 /// Writes a PNG confusion matrix of `episodes` to `path`: true objects as rows, detected
 /// objects as columns plus a [`NO_DETECTION_LABEL`] column, cells shaded by count. Up to
-/// 20 objects the axes carry (shortened) names and the cells their counts; above that
-/// the axes carry the indices of the sorted names (see [`confusion_counts`]).
+/// 20 objects the axes carry (shortened) names and the cells their counts; up to 80 (the
+/// 77 YCB objects) names in a small font; above that the indices of the sorted names
+/// (see [`confusion_counts`]).
 pub fn plot_confusion(path: &Path, episodes: &[EpisodeResult]) -> Result<(), ReportError> {
     if episodes.is_empty() {
         return Err(input_error(path, "no episodes for a confusion matrix"));
@@ -266,6 +277,8 @@ fn draw_cells(root: &Canvas<'_>, layout: &Layout, counts: &[Vec<usize>]) -> Draw
                     [(x, y), (x + size, y + size)],
                     RGBColor(220, 220, 220),
                 ))?;
+            }
+            if layout.counts {
                 if count > 0 {
                     // White on the darker half of the scale.
                     let colour = if count as f64 > 0.45 * max_count as f64 {
@@ -322,7 +335,7 @@ fn draw_axis_labels(
     true_labels: &[String],
     detected_labels: &[String],
 ) -> DrawResult {
-    let style = label_style(layout.named);
+    let style = label_style(layout.named, layout.counts);
     let half = layout.cell_px / 2;
     for (row, label) in true_labels.iter().enumerate().step_by(layout.tick_step) {
         let (_, y) = layout.cell(row, 0);
@@ -498,10 +511,19 @@ mod tests {
     }
 
     #[test]
-    fn large_confusion_plot_uses_indices() {
+    fn a_77_object_plot_names_them_and_a_larger_one_uses_indices() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("confusion77.png");
         let names: Vec<String> = (0..77).map(|i| format!("{i:03}_object")).collect();
+        let set: Vec<EpisodeResult> = (names.iter())
+            .map(|n| episode(n, Some(n), Performance::Correct))
+            .collect();
+        plot_confusion(&path, &set).unwrap();
+        let (true_labels, detected_labels, _) = confusion_counts(&set);
+        let layout = Layout::new(&path, &true_labels, &detected_labels).unwrap();
+        assert!(layout.named && !layout.counts);
+        assert_eq!(layout.cell_px, 14);
+        let names: Vec<String> = (0..90).map(|i| format!("{i:03}_object")).collect();
         let mut set: Vec<EpisodeResult> = names
             .iter()
             .flat_map(|n| (0..3).map(move |_| episode(n, Some(n), Performance::Correct)))
@@ -514,10 +536,10 @@ mod tests {
             Layout::new(&path, &true_labels, &detected_labels).unwrap()
         };
         assert!(!layout.named);
-        assert_eq!(layout.cell_px, 12);
+        assert_eq!(layout.cell_px, 10);
         let (width, height, share) = inspect_png(&path);
         assert_eq!((width, height), (layout.width, layout.height));
-        // 77 x 78 cells of 12 px: the 77 diagonal cells (about 1 % of the matrix) plus
+        // 90 x 91 cells of 10 px: the 90 diagonal cells (about 1 % of the matrix) plus
         // labels and the colour bar.
         assert!((0.01..0.2).contains(&share), "ink share {share}");
     }
