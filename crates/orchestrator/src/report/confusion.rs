@@ -278,19 +278,17 @@ fn draw_cells(root: &Canvas<'_>, layout: &Layout, counts: &[Vec<usize>]) -> Draw
                     RGBColor(220, 220, 220),
                 ))?;
             }
-            if layout.counts {
-                if count > 0 {
-                    // White on the darker half of the scale.
-                    let colour = if count as f64 > 0.45 * max_count as f64 {
-                        WHITE
-                    } else {
-                        BLACK
-                    };
-                    let style = bold_font(14)
-                        .color(&colour)
-                        .pos(Pos::new(HPos::Center, VPos::Center));
-                    root.draw_text(&count.to_string(), &style, (x + size / 2, y + size / 2))?;
-                }
+            if layout.counts && count > 0 {
+                // White on the darker half of the scale.
+                let colour = if count as f64 > 0.45 * max_count as f64 {
+                    WHITE
+                } else {
+                    BLACK
+                };
+                let style = bold_font(14)
+                    .color(&colour)
+                    .pos(Pos::new(HPos::Center, VPos::Center));
+                root.draw_text(&count.to_string(), &style, (x + size / 2, y + size / 2))?;
             }
         }
     }
