@@ -9,6 +9,7 @@ mod report;
 mod rss;
 mod run_benchmark;
 mod run_episode;
+mod scaling;
 mod slurm;
 mod soak;
 mod tidy;
@@ -72,6 +73,10 @@ enum Command {
     /// paper's number, ours and the difference) and the figure PNGs, from the runs of
     /// every `paper_*` config in RUNS/NAME, finished or not.
     PaperReport(paper_report::Options),
+    /// How the learning module's step grows with objects, points per object and voting
+    /// LMs (synthetic memory, one thread): the fitted exponents, OUT/scaling.json and a
+    /// log-log OUT/scaling.png.
+    Scaling(scaling::Options),
     /// Check the code map of docs/ARCHITECTURE.md: forbidden dependency edges, `unsafe`
     /// outside the MuJoCo crates, crates missing from the map. Run by `cargo test`.
     Tidy,
@@ -105,6 +110,7 @@ fn main() -> Result<()> {
         Command::BenchEnv(options) => bench_env::run(options),
         Command::ModelInfo(options) => model_info::run(options),
         Command::PaperReport(options) => paper_report::run(options),
+        Command::Scaling(options) => scaling::run(options),
         Command::RunEpisode(options) => run_episode::run(options),
         Command::Replay {
             stream,

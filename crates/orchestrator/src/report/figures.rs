@@ -336,6 +336,100 @@ fn draw_curves(
     Ok(())
 }
 
+/// One panel of [`plot_log_log`]: its axes and curves (each its own colour).
+#[derive(Debug, Clone)]
+pub struct LogLogPanel {
+    /// The x axis.
+    pub x_desc: String,
+    /// The y axis.
+    pub y_desc: String,
+    /// The curves; `paper` is ignored.
+    pub curves: Vec<Curve>,
+}
+
+const SERIES: [RGBColor; 4] = [OURS, PAPER, THIRD, RGBColor(148, 103, 189)];
+
+/// Curves on log-log axes (log 2 both ways, ticks labelled with the values), one panel
+/// each: how a cost grows with a size.
+pub fn plot_log_log(
+    path: &Path,
+    title: &str,
+    subtitle: &str,
+    panels: &[LogLogPanel],
+) -> Result<(), ReportError> {
+    let all = || {
+        panels
+            .iter()
+            .flat_map(|p| p.curves.iter().flat_map(|c| c.points.iter()))
+    };
+    if all().next().is_none() || all().any(|&(x, y)| !(x > 0.0 && y > 0.0)) {
+        return Err(input_error(
+            path,
+            "no points to plot (or a non-positive value on a log axis)",
+        ));
+    }
+    render_png(path, (900, HEADER_PX + 330 * panels.len() as u32), |root| {
+        let (header, body) = root.split_vertically(HEADER_PX);
+        draw_header(&header, title, subtitle)?;
+        let areas = body.split_evenly((panels.len(), 1));
+        for (area, panel) in areas.iter().zip(panels) {
+            let points = || panel.curves.iter().flat_map(|c| c.points.iter());
+            let range = |v: &dyn Fn(&(f64, f64)) -> f64| {
+                let (lo, hi) = points().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                    (a.min(v(p).log2()), b.max(v(p).log2()))
+                });
+                let pad = ((hi - lo) * 0.08).max(0.3);
+                (lo - pad)..(hi + pad)
+            };
+            let mut chart = ChartBuilder::on(area)
+                .margin(15)
+                .x_label_area_size(40)
+                .y_label_area_size(70)
+                .build_cartesian_2d(range(&|p| p.0), range(&|p| p.1))?;
+            let tick = |v: &f64| {
+                let value = 2f64.powf(*v);
+                if value >= 10.0 {
+                    format!("{value:.0}")
+                } else {
+                    format!("{value:.2}")
+                }
+            };
+            chart
+                .configure_mesh()
+                .x_label_formatter(&tick)
+                .y_label_formatter(&tick)
+                .x_desc(panel.x_desc.as_str())
+                .y_desc(panel.y_desc.as_str())
+                .label_style(font(13))
+                .axis_desc_style(font(15))
+                .draw()?;
+            for (i, curve) in panel.curves.iter().enumerate() {
+                let colour = SERIES[i % SERIES.len()];
+                let logged: Vec<(f64, f64)> = curve
+                    .points
+                    .iter()
+                    .map(|&(x, y)| (x.log2(), y.log2()))
+                    .collect();
+                chart
+                    .draw_series(LineSeries::new(logged.clone(), colour.stroke_width(2)))?
+                    .label(curve.label.as_str())
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2))
+                    });
+                chart.draw_series(logged.iter().map(|&p| Circle::new(p, 4, colour.filled())))?;
+            }
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(GREY)
+                .label_font(font(13))
+                .position(SeriesLabelPosition::UpperLeft)
+                .draw()?;
+        }
+        Ok(())
+    })
+}
+
 /// A heat map of `values[row][column]` in [0, 1] (`None`: blank), rows and columns
 /// labelled (every `label_every`-th).
 pub fn plot_heat_map(

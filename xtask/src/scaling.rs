@@ -1,0 +1,260 @@
+//! `cargo xtask scaling`: how the learning module's cost grows (issue 23). The
+//! evidence-update step against the number of objects (10 to 154) and the points per
+//! object (500 to 8000), and the voting step against the number of LMs (1 to 16), each
+//! on the synthetic benchmark memory of `benches/lm_step.rs`, one thread, the median
+//! step after the warm-up of one noisy episode. Fits each curve's exponent (the slope
+//! of log time on log size, least squares) and writes `OUT/scaling.json` and a log-log
+//! `OUT/scaling.png`.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use cmp_messages::State;
+use learning_module::voting::{VotingConfig, VotingLms};
+use learning_module::{LearningModule, ModelStore};
+use orchestrator::report::figures::{plot_log_log, Curve, LogLogPanel};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde_json::json;
+
+#[path = "../../crates/learning-module/tests/support/mod.rs"]
+mod lm_support;
+
+use lm_support::bench_memory::{self, EPISODE_STEPS, WARM_UP_STEPS};
+
+/// `cargo xtask scaling` options.
+#[derive(Debug, clap::Args)]
+pub struct Options {
+    /// Where scaling.json and scaling.png go (default target/scaling).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Worker threads of the step (default 1: the issue's one-core figures).
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// The LM updater: `burst` (Monty HEAD's, the benchmarks') or `paper`.
+    #[arg(long, default_value = "burst")]
+    pub updater: String,
+}
+
+/// One measured point: the size, the median and mean step (ms).
+type Point = (usize, f64, f64);
+
+/// The median and mean of the timed steps (after the warm-up) of `run`, which steps an
+/// episode and returns each step's milliseconds.
+fn summarise(ms: &[f64]) -> (f64, f64) {
+    let timed = &ms[WARM_UP_STEPS.min(ms.len())..];
+    let median = learning_module::stats::median(timed).unwrap_or(f64::NAN);
+    let mean = timed.iter().sum::<f64>() / timed.len().max(1) as f64;
+    (median, mean)
+}
+
+/// One LM's episode over a memory of `objects` x `points`.
+fn lm_episode(objects: usize, points: usize, burst: bool) -> Result<(f64, f64)> {
+    let mut rng = ChaCha8Rng::seed_from_u64(77);
+    let (store, cloud) = bench_memory::memory(objects, points, &mut rng);
+    let states = bench_memory::noisy_walk(&cloud, EPISODE_STEPS, &mut rng);
+    let mut lm = LearningModule::new(bench_memory::lm_config(burst), Arc::new(store))?;
+    let mut ms = Vec::new();
+    for s in &states {
+        let t = Instant::now();
+        lm.step(s)?;
+        ms.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok(summarise(&ms))
+}
+
+/// A voting episode of `lms` LMs on the 77 x 2000 memory, each on its own walk.
+fn voting_episode(
+    store: &Arc<ModelStore>,
+    walks: &[Vec<State>],
+    burst: bool,
+) -> Result<(f64, f64)> {
+    let lms = (0..walks.len())
+        .map(|_| LearningModule::new(bench_memory::lm_config(burst), store.clone()))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut voting = VotingLms::new(lms, VotingConfig::default())?;
+    let mut ms = Vec::new();
+    for i in 0..walks[0].len() {
+        let states: Vec<State> = walks.iter().map(|w| w[i].clone()).collect();
+        let t = Instant::now();
+        voting.step(&states)?;
+        ms.push(t.elapsed().as_secs_f64() * 1e3);
+        if voting.is_done() {
+            break;
+        }
+    }
+    Ok(summarise(&ms))
+}
+
+/// The three sweeps on `pool`: objects, points per object, voting LMs.
+fn sweeps(pool: &rayon::ThreadPool, burst: bool) -> Result<(Vec<Point>, Vec<Point>, Vec<Point>)> {
+    let measure =
+        |label: &str, size: usize, f: &(dyn Fn() -> Result<(f64, f64)> + Sync)| -> Result<Point> {
+            let (median, mean) = pool.install(f)?;
+            println!("{label} {size:>5}: median {median:8.2} ms  mean {mean:8.2} ms");
+            Ok((size, median, mean))
+        };
+    let objects = [10, 20, 40, 77, 154]
+        .iter()
+        .map(|&n| measure("objects", n, &|| lm_episode(n, 2000, burst)))
+        .collect::<Result<Vec<_>>>()?;
+    let points = [500, 1000, 2000, 4000, 8000]
+        .iter()
+        .map(|&p| measure("points ", p, &|| lm_episode(77, p, burst)))
+        .collect::<Result<Vec<_>>>()?;
+    let mut rng = ChaCha8Rng::seed_from_u64(77);
+    let (store, cloud) = bench_memory::memory(77, 2000, &mut rng);
+    let store = Arc::new(store);
+    let voting = [1, 2, 4, 8, 16]
+        .iter()
+        .map(|&n| {
+            let mut rng = ChaCha8Rng::seed_from_u64(8);
+            let walks: Vec<Vec<State>> = (0..n)
+                .map(|_| bench_memory::noisy_walk(&cloud, EPISODE_STEPS, &mut rng))
+                .collect();
+            measure("LMs    ", n, &|| voting_episode(&store, &walks, burst))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok((objects, points, voting))
+}
+
+/// The log-log plot of the three sweeps with their fitted exponents.
+fn plot(
+    out: &std::path::Path,
+    machine: &str,
+    options: &Options,
+    sweeps: [&[Point]; 3],
+    fits: &[(&str, f64); 3],
+) -> Result<()> {
+    let [objects, points, voting] = sweeps;
+    let panel = |x: &str, y: &str, pts: &[Point], e: f64| LogLogPanel {
+        x_desc: x.into(),
+        y_desc: y.into(),
+        curves: vec![Curve {
+            label: format!("median step, exponent {e:.2}"),
+            points: pts.iter().map(|p| (p.0 as f64, p.1)).collect(),
+            paper: false,
+        }],
+    };
+    let panels = [
+        panel(
+            "objects (2000 points each)",
+            "LM step (ms)",
+            objects,
+            fits[0].1,
+        ),
+        panel(
+            "points per object (77 objects)",
+            "LM step (ms)",
+            points,
+            fits[1].1,
+        ),
+        panel(
+            "voting LMs (77 x 2000)",
+            "voting step (ms)",
+            voting,
+            fits[2].1,
+        ),
+    ];
+    let subtitle = format!(
+        "{machine}; {} thread(s), updater {}",
+        options.threads, options.updater
+    );
+    plot_log_log(
+        &out.join("scaling.png"),
+        "How the step's cost grows",
+        &subtitle,
+        &panels,
+    )?;
+    Ok(())
+}
+
+/// The least-squares slope of log(median) on log(size).
+pub fn exponent(points: &[Point]) -> f64 {
+    let xy: Vec<(f64, f64)> = (points.iter())
+        .filter(|p| p.1 > 0.0)
+        .map(|p| ((p.0 as f64).ln(), p.1.ln()))
+        .collect();
+    let n = xy.len() as f64;
+    let (mx, my) = (
+        xy.iter().map(|p| p.0).sum::<f64>() / n,
+        xy.iter().map(|p| p.1).sum::<f64>() / n,
+    );
+    let sxy: f64 = xy.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
+    let sxx: f64 = xy.iter().map(|p| (p.0 - mx) * (p.0 - mx)).sum();
+    sxy / sxx
+}
+
+pub fn run(options: Options) -> Result<()> {
+    let burst = match options.updater.as_str() {
+        "burst" => true,
+        "paper" => false,
+        other => anyhow::bail!("--updater {other}: expected burst or paper"),
+    };
+    let out = (options.out.clone()).unwrap_or_else(|| {
+        crate::run_benchmark::workspace_root()
+            .join("target")
+            .join("scaling")
+    });
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(options.threads)
+        .build()?;
+    let machine = provenance::machine();
+    println!(
+        "machine: {machine}; {} thread(s), updater {}",
+        options.threads, options.updater
+    );
+    let (objects, points, voting) = sweeps(&pool, burst)?;
+    let fits = [
+        ("objects", exponent(&objects)),
+        ("points per object", exponent(&points)),
+        ("LMs (voting)", exponent(&voting)),
+    ];
+    for (what, e) in &fits {
+        println!("exponent against {what}: {e:.2}");
+    }
+    let record = json!({
+        "machine": machine,
+        "threads": options.threads,
+        "updater": options.updater,
+        "objects": objects, "points": points, "voting": voting,
+        "exponents": fits.iter().map(|(w, e)| json!({"against": w, "exponent": e})).collect::<Vec<_>>(),
+    });
+    let json_path = out.join("scaling.json");
+    safe_write::write_atomic(
+        &json_path,
+        serde_json::to_string_pretty(&record)?.as_bytes(),
+    )
+    .with_context(|| format!("writing {}", json_path.display()))?;
+    plot(
+        &out,
+        &machine,
+        &options,
+        [&objects, &points, &voting],
+        &fits,
+    )?;
+    eprintln!("scaling figures in {}", out.display());
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::exponent;
+
+    #[test]
+    fn the_exponent_is_the_log_log_slope() {
+        let linear: Vec<(usize, f64, f64)> = [1, 2, 4, 8]
+            .iter()
+            .map(|&n| (n, 3.0 * n as f64, 0.0))
+            .collect();
+        assert!((exponent(&linear) - 1.0).abs() < 1e-12);
+        let square: Vec<(usize, f64, f64)> = [1, 2, 4]
+            .iter()
+            .map(|&n| (n, (n * n) as f64, 0.0))
+            .collect();
+        assert!((exponent(&square) - 2.0).abs() < 1e-12);
+    }
+}
