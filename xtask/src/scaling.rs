@@ -2,8 +2,8 @@
 //! evidence-update step against the number of objects (10 to 154) and the points per
 //! object (500 to 8000), and the voting step against the number of LMs (1 to 16), each
 //! on the synthetic benchmark memory of `benches/lm_step.rs`, one thread, the median
-//! step after the warm-up of one noisy episode. Fits each curve's exponent (the slope
-//! of log time on log size, least squares) and writes `OUT/scaling.json` and a log-log
+//! and mean step after the warm-up of one noisy episode (the same walk for every size).
+//! Fits each curve's exponent (the slope of log mean time on log size, least squares) and writes `OUT/scaling.json` and a log-log
 //! `OUT/scaling.png`.
 
 use std::path::PathBuf;
@@ -54,7 +54,8 @@ fn summarise(ms: &[f64]) -> (f64, f64) {
 fn lm_episode(objects: usize, points: usize, burst: bool) -> Result<(f64, f64)> {
     let mut rng = ChaCha8Rng::seed_from_u64(77);
     let (store, cloud) = bench_memory::memory(objects, points, &mut rng);
-    let states = bench_memory::noisy_walk(&cloud, EPISODE_STEPS, &mut rng);
+    // The walk has a seed of its own, so that every memory size gets the same walk.
+    let states = bench_memory::noisy_walk(&cloud, EPISODE_STEPS, &mut ChaCha8Rng::seed_from_u64(8));
     let mut lm = LearningModule::new(bench_memory::lm_config(burst), Arc::new(store))?;
     let mut ms = Vec::new();
     for s in &states {
@@ -132,11 +133,18 @@ fn plot(
     let panel = |x: &str, y: &str, pts: &[Point], e: f64| LogLogPanel {
         x_desc: x.into(),
         y_desc: y.into(),
-        curves: vec![Curve {
-            label: format!("median step, exponent {e:.2}"),
-            points: pts.iter().map(|p| (p.0 as f64, p.1)).collect(),
-            paper: false,
-        }],
+        curves: vec![
+            Curve {
+                label: format!("mean step, fitted exponent {e:.2}"),
+                points: pts.iter().map(|p| (p.0 as f64, p.2)).collect(),
+                paper: false,
+            },
+            Curve {
+                label: "median step".into(),
+                points: pts.iter().map(|p| (p.0 as f64, p.1)).collect(),
+                paper: false,
+            },
+        ],
     };
     let panels = [
         panel(
@@ -171,11 +179,13 @@ fn plot(
     Ok(())
 }
 
-/// The least-squares slope of log(median) on log(size).
+/// The least-squares slope of log(mean step) on log(size). The mean, not the median:
+/// the early steps, with the most hypotheses, are most of an episode's cost, and the
+/// median moves with when the hypotheses thin out.
 pub fn exponent(points: &[Point]) -> f64 {
     let xy: Vec<(f64, f64)> = (points.iter())
-        .filter(|p| p.1 > 0.0)
-        .map(|p| ((p.0 as f64).ln(), p.1.ln()))
+        .filter(|p| p.2 > 0.0)
+        .map(|p| ((p.0 as f64).ln(), p.2.ln()))
         .collect();
     let n = xy.len() as f64;
     let (mx, my) = (
@@ -248,12 +258,12 @@ mod tests {
     fn the_exponent_is_the_log_log_slope() {
         let linear: Vec<(usize, f64, f64)> = [1, 2, 4, 8]
             .iter()
-            .map(|&n| (n, 3.0 * n as f64, 0.0))
+            .map(|&n| (n, 0.0, 3.0 * n as f64))
             .collect();
         assert!((exponent(&linear) - 1.0).abs() < 1e-12);
         let square: Vec<(usize, f64, f64)> = [1, 2, 4]
             .iter()
-            .map(|&n| (n, (n * n) as f64, 0.0))
+            .map(|&n| (n, 0.0, (n * n) as f64))
             .collect();
         assert!((exponent(&square) - 2.0).abs() < 1e-12);
     }
