@@ -3,8 +3,8 @@
 //! object (500 to 8000), and the voting step against the number of LMs (1 to 16), each
 //! on the synthetic benchmark memory of `benches/lm_step.rs`, one thread, the median
 //! and mean step after the warm-up of one noisy episode (the same walk for every size).
-//! Fits each curve's exponent (the slope of log mean time on log size, least squares) and writes `OUT/scaling.json` and a log-log
-//! `OUT/scaling.png`.
+//! Fits each curve's exponent (the slope of log mean time on log size, least squares)
+//! and writes `OUT/scaling.json` and a log-log `OUT/scaling.png`.
 
 use std::path::PathBuf;
 use std::sync::Arc;
