@@ -33,37 +33,43 @@ pub struct Options {
     /// Worker threads of the step (default 1: the one-core figures).
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
-    /// The LM updater: `burst` (Monty HEAD's, the benchmarks') or `paper`.
-    #[arg(long, default_value = "burst")]
+    /// The LM updater: `paper` (the default: no resampling, so the hypotheses of a step
+    /// depend on the memory, not on when bursts happen) or `burst` (Monty HEAD's).
+    #[arg(long, default_value = "paper")]
     pub updater: String,
 }
 
-/// One measured point: the size, the median and mean step (ms).
-type Point = (usize, f64, f64);
+/// One measured point: the size, the median and mean step (ms), and the mean number of
+/// hypotheses tested per step.
+type Point = (usize, f64, f64, f64);
 
-/// The median and mean of the timed steps (after the warm-up) of `run`, which steps an
-/// episode and returns each step's milliseconds.
-fn summarise(ms: &[f64]) -> (f64, f64) {
-    let timed = &ms[WARM_UP_STEPS.min(ms.len())..];
+/// The median and mean milliseconds of the timed steps (after the warm-up) of an
+/// episode, and the mean hypotheses tested per timed step; `ms` and `tested` per step.
+fn summarise(ms: &[f64], tested: &[usize]) -> (f64, f64, f64) {
+    let from = WARM_UP_STEPS.min(ms.len());
+    let timed = &ms[from..];
     let median = learning_module::stats::median(timed).unwrap_or(f64::NAN);
-    let mean = timed.iter().sum::<f64>() / timed.len().max(1) as f64;
-    (median, mean)
+    let n = timed.len().max(1) as f64;
+    let mean = timed.iter().sum::<f64>() / n;
+    let tested = tested[from..].iter().sum::<usize>() as f64 / n;
+    (median, mean, tested)
 }
 
 /// One LM's episode over a memory of `objects` x `points`.
-fn lm_episode(objects: usize, points: usize, burst: bool) -> Result<(f64, f64)> {
+fn lm_episode(objects: usize, points: usize, burst: bool) -> Result<(f64, f64, f64)> {
     let mut rng = ChaCha8Rng::seed_from_u64(77);
     let (store, cloud) = bench_memory::memory(objects, points, &mut rng);
     // The walk has a seed of its own, so that every memory size gets the same walk.
     let states = bench_memory::noisy_walk(&cloud, EPISODE_STEPS, &mut ChaCha8Rng::seed_from_u64(8));
     let mut lm = LearningModule::new(bench_memory::lm_config(burst), Arc::new(store))?;
-    let mut ms = Vec::new();
+    let (mut ms, mut tested) = (Vec::new(), Vec::new());
     for s in &states {
         let t = Instant::now();
-        lm.step(s)?;
+        let r = lm.step(s)?;
         ms.push(t.elapsed().as_secs_f64() * 1e3);
+        tested.push(r.hypotheses_updated);
     }
-    Ok(summarise(&ms))
+    Ok(summarise(&ms, &tested))
 }
 
 /// A voting episode of `lms` LMs on the 77 x 2000 memory, each on its own walk.
@@ -71,32 +77,38 @@ fn voting_episode(
     store: &Arc<ModelStore>,
     walks: &[Vec<State>],
     burst: bool,
-) -> Result<(f64, f64)> {
+) -> Result<(f64, f64, f64)> {
     let lms = (0..walks.len())
         .map(|_| LearningModule::new(bench_memory::lm_config(burst), store.clone()))
         .collect::<Result<Vec<_>, _>>()?;
     let mut voting = VotingLms::new(lms, VotingConfig::default())?;
-    let mut ms = Vec::new();
+    let (mut ms, mut tested) = (Vec::new(), Vec::new());
     for i in 0..walks[0].len() {
         let states: Vec<State> = walks.iter().map(|w| w[i].clone()).collect();
         let t = Instant::now();
-        voting.step(&states)?;
+        let step = voting.step(&states)?;
         ms.push(t.elapsed().as_secs_f64() * 1e3);
+        tested.push(step.results.iter().map(|r| r.hypotheses_updated).sum());
         if voting.is_done() {
             break;
         }
     }
-    Ok(summarise(&ms))
+    Ok(summarise(&ms, &tested))
 }
 
 /// The three sweeps on `pool`: objects, points per object, voting LMs.
 fn sweeps(pool: &rayon::ThreadPool, burst: bool) -> Result<(Vec<Point>, Vec<Point>, Vec<Point>)> {
-    let measure =
-        |label: &str, size: usize, f: &(dyn Fn() -> Result<(f64, f64)> + Sync)| -> Result<Point> {
-            let (median, mean) = pool.install(f)?;
-            println!("{label} {size:>5}: median {median:8.2} ms  mean {mean:8.2} ms");
-            Ok((size, median, mean))
-        };
+    let measure = |label: &str,
+                   size: usize,
+                   f: &(dyn Fn() -> Result<(f64, f64, f64)> + Sync)|
+     -> Result<Point> {
+        let (median, mean, tested) = pool.install(f)?;
+        println!(
+                "{label} {size:>5}: median {median:8.2} ms  mean {mean:8.2} ms  {tested:9.0} hypotheses tested/step  {:6.1} ns/hypothesis",
+                mean * 1e6 / tested.max(1.0)
+            );
+        Ok((size, median, mean, tested))
+    };
     let objects = [10, 20, 40, 77, 154]
         .iter()
         .map(|&n| measure("objects", n, &|| lm_episode(n, 2000, burst)))
@@ -183,9 +195,14 @@ fn plot(
 /// the early steps, with the most hypotheses, are most of an episode's cost, and the
 /// median moves with when the hypotheses thin out.
 pub fn exponent(points: &[Point]) -> f64 {
+    slope(points, |p| p.2)
+}
+
+/// The least-squares slope of log(`value`) on log(size).
+fn slope(points: &[Point], value: impl Fn(&Point) -> f64) -> f64 {
     let xy: Vec<(f64, f64)> = (points.iter())
-        .filter(|p| p.2 > 0.0)
-        .map(|p| ((p.0 as f64).ln(), p.2.ln()))
+        .filter(|p| value(p) > 0.0)
+        .map(|p| ((p.0 as f64).ln(), value(p).ln()))
         .collect();
     let n = xy.len() as f64;
     let (mx, my) = (
@@ -223,8 +240,12 @@ pub fn run(options: Options) -> Result<()> {
         ("points per object", exponent(&points)),
         ("LMs (voting)", exponent(&voting)),
     ];
-    for (what, e) in &fits {
-        println!("exponent against {what}: {e:.2}");
+    for ((what, e), sweep) in fits.iter().zip([&objects, &points, &voting]) {
+        println!(
+            "exponent against {what}: {e:.2} (hypotheses tested per step {:.2}, time per tested hypothesis {:.2})",
+            slope(sweep, |p| p.3),
+            slope(sweep, |p| p.2 / p.3.max(1.0))
+        );
     }
     let record = json!({
         "machine": machine,
@@ -256,14 +277,14 @@ mod tests {
 
     #[test]
     fn the_exponent_is_the_log_log_slope() {
-        let linear: Vec<(usize, f64, f64)> = [1, 2, 4, 8]
+        let linear: Vec<(usize, f64, f64, f64)> = [1, 2, 4, 8]
             .iter()
-            .map(|&n| (n, 0.0, 3.0 * n as f64))
+            .map(|&n| (n, 0.0, 3.0 * n as f64, 1.0))
             .collect();
         assert!((exponent(&linear) - 1.0).abs() < 1e-12);
-        let square: Vec<(usize, f64, f64)> = [1, 2, 4]
+        let square: Vec<(usize, f64, f64, f64)> = [1, 2, 4]
             .iter()
-            .map(|&n| (n, 0.0, (n * n) as f64))
+            .map(|&n| (n, 0.0, (n * n) as f64, 1.0))
             .collect();
         assert!((exponent(&square) - 2.0).abs() < 1e-12);
     }
