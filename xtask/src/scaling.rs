@@ -30,7 +30,8 @@ pub struct Options {
     /// Where scaling.json and scaling.png go (default target/scaling).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Worker threads of the step (default 1: the one-core figures).
+    /// Worker threads of the step (default 1: the one-core figures, whose mean
+    /// step is the thread's CPU time, so other work on the machine inflates it less).
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
     /// The LM updater: `paper` (the default: no resampling, so the hypotheses of a step
@@ -55,6 +56,43 @@ fn summarise(ms: &[f64], tested: &[usize]) -> (f64, f64, f64) {
     (median, mean, tested)
 }
 
+/// This thread's CPU time (Linux `schedstat`): with one worker the step runs on it, so
+/// the mean step is its CPU time over the timed steps, which does not grow when other
+/// work shares the cores (as the wall time does). Elsewhere the wall-time mean stays.
+#[derive(Default)]
+struct CpuClock {
+    start_ns: Option<u64>,
+}
+
+impl CpuClock {
+    fn now() -> Option<u64> {
+        let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+        s.split_whitespace().next()?.parse().ok()
+    }
+
+    /// Starts the clock when `start`, on a one-thread pool (with more threads the step
+    /// runs on several).
+    fn mark_if(&mut self, start: bool) {
+        if start && rayon::current_num_threads() == 1 {
+            self.start_ns = Self::now();
+        }
+    }
+
+    /// `(median, mean, tested)` with the mean replaced by the CPU time per timed step
+    /// of an episode of `steps` steps, when it was measured.
+    fn replace_mean(
+        &self,
+        (median, mean, tested): (f64, f64, f64),
+        steps: usize,
+    ) -> (f64, f64, f64) {
+        let timed = steps.saturating_sub(WARM_UP_STEPS).max(1) as f64;
+        match (self.start_ns, Self::now()) {
+            (Some(a), Some(b)) if b > a => (median, (b - a) as f64 / 1e6 / timed, tested),
+            _ => (median, mean, tested),
+        }
+    }
+}
+
 /// One LM's episode over a memory of `objects` x `points`.
 fn lm_episode(objects: usize, points: usize, burst: bool) -> Result<(f64, f64, f64)> {
     let mut rng = ChaCha8Rng::seed_from_u64(77);
@@ -63,13 +101,15 @@ fn lm_episode(objects: usize, points: usize, burst: bool) -> Result<(f64, f64, f
     let states = bench_memory::noisy_walk(&cloud, EPISODE_STEPS, &mut ChaCha8Rng::seed_from_u64(8));
     let mut lm = LearningModule::new(bench_memory::lm_config(burst), Arc::new(store))?;
     let (mut ms, mut tested) = (Vec::new(), Vec::new());
-    for s in &states {
+    let mut cpu = CpuClock::default();
+    for (i, s) in states.iter().enumerate() {
+        cpu.mark_if(i == WARM_UP_STEPS);
         let t = Instant::now();
         let r = lm.step(s)?;
         ms.push(t.elapsed().as_secs_f64() * 1e3);
         tested.push(r.hypotheses_updated);
     }
-    Ok(summarise(&ms, &tested))
+    Ok(cpu.replace_mean(summarise(&ms, &tested), states.len()))
 }
 
 /// A voting episode of `lms` LMs on the 77 x 2000 memory, each on its own walk.
@@ -83,7 +123,9 @@ fn voting_episode(
         .collect::<Result<Vec<_>, _>>()?;
     let mut voting = VotingLms::new(lms, VotingConfig::default())?;
     let (mut ms, mut tested) = (Vec::new(), Vec::new());
+    let mut cpu = CpuClock::default();
     for i in 0..walks[0].len() {
+        cpu.mark_if(i == WARM_UP_STEPS);
         let states: Vec<State> = walks.iter().map(|w| w[i].clone()).collect();
         let t = Instant::now();
         let step = voting.step(&states)?;
@@ -93,7 +135,7 @@ fn voting_episode(
             break;
         }
     }
-    Ok(summarise(&ms, &tested))
+    Ok(cpu.replace_mean(summarise(&ms, &tested), ms.len()))
 }
 
 /// The three sweeps on `pool`: objects, points per object, voting LMs.
