@@ -292,12 +292,9 @@ fn draw_curves(
         .x_label_area_size(40)
         .y_label_area_size(70)
         .build_cartesian_2d(x, 0.0..top)?;
-    let x_label = |x: &f64| {
-        if log2_x {
-            format!("{}", 2f64.powf(*x).round())
-        } else {
-            format!("{x:.0}")
-        }
+    let x_label = |x: &f64| match log2_x {
+        true => power_of_two_label(*x),
+        false => format!("{x:.0}"),
     };
     chart
         .configure_mesh()
@@ -386,14 +383,7 @@ pub fn plot_log_log(
                 .x_label_area_size(40)
                 .y_label_area_size(70)
                 .build_cartesian_2d(range(&|p| p.0), range(&|p| p.1))?;
-            let tick = |v: &f64| {
-                let value = 2f64.powf(*v);
-                if value >= 10.0 {
-                    format!("{value:.0}")
-                } else {
-                    format!("{value:.2}")
-                }
-            };
+            let tick = |v: &f64| power_of_two_label(*v);
             chart
                 .configure_mesh()
                 .x_label_formatter(&tick)
@@ -428,6 +418,21 @@ pub fn plot_log_log(
         }
         Ok(())
     })
+}
+
+/// The label of a log-2 axis tick at `v`: `2^v` where `v` is whole (a power of two), else
+/// none, so that the ticks read 1, 2, 4, 8, ...
+fn power_of_two_label(v: f64) -> String {
+    let whole = v.round();
+    if (v - whole).abs() > 1e-6 {
+        return String::new();
+    }
+    let value = 2f64.powf(whole);
+    if value >= 1.0 {
+        format!("{value:.0}")
+    } else {
+        format!("{value}")
+    }
 }
 
 /// A heat map of `values[row][column]` in [0, 1] (`None`: blank), rows and columns
