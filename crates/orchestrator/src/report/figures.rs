@@ -80,14 +80,7 @@ fn draw_panel(area: &Canvas<'_>, names: &[String], panel: &Panel) -> DrawResult 
         .x_label_area_size(40)
         .y_label_area_size(70)
         .build_cartesian_2d(-0.5..(n as f64 - 0.5), 0.0..top)?;
-    let label = |x: &f64| {
-        let i = x.round();
-        if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < n {
-            names[i as usize].clone()
-        } else {
-            String::new()
-        }
-    };
+    let label = |x: &f64| category_label(names, *x);
     chart
         .configure_mesh()
         .disable_x_mesh()
@@ -117,6 +110,17 @@ fn draw_panel(area: &Canvas<'_>, names: &[String], panel: &Panel) -> DrawResult 
     chart.draw_series((0..n).map(|i| value(i, -0.17, panel.ours[i])))?;
     chart.draw_series((0..n).filter_map(|i| panel.paper[i].map(|v| value(i, 0.17, v))))?;
     Ok(())
+}
+
+/// The x label at `x` of a category axis (category `i` at `x = i`): its name at whole
+/// positions, else none.
+fn category_label(names: &[String], x: f64) -> String {
+    let i = x.round();
+    if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < names.len() {
+        names[i as usize].clone()
+    } else {
+        String::new()
+    }
 }
 
 /// Box plots of `values` per category (box: quartiles; line: median; whiskers: 5th and
@@ -156,14 +160,7 @@ pub fn plot_distributions(
             .x_label_area_size(40)
             .y_label_area_size(70)
             .build_cartesian_2d(-0.5..(n as f64 - 0.5), 0.0..top)?;
-        let label = |x: &f64| {
-            let i = x.round();
-            if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < n {
-                names[i as usize].clone()
-            } else {
-                String::new()
-            }
-        };
+        let label = |x: &f64| category_label(&names, *x);
         chart
             .configure_mesh()
             .disable_x_mesh()
