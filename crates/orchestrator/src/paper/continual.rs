@@ -10,13 +10,10 @@ use std::path::Path;
 use super::{PaperError, PaperRun};
 use crate::config::task_order;
 use crate::report::figures::{plot_curves, plot_heat_map as heat_map, Curve};
-use crate::results::{EpisodeResult, Performance};
+use crate::results::EpisodeResult;
 
 fn correct(e: &EpisodeResult) -> bool {
-    matches!(
-        e.performance,
-        Performance::Correct | Performance::CorrectMlh
-    )
+    e.performance.is_correct()
 }
 
 /// An object's accuracy at one evaluated task: (correct, episodes).

@@ -14,7 +14,7 @@ use thiserror::Error;
 use crate::config::ExperimentConfig;
 use crate::report::figures::{plot_curves, plot_distributions, plot_panels, Curve, Panel};
 use crate::report::{confusion_counts, ReportError};
-use crate::results::{mean, median, EpisodeResult, ExperimentSummary, Performance};
+use crate::results::{median, EpisodeResult, ExperimentSummary};
 use crate::setup::{episode_specs, RunError};
 
 /// Why the paper report could not be written.
@@ -141,42 +141,26 @@ pub struct Figures {
 impl Figures {
     /// The figures of `episodes`.
     pub fn of(episodes: &[EpisodeResult]) -> Self {
-        let n = episodes.len();
-        let pct = |k: usize| {
-            if n == 0 {
-                0.0
-            } else {
-                100.0 * k as f64 / n as f64
-            }
-        };
-        let correct = (episodes.iter())
-            .filter(|e| {
-                matches!(
-                    e.performance,
-                    Performance::Correct | Performance::CorrectMlh
-                )
-            })
-            .count();
-        let converged = episodes
-            .iter()
-            .filter(|e| e.terminal_state == "match")
-            .count();
-        let steps: Vec<f64> = episodes.iter().map(|e| e.matching_steps as f64).collect();
-        let errors: Vec<f64> = episodes
-            .iter()
-            .filter_map(|e| e.rotation_error_deg)
-            .collect();
+        // The run's own summary figures, and the convergence ones it lacks.
+        let summary = ExperimentSummary::from_episodes("", episodes, 0.0, 0.0, "");
         let converged_steps: Vec<f64> = (episodes.iter())
             .filter(|e| e.terminal_state == "match")
             .map(|e| e.matching_steps as f64)
             .collect();
+        let converged = match episodes.len() {
+            0 => 0.0,
+            n => 100.0 * converged_steps.len() as f64 / n as f64,
+        };
         Self {
-            episodes: n,
-            accuracy: pct(correct),
-            converged: pct(converged),
-            steps: (median(&steps).unwrap_or(0.0), mean(&steps).unwrap_or(0.0)),
+            episodes: summary.episodes,
+            accuracy: summary.accuracy_pct,
+            converged,
+            steps: (summary.median_match_steps, summary.mean_match_steps),
             steps_converged: median(&converged_steps),
-            rotation: (median(&errors), mean(&errors)),
+            rotation: (
+                summary.rotation_error_median_deg,
+                summary.rotation_error_mean_deg,
+            ),
         }
     }
 }
@@ -566,6 +550,7 @@ fn plain(run: &PaperRun, out: &Path, md: &mut String) -> Result<(), PaperError> 
 mod tests {
     use super::*;
     use crate::report::tests::episode;
+    use crate::results::Performance;
     use crate::results_folder::config_json;
 
     /// A results folder of `config` holding `episodes` (as a run writes them).
