@@ -4,6 +4,7 @@
 //! Invariant: this crate is the API boundary between modules. It holds data types and
 //! pure math only: no IO, no simulator types, no module logic.
 
+pub mod flops;
 pub mod geometry;
 
 use std::collections::BTreeMap;

@@ -13,6 +13,7 @@
 use std::sync::Arc;
 use std::time::Instant;
 
+use cmp_messages::flops::Flops;
 use cmp_messages::geometry::from_euler_xyz_deg;
 use cmp_messages::{Action, AgentState, State};
 use environment::{AgentKind, CameraImage, Environment, ObjectPlacement, Observation};
@@ -94,6 +95,8 @@ struct Tally {
     jumps_succeeded: usize,
     trace: Vec<TraceStep>,
     recorded: Vec<(usize, usize, State)>,
+    /// The episode's operation counts, when the run counts them (8.10).
+    flops: Option<Flops>,
 }
 
 /// Runs one evaluation episode of `spec` with the models `stores` (one per LM, or one
@@ -444,6 +447,7 @@ fn finish(
         render_step_ms_median: median(&tally.render_ms).unwrap_or(0.0),
         sm_step_ms_median: median(&tally.sm_ms).unwrap_or(0.0),
         policy_step_ms_median: median(&tally.policy_ms).unwrap_or(0.0),
+        flops: tally.flops,
         trace_objects: if spec.traced { object_ids } else { Vec::new() },
         trace: tally.trace,
     };

@@ -13,6 +13,7 @@ pub mod config;
 pub mod continual;
 pub mod engine;
 pub mod episode;
+pub mod flops;
 pub mod lock;
 pub mod merge;
 pub mod paper;

@@ -216,6 +216,7 @@ pub(crate) mod tests {
             render_step_ms_median: 3.0,
             sm_step_ms_median: 0.5,
             policy_step_ms_median: 0.25,
+            flops: None,
             trace_objects: Vec::new(),
             trace: Vec::new(),
         }

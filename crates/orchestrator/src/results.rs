@@ -80,6 +80,10 @@ pub struct EpisodeResult {
     /// before it was measured.
     #[serde(default)]
     pub policy_step_ms_median: f64,
+    /// The episode's floating-point operations by module (ALGORITHM.md 8.10), when the
+    /// run counts them (`[flops] count = true`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub flops: Option<cmp_messages::flops::Flops>,
     /// Object names of the evidence trace columns (empty when no trace was kept).
     #[serde(default)]
     pub trace_objects: Vec<String>,

@@ -299,6 +299,27 @@ pub struct ExperimentConfig {
     /// folders and model keys of MuJoCo runs are as they were.
     #[serde(default, skip_serializing_if = "EnvironmentConfig::is_default")]
     pub environment: EnvironmentConfig,
+    /// Floating-point operation counting (ALGORITHM.md 8.10). Left out of records when
+    /// off (the default), so that results folders are as they were.
+    #[serde(default, skip_serializing_if = "FlopsConfig::is_default")]
+    pub flops: FlopsConfig,
+}
+
+/// `[flops]`: whether the run counts floating-point operations (ALGORITHM.md 8.10).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FlopsConfig {
+    /// Count every module's arithmetic: each evaluation episode's counts go into its
+    /// result (`flops`), the training's into `OUT/NAME.training-flops.json`. Off by
+    /// default; off, nothing is counted.
+    #[serde(default)]
+    pub count: bool,
+}
+
+impl FlopsConfig {
+    fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
 }
 
 /// `[environment]`: which backend renders the scenes.
