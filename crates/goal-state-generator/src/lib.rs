@@ -7,6 +7,7 @@
 //! them, and emits CMP `GoalState`s only; it never moves anything itself. The one random
 //! draw (6.3 condition 4) comes from a seeded generator owned by the caller.
 
+use cmp_messages::flops;
 use cmp_messages::geometry::{to_euler_xyz_deg, Mat3, Rot3, Vec3};
 use cmp_messages::{GoalInfo, GoalState, SenderType};
 use learning_module::hypotheses::to_matrix;
@@ -92,6 +93,8 @@ pub struct GoalStateGenerator {
     last_goal_step: Option<usize>,
     pending_goal: bool,
     previous_location: Option<Vec3>,
+    /// The operations counted, when counting (ALGORITHM.md 8.10).
+    flops: Option<u64>,
 }
 
 impl GoalStateGenerator {
@@ -105,12 +108,33 @@ impl GoalStateGenerator {
             last_goal_step: None,
             pending_goal: false,
             previous_location: None,
+            flops: None,
+        }
+    }
+
+    /// Counts this generator's operations from now on (ALGORITHM.md 8.10).
+    pub fn count_flops(&mut self) {
+        self.flops.get_or_insert(0);
+    }
+
+    /// The operations counted since [`Self::count_flops`], or `None` when not counting.
+    pub fn flops(&self) -> Option<u64> {
+        self.flops
+    }
+
+    fn add_flops(&mut self, n: u64) {
+        if let Some(f) = &mut self.flops {
+            *f += n;
         }
     }
 
     /// Episode start (6.2).
     pub fn reset(&mut self) {
+        let counting = self.flops.is_some();
         *self = Self::new(self.config.clone(), self.x_percent_threshold);
+        if counting {
+            self.count_flops();
+        }
     }
 
     /// One GSG step, called right after the LM processed a feature step whose sensed
@@ -125,6 +149,8 @@ impl GoalStateGenerator {
         // n: feature steps before this one.
         let n = lm.lm_steps().saturating_sub(1);
         let elapsed = self.last_goal_step.map_or(n, |last| n.saturating_sub(last));
+        // The distance moved since the last step (3 + 7).
+        self.add_flops(10);
         let moved = self.previous_location.map(|p| (sensed_location - p).norm());
         self.previous_location = Some(*sensed_location);
         if std::mem::take(&mut self.pending_goal) {
@@ -158,6 +184,8 @@ impl GoalStateGenerator {
         let g: Vec<(usize, f64)> = (0..lm.store().len())
             .filter_map(|m| lm.hypotheses(m).best().map(|(_, e)| (m, e)))
             .collect();
+        // Two possible-match tests (2 per object each) and the pm15 threshold's product.
+        self.add_flops(4 * g.len() as u64 + 1);
         let pm20 = possible_matches(&g, self.x_percent_threshold);
         let pm15 = possible_matches(
             &g,
@@ -210,6 +238,10 @@ impl GoalStateGenerator {
         let models = lm.store().models();
         let (index, _) =
             most_distinguishing_point(&models[top], &top_h, &models[second_h.object], &second_h)?;
+        self.add_flops(distinguishing_point_flops(
+            models[top].len(),
+            models[second_h.object].len(),
+        ));
         let mlh = lm.mlh()?;
         let target_in_model = Vec3::from(models[top].locations()[index]);
         let normal_in_model = Vec3::from(models[top].normals()[index]);
@@ -277,6 +309,21 @@ fn best_hypothesis(lm: &LearningModule, object: usize, rank: usize) -> Option<Hy
         model_from_body: to_matrix(&h.rotations()[index]),
         location: Vec3::from(h.locations()[index]),
     })
+}
+
+/// The operations of [`most_distinguishing_point`] over `top` points against a model of
+/// `second` points (8.10): per point the offset (3), two 3 x 3 products (30), the sum
+/// (3) and the root of the squared distance, with the k-d tree formula for the nearest
+/// point (our search is a k-d tree); and the goal of 6.6: the offset, its rotation and
+/// sum (21), the normal's rotation and normalisation (15 + 10), the stand-off (3 + 3 +
+/// 1).
+pub fn distinguishing_point_flops(top: usize, second: usize) -> u64 {
+    let (top, second) = (top as u64, second as u64);
+    top * (3 + 2 * flops::matmul(1, 3, 3, 1) + 3 + flops::SQRT)
+        + flops::kd_tree_query(top, second, 1)
+        + 21
+        + 25
+        + 7
 }
 
 /// 6.5: the index of the top model's point whose image in the second model (through the

@@ -116,6 +116,22 @@ impl FeatureEvidence {
         }
     }
 
+    /// Whether the feature evidence is computed at all (a positive increment with a
+    /// non-pose weight).
+    pub fn counts(&self) -> bool {
+        self.increment != 0.0
+    }
+
+    /// Whether the hsv columns are compared.
+    pub fn uses_hsv(&self) -> bool {
+        self.hsv.is_some()
+    }
+
+    /// Whether the log-curvature columns are compared.
+    pub fn uses_pcl(&self) -> bool {
+        self.pcl.is_some()
+    }
+
     /// `f_j` of one stored point, in `[0, increment]`. Features never subtract evidence.
     /// A stored point without a feature the query uses scores 0 in those columns.
     pub fn of_point(&self, hsv: Option<&[f64; 3]>, pcl: Option<&[f64; 2]>) -> f64 {

@@ -60,12 +60,26 @@ impl Learner {
         body_from_model: &Rot3,
         position: &Vec3,
     ) -> usize {
-        let added = store.learn_episode(
+        self.finish_episode_counted(store, object, body_from_model, position, None)
+    }
+
+    /// [`Self::finish_episode`], adding the learning's operations to `flops` when given
+    /// (ALGORITHM.md 8.10).
+    pub fn finish_episode_counted(
+        &mut self,
+        store: &mut ModelStore,
+        object: &str,
+        body_from_model: &Rot3,
+        position: &Vec3,
+        flops: Option<&mut cmp_messages::flops::Flops>,
+    ) -> usize {
+        let added = store.learn_episode_counted(
             &self.config,
             object,
             body_from_model,
             position,
             &self.buffer,
+            flops,
         );
         tracing::debug!(
             object,

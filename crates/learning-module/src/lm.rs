@@ -18,11 +18,13 @@ use crate::evidence::{relevant_curvature, FeatureEvidence, QueryFeatures};
 use crate::hypotheses::{
     burst_sample_points, candidate_frames, feature_evidence_in_slots, feature_evidence_of,
     point_order, rotation_angle_between, row_major, to_matrix, Hypotheses, Query, RowMajor3,
+    UpdateFlops,
 };
 use crate::observation::FeatureObservation;
 use crate::store::ModelStore;
 use crate::LmError;
 
+mod flops;
 mod terminal;
 
 /// How an LM's episode ended (ALGORITHM.md 4.4): the stream's class.
@@ -150,6 +152,8 @@ pub struct LearningModule {
     best: Vec<Option<(usize, f64)>>,
     /// Whether an on-object State was delivered this episode.
     saw_object: bool,
+    /// The operations counted this episode, when counting (8.10).
+    flops: Option<cmp_messages::flops::Flops>,
 }
 
 impl LearningModule {
@@ -179,6 +183,7 @@ impl LearningModule {
             burst_left: 0,
             best: vec![None; n],
             saw_object: false,
+            flops: None,
         }
     }
 
@@ -194,7 +199,11 @@ impl LearningModule {
 
     /// Starts a new episode: clears hypotheses, counters and the terminal state.
     pub fn reset(&mut self) {
+        let counting = self.flops.is_some();
         *self = Self::fresh(self.config.clone(), self.store.clone());
+        if counting {
+            self.count_flops();
+        }
     }
 
     /// The hypotheses of the object at `object_index` (memory order).
@@ -291,6 +300,9 @@ impl LearningModule {
         self.best = self.hypotheses.par_iter().map(Hypotheses::best).collect();
         self.refresh_mlh();
         self.refresh_possible_matches();
+        if self.flops.is_some() {
+            self.count_step_end();
+        }
         if self.possible_matches.is_empty() {
             self.no_match = true;
         }
@@ -321,6 +333,7 @@ impl LearningModule {
     fn initialise(&mut self, observation: &FeatureObservation) {
         let query = self.query(observation);
         let candidates: Vec<Mat3> = candidate_frames(observation, self.config.umbilical_num_poses);
+        self.count_initialise(&query, candidates.len(), !observation.pose_fully_defined);
         let store = &self.store;
         self.hypotheses = store
             .models()
@@ -357,7 +370,8 @@ impl LearningModule {
         let query = self.query(observation);
         let candidates = candidate_frames(observation, self.config.umbilical_num_poses);
         let config = &self.config;
-        let tested = self
+        let counting = self.flops.is_some();
+        let (tested, counts): (Vec<usize>, Vec<(UpdateFlops, usize)>) = self
             .hypotheses
             .par_iter_mut()
             .zip(self.store.models().par_iter())
@@ -375,23 +389,36 @@ impl LearningModule {
                     }
                     None => Hypotheses::default(),
                 };
-                let tested = if h.is_empty() {
-                    0
+                let (tested, count) = if h.is_empty() {
+                    (0, UpdateFlops::default())
                 } else {
-                    h.update_evidence(
-                        model,
-                        &query,
-                        f_slots.as_deref(),
-                        f64::NEG_INFINITY,
-                        config,
-                        displacement,
+                    let (f, all) = (f_slots.as_deref(), f64::NEG_INFINITY);
+                    let count = counting
+                        .then(|| {
+                            h.update_flops(model, &query, f.is_some(), all, config, displacement)
+                        })
+                        .unwrap_or_default();
+                    (
+                        h.update_evidence(model, &query, f, all, config, displacement),
+                        count,
                     )
                 };
+                let added = new.len();
                 h.append(new);
                 h.record();
-                tested
+                (tested, (count, added))
             })
-            .sum();
+            .unzip();
+        let added: usize = counts.iter().map(|(_, a)| a).sum();
+        let updates: Vec<UpdateFlops> = counts.into_iter().map(|(u, _)| u).collect();
+        self.add_update_flops(&updates);
+        let sampled: Vec<usize> = if sampling {
+            (0..self.store.len()).collect()
+        } else {
+            Vec::new()
+        };
+        self.count_burst(&query, &sampled, added);
+        let tested = tested.iter().sum();
         self.burst_left = self.burst_left.saturating_sub(1);
         self.initialised = true;
         tested
@@ -406,17 +433,26 @@ impl LearningModule {
         let query = self.query(observation);
         let config = &self.config;
         let e_max = self.mlh.as_ref().map(|m| m.evidence);
-        self.hypotheses
+        let counting = self.flops.is_some();
+        let (tested, counts): (Vec<usize>, Vec<UpdateFlops>) = self
+            .hypotheses
             .par_iter_mut()
             .zip(self.store.models().par_iter())
             .map(|(h, model)| {
                 if h.is_empty() {
-                    return 0;
+                    return (0, UpdateFlops::default());
                 }
                 let threshold = evidence_threshold(config, e_max, h.evidence());
-                h.update_evidence(model, &query, None, threshold, config, displacement)
+                let count = counting
+                    .then(|| h.update_flops(model, &query, false, threshold, config, displacement))
+                    .unwrap_or_default();
+                let tested =
+                    h.update_evidence(model, &query, None, threshold, config, displacement);
+                (tested, count)
             })
-            .sum()
+            .unzip();
+        self.add_update_flops(&counts);
+        tested.iter().sum()
     }
 
     /// ALGORITHM.md 4.4 MLH: per object the first argmax; globally the first object with

@@ -1,6 +1,7 @@
 //! Object models: points in the model frame with a k-d tree over their locations
 //! (ALGORITHM.md 3.2 to 3.6, 3.8).
 
+use cmp_messages::flops::{self, Flops};
 use cmp_messages::{PoseVectors, Rot3, Vec3};
 use kiddo::SquaredEuclidean;
 
@@ -206,7 +207,22 @@ impl ObjectModel {
     /// rebuilds the k-d tree. Returns the number of points accepted. With `max_nodes_per_graph`,
     /// points past the cap are not accepted.
     pub fn extend(&mut self, points: &[FeatureObservation], config: &LearnerConfig) -> usize {
+        self.extend_counted(points, config, None)
+    }
+
+    /// [`Self::extend`], adding its operations to `flops` when given (8.10): per point
+    /// the grid key (3 divisions) and per candidate its squared distance (8), per
+    /// candidate in range the feature tests (normal: a dot and arccos, 31; hue, 8; two
+    /// curvature differences, 4), and per accepted point its key again (3); the search
+    /// also by the k-d tree formula (one nearest point among those accepted so far).
+    pub fn extend_counted(
+        &mut self,
+        points: &[FeatureObservation],
+        config: &LearnerConfig,
+        flops: Option<&mut Flops>,
+    ) -> usize {
         let t = &config.graph_delta_thresholds;
+        let (mut examined, mut compared, mut kd_tree, mut accepted) = (0u64, 0u64, 0u64, 0u64);
         let before = self.len();
         // The tree over accepted points grows as points are accepted; a grid over the
         // distance threshold keeps the greedy scan near-linear.
@@ -222,14 +238,29 @@ impl ObjectModel {
                 break;
             }
             let loc: [f64; 3] = q.location.into();
-            let redundant = grid.near(&loc).any(|a| {
-                distance_sq(&self.locations[a], &loc) < t.distance * t.distance
-                    && self.is_redundant(a, q, t)
-            });
+            kd_tree += flops::kd_tree_query(1, self.len() as u64, 1);
+            let mut redundant = false;
+            for a in grid.near(&loc) {
+                examined += 1;
+                if distance_sq(&self.locations[a], &loc) < t.distance * t.distance {
+                    compared += 1;
+                    if self.is_redundant(a, q, t) {
+                        redundant = true;
+                        break;
+                    }
+                }
+            }
             if !redundant {
+                accepted += 1;
                 grid.insert(&loc, self.len());
                 self.push(q);
             }
+        }
+        if let Some(f) = flops {
+            let queries = points.len() as u64;
+            f.learning += 3 * queries + (31 + 8 + 4) * compared + 3 * accepted;
+            f.learning_search_grid += 8 * examined;
+            f.learning_search_kd_tree += kd_tree;
         }
         self.rebuild_tree();
         self.len() - before

@@ -163,6 +163,31 @@ impl ModelStore {
         position: &Vec3,
         observations: &[FeatureObservation],
     ) -> usize {
+        self.learn_episode_counted(
+            config,
+            object,
+            body_from_model,
+            position,
+            observations,
+            None,
+        )
+    }
+
+    /// [`Self::learn_episode`], adding its operations to `flops` when given (8.10): per
+    /// observation the map into the model frame (the offset and its rotation, 21; the
+    /// pose vectors' rotation, 45), then [`ObjectModel::extend_counted`].
+    pub fn learn_episode_counted(
+        &mut self,
+        config: &LearnerConfig,
+        object: &str,
+        body_from_model: &Rot3,
+        position: &Vec3,
+        observations: &[FeatureObservation],
+        mut flops: Option<&mut cmp_messages::flops::Flops>,
+    ) -> usize {
+        if let Some(f) = flops.as_deref_mut() {
+            f.learning += 66 * observations.len() as u64;
+        }
         let index = match self.models.iter().position(|m| m.id() == object) {
             Some(i) => i,
             None => {
@@ -176,7 +201,7 @@ impl ModelStore {
             .iter()
             .map(|o| observation_in_model(o, body_from_model, position, &first_position))
             .collect();
-        model.extend(&in_model, config)
+        model.extend_counted(&in_model, config, flops)
     }
 
     /// The file bytes of this memory (format above).

@@ -14,6 +14,7 @@
 //! as soon as something is possible again (5.3). Once the episode ends every LM's
 //! detection is frozen.
 
+use cmp_messages::flops;
 use std::collections::BTreeMap;
 use std::num::NonZeroUsize;
 
@@ -254,6 +255,18 @@ pub fn apply_votes(
         };
         let tree = kiddo::ImmutableKdTree::<f64, 3>::new_from_slice(&locations);
         let radius_sq = max_match_distance * max_match_distance;
+        if receiver.flops().is_some() {
+            // 5.2 per vote: the sensor offset (3), its rotation (15), the sum (3); the
+            // per-step vote tree, built and queried (a k-d tree: the formula is its
+            // count); per hypothesis the weight's product and the sum.
+            let (v, s) = (locations.len() as u64, receiver.hypotheses(m).len() as u64);
+            let n = 21 * v
+                + flops::kd_tree_build(v)
+                + flops::kd_tree_query(s, v, k_v.get() as u64)
+                + 2 * s
+                + 1;
+            receiver.add_voting_flops(n);
+        }
         let hypotheses = receiver.hypotheses_mut(m);
         let added: Vec<f64> = hypotheses
             .locations()
@@ -372,6 +385,14 @@ impl VotingLms {
                     .map_or(0, |v| v.possible_states.values().map(Vec::len).sum())
             })
             .collect();
+        for (lm, vote) in self.lms.iter_mut().zip(&votes) {
+            if vote.is_some() && lm.flops().is_some() {
+                // 5.1: every hypothesis's scaled evidence (2 differences, a product, a
+                // division, a difference).
+                let hypotheses: usize = (0..lm.store().len()).map(|m| lm.hypotheses(m).len()).sum();
+                lm.add_voting_flops(5 * hypotheses as u64);
+            }
+        }
         let gains = self.deliver_votes(states, &results, &votes);
         self.check_terminal(&results);
         for (lm, result) in self.lms.iter().zip(&mut results) {

@@ -1,6 +1,7 @@
 //! Executing a goal state as an absolute jump of the agent, and undoing a failed one
 //! (ALGORITHM.md 6.8 and 7.7).
 
+use cmp_messages::flops;
 use cmp_messages::geometry::{quat_to_wxyz, rot_x, rot_y, Quat, Vec3};
 use cmp_messages::{Action, AgentState, GoalState};
 use environment::CameraImage;
@@ -16,6 +17,16 @@ pub fn rotation_looking_along(look_direction: &Vec3) -> Option<Quat> {
         &(rot_y(yaw) * rot_x(pitch)),
     ))
 }
+
+/// The operations of [`jump_actions`] (ALGORITHM.md 8.10): the direction's
+/// normalisation (10), two negations, `arctan2`, `arcsin`, the two axis rotations (four
+/// trig functions), their product (45) and the quaternion of the matrix (a root, a
+/// division, about 23 sums and products).
+pub const JUMP_FLOPS: u64 = 10 + 2 + flops::ARCTAN2 + flops::ARCSIN + 4 * flops::TRIG + 45 + 25;
+
+/// The operations of [`undo_actions`]: the mount's axis rotation (two trig functions)
+/// and its quaternion (25).
+pub const UNDO_FLOPS: u64 = 2 * flops::TRIG + 25;
 
 /// The jump actions for `goal`: `[SetAgentPose(goal location, look along row 0),
 /// SetSensorRotation(identity)]`. `None` when the goal lacks a location or direction.

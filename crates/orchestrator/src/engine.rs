@@ -21,7 +21,7 @@ use goal_state_generator::{GoalStateGenerator, Proposal};
 use learning_module::episode::EpisodeLms;
 use learning_module::{LearningModule, ModelStore};
 use motor_system::distant::InferencePolicy;
-use motor_system::jump::{jump_actions, jump_succeeded, undo_actions};
+use motor_system::jump::{jump_actions, jump_succeeded, undo_actions, JUMP_FLOPS, UNDO_FLOPS};
 use motor_system::policy::MotorPolicy;
 use motor_system::surface::SurfacePolicy;
 use rand_chacha::ChaCha8Rng;
@@ -118,6 +118,7 @@ pub fn evaluate<E: Environment>(
         }
         episode.act(env, &states, &percepts, &processed)?;
     }
+    episode.collect_flops();
     let Episode {
         mut lms,
         object_ids,
@@ -190,6 +191,11 @@ impl<'a> Episode<'a> {
                 config.lm.x_percent_threshold,
             ));
         }
+        if config.flops.count {
+            sms.iter_mut().for_each(SensorModule::count_flops);
+            lms.iter_mut().for_each(LearningModule::count_flops);
+            gsgs.iter_mut().for_each(GoalStateGenerator::count_flops);
+        }
         let object_ids = lms[0].store().object_ids().map(str::to_owned).collect();
         let lms = EpisodeLms::new(lms, &config.voting)
             .map_err(|e| EpisodeError::Setup(format!("voting config: {e}")))?;
@@ -226,6 +232,7 @@ impl<'a> Episode<'a> {
             policy_sensors,
             tally: Tally {
                 render_ms: vec![t.elapsed().as_secs_f64() * 1e3],
+                flops: config.flops.count.then(Flops::default),
                 ..Tally::default()
             },
             ids,
@@ -234,6 +241,33 @@ impl<'a> Episode<'a> {
             episode.position(env)?;
         }
         Ok(episode)
+    }
+
+    /// Adds every module's operation counts to the episode's, when counting (8.10).
+    fn collect_flops(&mut self) {
+        let Some(total) = &mut self.tally.flops else {
+            return;
+        };
+        for sm in &mut self.sms {
+            total.sensor_module += sm.take_flops().unwrap_or(0);
+        }
+        for i in 0..self.lms.count() {
+            if let Some(f) = self.lms.lm(i).flops() {
+                total.add(f);
+            }
+        }
+        total.gsg += self
+            .gsgs
+            .iter()
+            .filter_map(GoalStateGenerator::flops)
+            .sum::<u64>();
+    }
+
+    /// Adds `n` motor-system operations, when counting.
+    fn add_motor_flops(&mut self, n: u64) {
+        if let Some(f) = &mut self.tally.flops {
+            f.motor += n;
+        }
     }
 
     fn distant_agent(&self) -> bool {
@@ -330,6 +364,7 @@ impl<'a> Episode<'a> {
         let previous = env.agent_state();
         self.obs = env.step(jump).map_err(env_err)?;
         self.tally.jumps += 1;
+        self.add_motor_flops(JUMP_FLOPS);
         if jump_succeeded(view_finder(env, &mut self.obs)?) {
             self.tally.jumps_succeeded += 1;
             self.policy.after_jump();
@@ -337,6 +372,7 @@ impl<'a> Episode<'a> {
                 self.position(env)?;
             }
         } else {
+            self.add_motor_flops(UNDO_FLOPS);
             let patches: Vec<&str> = self.ids.iter().map(String::as_str).collect();
             self.obs = env
                 .step_rendering(&undo_actions(&previous), &patches)
@@ -363,6 +399,9 @@ impl<'a> Episode<'a> {
             &mut self.rng,
         )?;
         self.motor_only = decision.motor_only;
+        // The random walk's one negation (its undo); the surface policy's and the
+        // saccades' arithmetic is not counted (8.10 counts the distant agent's runs).
+        self.add_motor_flops(1);
         let sensors: Vec<&str> = self.policy_sensors.iter().map(String::as_str).collect();
         self.obs = env
             .step_rendering(&decision.actions, &sensors)

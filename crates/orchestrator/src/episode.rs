@@ -2,6 +2,7 @@
 //! policy's step, the sensor-module presets and the view finder (ALGORITHM.md 7.8,
 //! 8.5); the evaluation loop is [`crate::engine`].
 
+use cmp_messages::flops::Flops;
 use cmp_messages::geometry::{from_euler_xyz_deg, transform, Vec3};
 use cmp_messages::{PatchReading, State};
 use environment::{AgentKind, CameraImage, Environment, ObjectPlacement, Observation};
@@ -160,6 +161,9 @@ pub struct TrainingEpisode {
     pub env_steps: usize,
     /// The delivered States, when recording.
     pub recorded: Option<RecordedEpisode>,
+    /// The sensor modules' operations, when the run counts them (8.10); learning adds
+    /// its own in [`learn_into`].
+    pub flops: Option<Flops>,
 }
 
 /// Runs training episode `epoch` of `object` (ALGORITHM.md 8.5) with fresh sensor modules
@@ -195,7 +199,11 @@ pub fn training_episode<E: Environment>(
             let noise_seed = crate::seeds::sensor_noise_seed(seed, i);
             SensorModule::new(id.clone(), training_sm_config(training.agent), noise_seed)
         })
-        .collect::<Result<Vec<_>, _>>()?;
+        .collect::<Result<Vec<SensorModule>, _>>()?;
+    let mut sms = sms;
+    if config.flops.count {
+        sms.iter_mut().for_each(SensorModule::count_flops);
+    }
     let obs = env.reset(&placement(object, rotation)).map_err(env_err)?;
     let mut run = Exploration {
         config,
@@ -211,9 +219,19 @@ pub fn training_episode<E: Environment>(
         AgentKind::Distant => run.spiral_scan(env)?,
         AgentKind::Surface => run.surface_walk(env, &mut crate::seeds::policy_rng(seed))?,
     }
+    // The spiral scan's and the surface walk's own arithmetic is not counted.
+    let flops = config.flops.count.then(|| Flops {
+        sensor_module: run
+            .sms
+            .iter_mut()
+            .filter_map(SensorModule::take_flops)
+            .sum(),
+        ..Flops::default()
+    });
     Ok(TrainingEpisode {
         epoch,
         rotation_deg: rotation,
+        flops,
         learners: run.learners,
         processed: run.processed,
         env_steps: run.env_steps,
@@ -335,11 +353,16 @@ pub fn learn_episodes(
     object: &str,
     episodes: Vec<TrainingEpisode>,
     after: &[usize],
-) -> (Vec<ModelStore>, Vec<RecordedEpisode>, Vec<Vec<ModelStore>>) {
+) -> (
+    Vec<ModelStore>,
+    Vec<RecordedEpisode>,
+    Vec<Vec<ModelStore>>,
+    Option<Flops>,
+) {
     let lms = episodes.first().map_or(0, |e| e.learners.len());
     let mut stores: Vec<ModelStore> = (0..lms).map(|_| ModelStore::new()).collect();
-    let (recorded, snapshots) = learn_into(&mut stores, object, episodes, after);
-    (stores, recorded, snapshots)
+    let (recorded, snapshots, flops) = learn_into(&mut stores, object, episodes, after);
+    (stores, recorded, snapshots, flops)
 }
 
 /// [`learn_episodes`] into `stores` (one per patch), which may hold other objects'
@@ -350,23 +373,29 @@ pub fn learn_into(
     object: &str,
     mut episodes: Vec<TrainingEpisode>,
     after: &[usize],
-) -> (Vec<RecordedEpisode>, Vec<Vec<ModelStore>>) {
+) -> (Vec<RecordedEpisode>, Vec<Vec<ModelStore>>, Option<Flops>) {
     episodes.sort_by_key(|e| e.epoch);
     let mut recorded = Vec::new();
     let mut snapshots = Vec::new();
+    let mut total: Option<Flops> = None;
     for (learned, mut episode) in episodes.into_iter().enumerate() {
         if after.contains(&learned) {
             snapshots.push(stores.to_vec());
         }
         let body_from_model = from_euler_xyz_deg(episode.rotation_deg);
         let mut added = 0;
+        let mut flops = episode.flops;
         for (learner, store) in episode.learners.iter_mut().zip(stores.iter_mut()) {
-            added += learner.finish_episode(
+            added += learner.finish_episode_counted(
                 store,
                 object,
                 &body_from_model,
                 &Vec3::from(OBJECT_POSITION),
+                flops.as_mut(),
             );
+        }
+        if let Some(f) = &flops {
+            total.get_or_insert_with(Flops::default).add(f);
         }
         tracing::debug!(
             object,
@@ -378,7 +407,7 @@ pub fn learn_into(
         );
         recorded.extend(episode.recorded);
     }
-    (recorded, snapshots)
+    (recorded, snapshots, total)
 }
 
 /// The decision of `policy` on a step that sensed `state` and `percept` on the first

@@ -8,6 +8,8 @@ use std::path::{Path, PathBuf};
 use cmp_messages::flops::Flops;
 use serde::{Deserialize, Serialize};
 
+use crate::setup::{file_err, RunError};
+
 /// The counts of one training: every training episode's sensor module, motor system and
 /// learning, summed (8.8: training FLOPs are the sum over the training episodes).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -33,4 +35,43 @@ pub fn beside_model(model: &Path) -> PathBuf {
 /// The results folder's copy of the run's training counts: `OUT/NAME.training-flops.json`.
 pub fn in_results(out_dir: &Path, experiment: &str) -> PathBuf {
     out_dir.join(format!("{experiment}.training-flops.json"))
+}
+
+/// Writes `counts` as JSON to `path`, atomically.
+pub fn write<T: Serialize>(path: &Path, counts: &T) -> Result<(), RunError> {
+    let json = serde_json::to_string_pretty(counts).expect("counts serialise");
+    safe_write::write_atomic(path, json.as_bytes()).map_err(|e| file_err(path, e))
+}
+
+/// Reads a training's counts written by [`write`]; `None` when there is no such file.
+pub fn read(path: &Path) -> Result<Option<TrainingFlops>, RunError> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(file_err(path, e)),
+    };
+    serde_json::from_str(&text).map(Some).map_err(|e| {
+        file_err(
+            path,
+            format!("not a training's operation counts ({e}); delete it to count again"),
+        )
+    })
+}
+
+/// The counts of a training from its objects' counts (`None` if any object's is
+/// missing: it was trained by a run that did not count).
+pub fn sum_objects(model: &Path, objects: &[Option<TrainingFlops>]) -> Option<TrainingFlops> {
+    let mut total = TrainingFlops {
+        model: model.file_name()?.to_string_lossy().into_owned(),
+        objects: 0,
+        episodes: 0,
+        flops: Flops::default(),
+    };
+    for o in objects {
+        let o = o.as_ref()?;
+        total.objects += o.objects;
+        total.episodes += o.episodes;
+        total.flops.add(&o.flops);
+    }
+    Some(total)
 }

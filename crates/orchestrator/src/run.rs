@@ -136,6 +136,7 @@ pub fn run_experiment_in(
     let (mut summaries, mut all) = (Vec::new(), Vec::new());
     // Conditions with the same training setup share one training (and its models).
     let mut trainings: Vec<(TrainingSetup, Trained)> = Vec::new();
+    let mut training_flops = Vec::new();
     for index in 0..config.evaluation.len() {
         let condition_started = Instant::now();
         let condition_config = config.for_condition(index);
@@ -155,6 +156,9 @@ pub fn run_experiment_in(
                         .training(&std::mem::take(&mut trained.recorded))?;
                 }
                 let secs = trained.secs;
+                if config.flops.count {
+                    training_flops.push(counted_training(&condition_config, paths)?);
+                }
                 trainings.push((ids, trained));
                 (trainings.len() - 1, secs)
             }
@@ -168,6 +172,13 @@ pub fn run_experiment_in(
         summaries.push(summary);
         all.extend(episodes);
     }
+    if !training_flops.is_empty() {
+        let path = crate::flops::in_results(&paths.out_dir, &config.name);
+        crate::flops::write(
+            &path,
+            &training_flops.into_iter().flatten().collect::<Vec<_>>(),
+        )?;
+    }
     if let Some(recorder) = run.recorder {
         recorder
             .into_inner()
@@ -179,6 +190,23 @@ pub fn run_experiment_in(
         summaries,
         episodes: all,
     })
+}
+
+/// The operation counts of `config`'s training, or `None` (and a warning) when its
+/// models were trained by a run that did not count.
+fn counted_training(
+    config: &ExperimentConfig,
+    paths: &RunPaths,
+) -> Result<Option<crate::flops::TrainingFlops>, RunError> {
+    let counts = crate::training::training_flops(config, paths)?;
+    if counts.is_none() {
+        tracing::warn!(
+            experiment = %config.name,
+            "the training's operations were not counted: its models were trained before \
+             without [flops] count; run with an empty --models-dir to count them"
+        );
+    }
+    Ok(counts)
 }
 
 /// Imports every object of `config` (training and every condition) into the asset

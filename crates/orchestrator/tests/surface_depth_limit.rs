@@ -74,7 +74,7 @@ fn run(limit: bool) -> (Vec<u8>, Vec<String>, u64) {
             })
             .collect();
         drawn += env.culling_stats().expect("chunked meshes").0;
-        let (stores, _, _) = learn_episodes(object, episodes, &[]);
+        let (stores, _, _, _) = learn_episodes(object, episodes, &[]);
         for model in stores[0].models() {
             store.insert(model.clone());
         }

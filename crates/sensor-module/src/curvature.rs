@@ -46,7 +46,7 @@ const MAX_CONDITION: f64 = 1.0 / f64::EPSILON;
 
 /// Six unknowns need at least six points; below that the matrix is singular in exact
 /// arithmetic, whatever rounding makes of its condition number.
-const MIN_POINTS: usize = 6;
+pub(crate) const MIN_POINTS: usize = 6;
 
 /// ALGORITHM.md 2.4: fits `h = A a^2 + B b^2 + C ab + D a + E b + F` to all on-mask
 /// points in the tangent frame of `normal`, with weights `exp(-rho^2 / (2 sigma^2))`, and

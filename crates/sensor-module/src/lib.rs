@@ -13,6 +13,7 @@ pub mod colour;
 pub mod config;
 pub mod curvature;
 pub mod filter;
+pub mod flops;
 /// The on-object mask (ALGORITHM.md 2.2), which the motor policies read too: it lives in
 /// `environment` beside the image it is computed from.
 pub use environment::mask;
@@ -29,7 +30,7 @@ pub use config::{ConfigError, DeltaThreshold, FeatureName, NoiseParams, SensorMo
 pub use curvature::PrincipalCurvatures;
 pub use filter::FeatureChangeFilter;
 pub use normal::SurfaceNormal;
-pub use percept::{Percept, SurfaceFeatures};
+pub use percept::{ExtractionWork, Percept, SurfaceFeatures};
 
 /// One sensor module: a patch sensor's feature extraction plus its per-episode state (the
 /// filter's reference percept and the noise generator).
@@ -39,6 +40,8 @@ pub struct SensorModule {
     config: SensorModuleConfig,
     filter: Option<FeatureChangeFilter>,
     rng: ChaCha8Rng,
+    /// The operations counted since the last [`Self::take_flops`], when counting.
+    flops: Option<u64>,
 }
 
 impl SensorModule {
@@ -58,6 +61,7 @@ impl SensorModule {
                 .map(FeatureChangeFilter::new),
             config,
             rng: ChaCha8Rng::seed_from_u64(seed),
+            flops: None,
         })
     }
 
@@ -74,6 +78,16 @@ impl SensorModule {
     /// The feature-change filter, when configured.
     pub fn filter(&self) -> Option<&FeatureChangeFilter> {
         self.filter.as_ref()
+    }
+
+    /// Counts the operations of every step from now on (ALGORITHM.md 8.10; [`flops`]).
+    pub fn count_flops(&mut self) {
+        self.flops.get_or_insert(0);
+    }
+
+    /// The operations counted since counting began or the last call, when counting.
+    pub fn take_flops(&mut self) -> Option<u64> {
+        self.flops.as_mut().map(std::mem::take)
     }
 
     /// Start of an episode: the filter forgets its reference (ALGORITHM.md 2.6) and the
@@ -133,6 +147,15 @@ impl SensorModule {
         }
         if self.config.new_colour {
             noise::apply_new_colour(&mut state);
+        }
+        if let Some(count) = &mut self.flops {
+            let surface = percept.surface.is_some();
+            *count += flops::step(
+                &percept.work,
+                &self.config,
+                surface,
+                state.process_features_in_lm,
+            );
         }
         (state, percept)
     }

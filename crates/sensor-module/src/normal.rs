@@ -33,8 +33,18 @@ const MIN_NEIGHBOURS: usize = 3;
 /// with Monty's matrix `M = (1/N) sum d d^T - m m^T`, `m = (1/N^2) sum d`, oriented so
 /// that `n . z_C >= 0`.
 pub fn surface_normal(cloud: &PatchCloud, radius_px: f64, camera_backward: &Vec3) -> SurfaceNormal {
+    surface_normal_counted(cloud, radius_px, camera_backward).0
+}
+
+/// [`surface_normal`] and the number of points it summed (0 when the centre is off the
+/// mask), for the operation count.
+pub(crate) fn surface_normal_counted(
+    cloud: &PatchCloud,
+    radius_px: f64,
+    camera_backward: &Vec3,
+) -> (SurfaceNormal, usize) {
     if !cloud.centre_on_mask() {
-        return SurfaceNormal::invalid();
+        return (SurfaceNormal::invalid(), 0);
     }
     let mut second_moment = Matrix3::zeros();
     let mut sum = Vec3::zeros();
@@ -45,8 +55,9 @@ pub fn surface_normal(cloud: &PatchCloud, radius_px: f64, camera_backward: &Vec3
         n += 1;
     }
     if n < MIN_NEIGHBOURS {
-        return SurfaceNormal::invalid();
+        return (SurfaceNormal::invalid(), n);
     }
+    let summed = n;
     let n = n as f64;
     // ALGORITHM.md 2.3 step 3: Monty divides the mean by N twice; reproduced exactly, so
     // the plane is pulled through the centre point.
@@ -66,13 +77,14 @@ pub fn surface_normal(cloud: &PatchCloud, radius_px: f64, camera_backward: &Vec3
     if normal.dot(camera_backward) < 0.0 {
         normal = -normal;
     }
-    match normal.try_normalize(0.0) {
+    let normal = match normal.try_normalize(0.0) {
         Some(normal) if normal.iter().all(|v| v.is_finite()) => SurfaceNormal {
             normal,
             valid: true,
         },
         _ => SurfaceNormal::invalid(),
-    }
+    };
+    (normal, summed)
 }
 
 #[cfg(test)]

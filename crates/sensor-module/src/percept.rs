@@ -8,7 +8,7 @@ use crate::colour::rgb_to_hsv;
 use crate::config::{FeatureName, SensorModuleConfig};
 use crate::curvature::{principal_curvatures, PrincipalCurvatures};
 use crate::mask::ObjectMask;
-use crate::normal::{surface_normal, SurfaceNormal};
+use crate::normal::{surface_normal_counted, SurfaceNormal};
 
 /// Everything extracted from one patch, before noise and the filter. The surface policy
 /// reads this (raw `k1`, `k2`, depths) rather than the noisy State.
@@ -25,6 +25,23 @@ pub struct Percept {
     /// The surface features, present iff they were extracted: the centre is on the
     /// object, or a surface-agent patch has any coverage (ALGORITHM.md 2.2).
     pub surface: Option<SurfaceFeatures>,
+    /// How much arithmetic the extraction did, for the operation count (8.10).
+    pub work: ExtractionWork,
+}
+
+/// The sizes the extraction's arithmetic depends on ([`crate::flops`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ExtractionWork {
+    /// Pixels of the patch.
+    pub pixels: usize,
+    /// Patch width, pixels.
+    pub width: usize,
+    /// On-mask pixels back-projected.
+    pub cloud_points: usize,
+    /// Points summed by the normal fit (0 without one).
+    pub normal_points: usize,
+    /// Points of the curvature fit (0 when it was not attempted).
+    pub curvature_points: usize,
 }
 
 impl Percept {
@@ -105,15 +122,26 @@ impl Percept {
         let object_coverage = mask.object_coverage();
         let on_object = cloud.centre_on_mask();
         let extract = on_object || (config.is_surface_sm && object_coverage > 0.0);
+        let mut work = ExtractionWork {
+            pixels,
+            width: image.width,
+            cloud_points: cloud.points().len(),
+            ..ExtractionWork::default()
+        };
         let surface = extract.then(|| {
             let width = image.width as f64;
             // ALGORITHM.md 2.3 step 5: z_C, the camera's backward axis, in B.
             let camera_backward = image.body_from_camera.rotation * Vec3::z();
-            let normal = surface_normal(
+            let (normal, summed) = surface_normal_counted(
                 &cloud,
                 width / config.normal_neighbor_patch_frac,
                 &camera_backward,
             );
+            work.normal_points = summed;
+            let fitted = fit_curvatures
+                && cloud.centre_on_mask()
+                && cloud.points().len() >= crate::curvature::MIN_POINTS;
+            work.curvature_points = if fitted { cloud.points().len() } else { 0 };
             let curvatures = if fit_curvatures {
                 principal_curvatures(
                     &cloud,
@@ -140,6 +168,7 @@ impl Percept {
             object_coverage,
             min_mean_depth_m: mask.min_mean_depth_m(),
             surface,
+            work,
         }
     }
 

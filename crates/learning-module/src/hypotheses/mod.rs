@@ -17,8 +17,10 @@ use crate::model::ObjectModel;
 use crate::neighbours::{NeighbourIndex, Neighbours};
 use crate::observation::FeatureObservation;
 
+mod count;
 mod step;
 
+pub(crate) use count::{feature_flops, UpdateFlops};
 #[cfg(test)]
 use step::match_bounds;
 use step::StepConstants;

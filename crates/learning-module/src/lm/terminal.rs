@@ -99,6 +99,10 @@ impl LearningModule {
         let now: Vec<usize> = (0..h.len())
             .filter(|&k| h.evidence()[k] > threshold)
             .collect();
+        // Counted: the threshold (2), and per possible pose the mean's sum (3) and
+        // distance (3 + 7) and the rotation angle to the MLH (a trace of a product, 17;
+        // its cosine, 2; arccos), then the mean's division (3).
+        self.add_lm_flops(2 + 3 + now.len() as u64 * (3 + 10 + 17 + 2 + 26));
         let resolved = self.pose_resolved(m, &now);
         let symmetric = self.update_symmetry(m, &now);
         if symmetric {

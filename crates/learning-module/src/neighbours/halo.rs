@@ -134,6 +134,17 @@ impl Halo {
         pairs
     }
 
+    /// The list of the voxel that holds `query`; `None` outside the grid (or NaN), where
+    /// no point is within the radius.
+    pub(super) fn list(&self, query: &[f64; 3]) -> Option<&[u16]> {
+        let c = [0, 1, 2].map(|a| (query[a] - self.origin[a]) / self.cell);
+        if (0..3).any(|a| !(c[a] >= 0.0 && c[a] < self.dims[a] as f64)) {
+            return None;
+        }
+        let v = (c[0] as usize * self.dims[1] + c[1] as usize) * self.dims[2] + c[2] as usize;
+        Some(&self.slots[self.starts[v] as usize..self.starts[v + 1] as usize])
+    }
+
     /// [`NeighbourIndex::nearest_within`] for this halo's radius.
     pub(super) fn nearest_within(
         &self,
@@ -146,13 +157,9 @@ impl Halo {
         if k == 0 {
             return;
         }
-        let c = [0, 1, 2].map(|a| (query[a] - self.origin[a]) / self.cell);
-        // Outside the grid (or NaN): no point is within the radius.
-        if (0..3).any(|a| !(c[a] >= 0.0 && c[a] < self.dims[a] as f64)) {
+        let Some(list) = self.list(query) else {
             return;
-        }
-        let v = (c[0] as usize * self.dims[1] + c[1] as usize) * self.dims[2] + c[2] as usize;
-        let list = &self.slots[self.starts[v] as usize..self.starts[v + 1] as usize];
+        };
         let r2 = self.radius * self.radius;
         let [qx, qy, qz] = *query;
         let mut found = 0usize;

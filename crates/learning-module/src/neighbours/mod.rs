@@ -40,6 +40,7 @@ use std::sync::OnceLock;
 
 use crate::evidence::FeatureColumns;
 
+mod cost;
 mod halo;
 mod select;
 

@@ -1,6 +1,7 @@
 //! A training setup's files: its model files, its objects' checkpoints, and the
 //! setups of the earlier epochs its training also writes (`[training] checkpoints`).
 
+use crate::flops;
 use std::path::PathBuf;
 
 use environment::config::EnvConfig;
@@ -143,6 +144,31 @@ impl Setup {
         let trained = object.train(&self.rotations, files, &earlier)?;
         progress(Progress::ObjectTrained);
         Ok(trained)
+    }
+
+    /// Sums the objects' operation counts (written beside their checkpoints) into
+    /// `MODEL.flops.json` beside the first model file; when an object was trained
+    /// without counting, says so and writes nothing.
+    pub(crate) fn save_training_flops(&self) -> Result<(), RunError> {
+        let objects = (self.checkpoints.iter())
+            .map(|files| {
+                files
+                    .first()
+                    .map_or(Ok(None), |f| flops::read(&flops::beside_model(f)))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let model = &self.model_files[0];
+        match flops::sum_objects(model, &objects) {
+            Some(total) => flops::write(&flops::beside_model(model), &total),
+            None => {
+                tracing::warn!(
+                    "{}: training operations not counted: some objects were trained by a run \
+                     that did not count them (train into an empty --models-dir to count)",
+                    model.display()
+                );
+                Ok(())
+            }
+        }
     }
 
     /// The objects whose checkpoints are not all there.

@@ -274,12 +274,25 @@ pub fn train(
         .collect::<Result<_, RunError>>()?;
     let (stores, recorded) = merge(per_object, setup.model_files.len());
     setup.save_earlier(paths)?;
+    if config.flops.count {
+        setup.save_training_flops()?;
+    }
     save_models(&setup, &stores, paths)?;
     Ok(Trained {
         stores: stores.into_iter().map(Arc::new).collect(),
         secs: started.elapsed().as_secs_f64(),
         recorded,
     })
+}
+
+/// The operation counts of `config`'s training (`MODEL.flops.json` beside its first
+/// model file), when a counting run trained it.
+pub fn training_flops(
+    config: &ExperimentConfig,
+    paths: &RunPaths,
+) -> Result<Option<crate::flops::TrainingFlops>, RunError> {
+    let setup = Setup::of(config, paths)?;
+    crate::flops::read(&crate::flops::beside_model(&setup.model_files[0]))
 }
 
 /// Writes the model files and removes the checkpoints they make redundant (a failure to
@@ -493,7 +506,16 @@ impl ObjectTraining<'_> {
     ) -> Result<(Vec<ModelStore>, Vec<RecordedEpisode>), RunError> {
         let episodes = self.episodes(rotations)?;
         let after: Vec<usize> = earlier.iter().map(|(e, _)| *e).collect();
-        let (stores, recorded, snapshots) = learn_episodes(self.object, episodes, &after);
+        let (stores, recorded, snapshots, flops) = learn_episodes(self.object, episodes, &after);
+        if let (Some(flops), Some(file)) = (flops, files.first()) {
+            let counts = crate::flops::TrainingFlops {
+                model: self.object.to_owned(),
+                objects: 1,
+                episodes: rotations.len(),
+                flops,
+            };
+            crate::flops::write(&crate::flops::beside_model(file), &counts)?;
+        }
         for (snapshot, (_, files)) in snapshots.iter().zip(earlier) {
             for (store, file) in snapshot.iter().zip(*files) {
                 store.save(file)?;
