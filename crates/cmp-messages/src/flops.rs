@@ -98,8 +98,7 @@ pub fn kd_tree_query(s: u64, n: u64, k: u64) -> u64 {
     const D: f64 = 3.0;
     let (s, nf, kf) = (s as f64, n as f64, k.max(1) as f64);
     let m = log2_floor(n) as f64;
-    let total =
-        s * D * nf.log2() + s * m * (4.0 * D + 1.0) + s * m * kf.log2() + s * m * D;
+    let total = s * D * nf.log2() + s * m * (4.0 * D + 1.0) + s * m * kf.log2() + s * m * D;
     total as u64
 }
 

@@ -393,11 +393,11 @@ impl LearningModule {
                     (0, UpdateFlops::default())
                 } else {
                     let (f, all) = (f_slots.as_deref(), f64::NEG_INFINITY);
-                    let count = counting
-                        .then(|| {
-                            h.update_flops(model, &query, f.is_some(), all, config, displacement)
-                        })
-                        .unwrap_or_default();
+                    let count = if counting {
+                        h.update_flops(model, &query, f.is_some(), all, config, displacement)
+                    } else {
+                        UpdateFlops::default()
+                    };
                     (
                         h.update_evidence(model, &query, f, all, config, displacement),
                         count,
@@ -443,9 +443,11 @@ impl LearningModule {
                     return (0, UpdateFlops::default());
                 }
                 let threshold = evidence_threshold(config, e_max, h.evidence());
-                let count = counting
-                    .then(|| h.update_flops(model, &query, false, threshold, config, displacement))
-                    .unwrap_or_default();
+                let count = if counting {
+                    h.update_flops(model, &query, false, threshold, config, displacement)
+                } else {
+                    UpdateFlops::default()
+                };
                 let tested =
                     h.update_evidence(model, &query, None, threshold, config, displacement);
                 (tested, count)

@@ -88,8 +88,9 @@ const TABLE_COLUMNS: [&str; 17] = [
 ];
 
 /// A Markdown benchmark table in the style of Monty's `benchmarks/*.csv` tables
-/// (ALGORITHM.md 9.1), one row per summary, followed by one line per experiment listing
-/// its options.
+/// (ALGORITHM.md 9.1), one row per summary, then, for the summaries whose runs counted
+/// FLOPs, their mean FLOPs per episode in a small table, then one line per experiment
+/// listing its options.
 ///
 /// Every steps and rotation-error figure comes as a mean (Monty's `benchmarks/*.csv`
 /// columns are means) and a median (the paper's figures). Percentages and rotation
@@ -104,6 +105,7 @@ pub fn markdown_table(summaries: &[ExperimentSummary]) -> String {
     for summary in summaries {
         let _ = writeln!(text, "| {} |", table_row(summary).join(" | "));
     }
+    flops_table(summaries, &mut text);
     if !summaries.is_empty() {
         let _ = write!(text, "\nOptions:\n\n");
     }
@@ -115,6 +117,33 @@ pub fn markdown_table(summaries: &[ExperimentSummary]) -> String {
         let _ = writeln!(text, "- `{}`: {options}", summary.experiment);
     }
     text
+}
+
+/// The mean FLOPs per episode of the summaries that carry counts (ALGORITHM.md 8.10), as
+/// a small table of their own after the main one; nothing when none does, so the tables
+/// of runs that did not count are as they were.
+fn flops_table(summaries: &[ExperimentSummary], text: &mut String) {
+    let counted: Vec<_> = (summaries.iter())
+        .filter(|s| s.flops_mean.is_some() || s.flops_kd_tree_mean.is_some())
+        .collect();
+    if counted.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        text,
+        "\nFLOPs per episode (mean; ALGORITHM.md 8.10):\n\n\
+         | Experiment | FLOPs (ours) | FLOPs (k-d tree formula) |\n|---|---|---|"
+    );
+    let flops = |v: Option<f64>| v.map_or_else(|| "n/a".to_owned(), |v| format!("{v:.3e}"));
+    for summary in counted {
+        let _ = writeln!(
+            text,
+            "| {} | {} | {} |",
+            summary.experiment.replace('|', "\\|"),
+            flops(summary.flops_mean),
+            flops(summary.flops_kd_tree_mean)
+        );
+    }
 }
 
 /// The cells of one table row, in [`TABLE_COLUMNS`] order.
@@ -271,6 +300,8 @@ pub(crate) mod tests {
             commit: "0123456789ab".to_owned(),
             date: "2026-12-23".to_owned(),
             peak_rss_mib: (accuracy_pct > 99.0).then_some(812.4),
+            flops_mean: None,
+            flops_kd_tree_mean: None,
         }
     }
 
@@ -330,6 +361,32 @@ pub(crate) mod tests {
         interim.wall_secs = 0.0;
         let text = markdown_table(&[interim]);
         assert!(text.contains("| 10.29 | n/a | 5.13 |"), "{text}");
+    }
+
+    #[test]
+    fn the_flops_table_lists_the_summaries_that_counted_and_only_then() {
+        let plain = markdown_table(&summaries());
+        assert!(!plain.contains("FLOPs"), "{plain}");
+        let mut counted = summaries();
+        counted[1].flops_mean = Some(1.5e10);
+        counted[1].flops_kd_tree_mean = Some(2.25e11);
+        let text = markdown_table(&counted);
+        // The main table is unchanged; the FLOPs table follows it with one row.
+        assert!(text.starts_with(&plain[..plain.find("\nOptions:").unwrap()]));
+        assert!(text.contains(
+            "| Experiment | FLOPs (ours) | FLOPs (k-d tree formula) |\n|---|---|---|\n\
+             | randrot_noise_10simobj_surf_agent | 1.500e10 | 2.250e11 |\n"
+        ));
+        assert!(!text.contains("| base_config_10distinctobj_dist_agent | 1."));
+        assert!(text.contains("\nOptions:\n"));
+        // Kept in summary.json only when counted.
+        let json = serde_json::to_string(&counted).unwrap();
+        assert_eq!(
+            json.matches("\"flops_mean\":15000000000.0").count(),
+            1,
+            "{json}"
+        );
+        assert_eq!(json.matches("flops_kd_tree_mean").count(), 1);
     }
 
     #[test]

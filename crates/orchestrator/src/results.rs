@@ -152,6 +152,15 @@ pub struct ExperimentSummary {
     /// where the OS does not report it, and for interim reports.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub peak_rss_mib: Option<f64>,
+    /// Mean floating-point operations per episode with our own neighbour-search counts
+    /// (`Flops::total`, ALGORITHM.md 8.10), over the episodes that carry counts; `None`
+    /// when none does (the run did not count).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub flops_mean: Option<f64>,
+    /// The same with the k-d tree formula for the searches (`Flops::total_kd_tree`, the
+    /// paper's way).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub flops_kd_tree_mean: Option<f64>,
 }
 
 /// The mean and median of every summary: the learning module's, so that the run and
@@ -197,6 +206,9 @@ impl ExperimentSummary {
         let render: Vec<f64> = episodes.iter().map(|e| e.render_step_ms_median).collect();
         let sm: Vec<f64> = episodes.iter().map(|e| e.sm_step_ms_median).collect();
         let policy: Vec<f64> = (episodes.iter()).map(|e| e.policy_step_ms_median).collect();
+        let counted = || episodes.iter().filter_map(|e| e.flops.as_ref());
+        let flops: Vec<f64> = counted().map(|f| f.total() as f64).collect();
+        let flops_kd_tree: Vec<f64> = counted().map(|f| f.total_kd_tree() as f64).collect();
         Self {
             experiment: experiment.to_owned(),
             episodes: n,
@@ -223,6 +235,8 @@ impl ExperimentSummary {
             commit: String::new(),
             date: String::new(),
             peak_rss_mib: None,
+            flops_mean: mean(&flops),
+            flops_kd_tree_mean: mean(&flops_kd_tree),
         }
     }
 }
@@ -237,5 +251,29 @@ mod tests {
         assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), Some(2.5));
         assert_eq!(median(&[]), None);
         assert_eq!(mean(&[1.0, 2.0, 6.0]), Some(3.0));
+    }
+
+    #[test]
+    fn flops_means_are_over_the_episodes_that_counted() {
+        use crate::report::tests::episode;
+        use cmp_messages::flops::Flops;
+        let mut episodes = vec![episode("mug", Some("mug"), Performance::Correct); 3];
+        let summary = |e: &[EpisodeResult]| ExperimentSummary::from_episodes("x", e, 0.0, 0.0, "");
+        assert_eq!(summary(&episodes).flops_mean, None);
+        assert_eq!(summary(&episodes).flops_kd_tree_mean, None);
+        // Totals 110 + 10 (ours) and 110 + 1000 (k-d), then 210 + 20 and 210 + 2000; the
+        // third episode carries no counts and is left out of the means.
+        for (e, k) in episodes.iter_mut().zip([1, 2]) {
+            e.flops = Some(Flops {
+                sensor_module: 100 * k,
+                motor: 10,
+                lm_search_grid: 10 * k,
+                lm_search_kd_tree: 1000 * k,
+                ..Flops::default()
+            });
+        }
+        let s = summary(&episodes);
+        assert_eq!(s.flops_mean, Some((120.0 + 230.0) / 2.0));
+        assert_eq!(s.flops_kd_tree_mean, Some((1110.0 + 2210.0) / 2.0));
     }
 }

@@ -4,6 +4,7 @@
 //! partial ones too; a missing run is named with the command that makes it.
 
 mod continual;
+mod flops;
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -34,16 +35,25 @@ pub enum PaperError {
         /// The parser's message.
         message: String,
     },
+    /// A run's training FLOPs file is not one.
+    #[error("{path}: not a training FLOPs file: {message}")]
+    Flops {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message.
+        message: String,
+    },
 }
 
 /// The paper's experiments, in report order.
-pub const PAPER_EXPERIMENTS: [&str; 6] = [
+pub const PAPER_EXPERIMENTS: [&str; 7] = [
     "paper_fig3",
     "paper_fig4_similar",
     "paper_fig5_policies",
     "paper_fig6_voting",
     "paper_fig7_fewshot",
     "paper_fig7_continual",
+    "paper_fig8_flops",
 ];
 
 /// One experiment's results folder, as far as it got.
@@ -215,6 +225,10 @@ pub fn write_report(
                 ),
             };
             let _ = writeln!(md, "## {name}\n\n{what}\n");
+            if name == "paper_fig8_flops" {
+                let hint = flops::how_to_count_training(&folder);
+                let _ = writeln!(md, "Note: {hint}.\n");
+            }
             continue;
         };
         let _ = writeln!(
@@ -228,17 +242,11 @@ pub fn write_report(
             "paper_fig5_policies" => fig5(&run, out, &mut md)?,
             "paper_fig7_fewshot" => fewshot(&run, out, &mut md)?,
             "paper_fig7_continual" => continual::continual(&run, out, &mut md)?,
+            "paper_fig8_flops" => flops::fig8(&run, out, &mut md)?,
             _ => plain(&run, out, &mut md)?,
         }
     }
-    let _ = writeln!(md, "## Fig. 8: FLOPs and parameters\n");
-    let _ = writeln!(
-        md,
-        "FLOPs: not measured yet (the counters of ALGORITHM.md 8.10 are not built). The paper gives ratios only: \
-         training about 34,000x fewer FLOPs than a ViT-B/16 trained from scratch and about 528,000,000x fewer \
-         than the pre-trained one; 8.10 estimates Monty's training at roughly 2.5e11 FLOPs, and Fig. 8b's axis \
-         puts inference between 4e9 and 5e11 FLOPs per episode.\n"
-    );
+    let _ = writeln!(md, "## Fig. 8: parameters\n");
     let _ = writeln!(
         md,
         "Parameters (paper: about 4 million): {}\n",
@@ -614,6 +622,7 @@ mod tests {
         let mut e1 = of(&continual, "after_task", 40, &order[0], false);
         e1.task = Some(15);
         folder(root.path(), &continual, &[e0, e1]);
+        fig8_run(root.path());
         let out = root.path().join("report");
         let md = write_report(root.path(), &out, None).unwrap();
         assert!(
@@ -637,7 +646,9 @@ mod tests {
             )),
             "{md}"
         );
+        check_fig8(&md);
         for png in [
+            "fig8_inference_flops.png",
             "fig7a_fewshot.png",
             "fig7b_continual.png",
             "fig7b_matrix.png",
@@ -645,5 +656,115 @@ mod tests {
             assert!(out.join(png).is_file(), "{png}");
         }
         assert_eq!(std::fs::read_to_string(out.join("PAPER.md")).unwrap(), md);
+    }
+
+    /// A `paper_fig8_flops` run: `nohyp` with 2 counted episodes of 3.1e10 and 5.1e10
+    /// FLOPs (k-d tree formula 2e10 more each), `hyp` with one counted episode of about
+    /// 1.011e12 and one without counts, and a training of 2.1e11 (k-d 2.5e11) over 1078
+    /// episodes.
+    fn fig8_run(root: &Path) {
+        let fig8 = shipped("paper_fig8_flops");
+        let counts = |lm: u64| cmp_messages::flops::Flops {
+            sensor_module: 1_000_000_000,
+            lm,
+            lm_search_grid: 10_000_000_000,
+            lm_search_kd_tree: 30_000_000_000,
+            motor: 1_000_000,
+            ..Default::default()
+        };
+        let mut episodes = vec![
+            of(&fig8, "nohyp", 0, "bowl", true),
+            of(&fig8, "nohyp", 1, "banana", false),
+            of(&fig8, "hyp", 0, "bowl", true),
+            of(&fig8, "hyp", 1, "banana", true),
+        ];
+        episodes[0].flops = Some(counts(20_000_000_000));
+        episodes[1].flops = Some(counts(40_000_000_000));
+        episodes[2].flops = Some(counts(1_000_000_000_000));
+        folder(root, &fig8, &episodes);
+        let training = [crate::flops::TrainingFlops {
+            model: "dist-77.bin".into(),
+            objects: 77,
+            episodes: 1078,
+            flops: cmp_messages::flops::Flops {
+                sensor_module: 10_000_000_000,
+                learning: 150_000_000_000,
+                learning_search_grid: 50_000_000_000,
+                learning_search_kd_tree: 90_000_000_000,
+                ..Default::default()
+            },
+        }];
+        let path = crate::flops::in_results(&root.join(&fig8.name), &fig8.name);
+        std::fs::write(path, serde_json::to_string(&training).unwrap()).unwrap();
+    }
+
+    /// The Fig. 8 tables of [`fig8_run`].
+    fn check_fig8(md: &str) {
+        let rows = [
+            // 2.1e11 / 1078 = 1.948e8, 2.5e11 / 1078 = 2.319e8.
+            "| dist-77.bin | 77 | 1078 | 2.100e11 | 2.500e11 | 1.948e8 | 2.319e8 |",
+            // 75 x 1078 x 3 x 35e9 = 8.489e15, / 2.1e11 = 40,425, / 2.5e11 = 33,957.
+            "| from scratch: 75 epochs x 1078 images x 3 x forward | 8.489e15 | 40,425x | 33,957x | 34,000x |",
+            // 14e6 x 90 x 3 x 35e9 = 1.323e20, / 2.1e11 = 630 M, / 2.5e11 = 529.2 M.
+            "| pre-trained: ImageNet-21k, 14 M images x 90 epochs x 3 x forward | 1.323e20 | 630,000,000x | 529,200,000x | 528,000,000x |",
+            "; ours is 0.84x that (1.00x by the k-d tree formula).",
+            // Means 4.1001e10 and 6.1001e10; 1 of 2 right.
+            "| nohyp | 2 of 385 | 2 | 50.00 | 4.100e10 | 6.100e10 | 4.100e10 | 6.100e10 | yes / yes |",
+            // One counted episode of 1e9 + 1e12 + 1e10 + 1e6.
+            "| hyp | 2 of 385 | 1 | 100.00 | 1.011e12 | 1.031e12 | 1.011e12 | 1.031e12 | above / above |",
+            "| part | training (sum) | nohyp (mean per episode) | hyp (mean per episode) |",
+            "| lm | 0 | 3.000e10 | 1.000e12 |",
+            "| learning_search_kd_tree | 9.000e10 | 0 | 0 |",
+            "| total | 2.100e11 | 4.100e10 | 1.011e12 |",
+            "| total (k-d tree formula) | 2.500e11 | 6.100e10 | 1.031e12 |",
+        ];
+        for row in rows {
+            assert!(md.contains(row), "{row} missing from\n{md}");
+        }
+        assert!(!md.contains("FLOP counters are not built"), "{md}");
+    }
+
+    #[test]
+    fn a_fig8_run_without_training_counts_says_how_to_get_them() {
+        let root = tempfile::tempdir().unwrap();
+        let fig8 = shipped("paper_fig8_flops");
+        assert!(fig8.flops.count);
+        let names: Vec<&str> = fig8.evaluation.iter().map(|e| e.name.as_str()).collect();
+        assert_eq!(names, ["nohyp", "hyp"]);
+        assert_eq!(
+            fig8.evaluation
+                .iter()
+                .map(|e| e.hypothesis_testing)
+                .collect::<Vec<_>>(),
+            [false, true]
+        );
+        // The same training as paper_fig3, so the two share its model file.
+        assert_eq!(fig8.training, shipped("paper_fig3").training);
+        folder(root.path(), &fig8, &[of(&fig8, "nohyp", 0, "bowl", true)]);
+        let out = root.path().join("report");
+        let md = write_report(root.path(), &out, None).unwrap();
+        assert!(md.contains("Training not counted (no `"), "{md}");
+        assert!(
+            md.contains("paper_fig8_flops.training-flops.json`): the training is counted only when the run trains its model, so give it an empty models folder: `cargo xtask run-benchmark paper_fig8_flops --models-dir EMPTY_DIR --out"),
+            "{md}"
+        );
+        assert!(md.contains("| from scratch: 75 epochs x 1078 images x 3 x forward | 8.489e15 | n/a | n/a | 34,000x |"), "{md}");
+        // The episode carries no counts: no breakdown and no plot.
+        assert!(
+            md.contains("| nohyp | 1 of 385 | 0 | 100.00 | n/a |"),
+            "{md}"
+        );
+        assert!(!md.contains("| part |"), "{md}");
+        assert!(!out.join("fig8_inference_flops.png").exists());
+        // A missing run names the command and the empty models folder.
+        let md = write_report(&root.path().join("none"), &out, None).unwrap();
+        assert!(
+            md.contains("Not run yet: `cargo xtask run-benchmark paper_fig8_flops --out"),
+            "{md}"
+        );
+        assert!(
+            md.contains("Note: the training is counted only when"),
+            "{md}"
+        );
     }
 }

@@ -1,6 +1,6 @@
 //! The plots of the paper report (`cargo xtask paper-report`): values beside the paper's
-//! per condition, distributions per condition, curves against a log-2 axis, and a
-//! heat map.
+//! per condition, distributions per condition (on a linear or a log-10 axis), curves
+//! against a log-2 axis, and a heat map.
 
 use std::path::Path;
 
@@ -133,49 +133,140 @@ pub fn plot_distributions(
     values: &[Vec<f64>],
     paper_medians: &[Option<f64>],
 ) -> Result<(), ReportError> {
-    if categories.is_empty() || values.len() != categories.len() {
-        return Err(input_error(path, "no distributions to plot"));
-    }
-    let names: Vec<String> = categories.iter().map(|c| shorten(c, 22)).collect();
-    let sorted: Vec<Vec<f64>> = values
-        .iter()
-        .map(|v| {
-            let mut v: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
-            v.sort_by(f64::total_cmp);
-            v
-        })
-        .collect();
+    let sorted = sorted_finite(values, |v| v);
     let top = sorted
         .iter()
         .filter_map(|v| v.last().copied())
         .fold(1.0, f64::max)
         * 1.05;
+    let axis = BoxAxis {
+        y_desc,
+        y: 0.0..top,
+        log10: false,
+        band: None,
+    };
+    let subtitle = "box: quartiles, white line: median, whiskers: 5th-95th percentile; orange tick: the paper's median";
+    draw_boxes(
+        path,
+        (title, subtitle),
+        categories,
+        &sorted,
+        paper_medians,
+        &axis,
+    )
+}
+
+/// Box plots as [`plot_distributions`] on a log-10 y axis (ticks at the powers of ten,
+/// labelled `1e9`, `1e10`, ...), with the range `band` (`lo`, `hi`, unlogged) shaded
+/// orange across the plot; non-positive values are left out.
+pub fn plot_log_distributions(
+    path: &Path,
+    (title, subtitle): (&str, &str),
+    y_desc: &str,
+    categories: &[String],
+    values: &[Vec<f64>],
+    band: Option<(f64, f64)>,
+) -> Result<(), ReportError> {
+    let sorted = sorted_finite(values, f64::log10);
+    if sorted.iter().all(Vec::is_empty) {
+        return Err(input_error(
+            path,
+            "no positive values to plot on a log axis",
+        ));
+    }
+    let band = band
+        .filter(|&(lo, hi)| lo > 0.0 && hi > lo)
+        .map(|(lo, hi)| (lo.log10(), hi.log10()));
+    let (lo, hi) = (sorted.iter().flatten().copied())
+        .chain(band.into_iter().flat_map(|(lo, hi)| [lo, hi]))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(v), b.max(v))
+        });
+    let axis = BoxAxis {
+        y_desc,
+        y: (lo - 0.1).floor()..(hi + 0.1).ceil(),
+        log10: true,
+        band,
+    };
+    draw_boxes(path, (title, subtitle), categories, &sorted, &[], &axis)
+}
+
+/// Each category's values mapped by `f`, the finite ones sorted.
+fn sorted_finite(values: &[Vec<f64>], f: impl Fn(f64) -> f64) -> Vec<Vec<f64>> {
+    (values.iter())
+        .map(|v| {
+            let mut v: Vec<f64> = v.iter().map(|&x| f(x)).filter(|x| x.is_finite()).collect();
+            v.sort_by(f64::total_cmp);
+            v
+        })
+        .collect()
+}
+
+/// The y axis of [`draw_boxes`]: its range (in log 10 when `log10`) and a shaded band.
+struct BoxAxis<'a> {
+    y_desc: &'a str,
+    y: std::ops::Range<f64>,
+    log10: bool,
+    band: Option<(f64, f64)>,
+}
+
+/// One box per category of the `sorted` values on `axis`, with the paper's medians.
+fn draw_boxes(
+    path: &Path,
+    (title, subtitle): (&str, &str),
+    categories: &[String],
+    sorted: &[Vec<f64>],
+    paper_medians: &[Option<f64>],
+    axis: &BoxAxis<'_>,
+) -> Result<(), ReportError> {
+    if categories.is_empty() || sorted.len() != categories.len() {
+        return Err(input_error(path, "no distributions to plot"));
+    }
+    let names: Vec<String> = categories.iter().map(|c| shorten(c, 22)).collect();
     let n = categories.len();
     let width = (180 + 130 * n as u32).max(700);
     render_png(path, (width, HEADER_PX + 420), |root| {
         let (header, body) = root.split_vertically(HEADER_PX);
-        draw_header(&header, title, "box: quartiles, white line: median, whiskers: 5th-95th percentile; orange tick: the paper's median")?;
+        draw_header(&header, title, subtitle)?;
         let mut chart = ChartBuilder::on(&body)
             .margin(15)
             .x_label_area_size(40)
             .y_label_area_size(70)
-            .build_cartesian_2d(-0.5..(n as f64 - 0.5), 0.0..top)?;
+            .build_cartesian_2d(-0.5..(n as f64 - 0.5), axis.y.clone())?;
         let label = |x: &f64| category_label(&names, *x);
-        chart
-            .configure_mesh()
-            .disable_x_mesh()
+        let y_label = |y: &f64| power_of_ten_label(*y);
+        let mut mesh = chart.configure_mesh();
+        mesh.disable_x_mesh()
             .x_labels(n.max(2) * 2 + 1)
             .x_label_formatter(&label)
-            .y_desc(y_desc)
+            .y_desc(axis.y_desc)
             .label_style(font(13))
-            .axis_desc_style(font(15))
-            .draw()?;
+            .axis_desc_style(font(15));
+        if axis.log10 {
+            mesh.y_label_formatter(&y_label).light_line_style(WHITE);
+        }
+        mesh.draw()?;
+        if let Some((lo, hi)) = axis.band {
+            chart.draw_series(std::iter::once(Rectangle::new(
+                [(-0.5, lo), (n as f64 - 0.5, hi)],
+                PAPER.mix(0.18).filled(),
+            )))?;
+        }
         for (i, v) in sorted.iter().enumerate() {
             let paper = paper_medians.get(i).copied().flatten();
             draw_box(&mut chart, i as f64, v, paper)?;
         }
         Ok(())
     })
+}
+
+/// The label of a log-10 axis tick at `v`: `1eV` where `v` is whole, else none.
+fn power_of_ten_label(v: f64) -> String {
+    let whole = v.round();
+    match (v - whole).abs() < 1e-6 {
+        true => format!("1e{whole:.0}"),
+        false => String::new(),
+    }
 }
 
 type Chart<'a, 'b> = ChartContext<
@@ -199,9 +290,14 @@ fn draw_box(chart: &mut Chart<'_, '_>, x: f64, v: &[f64], paper: Option<f64>) ->
         [(x - 0.2, q(0.25)), (x + 0.2, q(0.75))],
         OURS.filled(),
     )))?;
+    // A box of no height (all values alike) shows as its median line, in the box colour.
+    let median = match q(0.25) == q(0.75) {
+        true => OURS.stroke_width(3),
+        false => WHITE.stroke_width(2),
+    };
     chart.draw_series(std::iter::once(PathElement::new(
         vec![(x - 0.2, q(0.5)), (x + 0.2, q(0.5))],
-        WHITE.stroke_width(2),
+        median,
     )))?;
     chart.draw_series(
         v.iter()
@@ -519,6 +615,22 @@ mod tests {
         )
         .unwrap();
         assert!(inspect_png(&p).2 > 0.01);
+        let p = dir.path().join("log_box.png");
+        plot_log_distributions(
+            &p,
+            ("t", "s"),
+            "FLOPs",
+            &cats,
+            &[vec![1e9, 2e10, 3e10], vec![0.0, 5e12]],
+            Some((4e9, 5e11)),
+        )
+        .unwrap();
+        assert!(inspect_png(&p).2 > 0.01);
+        assert!(
+            plot_log_distributions(&p, ("t", "s"), "y", &cats, &[vec![0.0], vec![]], None).is_err()
+        );
+        assert_eq!(power_of_ten_label(10.0), "1e10");
+        assert_eq!(power_of_ten_label(9.5), "");
         let p = dir.path().join("curve.png");
         let curves = vec![
             Curve {
