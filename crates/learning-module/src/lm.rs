@@ -409,15 +409,17 @@ impl LearningModule {
                 (tested, (count, added))
             })
             .unzip();
-        let added: usize = counts.iter().map(|(_, a)| a).sum();
-        let updates: Vec<UpdateFlops> = counts.into_iter().map(|(u, _)| u).collect();
-        self.add_update_flops(&updates);
-        let sampled: Vec<usize> = if sampling {
-            (0..self.store.len()).collect()
-        } else {
-            Vec::new()
-        };
-        self.count_burst(&query, &sampled, added);
+        if counting {
+            let added: usize = counts.iter().map(|(_, a)| a).sum();
+            let updates: Vec<UpdateFlops> = counts.into_iter().map(|(u, _)| u).collect();
+            self.add_update_flops(&updates);
+            let sampled: Vec<usize> = if sampling {
+                (0..self.store.len()).collect()
+            } else {
+                Vec::new()
+            };
+            self.count_burst(&query, &sampled, added);
+        }
         let tested = tested.iter().sum();
         self.burst_left = self.burst_left.saturating_sub(1);
         self.initialised = true;

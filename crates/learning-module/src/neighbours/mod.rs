@@ -315,7 +315,9 @@ impl NeighbourIndex {
 
     /// [`Self::nearest_within`] through the halo lists of `radius` (built on the first
     /// call; a model too large for them, or another radius, uses the main grid). The
-    /// same neighbours either way.
+    /// same neighbours either way. Inlined: the evidence update calls it once per
+    /// tested hypothesis.
+    #[inline]
     pub(crate) fn nearest_within_cached(
         &self,
         query: &[f64; 3],
