@@ -75,3 +75,17 @@ pub fn sum_objects(model: &Path, objects: &[Option<TrainingFlops>]) -> Option<Tr
     }
     Some(total)
 }
+
+/// Writes the run's training counts, those that were counted, into
+/// `OUT/NAME.training-flops.json`; nothing when the run had no training to count.
+pub fn write_training(
+    out_dir: &Path,
+    experiment: &str,
+    counts: Vec<Option<TrainingFlops>>,
+) -> Result<(), RunError> {
+    if counts.is_empty() {
+        return Ok(());
+    }
+    let counted: Vec<TrainingFlops> = counts.into_iter().flatten().collect();
+    write(&in_results(out_dir, experiment), &counted)
+}

@@ -112,6 +112,7 @@ pub fn merge_experiment(experiment: &str, paths: &RunPaths) -> Result<Experiment
         .collect::<Result<Vec<_>, _>>()?;
     let times = read_times(out_dir, experiment, &shards);
     let mut setups: Vec<crate::config::TrainingSetup> = Vec::new();
+    let mut training_flops = Vec::new();
     let (mut summaries, mut all) = (Vec::new(), Vec::new());
     for (index, episodes) in per_condition.into_iter().enumerate() {
         let condition = config.for_condition(index);
@@ -121,6 +122,9 @@ pub fn merge_experiment(experiment: &str, paths: &RunPaths) -> Result<Experiment
             Vec::new()
         } else {
             crate::training::assemble_models(&condition, paths)?;
+            if config.flops.count {
+                training_flops.push(crate::run::counted_training(&condition, paths)?);
+            }
             let key = ids.key(&config);
             setups.push(ids);
             times
@@ -148,6 +152,7 @@ pub fn merge_experiment(experiment: &str, paths: &RunPaths) -> Result<Experiment
         all.extend(episodes);
     }
     write_episodes(out_dir, experiment, &all)?;
+    crate::flops::write_training(out_dir, experiment, training_flops)?;
     check_config_record(&config, &whole_record)?;
     Ok(ExperimentOutcome {
         summaries,

@@ -172,13 +172,7 @@ pub fn run_experiment_in(
         summaries.push(summary);
         all.extend(episodes);
     }
-    if !training_flops.is_empty() {
-        let path = crate::flops::in_results(&paths.out_dir, &config.name);
-        crate::flops::write(
-            &path,
-            &training_flops.into_iter().flatten().collect::<Vec<_>>(),
-        )?;
-    }
+    crate::flops::write_training(&paths.out_dir, &config.name, training_flops)?;
     if let Some(recorder) = run.recorder {
         recorder
             .into_inner()
@@ -194,7 +188,7 @@ pub fn run_experiment_in(
 
 /// The operation counts of `config`'s training, or `None` (and a warning) when its
 /// models were trained by a run that did not count.
-fn counted_training(
+pub(crate) fn counted_training(
     config: &ExperimentConfig,
     paths: &RunPaths,
 ) -> Result<Option<crate::flops::TrainingFlops>, RunError> {

@@ -137,3 +137,33 @@ fn counting_changes_no_result_and_counts_every_module() {
     let reused: Vec<TrainingFlops> = serde_json::from_str(&text).unwrap();
     assert_eq!(&reused, &trainings);
 }
+
+/// A sharded run, trained then evaluated shard by shard and merged, counts what the
+/// unsharded run counts: each episode's operations and the training's.
+#[test]
+fn a_sharded_run_counts_as_the_unsharded_one() {
+    use orchestrator::run::{run_experiment_in, RunScope, Stage};
+    use orchestrator::shard::Shard;
+    let dir = tempfile::tempdir().unwrap();
+    let whole = paths(&dir.path().join("whole"));
+    let unsharded = run_experiment(&config(true), &whole, &|_| {}).unwrap();
+    let sharded = paths(&dir.path().join("sharded"));
+    for stage in [Stage::Train, Stage::Evaluate] {
+        for i in 0..2 {
+            let scope = RunScope {
+                shard: Some(Shard::new(i, 2).unwrap()),
+                stage,
+            };
+            run_experiment_in(&config(true), &sharded, scope, &|_| {}).unwrap();
+        }
+    }
+    let merged = orchestrator::merge::merge_experiment("flops", &sharded).unwrap();
+    let counts = |e: &[EpisodeResult]| -> Vec<_> { e.iter().map(|e| e.flops).collect() };
+    assert_eq!(counts(&merged.episodes), counts(&unsharded.episodes));
+    let read = |p: &RunPaths| -> Vec<TrainingFlops> {
+        let text = std::fs::read_to_string(in_results(&p.out_dir, "flops")).unwrap();
+        serde_json::from_str(&text).unwrap()
+    };
+    assert_eq!(read(&sharded), read(&whole));
+    assert_eq!(read(&whole).len(), 1);
+}

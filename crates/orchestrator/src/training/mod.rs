@@ -457,6 +457,9 @@ pub fn assemble_models(config: &ExperimentConfig, paths: &RunPaths) -> Result<Pa
     setup.save_earlier(paths)?;
     if !setup.model_files_exist() {
         let stores = from_checkpoints(&setup)?;
+        if config.flops.count {
+            setup.save_training_flops()?;
+        }
         save_models(&setup, &stores, paths)?;
     }
     Ok(path)
