@@ -67,6 +67,9 @@ pub struct PaperRun {
     pub episodes: BTreeMap<String, Vec<EpisodeResult>>,
     /// The run's own summaries (`summary.json`) when it finished, else none.
     pub finished: Vec<ExperimentSummary>,
+    /// For a sharded run not merged yet, its number of shards (its episodes are then
+    /// the shards' finished ones).
+    pub shards: Option<usize>,
 }
 
 impl PaperRun {
@@ -74,15 +77,17 @@ impl PaperRun {
     /// config record there).
     pub fn load(folder: &Path, name: &str) -> Result<Option<Self>, PaperError> {
         let record = folder.join(format!("{name}.config.json"));
-        let Ok(text) = std::fs::read_to_string(&record) else {
-            return Ok(None);
+        let (config, episodes, shards) = match std::fs::read_to_string(&record) {
+            Ok(text) => {
+                let config = parse_record(&record, &text)?;
+                let (_, episodes) = crate::results_folder::interim_summaries(&config, folder)?;
+                (config, episodes, None)
+            }
+            Err(_) => match Self::load_shards(folder, name)? {
+                Some(found) => found,
+                None => return Ok(None),
+            },
         };
-        let config: ExperimentConfig =
-            serde_json::from_str(&text).map_err(|e| PaperError::Record {
-                path: record.clone(),
-                message: e.to_string(),
-            })?;
-        let (_, episodes) = crate::results_folder::interim_summaries(&config, folder)?;
         let mut by_condition: BTreeMap<String, Vec<EpisodeResult>> = BTreeMap::new();
         for e in episodes {
             by_condition.entry(e.condition.clone()).or_default().push(e);
@@ -96,7 +101,47 @@ impl PaperRun {
             config,
             episodes: by_condition,
             finished,
+            shards,
         }))
+    }
+
+    /// A sharded run not merged yet: the config its shards recorded (all the same) and
+    /// every shard's finished episodes; `None` without shard records.
+    #[allow(clippy::type_complexity)]
+    fn load_shards(
+        folder: &Path,
+        name: &str,
+    ) -> Result<Option<(ExperimentConfig, Vec<EpisodeResult>, Option<usize>)>, PaperError> {
+        let records = crate::shard::shard_records(folder, name).unwrap_or_default();
+        let Some((first, path)) = records.first() else {
+            return Ok(None);
+        };
+        let read = |path: &Path| {
+            std::fs::read_to_string(path).map_err(|e| PaperError::Record {
+                path: path.to_owned(),
+                message: e.to_string(),
+            })
+        };
+        let text = read(path)?;
+        if let Some((_, other)) = records
+            .iter()
+            .find(|(_, p)| read(p).ok() != Some(text.clone()))
+        {
+            return Err(PaperError::Record {
+                path: other.clone(),
+                message: format!("records another config than {}", path.display()),
+            });
+        }
+        let config = parse_record(path, &text)?;
+        let count = first.count();
+        let mut episodes = Vec::new();
+        for i in 0..count {
+            let shard = crate::shard::Shard::new(i, count).expect("i < count");
+            let results = shard.results_path(folder);
+            episodes.extend(crate::results_folder::finished_episodes(&results, name)?);
+        }
+        episodes.sort_by_key(|e| (e.condition.clone(), e.episode));
+        Ok(Some((config, episodes, Some(count))))
     }
 
     /// The episodes of condition `name` finished so far.
@@ -121,6 +166,13 @@ impl PaperRun {
 
     /// Where and on what the run was measured (from its finished summaries).
     fn provenance(&self) -> String {
+        if let Some(n) = self.shards {
+            return format!(
+                "a run in {n} shards, not merged yet: interim figures of the episodes its shards \
+                 finished so far (`cargo xtask merge {}` once they are all done)",
+                self.folder.display()
+            );
+        }
         match self.finished.first() {
             Some(s) => format!("commit {}, {}, {}", s.commit, s.machine, s.date),
             None => {
@@ -128,6 +180,14 @@ impl PaperRun {
             }
         }
     }
+}
+
+/// The config of the record `path` holding `text`.
+fn parse_record(path: &Path, text: &str) -> Result<ExperimentConfig, PaperError> {
+    serde_json::from_str(text).map_err(|e| PaperError::Record {
+        path: path.to_owned(),
+        message: e.to_string(),
+    })
 }
 
 /// The figures of one condition's episodes.
@@ -206,24 +266,10 @@ pub fn write_report(
     for name in PAPER_EXPERIMENTS {
         let folder = runs.join(name);
         let Some(run) = PaperRun::load(&folder, name)? else {
-            let sharded = std::fs::read_dir(&folder)
-                .into_iter()
-                .flatten()
-                .flatten()
-                .any(|e| {
-                    let file = e.file_name().to_string_lossy().into_owned();
-                    file.starts_with(&format!("{name}.shard-")) && file.ends_with(".config.json")
-                });
-            let what = match sharded {
-                true => format!(
-                    "A sharded run, not merged yet: `cargo xtask merge {}`",
-                    folder.display()
-                ),
-                false => format!(
-                    "Not run yet: `cargo xtask run-benchmark {name} --out {}`",
-                    folder.display()
-                ),
-            };
+            let what = format!(
+                "Not run yet: `cargo xtask run-benchmark {name} --out {}`",
+                folder.display()
+            );
             let _ = writeln!(md, "## {name}\n\n{what}\n");
             if name == "paper_fig8_flops" {
                 let hint = flops::how_to_count_training(&folder);
@@ -656,6 +702,42 @@ mod tests {
             assert!(out.join(png).is_file(), "{png}");
         }
         assert_eq!(std::fs::read_to_string(out.join("PAPER.md")).unwrap(), md);
+    }
+
+    /// An unmerged sharded run is reported on its shards' finished episodes.
+    #[test]
+    fn a_sharded_run_not_merged_is_reported_on_its_shards_episodes() {
+        let root = tempfile::tempdir().unwrap();
+        let fewshot = shipped("paper_fig7_fewshot");
+        let dir = root.path().join(&fewshot.name);
+        std::fs::create_dir_all(&dir).unwrap();
+        for i in 0..2 {
+            let shard = crate::shard::Shard::new(i, 2).unwrap();
+            std::fs::write(
+                shard.config_path(&dir, &fewshot.name),
+                config_json(&fewshot),
+            )
+            .unwrap();
+            // Shard i holds episode i of rotations_1: episode 0 right, 1 wrong.
+            let e = of(&fewshot, "rotations_1", i, "bowl", i == 0);
+            let line = serde_json::to_string(&e).unwrap() + "\n";
+            std::fs::write(shard.results_path(&dir), line).unwrap();
+        }
+        let md = write_report(root.path(), &root.path().join("report"), None).unwrap();
+        assert!(md.contains("a run in 2 shards, not merged yet"), "{md}");
+        assert!(
+            md.contains("| rotations_1 | 2 of 385 | 50.0 | 50.00 | +0.0 |"),
+            "{md}"
+        );
+        // Shards that recorded different configs are an error naming the file.
+        let mut other = fewshot.clone();
+        other.seed += 1;
+        let second = crate::shard::Shard::new(1, 2)
+            .unwrap()
+            .config_path(&dir, &fewshot.name);
+        std::fs::write(&second, config_json(&other)).unwrap();
+        let err = write_report(root.path(), &root.path().join("report"), None).unwrap_err();
+        assert!(err.to_string().contains("records another config"), "{err}");
     }
 
     /// A `paper_fig8_flops` run: `nohyp` with 2 counted episodes of 3.1e10 and 5.1e10
