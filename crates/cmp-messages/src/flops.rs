@@ -120,7 +120,7 @@ pub fn kd_tree_build(n: u64) -> u64 {
 /// and `*_kd_tree` (the paper's k-d tree formula for the same queries). [`Self::total`]
 /// takes ours, [`Self::total_kd_tree`] the formula's.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct Flops {
     /// Feature extraction in the sensor modules (2.1 to 2.7): back-projection, normal,
     /// curvature fit, colour, noise, filter.

@@ -238,10 +238,10 @@ impl GoalStateGenerator {
         let models = lm.store().models();
         let (index, _) =
             most_distinguishing_point(&models[top], &top_h, &models[second_h.object], &second_h)?;
-        self.add_flops(distinguishing_point_flops(
-            models[top].len(),
-            models[second_h.object].len(),
-        ));
+        if self.flops.is_some() {
+            let (top, second) = (models[top].len(), models[second_h.object].len());
+            self.add_flops(distinguishing_point_flops(top, second));
+        }
         let mlh = lm.mlh()?;
         let target_in_model = Vec3::from(models[top].locations()[index]);
         let normal_in_model = Vec3::from(models[top].normals()[index]);

@@ -281,6 +281,7 @@ impl LearningModule {
         let Some(observation) = observation else {
             if let Some(d) = displacement {
                 self.hypotheses.iter_mut().for_each(|h| h.displace(&d));
+                self.count_displacement();
             }
             return Ok(self.result(false, 0));
         };
@@ -371,7 +372,7 @@ impl LearningModule {
         let candidates = candidate_frames(observation, self.config.umbilical_num_poses);
         let config = &self.config;
         let counting = self.flops.is_some();
-        let (tested, counts): (Vec<usize>, Vec<(UpdateFlops, usize)>) = self
+        let (tested, count, added) = self
             .hypotheses
             .par_iter_mut()
             .zip(self.store.models().par_iter())
@@ -406,13 +407,15 @@ impl LearningModule {
                 let added = new.len();
                 h.append(new);
                 h.record();
-                (tested, (count, added))
+                (tested, count, added)
             })
-            .unzip();
+            // Integer sums: the same in any order.
+            .reduce(
+                || (0, UpdateFlops::default(), 0),
+                |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2),
+            );
         if counting {
-            let added: usize = counts.iter().map(|(_, a)| a).sum();
-            let updates: Vec<UpdateFlops> = counts.into_iter().map(|(u, _)| u).collect();
-            self.add_update_flops(&updates);
+            self.add_update_flops(count);
             let sampled: Vec<usize> = if sampling {
                 (0..self.store.len()).collect()
             } else {
@@ -420,7 +423,6 @@ impl LearningModule {
             };
             self.count_burst(&query, &sampled, added);
         }
-        let tested = tested.iter().sum();
         self.burst_left = self.burst_left.saturating_sub(1);
         self.initialised = true;
         tested
@@ -436,7 +438,7 @@ impl LearningModule {
         let config = &self.config;
         let e_max = self.mlh.as_ref().map(|m| m.evidence);
         let counting = self.flops.is_some();
-        let (tested, counts): (Vec<usize>, Vec<UpdateFlops>) = self
+        let (tested, count) = self
             .hypotheses
             .par_iter_mut()
             .zip(self.store.models().par_iter())
@@ -454,9 +456,12 @@ impl LearningModule {
                     h.update_evidence(model, &query, None, threshold, config, displacement);
                 (tested, count)
             })
-            .unzip();
-        self.add_update_flops(&counts);
-        tested.iter().sum()
+            .reduce(
+                || (0, UpdateFlops::default()),
+                |a, b| (a.0 + b.0, a.1 + b.1),
+            );
+        self.add_update_flops(count);
+        tested
     }
 
     /// ALGORITHM.md 4.4 MLH: per object the first argmax; globally the first object with

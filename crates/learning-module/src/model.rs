@@ -222,6 +222,7 @@ impl ObjectModel {
         flops: Option<&mut Flops>,
     ) -> usize {
         let t = &config.graph_delta_thresholds;
+        let counting = flops.is_some();
         let (mut examined, mut compared, mut kd_tree, mut accepted) = (0u64, 0u64, 0u64, 0u64);
         let before = self.len();
         // The tree over accepted points grows as points are accepted; a grid over the
@@ -238,7 +239,9 @@ impl ObjectModel {
                 break;
             }
             let loc: [f64; 3] = q.location.into();
-            kd_tree += flops::kd_tree_query(1, self.len() as u64, 1);
+            if counting {
+                kd_tree += flops::kd_tree_query(1, self.len() as u64, 1);
+            }
             let mut redundant = false;
             for a in grid.near(&loc) {
                 examined += 1;

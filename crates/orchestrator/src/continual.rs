@@ -66,7 +66,9 @@ pub fn train_tasks(
             .position(|o| *o == object)
             .expect("the task order holds the objects");
         let files = &setup.checkpoints[index];
-        let finished = match files.iter().all(|p| p.is_file()) {
+        // A counting run trains again a task checkpointed without its counts.
+        let counted = !config.flops.count || crate::flops::beside_model(&files[0]).is_file();
+        let finished = match files.iter().all(|p| p.is_file()) && counted {
             true => load_all(files, std::slice::from_ref(&object))?,
             false => None,
         };
@@ -85,7 +87,8 @@ pub fn train_tasks(
             record: false,
         };
         let episodes = training.episodes(&setup.rotations)?;
-        learn_into(&mut memory, &object, episodes, &[]);
+        let (_, _, flops) = learn_into(&mut memory, &object, episodes, &[]);
+        crate::flops::write_object(&files[0], &object, setup.rotations.len(), flops)?;
         let mut task = ModelStore::new();
         task.insert(
             memory[0]
@@ -105,6 +108,9 @@ pub fn train_tasks(
         }
         store
     };
+    if config.flops.count {
+        setup.save_training_flops()?;
+    }
     save_models(&setup, std::slice::from_ref(&in_list_order), paths)?;
     Ok(Trained {
         stores: vec![Arc::new(in_list_order)],

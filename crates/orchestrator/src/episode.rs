@@ -356,7 +356,7 @@ pub fn learn_episodes(
 ) -> (
     Vec<ModelStore>,
     Vec<RecordedEpisode>,
-    Vec<Vec<ModelStore>>,
+    Vec<Snapshot>,
     Option<Flops>,
 ) {
     let lms = episodes.first().map_or(0, |e| e.learners.len());
@@ -365,22 +365,27 @@ pub fn learn_episodes(
     (stores, recorded, snapshots, flops)
 }
 
+/// The models after the first episodes (the checkpoint of an earlier epoch count), with
+/// the operations counted up to there when the run counts them.
+pub type Snapshot = (Vec<ModelStore>, Option<Flops>);
+
 /// [`learn_episodes`] into `stores` (one per patch), which may hold other objects'
 /// models: learning `object` changes only its own (continual learning, ALGORITHM.md
-/// 8.8).
+/// 8.8). Returns the recorded episodes, the snapshots before the episodes `after` and
+/// the operations counted (when the run counts them).
 pub fn learn_into(
     stores: &mut [ModelStore],
     object: &str,
     mut episodes: Vec<TrainingEpisode>,
     after: &[usize],
-) -> (Vec<RecordedEpisode>, Vec<Vec<ModelStore>>, Option<Flops>) {
+) -> (Vec<RecordedEpisode>, Vec<Snapshot>, Option<Flops>) {
     episodes.sort_by_key(|e| e.epoch);
     let mut recorded = Vec::new();
     let mut snapshots = Vec::new();
     let mut total: Option<Flops> = None;
     for (learned, mut episode) in episodes.into_iter().enumerate() {
         if after.contains(&learned) {
-            snapshots.push(stores.to_vec());
+            snapshots.push((stores.to_vec(), total));
         }
         let body_from_model = from_euler_xyz_deg(episode.rotation_deg);
         let mut added = 0;

@@ -77,15 +77,36 @@ pub fn sum_objects(model: &Path, objects: &[Option<TrainingFlops>]) -> Option<Tr
 }
 
 /// Writes the run's training counts, those that were counted, into
-/// `OUT/NAME.training-flops.json`; nothing when the run had no training to count.
+/// `OUT/NAME.training-flops.json`; nothing when none was counted (the report then says
+/// how to count them).
 pub fn write_training(
     out_dir: &Path,
     experiment: &str,
     counts: Vec<Option<TrainingFlops>>,
 ) -> Result<(), RunError> {
-    if counts.is_empty() {
+    let counted: Vec<TrainingFlops> = counts.into_iter().flatten().collect();
+    if counted.is_empty() {
         return Ok(());
     }
-    let counted: Vec<TrainingFlops> = counts.into_iter().flatten().collect();
     write(&in_results(out_dir, experiment), &counted)
+}
+
+/// Writes the counts of one object's training (`episodes` episodes) beside its
+/// checkpoint `file`, when they were counted; the training's total is summed from these.
+pub(crate) fn write_object(
+    file: &Path,
+    object: &str,
+    episodes: usize,
+    flops: Option<Flops>,
+) -> Result<(), RunError> {
+    let Some(flops) = flops else {
+        return Ok(());
+    };
+    let counts = TrainingFlops {
+        model: object.to_owned(),
+        objects: 1,
+        episodes,
+        flops,
+    };
+    write(&beside_model(file), &counts)
 }

@@ -157,7 +157,12 @@ pub fn run_experiment_in(
                 }
                 let secs = trained.secs;
                 if config.flops.count {
-                    training_flops.push(counted_training(&condition_config, paths)?);
+                    // A shard's training may not be assembled yet: the merge writes the
+                    // counts then, so a shard neither warns nor writes without them.
+                    training_flops.push(match run.scope.shard {
+                        Some(_) => crate::training::training_flops(&condition_config, paths)?,
+                        None => counted_training(&condition_config, paths)?,
+                    });
                 }
                 trainings.push((ids, trained));
                 (trainings.len() - 1, secs)

@@ -22,6 +22,11 @@ fn paths(root: &Path) -> RunPaths {
 /// Two built-in objects, two training rotations, one condition with and one without
 /// hypothesis testing.
 fn config(count: bool) -> ExperimentConfig {
+    config_with(count, "")
+}
+
+/// [`config`] with `extra` TOML before the conditions.
+fn config_with(count: bool, extra: &str) -> ExperimentConfig {
     let text = format!(
         r#"
 name = "flops"
@@ -40,6 +45,7 @@ agent = "distant"
 rotations = "custom"
 rotations_euler_xyz_deg = [[0.0, 0.0, 0.0], [0.0, 90.0, 0.0]]
 num_exploratory_steps = 100
+{extra}
 [[evaluation]]
 name = "nohyp"
 agent = "distant"
@@ -166,4 +172,59 @@ fn a_sharded_run_counts_as_the_unsharded_one() {
     };
     assert_eq!(read(&sharded), read(&whole));
     assert_eq!(read(&whole).len(), 1);
+}
+
+/// The model files in `dir`, sorted, with their bytes.
+fn models(dir: &Path) -> Vec<(std::path::PathBuf, Vec<u8>)> {
+    let mut files: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "tbsm"))
+        .map(|p| (p.file_name().unwrap().into(), std::fs::read(&p).unwrap()))
+        .collect();
+    files.sort();
+    files
+}
+
+/// Counting changes nothing either with burst sampling (4.6), with two voting LMs
+/// (section 5), or with noise (whose off-object steps queue displacements): the same
+/// episodes and the same model bytes; the votes are counted.
+#[test]
+fn counting_changes_nothing_with_burst_sampling_voting_and_noise() {
+    let burst = r#"
+[lm]
+hypotheses_updater = "burst_sampling"
+evidence_threshold_config = "all"
+"#;
+    let voting = r#"
+[patches]
+layout = "paper_grid"
+count = 2
+[voting]
+min_lms_match = 2
+"#;
+    for (name, extra) in [("burst", burst), ("voting", voting)] {
+        let dir = tempfile::tempdir().unwrap();
+        let mut runs = Vec::new();
+        for count in [false, true] {
+            let mut config = config_with(count, extra);
+            for e in &mut config.evaluation {
+                e.noise = orchestrator::config::NoiseKind::Full;
+            }
+            let p = paths(&dir.path().join(format!("{count}")));
+            let outcome = run_experiment(&config, &p, &|_| {}).unwrap();
+            runs.push((outcome.episodes, models(&p.models_dir)));
+        }
+        let (plain, counted) = (&runs[0], &runs[1]);
+        assert_eq!(plain.1, counted.1, "{name}: the same model files");
+        assert_eq!(plain.0.len(), counted.0.len());
+        for (a, b) in plain.0.iter().zip(&counted.0) {
+            assert_eq!(comparable(a), comparable(b), "{name}");
+            let f = b.flops.expect("counted");
+            assert!(f.lm > 0 && f.lm_search_kd_tree > 0, "{name}: {f:?}");
+            if name == "voting" {
+                assert!(f.voting > 0, "{name}: two LMs vote: {f:?}");
+            }
+        }
+    }
 }

@@ -46,7 +46,7 @@ const MAX_CONDITION: f64 = 1.0 / f64::EPSILON;
 
 /// Six unknowns need at least six points; below that the matrix is singular in exact
 /// arithmetic, whatever rounding makes of its condition number.
-pub(crate) const MIN_POINTS: usize = 6;
+const MIN_POINTS: usize = 6;
 
 /// ALGORITHM.md 2.4: fits `h = A a^2 + B b^2 + C ab + D a + E b + F` to all on-mask
 /// points in the tangent frame of `normal`, with weights `exp(-rho^2 / (2 sigma^2))`, and
@@ -56,8 +56,29 @@ pub fn principal_curvatures(
     normal: &Vec3,
     sigma_px: f64,
 ) -> PrincipalCurvatures {
+    principal_curvatures_counted(cloud, normal, sigma_px).0
+}
+
+/// How much of the fit [`principal_curvatures`] computed, for the operation count.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FitWork {
+    /// Points whose moments were summed (0 when the fit was not attempted).
+    pub points: usize,
+    /// Entries of the Gaussian weight table.
+    pub table: usize,
+    /// Whether the normal matrix passed the condition test (the solve and the shape
+    /// operator followed).
+    pub solved: bool,
+}
+
+/// [`principal_curvatures`] and what it computed.
+pub(crate) fn principal_curvatures_counted(
+    cloud: &PatchCloud,
+    normal: &Vec3,
+    sigma_px: f64,
+) -> (PrincipalCurvatures, FitWork) {
     if !cloud.centre_on_mask() || cloud.points().len() < MIN_POINTS {
-        return PrincipalCurvatures::invalid();
+        return (PrincipalCurvatures::invalid(), FitWork::default());
     }
     let (u, v) = tangent_basis(normal);
     // The Gaussian weight is separable in row and column offsets: a small table replaces
@@ -101,10 +122,16 @@ pub fn principal_curvatures(
         let (i, j) = FEATURE_EXPONENTS[p];
         h_moments[monomial_index(i, j)]
     });
-    match fit_and_decompose(&normal_matrix, &rhs, &u, &v, normal) {
+    let mut work = FitWork {
+        points: cloud.points().len(),
+        table: factor.len(),
+        solved: false,
+    };
+    let result = match fit_and_decompose(&normal_matrix, &rhs, &u, &v, normal, &mut work.solved) {
         Some(result) if is_finite(&result) => result,
         _ => PrincipalCurvatures::invalid(),
-    }
+    };
+    (result, work)
 }
 
 /// The fit's features `phi = (a^2, b^2, ab, a, b, 1)` as exponents `(i, j)` of `a^i b^j`.
@@ -155,6 +182,7 @@ fn fit_and_decompose(
     u: &Vec3,
     v: &Vec3,
     normal: &Vec3,
+    solved: &mut bool,
 ) -> Option<PrincipalCurvatures> {
     // ALGORITHM.md 2.4 step 6: Monty's validity test on the unscaled matrix. For a
     // symmetric matrix the singular values are the eigenvalue magnitudes.
@@ -167,6 +195,7 @@ fn fit_and_decompose(
     if condition.is_nan() || condition >= MAX_CONDITION {
         return None;
     }
+    *solved = true;
     // Any solver may be used (2.4 step 6). The columns span ~1e-5 m^2 to 1, so solve the
     // Jacobi-scaled system `(S M S) y = S r`, `beta = S y`, whose condition number is
     // many orders smaller.

@@ -35,29 +35,31 @@ fn back_projection(work: &ExtractionWork) -> u64 {
 /// sum (3); then the mean (1 + 3), the moment matrix (9 + 9 + 9), the 3 x 3
 /// eigen-decomposition, the orientation test (5) and the normalisation (7 + 3).
 fn normal(work: &ExtractionWork) -> u64 {
-    if work.normal_points == 0 {
-        return 0;
+    let sums = 21 * work.normal_points as u64;
+    if !work.normal_decomposed {
+        return sums;
     }
-    21 * work.normal_points as u64 + 4 + 27 + eigen(3) + dot(3) + l2_norm(3) + 3
+    sums + 4 + 27 + eigen(3) + dot(3) + l2_norm(3) + 3
 }
 
 /// The curvature fit (2.4): the tangent basis (2 + two normalisations + a cross
-/// product); the Gaussian table, at most half the patch width plus one entries of 24
-/// (2 products, a division, a negation, `exp`); per point the weight (1), three dots
-/// (15), the monomials (12), the moments (30 + 1 + 12); then the 6 x 6 eigenvalues, the
-/// scaling (6 roots, 6 divisions, 72 products), the solve, the forms (7), the 2 x 2
-/// Cholesky inverse, two 2 x 2 products, the 2 x 2 eigen-decomposition, two directions
-/// (22 each), the handedness test (a cross, two dots, `arctan2`), and `|k1 - k2|`.
+/// product); the Gaussian table, 24 per entry (2 products, a division, a negation,
+/// `exp`); per point the weight (1), three dots (15), the monomials (12), the moments
+/// (30 + 1 + 12); the 6 x 6 eigenvalues and the condition number (1). Past the
+/// condition test: the scaling (6 roots, 6 divisions, 72 products), the solve, the
+/// forms (7), the 2 x 2 Cholesky inverse, two 2 x 2 products, the 2 x 2
+/// eigen-decomposition, two directions (22 each), the handedness test (a cross, two
+/// dots, `arctan2`), and `|k1 - k2|`.
 fn curvature(work: &ExtractionWork) -> u64 {
-    if work.curvature_points == 0 {
+    let fit = &work.fit;
+    if fit.points == 0 {
         return 0;
     }
     let basis = 2 + 2 * (l2_norm(3) + 3) + CROSS;
-    let table = (work.width as u64 / 2 + 1) * (4 + EXP);
+    let table = fit.table as u64 * (4 + EXP);
     let per_point = 1 + 3 * dot(3) + 12 + 30 + 1 + 12;
-    let fixed = eigen(6)
-        + 1
-        + 12
+    let tested = eigen(6) + 1;
+    let solved = 12
         + 72
         + solve(6, 1)
         + 12
@@ -70,7 +72,7 @@ fn curvature(work: &ExtractionWork) -> u64 {
         + 2 * dot(3)
         + ARCTAN2
         + 2;
-    basis + table + per_point * work.curvature_points as u64 + fixed
+    basis + table + per_point * fit.points as u64 + tested + if fit.solved { solved } else { 0 }
 }
 
 /// The centre colour (2.5): three divisions, the spread, the sector's difference and
@@ -147,12 +149,18 @@ mod tests {
 
     #[test]
     fn a_step_adds_its_parts() {
+        let fit = crate::curvature::FitWork {
+            points: 1000,
+            table: 20,
+            solved: true,
+        };
         let work = ExtractionWork {
             pixels: 64 * 64,
             width: 64,
             cloud_points: 1000,
             normal_points: 100,
-            curvature_points: 1000,
+            normal_decomposed: true,
+            fit,
         };
         let config = SensorModuleConfig::default();
         let bare = step(&work, &config, false, false);
@@ -164,9 +172,24 @@ mod tests {
         assert!(full > bare + normal + 71 * 1000);
         // The fit's per-point part grows linearly.
         let more = ExtractionWork {
-            curvature_points: 2000,
+            fit: crate::curvature::FitWork {
+                points: 2000,
+                ..fit
+            },
             ..work
         };
         assert_eq!(curvature(&more) - curvature(&work), 71 * 1000);
+        // A fit stopped by the condition test, a normal with too few points.
+        let unsolved = ExtractionWork {
+            fit: crate::curvature::FitWork {
+                solved: false,
+                ..fit
+            },
+            normal_decomposed: false,
+            ..work
+        };
+        // Past the condition test: 84 + 216 + 12 + 7 + 13 + 24 + 240 + 44 + 9 + 10 + 40 + 2.
+        assert_eq!(curvature(&work) - curvature(&unsolved), 701);
+        assert_eq!(super::normal(&unsolved), 2100);
     }
 }

@@ -36,15 +36,15 @@ pub fn surface_normal(cloud: &PatchCloud, radius_px: f64, camera_backward: &Vec3
     surface_normal_counted(cloud, radius_px, camera_backward).0
 }
 
-/// [`surface_normal`] and the number of points it summed (0 when the centre is off the
-/// mask), for the operation count.
+/// [`surface_normal`], the number of points it summed (0 when the centre is off the
+/// mask) and whether it decomposed their moment matrix, for the operation count.
 pub(crate) fn surface_normal_counted(
     cloud: &PatchCloud,
     radius_px: f64,
     camera_backward: &Vec3,
-) -> (SurfaceNormal, usize) {
+) -> (SurfaceNormal, usize, bool) {
     if !cloud.centre_on_mask() {
-        return (SurfaceNormal::invalid(), 0);
+        return (SurfaceNormal::invalid(), 0, false);
     }
     let mut second_moment = Matrix3::zeros();
     let mut sum = Vec3::zeros();
@@ -55,7 +55,7 @@ pub(crate) fn surface_normal_counted(
         n += 1;
     }
     if n < MIN_NEIGHBOURS {
-        return (SurfaceNormal::invalid(), n);
+        return (SurfaceNormal::invalid(), n, false);
     }
     let summed = n;
     let n = n as f64;
@@ -84,7 +84,7 @@ pub(crate) fn surface_normal_counted(
         },
         _ => SurfaceNormal::invalid(),
     };
-    (normal, summed)
+    (normal, summed, true)
 }
 
 #[cfg(test)]

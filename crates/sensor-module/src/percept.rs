@@ -6,7 +6,7 @@ use environment::CameraImage;
 use crate::cloud::PatchCloud;
 use crate::colour::rgb_to_hsv;
 use crate::config::{FeatureName, SensorModuleConfig};
-use crate::curvature::{principal_curvatures, PrincipalCurvatures};
+use crate::curvature::{principal_curvatures_counted, PrincipalCurvatures};
 use crate::mask::ObjectMask;
 use crate::normal::{surface_normal_counted, SurfaceNormal};
 
@@ -40,8 +40,10 @@ pub struct ExtractionWork {
     pub cloud_points: usize,
     /// Points summed by the normal fit (0 without one).
     pub normal_points: usize,
-    /// Points of the curvature fit (0 when it was not attempted).
-    pub curvature_points: usize,
+    /// Whether the normal fit decomposed its moment matrix.
+    pub normal_decomposed: bool,
+    /// What the curvature fit computed.
+    pub fit: crate::curvature::FitWork,
 }
 
 impl Percept {
@@ -132,22 +134,21 @@ impl Percept {
             let width = image.width as f64;
             // ALGORITHM.md 2.3 step 5: z_C, the camera's backward axis, in B.
             let camera_backward = image.body_from_camera.rotation * Vec3::z();
-            let (normal, summed) = surface_normal_counted(
+            let (normal, summed, decomposed) = surface_normal_counted(
                 &cloud,
                 width / config.normal_neighbor_patch_frac,
                 &camera_backward,
             );
             work.normal_points = summed;
-            let fitted = fit_curvatures
-                && cloud.centre_on_mask()
-                && cloud.points().len() >= crate::curvature::MIN_POINTS;
-            work.curvature_points = if fitted { cloud.points().len() } else { 0 };
+            work.normal_decomposed = decomposed;
             let curvatures = if fit_curvatures {
-                principal_curvatures(
+                let (curvatures, fit) = principal_curvatures_counted(
                     &cloud,
                     &normal.normal,
                     width / config.curvature_neighbor_patch_frac,
-                )
+                );
+                work.fit = fit;
+                curvatures
             } else {
                 crate::curvature::PrincipalCurvatures::invalid()
             };

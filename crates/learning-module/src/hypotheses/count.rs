@@ -7,7 +7,7 @@ use cmp_messages::flops;
 use super::*;
 
 /// `x += R d`: a 3 x 3 product and three sums.
-const DISPLACE: u64 = flops::matmul(1, 3, 3, 1) + 3;
+pub(crate) const DISPLACE: u64 = flops::matmul(1, 3, 3, 1) + 3;
 /// `e <- past e + present delta`.
 const ACCUMULATE: u64 = 3;
 /// The two rotated sensed vectors `R n`, `R d1` of a hypothesis with neighbours.
@@ -28,6 +28,18 @@ pub(crate) struct UpdateFlops {
     pub search_kd_tree: u64,
 }
 
+impl std::ops::Add for UpdateFlops {
+    type Output = Self;
+
+    fn add(self, o: Self) -> Self {
+        Self {
+            lm: self.lm + o.lm,
+            search_grid: self.search_grid + o.search_grid,
+            search_kd_tree: self.search_kd_tree + o.search_kd_tree,
+        }
+    }
+}
+
 /// The feature evidence of one point ([`FeatureEvidence::of_point`]): per hsv column
 /// the difference (the hue's circular one: 8; else 2), the ramp (2), the weight and the
 /// sum; the same for the two log curvatures; then the increment and the division.
@@ -46,23 +58,29 @@ pub(crate) fn feature_flops(query: &Query) -> u64 {
 }
 
 impl StepConstants {
-    /// The operations of [`Self::matches`] for one neighbour: the scaled offset (2), the
-    /// quick bound and its test (2); past it the second bound (1), its test (1) and the
-    /// custom distance (root, abs, scale 2, division, sum).
+    /// The operations of [`Self::matches`] for one neighbour, in its order: the scaled
+    /// offset (2) and the quick bound (1); when that bound is positive its square and
+    /// test (1); past it the second bound (1), and when positive its square (1) and, within
+    /// it, the custom distance (root, abs, the scale's 2, division, sum: 6).
     fn matches_flops(&self, d2: f64, along: f64) -> u64 {
         let a = along.abs() * self.inverse_scale;
         let pass = self.pass_below - a;
-        if pass > 0.0 && d2 < pass * pass {
-            return 4;
+        let mut n = 3;
+        if pass > 0.0 {
+            n += 1;
+            if d2 < pass * pass {
+                return n;
+            }
         }
         let fail = self.fail_above - a;
-        if fail > 0.0 && d2 <= fail * fail {
-            12
-        } else if fail > 0.0 {
-            6
-        } else {
-            5
+        n += 1;
+        if fail > 0.0 {
+            n += 1;
+            if d2 <= fail * fail {
+                n += 6;
+            }
         }
+        n
     }
 }
 
@@ -80,7 +98,8 @@ impl Hypotheses {
     ) -> UpdateFlops {
         let index = model.neighbour_index();
         let n = self.len() as u64;
-        let displacements = (self.pending.len() + usize::from(displacement.is_some())) as u64;
+        // Queued displacements were counted when queued ([`Self::displace`]'s caller).
+        let displacements = u64::from(displacement.is_some());
         let tested: Vec<usize> = (0..self.len())
             .filter(|&k| self.evidence[k] >= threshold)
             .collect();
@@ -94,9 +113,12 @@ impl Hypotheses {
                 .saturating_mul(step.k)
                 .saturating_mul(FEATURE_GATHER_COST)
                 >= slots;
+        // This step's displacement of all; a finite threshold (3: the "80%" of the MLH);
+        // the accumulation of all, which the update skips when it tests none.
+        let threshold_flops = if threshold.is_finite() { 3 } else { 0 };
+        let accumulate = if tested.is_empty() { 0 } else { n * ACCUMULATE };
         let mut out = UpdateFlops {
-            // Displacement of all, the threshold (3), the accumulation of all.
-            lm: n * displacements * DISPLACE + 3 + n * ACCUMULATE,
+            lm: n * displacements * DISPLACE + threshold_flops + accumulate,
             search_grid: 0,
             search_kd_tree: flops::kd_tree_query(tested.len() as u64, slots as u64, step.k as u64),
         };
@@ -149,6 +171,10 @@ mod tests {
     use crate::evidence::QueryFeatures;
     use cmp_messages::PoseVectors;
 
+    fn from_rotation_z(angle: f64) -> cmp_messages::Rot3 {
+        cmp_messages::Rot3::from_axis_angle(&Vec3::z_axis(), angle)
+    }
+
     /// Three stored points 10 cm apart (farther than the match radius), each with a
     /// hypothesis on it; two are above the threshold. No features, so the update is
     /// pose evidence only.
@@ -181,6 +207,44 @@ mod tests {
             features,
         };
         (model, h, query, config)
+    }
+
+    /// Counting before an update through the halo lists (many tested hypotheses) with
+    /// queued displacements leaves the update bit for bit as without counting.
+    #[test]
+    fn counting_leaves_the_update_unchanged() {
+        let points: Vec<FeatureObservation> = (0..1600)
+            .map(|i| FeatureObservation {
+                location: Vec3::new((i % 40) as f64 * 0.003, (i / 40) as f64 * 0.003, 0.0),
+                pose_vectors: PoseVectors::new(Vec3::z(), Vec3::x(), Vec3::y()),
+                pose_fully_defined: i % 3 == 0,
+                hsv: None,
+                principal_curvatures_log: None,
+            })
+            .collect();
+        let model = ObjectModel::from_points("m", Vec3::zeros(), &points);
+        let all: Vec<usize> = (0..points.len()).collect();
+        let frames = [Mat3::identity(), *from_rotation_z(0.3).matrix()];
+        let f = vec![0.0; points.len()];
+        let mut plain = Hypotheses::at_points(&model, &all, &frames, &f, 0);
+        plain.displace(&Vec3::new(0.001, 0.0, 0.0));
+        plain.displace(&Vec3::new(0.0, -0.002, 0.0005));
+        let mut counted = plain.clone();
+        let (_, _, query, config) = tiny();
+        let step = Vec3::new(0.0005, 0.0005, 0.0);
+        let count = counted.update_flops(&model, &query, false, -1.0, &config, Some(&step));
+        assert!(count.search_grid > 0 && count.lm > 0);
+        let a = plain.update_evidence(&model, &query, None, -1.0, &config, Some(&step));
+        let b = counted.update_evidence(&model, &query, None, -1.0, &config, Some(&step));
+        assert!(a >= HALO_MIN_QUERIES, "{a} tested: the halo path");
+        assert_eq!(a, b);
+        let bits = |h: &Hypotheses| -> Vec<u64> {
+            (h.evidence().iter().copied())
+                .chain(h.locations().iter().flatten().copied())
+                .map(f64::to_bits)
+                .collect()
+        };
+        assert_eq!(bits(&plain), bits(&counted));
     }
 
     /// The count of one evidence update of three hypotheses equals the hand count.

@@ -20,7 +20,7 @@ use crate::observation::FeatureObservation;
 mod count;
 mod step;
 
-pub(crate) use count::{feature_flops, UpdateFlops};
+pub(crate) use count::{feature_flops, UpdateFlops, DISPLACE};
 #[cfg(test)]
 use step::match_bounds;
 use step::StepConstants;

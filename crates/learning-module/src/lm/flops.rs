@@ -6,7 +6,7 @@
 use cmp_messages::flops::{self, Flops};
 
 use super::LearningModule;
-use crate::hypotheses::{feature_flops, Query, UpdateFlops};
+use crate::hypotheses::{feature_flops, Query, UpdateFlops, DISPLACE};
 
 /// Per hypothesis of initialisation (4.1): `R_k = N_i^T C`, a 3 x 3 product.
 const INITIALISE: u64 = flops::matmul(1, 3, 3, 3);
@@ -48,14 +48,21 @@ impl LearningModule {
         }
     }
 
-    /// Adds the evidence updates' counts, one per object.
-    pub(super) fn add_update_flops(&mut self, updates: &[UpdateFlops]) {
+    /// Adds the evidence updates' counts (summed over the objects).
+    pub(super) fn add_update_flops(&mut self, u: UpdateFlops) {
         if let Some(f) = &mut self.flops {
-            for u in updates {
-                f.lm += u.lm;
-                f.lm_search_grid += u.search_grid;
-                f.lm_search_kd_tree += u.search_kd_tree;
-            }
+            f.lm += u.lm;
+            f.lm_search_grid += u.search_grid;
+            f.lm_search_kd_tree += u.search_kd_tree;
+        }
+    }
+
+    /// A location-only step's displacement of every hypothesis (4.2), counted when it
+    /// is queued: the next evidence pass applies it with the same arithmetic.
+    pub(super) fn count_displacement(&mut self) {
+        if self.flops.is_some() {
+            let n: u64 = self.hypotheses.iter().map(|h| h.len() as u64).sum();
+            self.add_lm_flops(n * DISPLACE);
         }
     }
 

@@ -59,6 +59,11 @@ pub(crate) fn how_to_count_training(folder: &Path) -> String {
 
 /// Writes the section of `run` into `md`, with its plot in `out`.
 pub(crate) fn fig8(run: &PaperRun, out: &Path, md: &mut String) -> Result<(), PaperError> {
+    let _ = writeln!(
+        md,
+        "Counting walks every neighbour query a second time, so this run's step times are \
+         not comparable with uncounted runs'.\n"
+    );
     if !run.config.flops.count {
         let _ = writeln!(
             md,
@@ -94,8 +99,8 @@ fn training_flops(run: &PaperRun) -> Result<Option<Vec<TrainingFlops>>, PaperErr
     let Ok(text) = std::fs::read_to_string(&path) else {
         return Ok(None);
     };
-    serde_json::from_str(&text)
-        .map(Some)
+    serde_json::from_str::<Vec<TrainingFlops>>(&text)
+        .map(|t| (!t.is_empty()).then_some(t))
         .map_err(|e| PaperError::Flops {
             path,
             message: e.to_string(),

@@ -125,7 +125,15 @@ impl Setup {
     ) -> Result<(Vec<ModelStore>, Vec<RecordedEpisode>), RunError> {
         let files = &self.checkpoints[i];
         let object = &self.objects[i];
-        if resume && self.object_done(i) {
+        // A counting run trains again an object checkpointed without its counts (the
+        // same bytes: training is deterministic).
+        let counted = || {
+            !config.flops.count
+                || files
+                    .first()
+                    .is_some_and(|f| flops::beside_model(f).is_file())
+        };
+        if resume && self.object_done(i) && counted() {
             if let Some(stores) = load_all(files, std::slice::from_ref(object))? {
                 return Ok((stores, Vec::new()));
             }
@@ -190,9 +198,12 @@ impl Setup {
 
     /// Writes the model files of the earlier epochs from their objects' checkpoints
     /// (each removes its own checkpoints; [`Self::object_done`] then reads the file).
-    pub(crate) fn save_earlier(&self, paths: &RunPaths) -> Result<(), RunError> {
+    pub(crate) fn save_earlier(&self, paths: &RunPaths, counting: bool) -> Result<(), RunError> {
         for earlier in self.earlier_missing() {
             let stores = from_checkpoints(earlier)?;
+            if counting {
+                earlier.save_training_flops()?;
+            }
             save_models(earlier, &stores, paths)?;
         }
         Ok(())

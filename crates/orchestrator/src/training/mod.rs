@@ -273,7 +273,7 @@ pub fn train(
         .map(|i| setup.object_models(config, paths, i, !record, progress))
         .collect::<Result<_, RunError>>()?;
     let (stores, recorded) = merge(per_object, setup.model_files.len());
-    setup.save_earlier(paths)?;
+    setup.save_earlier(paths, config.flops.count)?;
     if config.flops.count {
         setup.save_training_flops()?;
     }
@@ -454,7 +454,7 @@ pub fn assemble_models(config: &ExperimentConfig, paths: &RunPaths) -> Result<Pa
     }
     // Refused while a training shard still writes checkpoints.
     let _models = setup.lock_all(false)?;
-    setup.save_earlier(paths)?;
+    setup.save_earlier(paths, config.flops.count)?;
     if !setup.model_files_exist() {
         let stores = from_checkpoints(&setup)?;
         if config.flops.count {
@@ -510,20 +510,15 @@ impl ObjectTraining<'_> {
         let episodes = self.episodes(rotations)?;
         let after: Vec<usize> = earlier.iter().map(|(e, _)| *e).collect();
         let (stores, recorded, snapshots, flops) = learn_episodes(self.object, episodes, &after);
-        if let (Some(flops), Some(file)) = (flops, files.first()) {
-            let counts = crate::flops::TrainingFlops {
-                model: self.object.to_owned(),
-                objects: 1,
-                episodes: rotations.len(),
-                flops,
-            };
-            crate::flops::write(&crate::flops::beside_model(file), &counts)?;
-        }
-        for (snapshot, (_, files)) in snapshots.iter().zip(earlier) {
+        // Each checkpoint's counts first: a checkpoint without them is trained again by
+        // a counting run.
+        for ((snapshot, counted), (epochs, files)) in snapshots.iter().zip(earlier) {
+            crate::flops::write_object(&files[0], self.object, *epochs, *counted)?;
             for (store, file) in snapshot.iter().zip(*files) {
                 store.save(file)?;
             }
         }
+        crate::flops::write_object(&files[0], self.object, rotations.len(), flops)?;
         for (store, file) in stores.iter().zip(files) {
             store.save(file)?;
         }
