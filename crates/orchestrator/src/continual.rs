@@ -99,15 +99,7 @@ pub fn train_tasks(
         task.save(&files[0])?;
         progress(Progress::ObjectTrained);
     }
-    let in_list_order: ModelStore = {
-        let mut store = ModelStore::new();
-        for object in &setup.objects {
-            if let Some(model) = memory[0].get(object) {
-                store.insert(model.clone());
-            }
-        }
-        store
-    };
+    let in_list_order = in_order(&memory[0], &setup.objects);
     if config.flops.count {
         setup.save_training_flops()?;
     }
@@ -117,6 +109,17 @@ pub fn train_tasks(
         secs: started.elapsed().as_secs_f64(),
         recorded: Vec::new(),
     })
+}
+
+/// The models of `memory` in the order of `objects` (the batch training's).
+fn in_order(memory: &ModelStore, objects: &[String]) -> ModelStore {
+    let mut store = ModelStore::new();
+    for object in objects {
+        if let Some(model) = memory.get(object) {
+            store.insert(model.clone());
+        }
+    }
+    store
 }
 
 #[cfg(test)]

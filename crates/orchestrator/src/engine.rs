@@ -167,35 +167,7 @@ impl<'a> Episode<'a> {
     ) -> Result<Self, EpisodeError> {
         let eval = &config.evaluation[spec.condition];
         let ids = config.patches.ids();
-        let mut lm_config = config.lm.clone();
-        lm_config.terminal = eval.terminal.clone();
-        let mut gsg_config = config.gsg.clone();
-        if eval.agent == AgentKind::Surface {
-            gsg_config.desired_object_distance = config.motor.desired_object_distance;
-        }
-        let (mut sms, mut lms, mut gsgs) = (Vec::new(), Vec::new(), Vec::new());
-        for (i, id) in ids.iter().enumerate() {
-            let noise_seed = crate::seeds::sensor_noise_seed(spec.seed, i);
-            sms.push(SensorModule::new(
-                id.clone(),
-                eval_sm_config(eval),
-                noise_seed,
-            )?);
-            let store = stores
-                .get(i)
-                .or(stores.first())
-                .ok_or_else(|| EpisodeError::Setup("no models for the episode".into()))?;
-            lms.push(LearningModule::new(lm_config.clone(), store.clone())?);
-            gsgs.push(GoalStateGenerator::new(
-                gsg_config.clone(),
-                config.lm.x_percent_threshold,
-            ));
-        }
-        if config.flops.count {
-            sms.iter_mut().for_each(SensorModule::count_flops);
-            lms.iter_mut().for_each(LearningModule::count_flops);
-            gsgs.iter_mut().for_each(GoalStateGenerator::count_flops);
-        }
+        let (sms, lms, gsgs) = modules(config, eval, stores, spec, &ids)?;
         let object_ids = lms[0].store().object_ids().map(str::to_owned).collect();
         let lms = EpisodeLms::new(lms, &config.voting)
             .map_err(|e| EpisodeError::Setup(format!("voting config: {e}")))?;
@@ -408,6 +380,64 @@ impl<'a> Episode<'a> {
             .map_err(env_err)?;
         Ok(())
     }
+}
+
+/// One SM, LM and GSG per patch of condition `eval` of `config`, with the models
+/// `stores` (one per LM, or one shared by all), counting their operations when the run
+/// counts them.
+fn modules(
+    config: &ExperimentConfig,
+    eval: &EvaluationConfig,
+    stores: &[Arc<ModelStore>],
+    spec: &EpisodeSpec,
+    ids: &[String],
+) -> Result<Modules, EpisodeError> {
+    let mut lm_config = config.lm.clone();
+    lm_config.terminal = eval.terminal.clone();
+    let mut gsg_config = config.gsg.clone();
+    if eval.agent == AgentKind::Surface {
+        gsg_config.desired_object_distance = config.motor.desired_object_distance;
+    }
+    let (mut sms, mut lms, mut gsgs) = (Vec::new(), Vec::new(), Vec::new());
+    for (i, id) in ids.iter().enumerate() {
+        let noise_seed = crate::seeds::sensor_noise_seed(spec.seed, i);
+        sms.push(SensorModule::new(
+            id.clone(),
+            eval_sm_config(eval),
+            noise_seed,
+        )?);
+        let store = stores
+            .get(i)
+            .or(stores.first())
+            .ok_or_else(|| EpisodeError::Setup("no models for the episode".into()))?;
+        lms.push(LearningModule::new(lm_config.clone(), store.clone())?);
+        gsgs.push(GoalStateGenerator::new(
+            gsg_config.clone(),
+            config.lm.x_percent_threshold,
+        ));
+    }
+    if config.flops.count {
+        count_flops(&mut sms, &mut lms, &mut gsgs);
+    }
+    Ok((sms, lms, gsgs))
+}
+
+/// The sensor modules, LMs and goal-state generators of an episode.
+type Modules = (
+    Vec<SensorModule>,
+    Vec<LearningModule>,
+    Vec<GoalStateGenerator>,
+);
+
+/// Switches on every module's operation count (ALGORITHM.md 8.10).
+fn count_flops(
+    sms: &mut [SensorModule],
+    lms: &mut [LearningModule],
+    gsgs: &mut [GoalStateGenerator],
+) {
+    sms.iter_mut().for_each(SensorModule::count_flops);
+    lms.iter_mut().for_each(LearningModule::count_flops);
+    gsgs.iter_mut().for_each(GoalStateGenerator::count_flops);
 }
 
 /// 6.7: the most confident goal among the LMs that processed features this step (the
