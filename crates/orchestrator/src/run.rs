@@ -163,6 +163,9 @@ pub fn run_experiment_in(
                         Some(_) => crate::training::training_flops(&condition_config, paths)?,
                         None => counted_training(&condition_config, paths)?,
                     });
+                    // Written as soon as known, for the reports of a run still going.
+                    let counts = training_flops.clone();
+                    crate::flops::write_training(&paths.out_dir, &config.name, counts)?;
                 }
                 trainings.push((ids, trained));
                 (trainings.len() - 1, secs)
@@ -177,7 +180,6 @@ pub fn run_experiment_in(
         summaries.push(summary);
         all.extend(episodes);
     }
-    crate::flops::write_training(&paths.out_dir, &config.name, training_flops)?;
     if let Some(recorder) = run.recorder {
         recorder
             .into_inner()
