@@ -2,7 +2,7 @@
 //! 8.10: "report its own operation count"), walked apart from the query itself so that
 //! counting costs nothing when it is off.
 
-use super::{NeighbourIndex, BLOCK, GAP_SLACK, MARGIN};
+use super::{NeighbourIndex, BLOCK, MARGIN};
 
 /// The squared distance of one scanned slot: three differences, three squares, two sums.
 const DISTANCE: u64 = 8;
@@ -33,16 +33,9 @@ impl NeighbourIndex {
         let [Some((x0, x1)), Some((y0, y1)), Some((z0, z1))] = ranges else {
             return 2;
         };
-        // The gaps exactly as the query computes them, to skip the same columns.
-        let slack =
-            GAP_SLACK * (query[0].abs().max(query[1].abs()).max(query[2].abs()) + self.extent);
-        let gap = |axis: usize, i: usize, q: f64| {
-            let lo = self.origin[axis] + i as i64 as f64 * self.cell;
-            let (below, above) = (lo - q, q - (lo + self.cell));
-            let g = if below > above { below } else { above } - slack;
-            let g = if g > 0.0 { g } else { 0.0 };
-            g * g
-        };
+        // The gaps as the query computes them, to skip the same columns.
+        let slack = self.gap_slack(query);
+        let gap = |axis: usize, i: usize, q: f64| self.gap(axis, i, q, slack);
         let m2 = m * m;
         // The radius's and the margin's squares, the slack (3 abs, a sum, a product).
         let mut flops = 2 + 5;

@@ -136,7 +136,7 @@ impl Halo {
 
     /// The list of the voxel that holds `query`; `None` outside the grid (or NaN), where
     /// no point is within the radius.
-    #[inline]
+    #[inline(always)]
     pub(super) fn list(&self, query: &[f64; 3]) -> Option<&[u16]> {
         let c = [0, 1, 2].map(|a| (query[a] - self.origin[a]) / self.cell);
         if (0..3).any(|a| !(c[a] >= 0.0 && c[a] < self.dims[a] as f64)) {

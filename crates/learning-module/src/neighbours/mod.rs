@@ -331,6 +331,28 @@ impl NeighbourIndex {
         }
     }
 
+    /// The slack of [`Self::gap`] for `query`: far above the rounding of the voxel
+    /// intervals' ends and of the points' voxels, relative to the coordinates'
+    /// magnitude.
+    #[inline(always)]
+    fn gap_slack(&self, query: &[f64; 3]) -> f64 {
+        let [qx, qy, qz] = *query;
+        GAP_SLACK * (qx.abs().max(qy.abs()).max(qz.abs()) + self.extent)
+    }
+
+    /// Squared distance from `q` to voxel `i`'s interval along `axis`, less `slack`
+    /// ([`Self::gap_slack`]), so that a column is skipped only when no point in it can
+    /// be within the radius. (A NaN gap is not skipped; voxel indices are below 2^63,
+    /// where the signed conversion is exact.)
+    #[inline(always)]
+    fn gap(&self, axis: usize, i: usize, q: f64, slack: f64) -> f64 {
+        let lo = self.origin[axis] + i as i64 as f64 * self.cell;
+        let (below, above) = (lo - q, q - (lo + self.cell));
+        let g = if below > above { below } else { above } - slack;
+        let g = if g > 0.0 { g } else { 0.0 };
+        g * g
+    }
+
     /// The `k` nearest points with `|p - query|^2 < radius^2` (strict) under the order
     /// (squared distance, point index), into `out` in no particular order.
     pub(crate) fn nearest_within(
@@ -355,19 +377,8 @@ impl NeighbourIndex {
         ) else {
             return;
         };
-        // Squared distance from q to voxel i's interval along an axis, less a slack
-        // far above the rounding of the interval's ends and of the points' voxels
-        // (relative to the coordinates' magnitude), so that a column is skipped only
-        // when no point in it can be within the radius. (A NaN gap is not skipped;
-        // voxel indices are below 2^63, where the signed conversion is exact.)
-        let slack = GAP_SLACK * (qx.abs().max(qy.abs()).max(qz.abs()) + self.extent);
-        let gap = |axis: usize, i: usize, q: f64| {
-            let lo = self.origin[axis] + i as i64 as f64 * self.cell;
-            let (below, above) = (lo - q, q - (lo + self.cell));
-            let g = if below > above { below } else { above } - slack;
-            let g = if g > 0.0 { g } else { 0.0 };
-            g * g
-        };
+        let slack = self.gap_slack(query);
+        let gap = |axis: usize, i: usize, q: f64| self.gap(axis, i, q, slack);
         let m2 = m * m;
         let [xs, ys, zs] = &self.columns;
         let scan = BlockScan::new(query, r2);
