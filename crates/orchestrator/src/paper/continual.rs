@@ -107,8 +107,8 @@ fn tally(episodes: &[EpisodeResult]) -> BTreeMap<usize, BTreeMap<&str, Tally>> {
     cells
 }
 
-/// Per evaluated task (task, % correct, episodes); writes every 8th, the lowest and the
-/// last as a table, and the lowest point.
+/// Per evaluated task (task, % correct, episodes); writes them as a table (beyond
+/// [`ALL_ROWS`] evaluations every 8th, the lowest and the last), and the lowest point.
 fn curve_table(
     cells: &BTreeMap<usize, BTreeMap<&str, Tally>>,
     md: &mut String,
@@ -125,7 +125,10 @@ fn curve_table(
     );
     let lowest = curve.iter().min_by(|a, b| a.1.total_cmp(&b.1)).copied();
     for (i, &(t, acc, n)) in curve.iter().enumerate() {
-        let shown = i % 8 == 0 || i + 1 == curve.len() || Some((t, acc, n)) == lowest;
+        let shown = curve.len() <= ALL_ROWS
+            || i % 8 == 0
+            || i + 1 == curve.len()
+            || Some((t, acc, n)) == lowest;
         if shown {
             let _ = writeln!(md, "| {} | {n} | {acc:.2} |", t + 1);
         }
@@ -141,8 +144,11 @@ fn curve_table(
     curve
 }
 
+/// Evaluations up to which the curve's table has a row for each.
+const ALL_ROWS: usize = 16;
+
 /// The objects whose accuracy at the last evaluated task is below their first, with the
-/// objects their wrong answers named after their first evaluation.
+/// objects their wrong answers named at every evaluation after their first.
 fn losses(
     episodes: &[EpisodeResult],
     cells: &BTreeMap<usize, BTreeMap<&str, Tally>>,
@@ -174,9 +180,11 @@ fn losses(
         }
         let takers: Vec<String> = takers.iter().map(|(o, k)| format!("{o} ({k})")).collect();
         lines.push(format!(
-            "- {object}: {c0}/{n0} after task {} -> {c_last}/{n_last} after task {}; taken by {}",
+            "- {object}: {c0}/{n0} after task {} -> {c_last}/{n_last} after task {}; its wrong \
+             answers after task {} (every evaluation since): {}",
             first + 1,
             last + 1,
+            first + 1,
             takers.join(", ")
         ));
     }

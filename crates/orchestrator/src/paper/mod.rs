@@ -662,12 +662,17 @@ mod tests {
         let mut continual = shipped("paper_fig7_continual");
         continual.evaluation[0].continual = Some(crate::config::ContinualConfig { every: 8 });
         let order = crate::config::task_order(&continual.object_names(&[]));
-        // Object 0 is right after task 7 and wrong (taken by mug) after task 15.
+        // Object 0 is right after task 7 and wrong (taken by mug) after tasks 15 and 31;
+        // object 1 is right after task 23, a row neither lowest nor last.
         let mut e0 = of(&continual, "after_task", 0, &order[0], true);
         e0.task = Some(7);
         let mut e1 = of(&continual, "after_task", 40, &order[0], false);
         e1.task = Some(15);
-        folder(root.path(), &continual, &[e0, e1]);
+        let mut e2 = of(&continual, "after_task", 100, &order[1], true);
+        e2.task = Some(23);
+        let mut e3 = of(&continual, "after_task", 200, &order[0], false);
+        e3.task = Some(31);
+        folder(root.path(), &continual, &[e0, e1, e2, e3]);
         fig8_run(root.path());
         let out = root.path().join("report");
         let md = write_report(root.path(), &out, None).unwrap();
@@ -685,9 +690,12 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("Lowest point: 0.00 % after task 16"), "{md}");
+        // Every row of a short curve.
+        assert!(md.contains("| 24 | 1 | 100.00 |"), "{md}");
         assert!(
             md.contains(&format!(
-                "- {}: 1/1 after task 8 -> 0/1 after task 16; taken by mug (1)",
+                "- {}: 1/1 after task 8 -> 0/1 after task 32; its wrong answers after task 8 \
+                 (every evaluation since): mug (2)",
                 order[0]
             )),
             "{md}"
