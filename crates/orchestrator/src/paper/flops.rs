@@ -242,9 +242,10 @@ fn inference_table(run: &PaperRun, md: &mut String) {
         };
         let _ = writeln!(
             md,
-            "| {name} | {} of {} | {} | {accuracy} | {} | {} | {} | {} | {within} |",
+            "| {name} | {} of {}{} | {} | {accuracy} | {} | {} | {} | {} | {within} |",
             episodes.len(),
             run.expected(&name),
+            run.coverage(&name),
             flops.len(),
             cell(mean_ours),
             cell(mean_kd),

@@ -6,7 +6,7 @@
 mod continual;
 mod flops;
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -154,6 +154,29 @@ impl PaperRun {
         let objects = self.config.object_names(&[]);
         (self.config.evaluation.iter().position(|e| e.name == name))
             .map_or(0, |i| episode_specs(&self.config, i, &objects).len())
+    }
+
+    /// How many of condition `name`'s objects its finished episodes cover, as
+    /// `" (N of M objects)"`, or nothing when they cover all: a partial run's figures
+    /// may come from a few objects only (a shard of `N` dividing the object count
+    /// evaluates whole objects).
+    pub fn coverage(&self, name: &str) -> String {
+        let objects = self.config.object_names(&[]);
+        let Some(i) = self.config.evaluation.iter().position(|e| e.name == name) else {
+            return String::new();
+        };
+        let all: BTreeSet<String> = (episode_specs(&self.config, i, &objects).into_iter())
+            .map(|s| s.object)
+            .collect();
+        let seen: BTreeSet<&str> = self
+            .condition(name)
+            .iter()
+            .map(|e| e.object.as_str())
+            .collect();
+        match seen.len() < all.len() {
+            true => format!(" ({} of {} objects)", seen.len(), all.len()),
+            false => String::new(),
+        }
     }
 
     /// The condition's run time in minutes, when the run finished it.
@@ -332,9 +355,10 @@ fn table(run: &PaperRun, paper: &[(Option<f64>, Option<f64>, Option<f64>)], md: 
         }
         let _ = writeln!(
             md,
-            "| {name} | {} of {} | {} | {:.2} | {} | {} | {} / {} | {} | {} / {:.0} | {:.1} | {} |",
+            "| {name} | {} of {}{} | {} | {:.2} | {} | {} | {} / {} | {} | {} / {:.0} | {:.1} | {} |",
             f.episodes,
             run.expected(name),
+            run.coverage(name),
             opt(p_acc, 1),
             f.accuracy,
             diff(f.accuracy, p_acc),
@@ -677,11 +701,11 @@ mod tests {
         let out = root.path().join("report");
         let md = write_report(root.path(), &out, None).unwrap();
         assert!(
-            md.contains("| rotations_1 | 2 of 385 | 50.0 | 50.00 | +0.0 |"),
+            md.contains("| rotations_1 | 2 of 385 (2 of 77 objects) | 50.0 | 50.00 | +0.0 |"),
             "{md}"
         );
         assert!(
-            md.contains("| rotations_8 | 2 of 385 | 88.0 | 100.00 | +12.0 |"),
+            md.contains("| rotations_8 | 2 of 385 (2 of 77 objects) | 88.0 | 100.00 | +12.0 |"),
             "{md}"
         );
         assert!(md.contains("banana -> mug (1)"), "{md}");
@@ -734,7 +758,7 @@ mod tests {
         let md = write_report(root.path(), &root.path().join("report"), None).unwrap();
         assert!(md.contains("a run in 2 shards, not merged yet"), "{md}");
         assert!(
-            md.contains("| rotations_1 | 2 of 385 | 50.0 | 50.00 | +0.0 |"),
+            md.contains("| rotations_1 | 2 of 385 (1 of 77 objects) | 50.0 | 50.00 | +0.0 |"),
             "{md}"
         );
         // Shards that recorded different configs are an error naming the file.
@@ -799,9 +823,9 @@ mod tests {
             "| pre-trained: ImageNet-21k, 14 M images x 90 epochs x 3 x forward | 1.323e20 | 630,000,000x | 529,200,000x | 528,000,000x |",
             "; ours is 0.84x that (1.00x by the k-d tree formula).",
             // Means 4.1001e10 and 6.1001e10; 1 of 2 right.
-            "| nohyp | 2 of 385 | 2 | 50.00 | 4.100e10 | 6.100e10 | 4.100e10 | 6.100e10 | yes / yes |",
+            "| nohyp | 2 of 385 (2 of 77 objects) | 2 | 50.00 | 4.100e10 | 6.100e10 | 4.100e10 | 6.100e10 | yes / yes |",
             // One counted episode of 1e9 + 1e12 + 1e10 + 1e6.
-            "| hyp | 2 of 385 | 1 | 100.00 | 1.011e12 | 1.031e12 | 1.011e12 | 1.031e12 | above / above |",
+            "| hyp | 2 of 385 (2 of 77 objects) | 1 | 100.00 | 1.011e12 | 1.031e12 | 1.011e12 | 1.031e12 | above / above |",
             "| part | training (sum) | nohyp (mean per episode) | hyp (mean per episode) |",
             "| lm | 0 | 3.000e10 | 1.000e12 |",
             "| learning_search_kd_tree | 9.000e10 | 0 | 0 |",
@@ -841,7 +865,7 @@ mod tests {
         assert!(md.contains("| from scratch: 75 epochs x 1078 images x 3 x forward | 8.489e15 | n/a | n/a | 34,000x |"), "{md}");
         // The episode carries no counts: no breakdown and no plot.
         assert!(
-            md.contains("| nohyp | 1 of 385 | 0 | 100.00 | n/a |"),
+            md.contains("| nohyp | 1 of 385 (1 of 77 objects) | 0 | 100.00 | n/a |"),
             "{md}"
         );
         assert!(!md.contains("| part |"), "{md}");
