@@ -416,12 +416,7 @@ impl LearningModule {
             );
         if counting {
             self.add_update_flops(count);
-            let sampled: Vec<usize> = if sampling {
-                (0..self.store.len()).collect()
-            } else {
-                Vec::new()
-            };
-            self.count_burst(&query, &sampled, added);
+            self.count_burst(&query, sampling, added);
         }
         self.burst_left = self.burst_left.saturating_sub(1);
         self.initialised = true;

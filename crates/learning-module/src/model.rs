@@ -223,7 +223,8 @@ impl ObjectModel {
     ) -> usize {
         let t = &config.graph_delta_thresholds;
         let counting = flops.is_some();
-        let (mut examined, mut compared, mut kd_tree, mut accepted) = (0u64, 0u64, 0u64, 0u64);
+        let (mut queried, mut examined, mut compared, mut kd_tree, mut accepted) =
+            (0u64, 0u64, 0u64, 0u64, 0u64);
         let before = self.len();
         // The tree over accepted points grows as points are accepted; a grid over the
         // distance threshold keeps the greedy scan near-linear.
@@ -239,6 +240,7 @@ impl ObjectModel {
                 break;
             }
             let loc: [f64; 3] = q.location.into();
+            queried += 1;
             if counting {
                 kd_tree += flops::kd_tree_query(1, self.len() as u64, 1);
             }
@@ -260,8 +262,8 @@ impl ObjectModel {
             }
         }
         if let Some(f) = flops {
-            let queries = points.len() as u64;
-            f.learning += 3 * queries + (31 + 8 + 4) * compared + 3 * accepted;
+            // Points past the cap are not looked at.
+            f.learning += 3 * queried + (31 + 8 + 4) * compared + 3 * accepted;
             f.learning_search_grid += 8 * examined;
             f.learning_search_kd_tree += kd_tree;
         }

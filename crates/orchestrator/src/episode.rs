@@ -192,15 +192,14 @@ pub fn training_episode<E: Environment>(
         .map(|_| Learner::new(training.learning.clone()))
         .collect::<Result<Vec<_>, _>>()?;
     let seed = crate::seeds::training_seed(config.seed, object_index, epoch);
-    let sms = ids
+    let mut sms = ids
         .iter()
         .enumerate()
         .map(|(i, id)| {
             let noise_seed = crate::seeds::sensor_noise_seed(seed, i);
             SensorModule::new(id.clone(), training_sm_config(training.agent), noise_seed)
         })
-        .collect::<Result<Vec<SensorModule>, _>>()?;
-    let mut sms = sms;
+        .collect::<Result<Vec<_>, _>>()?;
     if config.flops.count {
         sms.iter_mut().for_each(SensorModule::count_flops);
     }

@@ -84,16 +84,17 @@ impl LearningModule {
         );
     }
 
-    /// A burst-sampling step's own parts (4.6): the feature evidence of every point of
-    /// a sampling object, `R_k` of each new hypothesis, and every slope record.
-    pub(super) fn count_burst(&mut self, query: &Query, sampled_objects: &[usize], new: usize) {
+    /// A burst-sampling step's own parts (4.6): during a burst (`sampling`) the feature
+    /// evidence of every stored point, `R_k` of each of the `new` hypotheses, and every
+    /// slope record.
+    pub(super) fn count_burst(&mut self, query: &Query, sampling: bool, new: usize) {
         if self.flops.is_none() {
             return;
         }
-        let points: u64 = sampled_objects
-            .iter()
-            .map(|&m| self.store.models()[m].len() as u64)
-            .sum();
+        let points: u64 = match sampling {
+            true => self.store.models().iter().map(|m| m.len() as u64).sum(),
+            false => 0,
+        };
         let recorded: u64 = self.hypotheses.iter().map(|h| h.len() as u64).sum();
         self.add_lm_flops(
             points * feature_flops(query) + new as u64 * INITIALISE + recorded * SLOPE,
