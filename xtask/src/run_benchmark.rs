@@ -118,7 +118,8 @@ pub struct Options {
     #[arg(long, value_name = "NAME")]
     pub train_backend: Option<String>,
     /// Run only one stage: `train` (the models; a shard's object checkpoints) or
-    /// `evaluate` (on models trained before). Default: both.
+    /// `evaluate` (on models trained before; without `--shard` it writes the report, as
+    /// a whole run does). Default: both.
     #[arg(long, value_enum)]
     pub stage: Option<StageArg>,
     /// Continual conditions (`continual = { every = K }`) evaluate after every K-th
@@ -280,8 +281,8 @@ pub fn run(options: Options) -> Result<()> {
         summaries.extend(outcome.summaries);
         episodes.extend(outcome.episodes);
     }
-    if scope.shard.is_some() || scope.stage != Stage::All {
-        // A part of a run: the report is the merge's (or a whole run's) to write.
+    if scope.shard.is_some() || scope.stage == Stage::Train {
+        // A part of a run: the report is the merge's (or the evaluation's) to write.
         say_part_done(scope, episodes.len(), &paths.out_dir);
         return Ok(());
     }

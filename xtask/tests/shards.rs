@@ -69,6 +69,24 @@ fn three_shards_merge_to_the_unsharded_run_and_a_missing_episode_is_named() {
     std::fs::write(&config, CONFIG).unwrap();
     let (whole, whole_models) = (dir.path().join("whole"), dir.path().join("whole-models"));
     ok(run(&config, &whole, &whole_models, &[]));
+    // The same run in two stages: the evaluation stage of an unsharded run is the whole
+    // evaluation, so it writes the report.
+    let staged = dir.path().join("staged");
+    ok(run(&config, &staged, &whole_models, &["--stage", "train"]));
+    assert!(!staged.join("summary.md").exists());
+    ok(run(
+        &config,
+        &staged,
+        &whole_models,
+        &["--stage", "evaluate"],
+    ));
+    for file in ["summary.md", "summary.json"] {
+        assert!(staged.join(file).is_file(), "{file} of the staged run");
+    }
+    assert_eq!(
+        episodes_without_timings(&staged.join("episodes.jsonl")),
+        episodes_without_timings(&whole.join("episodes.jsonl"))
+    );
 
     let (out, models) = (
         dir.path().join("sharded"),

@@ -6,7 +6,8 @@
 //! triangles binned by centroid on a grid of `cell` metres), each chunk a mesh geom of
 //! its own, and before each camera renders, the chunks whose bounding box lies
 //! outside the camera's view frustum are left out of the scene; for a sensor with a
-//! `max_depth_m` (`crate::SensorSpec`), also those lying wholly beyond that depth.
+//! `max_depth_m` (`crate::SensorSpec`), also those lying wholly beyond that depth, and
+//! the chunks whose every triangle faces away from the camera.
 //!
 //! Exactness: the chunk geoms carry the very vertex, normal and texture data MuJoCo
 //! compiled for the whole mesh (copied into the chunk model after compilation), and
@@ -14,7 +15,11 @@
 //! triangle is rasterised from the same numbers as before. A chunk culled by the side
 //! or camera planes has no point inside the frustum, so it would have produced no
 //! fragment; one culled by `max_depth_m` could only have drawn pixels deeper than that
-//! (it may have been visible there). What can change otherwise is the
+//! (it may have been visible there). One culled as facing away holds only triangles
+//! that MuJoCo's renderer would have discarded before rasterising them (it culls back
+//! faces: `mjRND_CULL_FACE`, on in every scene `mjv_makeScene` makes), by a margin that
+//! covers the single-precision arithmetic of the GL pipeline ([`FacePlane`]). What can
+//! change otherwise is the
 //! order in which triangles are drawn, which decides a pixel only where two overlapping
 //! triangles (a scan's self-intersections) reach exactly the same depth value: in the
 //! tests, one pixel in tens of thousands of images (`tests/chunked_rendering.rs`
@@ -51,6 +56,98 @@ pub(crate) struct Chunk {
     pub centre: [f64; 3],
     /// The corners of the chunk's bounding box (mesh frame), widened by 1e-6 m.
     pub corners: [[f64; 3]; 8],
+    /// Half the diagonal of that box: every vertex is within it of `centre`.
+    pub radius: f64,
+    /// The plane of each face (in `faces` order), for the back-face test; empty when a
+    /// face has no plane (zero area), so that the chunk is never culled as facing away.
+    pub planes: Vec<FacePlane>,
+}
+
+/// The plane of one triangle `(p, q, r)` in the mesh frame, oriented by its winding (the
+/// side from which it is counter-clockwise, the side the renderer draws).
+///
+/// The renderer decides a triangle's facing from the sign of its area after projection,
+/// in single precision. From a camera at `c`, the triangle faces away when
+/// `s = normal . (c - p) < 0`; its projected area is about `f^2 |n| s / (2 z^3)` (focal
+/// length `f` in normalised device units, depth `z`, `|n|` twice its area), and a
+/// rounding error `e` of each projected vertex changes it by at most about
+/// `e f (|pq| + |qr| + |rp|) / z`. So the sign is certain when
+/// `-s > 2 e z^2 shape / f` with `shape = (|pq| + |qr| + |rp|) / |n|`: the test of
+/// [`faces_away`] with `e` = [`PROJECTION_ERROR`], far above single-precision rounding,
+/// plus [`FACING_SLACK`] for the camera position's own rounding.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct FacePlane {
+    /// The unit normal `n / |n|`, `n = (q - p) x (r - p)`.
+    pub normal: [f64; 3],
+    /// `normal . p`.
+    pub offset: f64,
+    /// `(|pq| + |qr| + |rp|) / |n|`: large for slivers, whose facing rounding can flip.
+    pub shape: f64,
+}
+
+/// Chunk counts of a chunked scene over its renders.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CullingStats {
+    /// Chunks drawn.
+    pub drawn: u64,
+    /// Chunks offered (every chunk, at every render).
+    pub offered: u64,
+    /// Chunks in the view frustum left out because all their triangles face away.
+    pub facing_away: u64,
+}
+
+/// Bound on the rounding error of a projected vertex in normalised device units (the
+/// renderer's single precision gives about 1e-7 of the coordinates; this is 1000 times
+/// that).
+pub(crate) const PROJECTION_ERROR: f64 = 1e-4;
+
+/// Distance (m) by which the camera must be behind each face's plane besides the
+/// projection margin: the single-precision camera and object poses are about 1e-7 m
+/// off at the scene's coordinates (the frustum test's slack too).
+pub(crate) const FACING_SLACK: f64 = 1e-5;
+
+impl FacePlane {
+    /// The plane of triangle `p, q, r`, or `None` when it has no area.
+    fn new(p: [f64; 3], q: [f64; 3], r: [f64; 3]) -> Option<Self> {
+        let sub = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+        let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        let (u, v) = (sub(q, p), sub(r, p));
+        let n = [
+            u[1] * v[2] - u[2] * v[1],
+            u[2] * v[0] - u[0] * v[2],
+            u[0] * v[1] - u[1] * v[0],
+        ];
+        let length = norm(n);
+        if !(length > 0.0 && length.is_finite()) {
+            return None;
+        }
+        let normal = n.map(|x| x / length);
+        Some(Self {
+            normal,
+            offset: normal[0] * p[0] + normal[1] * p[1] + normal[2] * p[2],
+            shape: (norm(u) + norm(v) + norm(sub(r, q))) / length,
+        })
+    }
+}
+
+/// The projection margin of [`faces_away`] for a chunk whose points are all within
+/// `distance` (m) of the camera, for a camera with these half-angle tangents:
+/// `2 e z^2 / f` at the largest depth `z <= distance` and the smallest focal length
+/// `f = 1 / max(tan_half_x, tan_half_y)`.
+pub(crate) fn facing_margin(distance: f64, tan_half_x: f64, tan_half_y: f64) -> f64 {
+    2.0 * PROJECTION_ERROR * distance * distance * tan_half_x.max(tan_half_y)
+}
+
+/// True when every one of `planes` faces away from a camera at `camera` (mesh frame) by
+/// more than the rounding margins ([`FacePlane`], [`facing_margin`] and
+/// [`FACING_SLACK`]). False for an empty list (a chunk with a face of no area).
+pub(crate) fn faces_away(planes: &[FacePlane], camera: &[f64; 3], margin: f64) -> bool {
+    !planes.is_empty()
+        && planes.iter().all(|p| {
+            let s = p.normal[0] * camera[0] + p.normal[1] * camera[1] + p.normal[2] * camera[2]
+                - p.offset;
+            s < -(margin * p.shape + FACING_SLACK)
+        })
 }
 
 /// Splits `mesh` into chunks of triangles whose centroids share a grid cell of edge
@@ -100,11 +197,21 @@ pub(crate) fn partition(mesh: &MeshData, cell: f64) -> Vec<Chunk> {
             let corners = std::array::from_fn(|i| {
                 [0, 1, 2].map(|a| if i >> a & 1 == 0 { lo[a] } else { hi[a] })
             });
+            let half = [0, 1, 2].map(|a| 0.5 * (hi[a] - lo[a]));
+            let planes: Option<Vec<FacePlane>> = faces
+                .iter()
+                .map(|f| {
+                    let [p, q, r] = f.map(|v| point(vertices[v as usize] as i32));
+                    FacePlane::new(p, q, r)
+                })
+                .collect();
             Chunk {
                 vertices,
                 faces,
                 centre: [0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a])),
                 corners,
+                radius: (half[0] * half[0] + half[1] * half[1] + half[2] * half[2]).sqrt(),
+                planes: planes.unwrap_or_default(),
             }
         })
         .collect()
@@ -257,6 +364,57 @@ mod tests {
             }
         }
         assert_eq!(seen.len(), mesh.face.len());
+    }
+
+    #[test]
+    fn a_chunk_faces_away_only_from_behind_its_faces_by_the_margin() {
+        let mesh = grid_mesh(10);
+        let chunks = partition(&mesh, 0.2);
+        assert_eq!(chunks.len(), 1);
+        let c = &chunks[0];
+        assert_eq!(c.planes.len(), c.faces.len());
+        // The grid's faces wind counter-clockwise seen from +z.
+        for p in &c.planes {
+            assert!((p.normal[2] - 1.0).abs() < 1e-12 && p.offset.abs() < 1e-12);
+        }
+        let margin = facing_margin(0.3, 0.1, 0.05);
+        assert!((margin - 2.0 * PROJECTION_ERROR * 0.09 * 0.1).abs() < 1e-18);
+        assert!(
+            !faces_away(&c.planes, &[0.05, 0.05, 0.1], margin),
+            "in front"
+        );
+        assert!(faces_away(&c.planes, &[0.05, 0.05, -0.1], margin), "behind");
+        // Just behind the plane, within the margin: the renderer's rounding could
+        // still see the faces, so the chunk is drawn.
+        assert!(!faces_away(
+            &c.planes,
+            &[0.05, 0.05, -FACING_SLACK / 2.0],
+            margin
+        ));
+        // A face seen edge-on from far behind its plane's extension is still behind.
+        assert!(faces_away(&c.planes, &[5.0, 0.05, -0.01], margin));
+    }
+
+    #[test]
+    fn slivers_need_a_wider_margin_and_flat_faces_stop_the_test() {
+        let square = FacePlane::new([0.0; 3], [0.001, 0.0, 0.0], [0.0, 0.001, 0.0]).unwrap();
+        let sliver = FacePlane::new([0.0; 3], [0.001, 0.0, 0.0], [0.0, 1e-9, 0.0]).unwrap();
+        assert!((square.shape - (2.0 + 2f64.sqrt()) / 0.001).abs() < 1e-6);
+        assert!(sliver.shape > 1e5 * square.shape);
+        let camera = [0.0, 0.0, -0.001];
+        let margin = facing_margin(0.05, 0.1, 0.1);
+        assert!(faces_away(&[square], &camera, margin));
+        assert!(
+            !faces_away(&[sliver], &camera, margin),
+            "a sliver's sign can flip"
+        );
+        // No area, no plane: a chunk with such a face is never left out.
+        assert!(FacePlane::new([0.0; 3], [0.001, 0.0, 0.0], [0.002, 0.0, 0.0]).is_none());
+        let mut mesh = grid_mesh(2);
+        mesh.face.push([0, 0, 1]);
+        let chunks = partition(&mesh, 1.0);
+        assert!(chunks[0].planes.is_empty());
+        assert!(!faces_away(&chunks[0].planes, &[0.05, 0.05, -0.1], margin));
     }
 
     #[test]

@@ -23,6 +23,7 @@ use nalgebra::{Matrix3, UnitQuaternion};
 use object_assets::ObjectAsset;
 use thiserror::Error;
 
+pub use chunks::CullingStats;
 pub use environment::agent::AgentPose;
 pub use environment::config::{
     DirectionalLight, EnvConfig, Lighting, ObjectSource, SensorSpec, DEFAULT_RENDER_CHUNK_M,
@@ -145,9 +146,10 @@ impl MujocoEnv {
     }
 
     /// For the current object's scene when its mesh is chunked
-    /// ([`EnvConfig::render_chunk_m`]): `(chunks drawn, chunks offered)` summed over
-    /// every camera rendered since the scene was loaded; `None` otherwise.
-    pub fn culling_stats(&self) -> Option<(u64, u64)> {
+    /// ([`EnvConfig::render_chunk_m`]): the chunks drawn, offered and left out as facing
+    /// away, summed over every camera rendered since the scene was loaded; `None`
+    /// otherwise.
+    pub fn culling_stats(&self) -> Option<CullingStats> {
         self.scenes.front().and_then(|(_, s)| s.culling_stats())
     }
 

@@ -114,19 +114,21 @@ fn check(config: impl Fn() -> EnvConfig, objects: &[&str], seed: u64) {
     let actions = poses(60, seed);
     let mut whole = env(config(), None);
     let mut chunked = env(config(), Some(env_mujoco::DEFAULT_RENDER_CHUNK_M));
+    let mut facing_away = 0;
     for object in objects {
         let a = render_all(&mut whole, object, &actions);
         let b = render_all(&mut chunked, object, &actions);
         let seen = assert_same(object, &a, &b);
         // Patches alone: culling leaves most chunks out.
-        let (drawn0, offered0) = chunked.culling_stats().expect("a chunked scene");
+        let before = chunked.culling_stats().expect("a chunked scene");
+        facing_away += before.facing_away;
         for action in &actions {
             chunked
                 .step_rendering(std::slice::from_ref(action), &["patch"])
                 .unwrap();
         }
-        let (drawn, offered) = chunked.culling_stats().unwrap();
-        let share = (drawn - drawn0) as f64 / (offered - offered0) as f64;
+        let after = chunked.culling_stats().unwrap();
+        let share = (after.drawn - before.drawn) as f64 / (after.offered - before.offered) as f64;
         assert!(
             share < 0.5,
             "{object}: patches drew {:.0} % of the chunks",
@@ -139,6 +141,11 @@ fn check(config: impl Fn() -> EnvConfig, objects: &[&str], seed: u64) {
             a.len()
         );
     }
+    // The comparison covered chunks left out as facing away from the camera.
+    assert!(
+        facing_away > 0,
+        "{objects:?}: no chunk was left out as facing away"
+    );
 }
 
 #[test]
@@ -251,9 +258,12 @@ fn a_patch_max_depth_changes_no_pixel_nearer_than_it() {
         }
     }
     println!("{near_pixels} pixels nearer, {beyond_pixels} beyond, {changed_beyond} changed");
-    let (drawn, offered) = limited.culling_stats().unwrap();
-    let (drawn_full, offered_full) = full.culling_stats().unwrap();
-    assert_eq!(offered, offered_full);
+    let (limited, full) = (
+        limited.culling_stats().unwrap(),
+        full.culling_stats().unwrap(),
+    );
+    let (drawn, drawn_full) = (limited.drawn, full.drawn);
+    assert_eq!(limited.offered, full.offered);
     assert!(
         drawn < drawn_full,
         "{drawn} chunks drawn with the limit, {drawn_full} without"

@@ -73,7 +73,7 @@ fn run(limit: bool) -> (Vec<u8>, Vec<String>, u64) {
                 training_episode(&mut env, &config, object, i, epoch, *r, false).unwrap()
             })
             .collect();
-        drawn += env.culling_stats().expect("chunked meshes").0;
+        drawn += env.culling_stats().expect("chunked meshes").drawn;
         let (stores, _, _, _) = learn_episodes(object, episodes, &[]);
         for model in stores[0].models() {
             store.insert(model.clone());
@@ -85,7 +85,7 @@ fn run(limit: bool) -> (Vec<u8>, Vec<String>, u64) {
         .map(|spec| {
             let (result, _) =
                 evaluate(&mut env, &config, std::slice::from_ref(&store), spec, false).unwrap();
-            drawn += env.culling_stats().unwrap().0;
+            drawn += env.culling_stats().unwrap().drawn;
             outcome(&result)
         })
         .collect();

@@ -6,7 +6,8 @@ use std::path::Path;
 
 use mujoco_sys as sys;
 
-use crate::chunks::{Chunk, Frustum, MeshData};
+use crate::chunks::CullingStats;
+use crate::chunks::{faces_away, facing_margin, Chunk, FacePlane, Frustum, MeshData};
 
 mod compiled;
 mod guard;
@@ -47,13 +48,17 @@ pub(crate) struct LoadedScene {
 struct Culling {
     /// Bounding box corners of each chunk in the object geom's frame.
     boxes: Vec<[[f64; 3]; 8]>,
-    /// Each chunk's box centre in that frame (for the drawing order).
+    /// Each chunk's box centre in that frame (for the drawing order and the back-face
+    /// test) and the radius around it that holds the chunk.
     centres: Vec<[f64; 3]>,
+    radii: Vec<f64>,
+    /// Each chunk's face planes, for the back-face test.
+    planes: Vec<Vec<FacePlane>>,
     /// Scratch: (squared distance, index into `saved`) of the chunks drawn.
     order: Vec<(f64, usize)>,
-    /// Chunks drawn and chunks offered over all renders (for [`LoadedScene::culling_stats`]).
-    drawn: u64,
-    offered: u64,
+    /// Chunks drawn, offered and left out as facing away over all renders (for
+    /// [`LoadedScene::culling_stats`]).
+    stats: CullingStats,
     /// The scene's geoms after the step's `mjv_updateScene`, before culling.
     saved: Vec<sys::mjvGeom>,
 }
@@ -102,9 +107,10 @@ impl LoadedScene {
         let culling = Culling {
             boxes: chunks.iter().map(|c| c.corners).collect(),
             centres: chunks.iter().map(|c| c.centre).collect(),
+            radii: chunks.iter().map(|c| c.radius).collect(),
+            planes: chunks.iter().map(|c| c.planes.clone()).collect(),
             order: Vec::new(),
-            drawn: 0,
-            offered: 0,
+            stats: CullingStats::default(),
             saved: Vec::new(),
         };
         Self::from_model(compiled, chunked_xml, camera_count, Some(culling))
@@ -409,13 +415,25 @@ impl LoadedScene {
                 [0, 1, 2]
                     .map(|a| p[a] + m[3 * a] * c[0] + m[3 * a + 1] * c[1] + m[3 * a + 2] * c[2])
             };
-            if frustum.may_see_box(&culling.boxes[i].map(|c| world(&c))) {
-                let centre = world(&culling.centres[i]);
-                let d = [0, 1, 2].map(|a| centre[a] - position[a]);
-                culling
-                    .order
-                    .push((d[0] * d[0] + d[1] * d[1] + d[2] * d[2], k));
+            if !frustum.may_see_box(&culling.boxes[i].map(|c| world(&c))) {
+                continue;
             }
+            let centre = world(&culling.centres[i]);
+            let d = [0, 1, 2].map(|a| centre[a] - position[a]);
+            let distance_sq = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+            // The camera in the chunk's (mesh) frame: M^T (camera - p).
+            let e = [0, 1, 2].map(|a| position[a] - p[a]);
+            let camera = [0, 1, 2].map(|a| m[a] * e[0] + m[3 + a] * e[1] + m[6 + a] * e[2]);
+            let margin = facing_margin(
+                distance_sq.sqrt() + culling.radii[i],
+                frustum.tan_half_x,
+                frustum.tan_half_y,
+            );
+            if faces_away(&culling.planes[i], &camera, margin) {
+                culling.stats.facing_away += 1;
+                continue;
+            }
+            culling.order.push((distance_sq, k));
         }
         // Ties by geom order, so the order is total.
         culling
@@ -433,14 +451,14 @@ impl LoadedScene {
             n += 1;
         }
         scn.ngeom = n as c_int;
-        culling.drawn += culling.order.len() as u64;
-        culling.offered += culling.boxes.len() as u64;
+        culling.stats.drawn += culling.order.len() as u64;
+        culling.stats.offered += culling.boxes.len() as u64;
     }
 
-    /// For a chunked scene, `(chunks drawn, chunks offered)` summed over every camera
-    /// rendered so far.
-    pub(crate) fn culling_stats(&self) -> Option<(u64, u64)> {
-        self.culling.as_ref().map(|c| (c.drawn, c.offered))
+    /// For a chunked scene, the chunks drawn, offered and left out as facing away,
+    /// summed over every camera rendered so far.
+    pub(crate) fn culling_stats(&self) -> Option<CullingStats> {
+        self.culling.as_ref().map(|c| c.stats)
     }
 
     /// `(znear, zfar)` in metres: `vis.map.{znear,zfar} * stat.extent`.
