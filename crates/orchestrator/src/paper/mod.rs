@@ -179,12 +179,23 @@ impl PaperRun {
         }
     }
 
-    /// The condition's run time in minutes, when the run finished it.
+    /// The condition's run time in minutes, when the run finished it: the wall time of
+    /// the process that wrote its summary (a resumed run's last part only).
     fn minutes(&self, name: &str) -> Option<f64> {
         let label = format!("{}/{name}", self.config.name);
         (self.finished.iter())
             .find(|s| s.experiment == label || s.experiment == self.config.name)
             .map(|s| s.wall_secs / 60.0)
+    }
+
+    /// The sum of the condition's finished episodes' times in minutes (core-minutes
+    /// with one thread per episode): known for partial, sharded and resumed runs alike.
+    fn episode_minutes(&self, name: &str) -> f64 {
+        self.condition(name)
+            .iter()
+            .map(|e| e.episode_secs)
+            .sum::<f64>()
+            / 60.0
     }
 
     /// Where and on what the run was measured (from its finished summaries).
@@ -337,15 +348,15 @@ fn names(run: &PaperRun) -> Vec<String> {
 /// The standard table: one row per condition with the paper's accuracy and median
 /// rotation error beside ours where given.
 fn table(run: &PaperRun, paper: &[(Option<f64>, Option<f64>, Option<f64>)], md: &mut String) {
-    let _ = writeln!(md, "| condition | episodes | paper % | ours % | diff | paper median rot. err (deg) | ours median / mean (deg) | paper median steps to convergence | ours median steps: converged / all | converged % | run time (min) |");
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(md, "| condition | episodes | paper % | ours % | diff | paper median rot. err (deg) | ours median / mean (deg) | paper median steps to convergence | ours median steps: converged / all | converged % | episode time, sum (min) | run time (min) |");
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (i, name) in names(run).iter().enumerate() {
         let f = Figures::of(run.condition(name));
         let (p_acc, p_rot, p_steps) = paper.get(i).copied().unwrap_or_default();
         if f.episodes == 0 {
             let _ = writeln!(
                 md,
-                "| {name} | 0 of {} | {} | not run yet | | {} | | {} | | | |",
+                "| {name} | 0 of {} | {} | not run yet | | {} | | {} | | | | |",
                 run.expected(name),
                 opt(p_acc, 1),
                 opt(p_rot, 1),
@@ -355,7 +366,7 @@ fn table(run: &PaperRun, paper: &[(Option<f64>, Option<f64>, Option<f64>)], md: 
         }
         let _ = writeln!(
             md,
-            "| {name} | {} of {}{} | {} | {:.2} | {} | {} | {} / {} | {} | {} / {:.0} | {:.1} | {} |",
+            "| {name} | {} of {}{} | {} | {:.2} | {} | {} | {} / {} | {} | {} / {:.0} | {:.1} | {:.1} | {} |",
             f.episodes,
             run.expected(name),
             run.coverage(name),
@@ -369,6 +380,7 @@ fn table(run: &PaperRun, paper: &[(Option<f64>, Option<f64>, Option<f64>)], md: 
             opt(f.steps_converged, 0),
             f.steps.0,
             f.converged,
+            run.episode_minutes(name),
             opt(run.minutes(name), 1),
         );
     }
@@ -668,6 +680,7 @@ mod tests {
         e.condition = condition.into();
         e.episode = k;
         e.rotation_error_deg = right.then_some(10.0 + k as f64);
+        e.episode_secs = 30.0;
         e
     }
 
@@ -709,6 +722,8 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("banana -> mug (1)"), "{md}");
+        // Two episodes of 30 s: one minute of episode time; no summary, no run time.
+        assert!(md.contains("| 1.0 | n/a |"), "{md}");
         assert!(
             md.contains("Not run yet: `cargo xtask run-benchmark paper_fig3 --out"),
             "{md}"
