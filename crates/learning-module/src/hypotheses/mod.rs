@@ -485,7 +485,7 @@ impl Hypotheses {
             Some(f) => self.update_evidence_with(
                 model,
                 &step,
-                |s| f[s as usize],
+                move |s| f[s as usize],
                 threshold,
                 config,
                 displacement,

@@ -111,6 +111,7 @@ impl StepConstants {
         }
         let n_k = mat_vec(r, &self.normal);
         let d1_k = mat_vec(r, &self.dir1);
+        let index = index.slot_data();
         let mut best = -1.0_f64;
         for nb in buf.iter() {
             let p = index.location(nb.slot);

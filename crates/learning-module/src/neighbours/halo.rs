@@ -163,6 +163,9 @@ impl Halo {
         };
         let r2 = self.radius * self.radius;
         let [qx, qy, qz] = *query;
+        // A slice of its own, so that its pointer and length stay in registers (read
+        // through `index`, they were reloaded after every store into `out`).
+        let positions: &[[f64; 3]] = &index.positions;
         let mut found = 0usize;
         for chunk in list.chunks(CHUNK) {
             out.reserve(found, CHUNK);
@@ -175,7 +178,7 @@ impl Halo {
             // As in the main grid: the same distance arithmetic, branch-free append.
             let mut n = 0;
             for &slot in chunk {
-                let p = index.positions[usize::from(slot)];
+                let p = positions[usize::from(slot)];
                 let dx = p[0] - qx;
                 let dy = p[1] - qy;
                 let dz = p[2] - qz;

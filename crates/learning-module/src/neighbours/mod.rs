@@ -98,6 +98,44 @@ pub(crate) struct NeighbourIndex {
     halo: OnceLock<Option<Halo>>,
 }
 
+/// The per-slot data of a [`NeighbourIndex`] that the evidence update reads, as slices
+/// of their own: a loop over neighbours then keeps their pointers and lengths in
+/// registers (read through the index, they were reloaded at every neighbour).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct SlotData<'a> {
+    columns: [&'a [f64]; 3],
+    normals: &'a [[f64; 3]],
+    dir1: &'a [[f64; 3]],
+    pose_fully_defined: &'a [bool],
+}
+
+impl SlotData<'_> {
+    /// Location of `slot` (as [`NeighbourIndex::location`]).
+    #[inline]
+    pub(crate) fn location(&self, slot: u32) -> [f64; 3] {
+        let s = slot as usize;
+        [self.columns[0][s], self.columns[1][s], self.columns[2][s]]
+    }
+
+    /// Normal of `slot`.
+    #[inline]
+    pub(crate) fn normal(&self, slot: u32) -> &[f64; 3] {
+        &self.normals[slot as usize]
+    }
+
+    /// First curvature direction of `slot`.
+    #[inline]
+    pub(crate) fn dir1(&self, slot: u32) -> &[f64; 3] {
+        &self.dir1[slot as usize]
+    }
+
+    /// `pose_fully_defined` of `slot`.
+    #[inline]
+    pub(crate) fn pose_fully_defined(&self, slot: u32) -> bool {
+        self.pose_fully_defined[slot as usize]
+    }
+}
+
 /// A model's per-point data, in point order, to build a [`NeighbourIndex`] from.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct PointColumns<'a> {
@@ -267,22 +305,21 @@ impl NeighbourIndex {
         [self.columns[0][s], self.columns[1][s], self.columns[2][s]]
     }
 
-    /// Normal of `slot`.
-    #[inline]
-    pub(crate) fn normal(&self, slot: u32) -> &[f64; 3] {
-        &self.normals[slot as usize]
-    }
-
-    /// First curvature direction of `slot`.
-    #[inline]
-    pub(crate) fn dir1(&self, slot: u32) -> &[f64; 3] {
-        &self.dir1[slot as usize]
-    }
-
     /// `pose_fully_defined` of `slot`.
     #[inline]
     pub(crate) fn pose_fully_defined(&self, slot: u32) -> bool {
         self.pose_fully_defined[slot as usize]
+    }
+
+    /// The per-slot data the evidence update reads, as slices.
+    #[inline]
+    pub(crate) fn slot_data(&self) -> SlotData<'_> {
+        SlotData {
+            columns: self.columns.each_ref().map(Vec::as_slice),
+            normals: &self.normals,
+            dir1: &self.dir1,
+            pose_fully_defined: &self.pose_fully_defined,
+        }
     }
 
     /// The model's point index of each slot.
