@@ -156,11 +156,32 @@ pub(super) const HEADER_PX: u32 = 64;
 pub(super) fn draw_header(area: &Canvas<'_>, title: &str, subtitle: &str) -> DrawResult {
     let centre = area.dim_in_pixel().0 as i32 / 2;
     let top = Pos::new(HPos::Center, VPos::Top);
-    area.draw_text(title, &bold_font(22).pos(top), (centre, 10))?;
+    let size = fitting_size(area, title, 12..=22, bold_font);
+    area.draw_text(title, &bold_font(size).pos(top), (centre, 10))?;
     if !subtitle.is_empty() {
-        area.draw_text(subtitle, &font(15).color(&GREY).pos(top), (centre, 40))?;
+        let size = fitting_size(area, subtitle, 10..=15, font);
+        area.draw_text(subtitle, &font(size).color(&GREY).pos(top), (centre, 40))?;
     }
     Ok(())
+}
+
+/// The largest of `sizes` at which `text` fits across `area` with a margin (a long
+/// title, such as a config's description, gets a smaller font); the smallest if none.
+fn fitting_size(
+    area: &Canvas<'_>,
+    text: &str,
+    sizes: std::ops::RangeInclusive<u32>,
+    style: impl Fn(u32) -> TextStyle<'static>,
+) -> u32 {
+    let width = area.dim_in_pixel().0;
+    let smallest = *sizes.start();
+    sizes
+        .rev()
+        .find(|&s| {
+            area.estimate_text_size(text, &style(s))
+                .map_or(true, |(w, _)| w + 20 <= width)
+        })
+        .unwrap_or(smallest)
 }
 
 /// `text` cut to at most `max_chars` characters with an ellipsis in the middle, which
