@@ -145,14 +145,15 @@ impl Hypotheses {
             }
             out.lm += ROTATE_QUERY;
             let n_k = mat_vec(r, &step.normal);
+            let data = index.slot_data();
             for nb in buf.iter() {
-                let p = index.location(nb.slot);
+                let p = data.location(nb.slot);
                 let offset = [p[0] - x[0], p[1] - x[1], p[2] - x[2]];
                 let along = dot(&offset, &n_k);
                 out.lm += OFFSET + step.matches_flops(nb.distance_sq, along);
                 if step.matches(nb.distance_sq, along) {
                     out.lm += NORMAL_TERM + 1;
-                    if step.pose_fully_defined && index.pose_fully_defined(nb.slot) {
+                    if step.pose_fully_defined && data.pose_fully_defined(nb.slot) {
                         out.lm += DIRECTION_TERM;
                     }
                     if !column_pass && !f_slots_given {

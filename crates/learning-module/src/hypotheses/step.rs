@@ -111,19 +111,18 @@ impl StepConstants {
         }
         let n_k = mat_vec(r, &self.normal);
         let d1_k = mat_vec(r, &self.dir1);
-        let index = index.slot_data();
+        let data = index.slot_data();
         let mut best = -1.0_f64;
         for nb in buf.iter() {
-            let p = index.location(nb.slot);
+            let p = data.location(nb.slot);
             let offset = [p[0] - x[0], p[1] - x[1], p[2] - x[2]];
             // `distance_sq` is `|offset|^2` computed the same way as in
             // `custom_distance`, so this equals `custom_distance(offset, n_k, c)`.
             let along = dot(&offset, &n_k);
             let v = if self.matches(nb.distance_sq, along) {
-                let mut pose = self.w_n * normal_evidence(dot(index.normal(nb.slot), &n_k));
-                if self.pose_fully_defined && index.pose_fully_defined(nb.slot) {
-                    pose +=
-                        self.w_d * curvature_direction_evidence(dot(index.dir1(nb.slot), &d1_k));
+                let mut pose = self.w_n * normal_evidence(dot(data.normal(nb.slot), &n_k));
+                if self.pose_fully_defined && data.pose_fully_defined(nb.slot) {
+                    pose += self.w_d * curvature_direction_evidence(dot(data.dir1(nb.slot), &d1_k));
                 }
                 pose + f(nb.slot)
             } else {

@@ -110,7 +110,7 @@ pub(crate) struct SlotData<'a> {
 }
 
 impl SlotData<'_> {
-    /// Location of `slot` (as [`NeighbourIndex::location`]).
+    /// Location of `slot`.
     #[inline]
     pub(crate) fn location(&self, slot: u32) -> [f64; 3] {
         let s = slot as usize;
@@ -298,20 +298,8 @@ impl NeighbourIndex {
         (v - self.origin[axis]) * self.inverse_cell
     }
 
-    /// Location of `slot`.
-    #[inline]
-    pub(crate) fn location(&self, slot: u32) -> [f64; 3] {
-        let s = slot as usize;
-        [self.columns[0][s], self.columns[1][s], self.columns[2][s]]
-    }
-
-    /// `pose_fully_defined` of `slot`.
-    #[inline]
-    pub(crate) fn pose_fully_defined(&self, slot: u32) -> bool {
-        self.pose_fully_defined[slot as usize]
-    }
-
-    /// The per-slot data the evidence update reads, as slices.
+    /// The per-slot data the evidence update reads (location, normal, edge direction,
+    /// whether the pose is fully defined), as slices.
     #[inline]
     pub(crate) fn slot_data(&self) -> SlotData<'_> {
         SlotData {
@@ -666,7 +654,7 @@ mod tests {
         let mut keys: Vec<u128> = out
             .iter()
             .map(|n| {
-                let p = index.location(n.slot);
+                let p = index.slot_data().location(n.slot);
                 let d = [p[0] - query[0], p[1] - query[1], p[2] - query[2]];
                 assert_eq!(n.distance_sq, d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
                 key(n.distance_sq, index.slot_index()[n.slot as usize], 0)
