@@ -6,8 +6,7 @@ use std::path::Path;
 
 use mujoco_sys as sys;
 
-use crate::chunks::CullingStats;
-use crate::chunks::{faces_away, facing_margin, Chunk, FacePlane, Frustum, MeshData};
+use crate::chunks::{faces_away, facing_margin, Chunk, CullingStats, FacePlane, Frustum, MeshData};
 
 mod compiled;
 mod guard;
