@@ -495,6 +495,15 @@ fn fig3(run: &PaperRun, out: &Path, md: &mut String) -> Result<(), PaperError> {
     Ok(())
 }
 
+/// The share of a condition's episodes that did not end by convergence; 0 for a
+/// condition with no episodes yet.
+fn timed_out_pct(f: &Figures) -> f64 {
+    match f.episodes {
+        0 => 0.0,
+        _ => 100.0 - f.converged,
+    }
+}
+
 /// Fig. 5: accuracy, steps and the share of time-outs beside the paper's.
 fn fig5(run: &PaperRun, out: &Path, md: &mut String) -> Result<(), PaperError> {
     let paper = |name: &str| match name {
@@ -525,13 +534,19 @@ fn fig5(run: &PaperRun, out: &Path, md: &mut String) -> Result<(), PaperError> {
         paper: vec![None; names.len()],
         third: Some((
             "% timed out".into(),
-            figures.iter().map(|f| 100.0 - f.converged).collect(),
+            figures.iter().map(timed_out_pct).collect(),
         )),
     };
+    let labels: Vec<String> = (names.iter().zip(&figures))
+        .map(|(n, f)| match f.episodes {
+            0 => format!("{n} (not run)"),
+            _ => n.clone(),
+        })
+        .collect();
     plot_panels(
         &out.join("fig5_policies.png"),
         "Fig. 5: model-based policies",
-        &names,
+        &labels,
         &[accuracy, steps, converged],
     )?;
     let _ = writeln!(md, "![policies](fig5_policies.png)\n");
@@ -749,6 +764,12 @@ mod tests {
             assert!(out.join(png).is_file(), "{png}");
         }
         assert_eq!(std::fs::read_to_string(out.join("PAPER.md")).unwrap(), md);
+    }
+
+    #[test]
+    fn a_condition_not_run_yet_has_no_time_outs() {
+        // Before, 100 - 0 % converged: a full bar of time-outs for nothing run.
+        assert_eq!(timed_out_pct(&Figures::of(&[])), 0.0);
     }
 
     /// An unmerged sharded run is reported on its shards' finished episodes.
