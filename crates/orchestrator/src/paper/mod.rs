@@ -345,6 +345,17 @@ fn names(run: &PaperRun) -> Vec<String> {
         .collect()
 }
 
+/// The plots' category labels: each condition's name, marked when it has no episodes
+/// yet (its bars are zeros, not measurements).
+fn plot_labels(run: &PaperRun, names: &[String]) -> Vec<String> {
+    (names.iter())
+        .map(|n| match run.condition(n).is_empty() {
+            true => format!("{n} (not run)"),
+            false => n.clone(),
+        })
+        .collect()
+}
+
 /// The standard table: one row per condition with the paper's accuracy and median
 /// rotation error beside ours where given.
 fn table(run: &PaperRun, paper: &[(Option<f64>, Option<f64>, Option<f64>)], md: &mut String) {
@@ -476,7 +487,7 @@ fn fig3(run: &PaperRun, out: &Path, md: &mut String) -> Result<(), PaperError> {
     plot_panels(
         &out.join("fig3_accuracy.png"),
         "Fig. 3: accuracy and rotation error per condition",
-        &names,
+        &plot_labels(run, &names),
         &[accuracy, rotation],
     )?;
     plot_distributions(
@@ -537,16 +548,10 @@ fn fig5(run: &PaperRun, out: &Path, md: &mut String) -> Result<(), PaperError> {
             figures.iter().map(timed_out_pct).collect(),
         )),
     };
-    let labels: Vec<String> = (names.iter().zip(&figures))
-        .map(|(n, f)| match f.episodes {
-            0 => format!("{n} (not run)"),
-            _ => n.clone(),
-        })
-        .collect();
     plot_panels(
         &out.join("fig5_policies.png"),
         "Fig. 5: model-based policies",
-        &labels,
+        &plot_labels(run, &names),
         &[accuracy, steps, converged],
     )?;
     let _ = writeln!(md, "![policies](fig5_policies.png)\n");
@@ -643,7 +648,7 @@ fn plain(run: &PaperRun, out: &Path, md: &mut String) -> Result<(), PaperError> 
     plot_panels(
         &out.join(&file),
         &run.config.description,
-        &names,
+        &plot_labels(run, &names),
         &[accuracy, steps],
     )?;
     let _ = writeln!(md, "![{}]({file})\n", run.config.name);
