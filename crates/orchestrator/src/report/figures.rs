@@ -30,6 +30,20 @@ pub struct Panel {
     pub third: Option<(String, Vec<f64>)>,
 }
 
+/// Width of a plot with `n` categories side by side: 130 px each beside the axes, at
+/// least 700.
+fn category_plot_width(n: usize) -> u32 {
+    (180 + 130 * n as u32).max(700)
+}
+
+/// The categories' axis labels on a plot `width` wide: each as long as its share of the
+/// width holds (about 7 px per character of the 13 px axis font), at least 22 characters.
+fn category_names(categories: &[String], width: u32) -> Vec<String> {
+    let share = f64::from(width.saturating_sub(180)) / categories.len().max(1) as f64;
+    let chars = ((share / 7.0) as usize).max(22);
+    categories.iter().map(|c| shorten(c, chars)).collect()
+}
+
 /// Bars of ours (blue) and the paper's (orange) per category, one panel per entry of
 /// `panels`, stacked.
 pub fn plot_panels(
@@ -50,9 +64,9 @@ pub fn plot_panels(
             "a panel's values do not match the conditions",
         ));
     }
-    let names: Vec<String> = categories.iter().map(|c| shorten(c, 22)).collect();
     let height = HEADER_PX + 300 * panels.len() as u32;
-    let width = (180 + 130 * categories.len() as u32).max(700);
+    let width = category_plot_width(categories.len());
+    let names = category_names(categories, width);
     render_png(path, (width, height), |root| {
         let (header, body) = root.split_vertically(HEADER_PX);
         let mut subtitle = "blue bars: ours; orange bars: the paper's".to_owned();
@@ -222,9 +236,9 @@ fn draw_boxes(
     if categories.is_empty() || sorted.len() != categories.len() {
         return Err(input_error(path, "no distributions to plot"));
     }
-    let names: Vec<String> = categories.iter().map(|c| shorten(c, 22)).collect();
     let n = categories.len();
-    let width = (180 + 130 * n as u32).max(700);
+    let width = category_plot_width(n);
+    let names = category_names(categories, width);
     render_png(path, (width, HEADER_PX + 420), |root| {
         let (header, body) = root.split_vertically(HEADER_PX);
         draw_header(&header, title, subtitle)?;
@@ -590,6 +604,24 @@ pub fn plot_heat_map(
 mod tests {
     use super::*;
     use crate::report::plot::tests::inspect_png;
+
+    #[test]
+    fn category_labels_take_their_share_of_the_width() {
+        let names = |n: usize, label: &str| {
+            let categories = vec![label.to_owned(); n];
+            category_names(&categories, category_plot_width(n))
+        };
+        // Fig. 5's three conditions: a condition not run yet keeps its whole name.
+        assert_eq!(
+            names(3, "surface_nohyp (not run)")[0],
+            "surface_nohyp (not run)"
+        );
+        // Many conditions: 130 px each, the 22-character floor.
+        let long = "randrot_noise_77obj_surf_agent";
+        let short = &names(10, long)[0];
+        assert_eq!(short.chars().count(), 22);
+        assert!(short.starts_with("randrot_no") && short.ends_with("f_agent"));
+    }
 
     #[test]
     fn every_figure_draws_something_and_refuses_empty_input() {
