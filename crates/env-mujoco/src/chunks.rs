@@ -7,7 +7,11 @@
 //! its own, and before each camera renders, the chunks whose bounding box lies
 //! outside the camera's view frustum are left out of the scene; for a sensor with a
 //! `max_depth_m` (`crate::SensorSpec`), also those lying wholly beyond that depth, and
-//! the chunks whose every triangle faces away from the camera.
+//! the chunks whose every triangle faces away from the camera. The frustum test runs in
+//! the mesh frame ([`MeshFrustum`]): the frustum's planes are taken into it once per
+//! camera, and each chunk's box is tested there, without moving its corners into the
+//! world (with 1 cm chunks a scan has hundreds of them, and the world-frame test was a
+//! fifth of a training episode).
 //!
 //! Exactness: the chunk geoms carry the very vertex, normal and texture data MuJoCo
 //! compiled for the whole mesh (copied into the chunk model after compilation), and
@@ -61,6 +65,20 @@ pub(crate) struct Chunk {
     /// The plane of each face (in `faces` order), for the back-face test; empty when a
     /// face has no plane (zero area), so that the chunk is never culled as facing away.
     pub planes: Vec<FacePlane>,
+}
+
+impl Chunk {
+    /// The centre of `corners` (the widened box).
+    pub(crate) fn box_centre(&self) -> [f64; 3] {
+        let (lo, hi) = (self.corners[0], self.corners[7]);
+        [0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a]))
+    }
+
+    /// The half extents of `corners`.
+    pub(crate) fn half_extents(&self) -> [f64; 3] {
+        let (lo, hi) = (self.corners[0], self.corners[7]);
+        [0, 1, 2].map(|a| 0.5 * (hi[a] - lo[a]))
+    }
 }
 
 /// The plane of one triangle `(p, q, r)` in the mesh frame, oriented by its winding (the
@@ -217,6 +235,27 @@ pub(crate) fn partition(mesh: &MeshData, cell: f64) -> Vec<Chunk> {
         .collect()
 }
 
+/// The surface area (m^2) of `mesh`: the sum of its triangles' areas.
+pub(crate) fn surface_area(mesh: &MeshData) -> f64 {
+    let point = |i: i32| mesh.vert[i as usize].map(f64::from);
+    (mesh.face.iter())
+        .filter(|f| f.iter().all(|&i| i >= 0 && (i as usize) < mesh.vert.len()))
+        .map(|f| {
+            let [p, q, r] = f.map(point);
+            let (u, v) = (
+                [0, 1, 2].map(|a| q[a] - p[a]),
+                [0, 1, 2].map(|a| r[a] - p[a]),
+            );
+            let n = [
+                u[1] * v[2] - u[2] * v[1],
+                u[2] * v[0] - u[0] * v[2],
+                u[0] * v[1] - u[1] * v[0],
+            ];
+            0.5 * (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt()
+        })
+        .sum()
+}
+
 /// The closed tetrahedron appended to each chunk file, so that MuJoCo's compiler finds
 /// a positive volume (a chunk is an open piece of surface): vertices, then outward
 /// faces in local indices after the chunk's own vertices. The environment turns its
@@ -293,8 +332,11 @@ impl Frustum {
     /// False only when all the corners of a box lie outside one of the frustum's four
     /// side planes, behind the camera plane or beyond `far` (so no point of the box is
     /// inside). Conservative: each plane is moved out by 1e-5 m for the float poses.
+    /// The definition [`MeshFrustum::may_see_box`] computes in the mesh frame (its
+    /// tests check the two against each other).
+    #[cfg(test)]
     pub(crate) fn may_see_box(&self, corners: &[[f64; 3]; 8]) -> bool {
-        const SLACK: f64 = 1e-5;
+        const SLACK: f64 = FRUSTUM_SLACK;
         let r = &self.rotation;
         let (tx, ty) = (self.tan_half_x, self.tan_half_y);
         let (nx, ny) = ((1.0 + tx * tx).sqrt(), (1.0 + ty * ty).sqrt());
@@ -318,6 +360,73 @@ impl Frustum {
             }
         }
         false
+    }
+}
+
+/// A [`Frustum`]'s culling planes in the frame of one mesh pose, for boxes given in
+/// that frame: the same test as [`Frustum::may_see_box`] on the box's world corners
+/// (`p + m c`, row-major `m`), without transforming them.
+///
+/// Each of the six tests of `may_see_box` is `w . (x - camera) - s > 0` for a world
+/// point `x` ("outside"), `w` and `s` fixed by the frustum. With `x = p + m c` that is
+/// `g . c + k > 0`, `g = m^T w`, `k = w . (p - camera) - s`, and every corner of a box
+/// with centre `o` and half extents `h` is outside exactly when
+/// `g . o - |g| . h + k > 0` (the smallest value over the box is at a corner). The
+/// test asks `MESH_SLACK` more than that, so rounding of the two ways can only keep a
+/// box `may_see_box` would leave out (which draws nothing), never the reverse.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct MeshFrustum {
+    planes: [([f64; 3], f64); 6],
+}
+
+/// How far (m) each plane of a [`Frustum`] is moved out, for the float poses.
+const FRUSTUM_SLACK: f64 = 1e-5;
+
+/// How far (m) past a plane a box must lie for [`MeshFrustum`] to leave it out, beyond
+/// [`Frustum::may_see_box`]'s own slack: far above the rounding of either test.
+const MESH_SLACK: f64 = 1e-9;
+
+impl Frustum {
+    /// The frustum's planes in the frame of the mesh pose `(p, m)`.
+    pub(crate) fn in_mesh_frame(&self, p: &[f64; 3], m: &[f64; 9]) -> MeshFrustum {
+        const SLACK: f64 = FRUSTUM_SLACK;
+        let r = &self.rotation;
+        let (tx, ty) = (self.tan_half_x, self.tan_half_y);
+        let (nx, ny) = ((1.0 + tx * tx).sqrt(), (1.0 + ty * ty).sqrt());
+        // The camera's axes (columns of `r`) in the world.
+        let axis = |j: usize| [r[j], r[3 + j], r[6 + j]];
+        let (cx, cy, cz) = (axis(0), axis(1), axis(2));
+        let plus = |a: [f64; 3], t: f64, b: [f64; 3]| [0, 1, 2].map(|i| a[i] + t * b[i]);
+        let minus = |a: [f64; 3]| a.map(|v| -v);
+        // `may_see_box`'s tests with depth = -(cz . d): behind, the four sides, far.
+        let world: [([f64; 3], f64); 6] = [
+            (cz, SLACK),
+            (plus(cx, tx, cz), SLACK * nx),
+            (plus(minus(cx), tx, cz), SLACK * nx),
+            (plus(cy, ty, cz), SLACK * ny),
+            (plus(minus(cy), ty, cz), SLACK * ny),
+            (minus(cz), self.far + SLACK),
+        ];
+        let offset = [0, 1, 2].map(|a| p[a] - self.position[a]);
+        let planes = world.map(|(w, s)| {
+            let g = [0, 1, 2].map(|a| w[0] * m[a] + w[1] * m[3 + a] + w[2] * m[6 + a]);
+            let k = w[0] * offset[0] + w[1] * offset[1] + w[2] * offset[2] - s;
+            (g, k)
+        });
+        MeshFrustum { planes }
+    }
+}
+
+impl MeshFrustum {
+    /// False only when the box (mesh frame: centre `o`, half extents `h`) lies wholly
+    /// outside one of the planes, by more than [`MESH_SLACK`].
+    #[inline]
+    pub(crate) fn may_see_box(&self, o: &[f64; 3], h: &[f64; 3]) -> bool {
+        !self.planes.iter().any(|(g, k)| {
+            let centre = g[0] * o[0] + g[1] * o[1] + g[2] * o[2];
+            let reach = g[0].abs() * h[0] + g[1].abs() * h[1] + g[2].abs() * h[2];
+            centre - reach + k > MESH_SLACK
+        })
     }
 }
 
@@ -455,5 +564,84 @@ mod tests {
             "reaching in"
         );
         assert!(near.may_see_box(&cube([0.0, 0.0, -0.03], 0.01)));
+    }
+
+    /// A rotation matrix (row-major) from a random unit quaternion.
+    fn random_rotation(rng: &mut impl rand::Rng) -> [f64; 9] {
+        let q: [f64; 4] = std::array::from_fn(|_| rng.gen_range(-1.0..1.0));
+        let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let [w, x, y, z] = q.map(|v| v / n);
+        [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - w * z),
+            2.0 * (x * z + w * y),
+            2.0 * (x * y + w * z),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - w * x),
+            2.0 * (x * z - w * y),
+            2.0 * (y * z + w * x),
+            1.0 - 2.0 * (x * x + y * y),
+        ]
+    }
+
+    #[test]
+    fn the_mesh_frame_test_leaves_out_only_boxes_the_world_test_leaves_out() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let (mut kept, mut dropped, mut disagree) = (0, 0, 0);
+        for _ in 0..4000 {
+            // A camera near the object looking at it, as the agents' patches do, and a
+            // pose held in single precision, as MuJoCo's geoms hold it.
+            let t = rng.gen_range(1f64..30.0).to_radians().tan();
+            let frustum = Frustum {
+                position: std::array::from_fn(|_| rng.gen_range(-0.3..0.3)),
+                rotation: random_rotation(&mut rng),
+                tan_half_x: t * rng.gen_range(0.5..2.0),
+                tan_half_y: t,
+                far: if rng.gen_bool(0.5) {
+                    0.05
+                } else {
+                    f64::INFINITY
+                },
+            };
+            let p: [f64; 3] = std::array::from_fn(|_| f64::from(rng.gen_range(-0.1f32..0.1)));
+            let m = random_rotation(&mut rng).map(|v| f64::from(v as f32));
+            let mesh = frustum.in_mesh_frame(&p, &m);
+            for _ in 0..20 {
+                // Centred around the view axis, at depths up to twice the far one.
+                let r = &frustum.rotation;
+                let depth = rng.gen_range(-0.02..0.1);
+                let (sx, sy) = (rng.gen_range(-1.5..1.5), rng.gen_range(-1.5..1.5));
+                let q: [f64; 3] = std::array::from_fn(|a| {
+                    frustum.position[a] - depth * r[3 * a + 2]
+                        + depth.abs() * t * (sx * r[3 * a] + sy * r[3 * a + 1])
+                });
+                let e = [0, 1, 2].map(|a| q[a] - p[a]);
+                let o = [0, 1, 2].map(|a| m[a] * e[0] + m[3 + a] * e[1] + m[6 + a] * e[2]);
+                let h: [f64; 3] = std::array::from_fn(|_| rng.gen_range(0.0..0.02));
+                let corners: [[f64; 3]; 8] = std::array::from_fn(|i| {
+                    let c = [0, 1, 2].map(|a| o[a] + if i >> a & 1 == 0 { -h[a] } else { h[a] });
+                    [0, 1, 2]
+                        .map(|a| p[a] + m[3 * a] * c[0] + m[3 * a + 1] * c[1] + m[3 * a + 2] * c[2])
+                });
+                let world = frustum.may_see_box(&corners);
+                let in_mesh = mesh.may_see_box(&o, &h);
+                assert!(in_mesh || !world, "left out a box the world test keeps");
+                match (world, in_mesh) {
+                    (true, _) => kept += 1,
+                    (false, false) => dropped += 1,
+                    (false, true) => disagree += 1,
+                }
+            }
+        }
+        // Both outcomes are common, and the extra slack keeps almost nothing more.
+        assert!(
+            kept > 5000 && dropped > 5000,
+            "kept {kept}, dropped {dropped}"
+        );
+        assert!(
+            disagree <= 5,
+            "{disagree} boxes kept only in the mesh frame"
+        );
     }
 }

@@ -253,7 +253,8 @@ impl MujocoEnv {
     }
 
     /// The chunked scene of `asset` (see the `chunks` module) from its whole-mesh
-    /// model, or `None` when its mesh is not worth splitting or is transparent (MuJoCo
+    /// model, in cells of at least `cell` metres (`EnvConfig::render_chunk_triangles`
+    /// picks each mesh's), or `None` when its mesh is not worth splitting or is transparent (MuJoCo
     /// would sort and blend each chunk on its own).
     fn load_chunked(
         &self,
@@ -269,6 +270,12 @@ impl MujocoEnv {
         if whole.triangles() < chunks::MIN_TRIANGLES || asset.rgba[3] < 1.0 {
             return Ok(None);
         }
+        let cell = environment::config::chunk_cell_m(
+            cell,
+            self.config.render_chunk_triangles,
+            chunks::surface_area(&mesh),
+            mesh.face.len(),
+        );
         let parts = chunks::partition(&mesh, cell);
         let chunk_dir = dir.join(format!("{stem}-chunks-{cell}"));
         std::fs::create_dir_all(&chunk_dir).map_err(|source| EnvError::Io {
@@ -517,7 +524,14 @@ fn fnv1a(bytes: &[u8]) -> u64 {
 
 /// Writes `path` through a temporary file unique to this process and call, so that
 /// environments on several threads (or processes) writing the same scene never collide.
+/// A file that already holds exactly `bytes` is left as it is: an object's scene and
+/// chunk files are the same at every load, and writing and syncing its hundreds of chunk
+/// files again took longer than the load itself. (Anything else there, a cut-off or
+/// stale file, is replaced.)
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), EnvError> {
+    if std::fs::read(path).is_ok_and(|held| held == bytes) {
+        return Ok(());
+    }
     safe_write::write_atomic(path, bytes).map_err(|source| EnvError::Io {
         path: path.to_owned(),
         source,
@@ -550,4 +564,25 @@ pub fn default_cache_dir() -> PathBuf {
     std::env::var_os("TBS_CACHE_DIR")
         .map(PathBuf::from)
         .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target/tbs-assets"))
+}
+
+#[cfg(test)]
+mod tests {
+    use std::os::unix::fs::MetadataExt;
+
+    #[test]
+    fn a_file_holding_the_bytes_already_is_not_written_again_and_any_other_is() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("chunk_0.msh");
+        let inode = || std::fs::metadata(&path).unwrap().ino();
+        super::write_atomic(&path, b"mesh").unwrap();
+        let first = inode();
+        super::write_atomic(&path, b"mesh").unwrap();
+        assert_eq!(inode(), first, "the same bytes were written again");
+        // A cut-off file (and so any other content) is replaced through a new file.
+        std::fs::write(&path, b"me").unwrap();
+        super::write_atomic(&path, b"mesh").unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"mesh");
+        assert_ne!(inode(), first);
+    }
 }

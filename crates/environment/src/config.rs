@@ -155,15 +155,45 @@ pub struct EnvConfig {
     pub scene_cache_size: usize,
     /// Edge (m) of the grid cells by which object meshes are split into chunks for
     /// frustum culling (default [`DEFAULT_RENDER_CHUNK_M`]), or `None` to render each
-    /// mesh whole. The images are the same either way, apart from rare exact depth ties
-    /// and the pixels a sensor's [`SensorSpec::max_depth_m`] gives up; culling only saves
-    /// time (see the `chunks` module).
+    /// mesh whole. With [`Self::render_chunk_triangles`] it is the smallest edge. The
+    /// images are the same either way, apart from rare exact depth ties and the pixels a
+    /// sensor's [`SensorSpec::max_depth_m`] gives up; culling only saves time (see the
+    /// `chunks` module).
     #[serde(default = "default_render_chunk_m")]
     pub render_chunk_m: Option<f64>,
+    /// With chunked meshes, about how many triangles a chunk should hold (default
+    /// [`DEFAULT_RENDER_CHUNK_TRIANGLES`]): each mesh gets the cell edge
+    /// `sqrt(n x area / triangles)`, at least `render_chunk_m` (see
+    /// [`chunk_cell_m`]). A camera's cost is a share per chunk offered and per chunk
+    /// drawn besides one per triangle, so a fixed edge suits only one density: the YCB
+    /// scans all have 16,384 triangles, over 60 cm^2 (a golf ball) to 1,200 cm^2 (the
+    /// cracker box). `None`: every mesh gets `render_chunk_m`.
+    #[serde(default = "default_render_chunk_triangles")]
+    pub render_chunk_triangles: Option<u32>,
 }
 
-/// The default [`EnvConfig::render_chunk_m`]: 2 cm cells.
-pub const DEFAULT_RENDER_CHUNK_M: f64 = 0.02;
+/// The default [`EnvConfig::render_chunk_m`]: cells of at least 1 cm.
+pub const DEFAULT_RENDER_CHUNK_M: f64 = 0.01;
+
+/// The default [`EnvConfig::render_chunk_triangles`].
+pub const DEFAULT_RENDER_CHUNK_TRIANGLES: u32 = 256;
+
+fn default_render_chunk_triangles() -> Option<u32> {
+    Some(DEFAULT_RENDER_CHUNK_TRIANGLES)
+}
+
+/// The chunk cell edge (m) of a mesh of `triangles` triangles and surface `area_m2`:
+/// `sqrt(n x area / triangles)` for `n` = [`EnvConfig::render_chunk_triangles`], at
+/// least `min_cell_m` and within [`RENDER_CHUNK_RANGE_M`], rounded to 0.1 mm (cells name
+/// their cache folders); `min_cell_m` itself without `n`, or for a mesh without area.
+pub fn chunk_cell_m(min_cell_m: f64, n: Option<u32>, area_m2: f64, triangles: usize) -> f64 {
+    let (_, hi) = RENDER_CHUNK_RANGE_M;
+    let Some(n) = n.filter(|_| triangles > 0 && area_m2 > 0.0 && area_m2.is_finite()) else {
+        return min_cell_m;
+    };
+    let edge = (f64::from(n) * area_m2 / triangles as f64).sqrt();
+    ((edge.clamp(min_cell_m, hi) * 1e4).round() / 1e4).max(min_cell_m)
+}
 
 fn default_render_chunk_m() -> Option<f64> {
     Some(DEFAULT_RENDER_CHUNK_M)
@@ -193,6 +223,7 @@ impl EnvConfig {
             texture_size: 1024,
             scene_cache_size: 1,
             render_chunk_m: default_render_chunk_m(),
+            render_chunk_triangles: default_render_chunk_triangles(),
         }
     }
 
@@ -266,6 +297,12 @@ impl EnvConfig {
         if self.texture_size < 16 || self.texture_size > 8192 {
             return bad("texture_size", "expected 16..=8192");
         }
+        if self.render_chunk_triangles == Some(0) {
+            return bad(
+                "render_chunk_triangles",
+                "expected at least 1 (or none, for the fixed cell render_chunk_m)",
+            );
+        }
         if let Some(cell) = self.render_chunk_m {
             let (lo, hi) = RENDER_CHUNK_RANGE_M;
             if !(lo..=hi).contains(&cell) {
@@ -336,5 +373,24 @@ mod tests {
         let mut config = EnvConfig::surface(ObjectSource::Builtin, "unused");
         config.sensors[0].max_depth_m = Some(0.05);
         config.validate().unwrap();
+    }
+
+    #[test]
+    fn a_mesh_gets_cells_of_about_n_triangles_within_the_bounds() {
+        // 16,384 triangles over 60 cm^2 (a golf ball) and 1,200 cm^2 (a cracker box).
+        let n = Some(256);
+        assert_eq!(chunk_cell_m(0.01, n, 0.0060, 16_384), 0.01);
+        assert_eq!(chunk_cell_m(0.01, n, 0.1200, 16_384), 0.0433);
+        // Without a rule, or without area or triangles: the smallest cell.
+        assert_eq!(chunk_cell_m(0.01, None, 0.12, 16_384), 0.01);
+        assert_eq!(chunk_cell_m(0.01, n, 0.0, 16_384), 0.01);
+        assert_eq!(chunk_cell_m(0.01, n, f64::NAN, 16_384), 0.01);
+        assert_eq!(chunk_cell_m(0.01, n, 0.12, 0), 0.01);
+        // Never above the accepted range.
+        assert_eq!(chunk_cell_m(0.01, n, 1e6, 1), RENDER_CHUNK_RANGE_M.1);
+        let mut config = EnvConfig::surface(ObjectSource::Builtin, "unused");
+        config.render_chunk_triangles = Some(0);
+        let err = config.validate().unwrap_err().to_string();
+        assert!(err.contains("render_chunk_triangles"), "{err}");
     }
 }

@@ -599,6 +599,15 @@ mod tests {
             key(&plain),
             model_path(&plain, &objects, &data, &whole, Path::new("models"))
         );
+        // And another chunk size rule.
+        let fixed = EnvConfig {
+            render_chunk_triangles: None,
+            ..env.clone()
+        };
+        assert_ne!(
+            key(&plain),
+            model_path(&plain, &objects, &data, &fixed, Path::new("models"))
+        );
     }
 
     /// Issue 24: the backend is part of the model key (models trained on other images

@@ -6,7 +6,9 @@ use std::path::Path;
 
 use mujoco_sys as sys;
 
-use crate::chunks::{faces_away, facing_margin, Chunk, CullingStats, FacePlane, Frustum, MeshData};
+use crate::chunks::{
+    faces_away, facing_margin, Chunk, CullingStats, FacePlane, Frustum, MeshData, MeshFrustum,
+};
 
 mod compiled;
 mod guard;
@@ -45,8 +47,9 @@ pub(crate) struct LoadedScene {
 /// Frustum culling of a chunked scene: chunk `i` is geom `i`.
 #[derive(Debug)]
 struct Culling {
-    /// Bounding box corners of each chunk in the object geom's frame.
-    boxes: Vec<[[f64; 3]; 8]>,
+    /// Each chunk's bounding box in the object geom's frame: centre and half extents.
+    box_centres: Vec<[f64; 3]>,
+    halves: Vec<[f64; 3]>,
     /// Each chunk's box centre in that frame (for the drawing order and the back-face
     /// test) and the radius around it that holds the chunk.
     centres: Vec<[f64; 3]>,
@@ -104,7 +107,8 @@ impl LoadedScene {
                 message,
             })?;
         let culling = Culling {
-            boxes: chunks.iter().map(|c| c.corners).collect(),
+            box_centres: chunks.iter().map(|c| c.box_centre()).collect(),
+            halves: chunks.iter().map(|c| c.half_extents()).collect(),
             centres: chunks.iter().map(|c| c.centre).collect(),
             radii: chunks.iter().map(|c| c.radius).collect(),
             planes: chunks.iter().map(|c| c.planes.clone()).collect(),
@@ -377,7 +381,40 @@ impl LoadedScene {
         });
         Ok(())
     }
+}
 
+/// One chunk pose `(p, m)` (the object's) as [`LoadedScene::cull_for_camera`] uses it:
+/// the frustum in its frame and the camera position in it.
+#[derive(Debug, Clone, Copy)]
+struct MeshView {
+    /// The pose as the geom holds it.
+    pos: [f32; 3],
+    mat: [f32; 9],
+    p: [f64; 3],
+    m: [f64; 9],
+    frustum: MeshFrustum,
+    /// The camera in the mesh frame: `m^T (camera - p)`.
+    camera: [f64; 3],
+}
+
+impl MeshView {
+    fn new(frustum: &Frustum, pos: &[f32; 3], mat: &[f32; 9]) -> Self {
+        let p = pos.map(f64::from);
+        let m = mat.map(f64::from);
+        let e = [0, 1, 2].map(|a| frustum.position[a] - p[a]);
+        let camera = [0, 1, 2].map(|a| m[a] * e[0] + m[3 + a] * e[1] + m[6 + a] * e[2]);
+        Self {
+            pos: *pos,
+            mat: *mat,
+            p,
+            m,
+            frustum: frustum.in_mesh_frame(&p, &m),
+            camera,
+        }
+    }
+}
+
+impl LoadedScene {
     /// Puts into the scene the saved geoms that camera `index` (with this aspect ratio)
     /// may see: first every geom that is not a chunk, in MuJoCo's order, then the chunks
     /// whose bounding box meets the camera's frustum, nearest first (the depth test
@@ -399,30 +436,35 @@ impl LoadedScene {
         let culling = self.culling.as_mut().expect("a chunked scene");
         let geom_type = sys::mjtObj::mjOBJ_GEOM as c_int;
         let mut others = Vec::new();
+        let mut mesh_view: Option<MeshView> = None;
         culling.order.clear();
         for (k, g) in culling.saved.iter().enumerate() {
             let chunk = usize::try_from(g.objid)
                 .ok()
-                .filter(|&i| g.objtype == geom_type && i < culling.boxes.len());
+                .filter(|&i| g.objtype == geom_type && i < culling.halves.len());
             let Some(i) = chunk else {
                 others.push(k);
                 continue;
             };
-            let p = g.pos.map(f64::from);
-            let m = g.mat.map(f64::from);
-            let world = |c: &[f64; 3]| {
-                [0, 1, 2]
-                    .map(|a| p[a] + m[3 * a] * c[0] + m[3 * a + 1] * c[1] + m[3 * a + 2] * c[2])
+            // Every chunk has the object's pose, so the frustum is taken into the mesh
+            // frame once per pose, not each chunk's corners into the world.
+            let view = match mesh_view {
+                Some(view) if view.pos == g.pos && view.mat == g.mat => view,
+                _ => *mesh_view.insert(MeshView::new(&frustum, &g.pos, &g.mat)),
             };
-            if !frustum.may_see_box(&culling.boxes[i].map(|c| world(&c))) {
+            if !view
+                .frustum
+                .may_see_box(&culling.box_centres[i], &culling.halves[i])
+            {
                 continue;
             }
-            let centre = world(&culling.centres[i]);
+            let (p, m) = (view.p, view.m);
+            let c = &culling.centres[i];
+            let centre = [0, 1, 2]
+                .map(|a| p[a] + m[3 * a] * c[0] + m[3 * a + 1] * c[1] + m[3 * a + 2] * c[2]);
             let d = [0, 1, 2].map(|a| centre[a] - position[a]);
             let distance_sq = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-            // The camera in the chunk's (mesh) frame: M^T (camera - p).
-            let e = [0, 1, 2].map(|a| position[a] - p[a]);
-            let camera = [0, 1, 2].map(|a| m[a] * e[0] + m[3 + a] * e[1] + m[6 + a] * e[2]);
+            let camera = view.camera;
             let margin = facing_margin(
                 distance_sq.sqrt() + culling.radii[i],
                 frustum.tan_half_x,
@@ -451,7 +493,7 @@ impl LoadedScene {
         }
         scn.ngeom = n as c_int;
         culling.stats.drawn += culling.order.len() as u64;
-        culling.stats.offered += culling.boxes.len() as u64;
+        culling.stats.offered += culling.halves.len() as u64;
     }
 
     /// For a chunked scene, the chunks drawn, offered and left out as facing away,

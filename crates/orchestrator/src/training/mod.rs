@@ -48,6 +48,10 @@ struct TrainingKey<'a> {
     /// with chunks get keys of their own (whole-mesh keys are as they were).
     #[serde(skip_serializing_if = "Option::is_none")]
     render_chunk_m: Option<f64>,
+    /// Likewise the chunks' size rule (`EnvConfig::render_chunk_triangles`), when
+    /// meshes are chunked.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    render_chunk_triangles: Option<u32>,
     /// The backend, when it is not MuJoCo (MuJoCo keys are as they were): models
     /// trained on other images get keys of their own.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -130,6 +134,9 @@ pub fn model_path(
             })
             .collect(),
         render_chunk_m: env_config.render_chunk_m,
+        render_chunk_triangles: env_config
+            .render_chunk_triangles
+            .filter(|_| env_config.render_chunk_m.is_some()),
         backend: match config.environment.training() {
             crate::config::BackendKind::Mujoco => None,
             other => Some(other.name()),
