@@ -25,7 +25,18 @@ pub fn commit_now() -> String {
             return commit.trim().to_owned();
         }
     }
-    provenance::commit(&crate::run_benchmark::workspace_root())
+    let tree = provenance::commit(&crate::run_benchmark::workspace_root());
+    described_commit(env!("TBS_BUILD_COMMIT"), &tree)
+}
+
+/// The commit the binary was built from (`build`, from `build.rs`), and the checkout it
+/// runs in (`tree`) when that differs: the figures belong to the binary's code.
+fn described_commit(build: &str, tree: &str) -> String {
+    match (build, tree) {
+        ("unknown", tree) => tree.to_owned(),
+        (build, tree) if tree == build || tree == "unknown" => build.to_owned(),
+        (build, tree) => format!("{build} (run in a checkout at {tree})"),
+    }
 }
 
 /// The environment variable that gives [`commit_now`] the source commit.
@@ -94,4 +105,28 @@ pub fn write_all(
     }
     eprintln!("results, plots and summaries in {}", out.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::described_commit;
+
+    #[test]
+    fn the_commit_is_the_binarys_and_a_checkout_that_moved_on_is_named_beside_it() {
+        assert_eq!(
+            described_commit("7a01825aaaaa", "7a01825aaaaa"),
+            "7a01825aaaaa"
+        );
+        assert_eq!(
+            described_commit("7a01825aaaaa", "0831942bbbbb"),
+            "7a01825aaaaa (run in a checkout at 0831942bbbbb)"
+        );
+        assert_eq!(described_commit("7a01825aaaaa", "unknown"), "7a01825aaaaa");
+        assert_eq!(described_commit("unknown", "0831942bbbbb"), "0831942bbbbb");
+        // The binary built at this checkout reports it.
+        let here = provenance::commit(&crate::run_benchmark::workspace_root());
+        if here != "unknown" && !here.ends_with("-dirty") {
+            assert_eq!(env!("TBS_BUILD_COMMIT").trim_end_matches("-dirty"), here);
+        }
+    }
 }
