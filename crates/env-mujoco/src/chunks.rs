@@ -56,7 +56,7 @@ pub(crate) struct MeshData {
 pub(crate) struct Chunk {
     pub vertices: Vec<u32>,
     pub faces: Vec<[i32; 3]>,
-    /// The centre of the bounding box.
+    /// The centre of the bounding box (and of `corners`).
     pub centre: [f64; 3],
     /// The corners of the chunk's bounding box (mesh frame), widened by 1e-6 m.
     pub corners: [[f64; 3]; 8],
@@ -68,13 +68,7 @@ pub(crate) struct Chunk {
 }
 
 impl Chunk {
-    /// The centre of `corners` (the widened box).
-    pub(crate) fn box_centre(&self) -> [f64; 3] {
-        let (lo, hi) = (self.corners[0], self.corners[7]);
-        [0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a]))
-    }
-
-    /// The half extents of `corners`.
+    /// The half extents of `corners` (the widened box, whose centre is `centre`).
     pub(crate) fn half_extents(&self) -> [f64; 3] {
         let (lo, hi) = (self.corners[0], self.corners[7]);
         [0, 1, 2].map(|a| 0.5 * (hi[a] - lo[a]))

@@ -47,12 +47,11 @@ pub(crate) struct LoadedScene {
 /// Frustum culling of a chunked scene: chunk `i` is geom `i`.
 #[derive(Debug)]
 struct Culling {
-    /// Each chunk's bounding box in the object geom's frame: centre and half extents.
-    box_centres: Vec<[f64; 3]>,
-    halves: Vec<[f64; 3]>,
-    /// Each chunk's box centre in that frame (for the drawing order and the back-face
-    /// test) and the radius around it that holds the chunk.
+    /// Each chunk's bounding box in the object geom's frame: its centre (also for the
+    /// drawing order and the back-face test), half extents, and the radius around the
+    /// centre that holds the chunk.
     centres: Vec<[f64; 3]>,
+    halves: Vec<[f64; 3]>,
     radii: Vec<f64>,
     /// Each chunk's face planes, for the back-face test.
     planes: Vec<Vec<FacePlane>>,
@@ -107,9 +106,8 @@ impl LoadedScene {
                 message,
             })?;
         let culling = Culling {
-            box_centres: chunks.iter().map(|c| c.box_centre()).collect(),
-            halves: chunks.iter().map(|c| c.half_extents()).collect(),
             centres: chunks.iter().map(|c| c.centre).collect(),
+            halves: chunks.iter().map(|c| c.half_extents()).collect(),
             radii: chunks.iter().map(|c| c.radius).collect(),
             planes: chunks.iter().map(|c| c.planes.clone()).collect(),
             order: Vec::new(),
@@ -454,7 +452,7 @@ impl LoadedScene {
             };
             if !view
                 .frustum
-                .may_see_box(&culling.box_centres[i], &culling.halves[i])
+                .may_see_box(&culling.centres[i], &culling.halves[i])
             {
                 continue;
             }
