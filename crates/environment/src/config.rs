@@ -192,7 +192,8 @@ pub fn chunk_cell_m(min_cell_m: f64, n: Option<u32>, area_m2: f64, triangles: us
         return min_cell_m;
     };
     let edge = (f64::from(n) * area_m2 / triangles as f64).sqrt();
-    ((edge.clamp(min_cell_m, hi) * 1e4).round() / 1e4).max(min_cell_m)
+    // min/max, not clamp: clamp panics on bounds out of order or NaN.
+    ((edge.min(hi).max(min_cell_m) * 1e4).round() / 1e4).max(min_cell_m)
 }
 
 fn default_render_chunk_m() -> Option<f64> {
@@ -388,6 +389,8 @@ mod tests {
         assert_eq!(chunk_cell_m(0.01, n, 0.12, 0), 0.01);
         // Never above the accepted range.
         assert_eq!(chunk_cell_m(0.01, n, 1e6, 1), RENDER_CHUNK_RANGE_M.1);
+        // A smallest cell outside the range (not validated) is no panic.
+        assert_eq!(chunk_cell_m(2.0, n, 0.12, 16_384), 2.0);
         let mut config = EnvConfig::surface(ObjectSource::Builtin, "unused");
         config.render_chunk_triangles = Some(0);
         let err = config.validate().unwrap_err().to_string();
