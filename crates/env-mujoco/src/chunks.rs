@@ -118,17 +118,32 @@ pub(crate) const PROJECTION_ERROR: f64 = 1e-4;
 /// off at the scene's coordinates (the frustum test's slack too).
 pub(crate) const FACING_SLACK: f64 = 1e-5;
 
+/// `a - b`.
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+/// The Euclidean length of `v`.
+fn norm(v: [f64; 3]) -> f64 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+}
+
+/// `(q - p) x (r - p)`: the normal of triangle `p, q, r` by its winding, as long as
+/// twice its area.
+fn doubled_area_normal(p: [f64; 3], q: [f64; 3], r: [f64; 3]) -> [f64; 3] {
+    let (u, v) = (sub(q, p), sub(r, p));
+    [
+        u[1] * v[2] - u[2] * v[1],
+        u[2] * v[0] - u[0] * v[2],
+        u[0] * v[1] - u[1] * v[0],
+    ]
+}
+
 impl FacePlane {
     /// The plane of triangle `p, q, r`, or `None` when it has no area.
     fn new(p: [f64; 3], q: [f64; 3], r: [f64; 3]) -> Option<Self> {
-        let sub = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
-        let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
         let (u, v) = (sub(q, p), sub(r, p));
-        let n = [
-            u[1] * v[2] - u[2] * v[1],
-            u[2] * v[0] - u[0] * v[2],
-            u[0] * v[1] - u[1] * v[0],
-        ];
+        let n = doubled_area_normal(p, q, r);
         let length = norm(n);
         if !(length > 0.0 && length.is_finite()) {
             return None;
@@ -236,16 +251,7 @@ pub(crate) fn surface_area(mesh: &MeshData) -> f64 {
         .filter(|f| f.iter().all(|&i| i >= 0 && (i as usize) < mesh.vert.len()))
         .map(|f| {
             let [p, q, r] = f.map(point);
-            let (u, v) = (
-                [0, 1, 2].map(|a| q[a] - p[a]),
-                [0, 1, 2].map(|a| r[a] - p[a]),
-            );
-            let n = [
-                u[1] * v[2] - u[2] * v[1],
-                u[2] * v[0] - u[0] * v[2],
-                u[0] * v[1] - u[1] * v[0],
-            ];
-            0.5 * (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt()
+            0.5 * norm(doubled_area_normal(p, q, r))
         })
         .sum()
 }
@@ -330,7 +336,6 @@ impl Frustum {
     /// tests check the two against each other).
     #[cfg(test)]
     pub(crate) fn may_see_box(&self, corners: &[[f64; 3]; 8]) -> bool {
-        const SLACK: f64 = FRUSTUM_SLACK;
         let r = &self.rotation;
         let (tx, ty) = (self.tan_half_x, self.tan_half_y);
         let (nx, ny) = ((1.0 + tx * tx).sqrt(), (1.0 + ty * ty).sqrt());
@@ -342,12 +347,12 @@ impl Frustum {
             let x = r[0] * d[0] + r[3] * d[1] + r[6] * d[2];
             let y = r[1] * d[0] + r[4] * d[1] + r[7] * d[2];
             let depth = -(r[2] * d[0] + r[5] * d[1] + r[8] * d[2]);
-            let outside = u8::from(depth < -SLACK)
-                | u8::from(x - tx * depth > SLACK * nx) << 1
-                | u8::from(-x - tx * depth > SLACK * nx) << 2
-                | u8::from(y - ty * depth > SLACK * ny) << 3
-                | u8::from(-y - ty * depth > SLACK * ny) << 4
-                | u8::from(depth > self.far + SLACK) << 5;
+            let outside = u8::from(depth < -FRUSTUM_SLACK)
+                | u8::from(x - tx * depth > FRUSTUM_SLACK * nx) << 1
+                | u8::from(-x - tx * depth > FRUSTUM_SLACK * nx) << 2
+                | u8::from(y - ty * depth > FRUSTUM_SLACK * ny) << 3
+                | u8::from(-y - ty * depth > FRUSTUM_SLACK * ny) << 4
+                | u8::from(depth > self.far + FRUSTUM_SLACK) << 5;
             all_outside &= outside;
             if all_outside == 0 {
                 return true;
@@ -383,7 +388,6 @@ const MESH_SLACK: f64 = 1e-9;
 impl Frustum {
     /// The frustum's planes in the frame of the mesh pose `(p, m)`.
     pub(crate) fn in_mesh_frame(&self, p: &[f64; 3], m: &[f64; 9]) -> MeshFrustum {
-        const SLACK: f64 = FRUSTUM_SLACK;
         let r = &self.rotation;
         let (tx, ty) = (self.tan_half_x, self.tan_half_y);
         let (nx, ny) = ((1.0 + tx * tx).sqrt(), (1.0 + ty * ty).sqrt());
@@ -394,12 +398,12 @@ impl Frustum {
         let minus = |a: [f64; 3]| a.map(|v| -v);
         // `may_see_box`'s tests with depth = -(cz . d): behind, the four sides, far.
         let world: [([f64; 3], f64); 6] = [
-            (cz, SLACK),
-            (plus(cx, tx, cz), SLACK * nx),
-            (plus(minus(cx), tx, cz), SLACK * nx),
-            (plus(cy, ty, cz), SLACK * ny),
-            (plus(minus(cy), ty, cz), SLACK * ny),
-            (minus(cz), self.far + SLACK),
+            (cz, FRUSTUM_SLACK),
+            (plus(cx, tx, cz), FRUSTUM_SLACK * nx),
+            (plus(minus(cx), tx, cz), FRUSTUM_SLACK * nx),
+            (plus(cy, ty, cz), FRUSTUM_SLACK * ny),
+            (plus(minus(cy), ty, cz), FRUSTUM_SLACK * ny),
+            (minus(cz), self.far + FRUSTUM_SLACK),
         ];
         let offset = [0, 1, 2].map(|a| p[a] - self.position[a]);
         let planes = world.map(|(w, s)| {

@@ -590,24 +590,22 @@ mod tests {
         let mut scan = plain.clone();
         scan.motor.rotation_degrees = 4.0;
         assert_ne!(key(&plain), key(&scan));
-        // So does rendering the meshes whole instead of chunked.
+        // So does rendering the meshes whole instead of chunked, and another chunk
+        // size rule.
         let whole = EnvConfig {
             render_chunk_m: None,
             ..env.clone()
         };
-        assert_ne!(
-            key(&plain),
-            model_path(&plain, &objects, &data, &whole, Path::new("models"))
-        );
-        // And another chunk size rule.
         let fixed = EnvConfig {
             render_chunk_triangles: None,
             ..env.clone()
         };
-        assert_ne!(
-            key(&plain),
-            model_path(&plain, &objects, &data, &fixed, Path::new("models"))
-        );
+        for other in [&whole, &fixed] {
+            assert_ne!(
+                key(&plain),
+                model_path(&plain, &objects, &data, other, Path::new("models"))
+            );
+        }
     }
 
     /// Issue 24: the backend is part of the model key (models trained on other images
