@@ -127,6 +127,13 @@ pub struct Options {
     /// another --out than the full run's.
     #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
     pub tasks: Option<u64>,
+    /// Train for and evaluate only these conditions (`[[evaluation]] name`s of the one
+    /// config given, comma-separated), in the whole run's results folder: a part of the
+    /// run, like a shard, so it writes no summary; `cargo xtask report CONFIG --out OUT`
+    /// reports on what is finished, and a run without --conditions resumes the rest and
+    /// writes the run's report.
+    #[arg(long, value_name = "NAME,...", value_delimiter = ',', num_args = 1..)]
+    pub conditions: Option<Vec<String>>,
 }
 
 /// `--stage`.
@@ -231,6 +238,9 @@ pub fn run(options: Options) -> Result<()> {
     }
     let scope = scope_of(&options)?;
     let mut loaded = load_configs(&options.configs)?;
+    if scope.conditions.is_some() && loaded.len() != 1 {
+        bail!("--conditions names the conditions of one config: give exactly one");
+    }
     for config in &mut loaded {
         override_backends(
             config,
@@ -263,8 +273,8 @@ pub fn run(options: Options) -> Result<()> {
         let (train_bar, eval_bar) = (Mutex::new(None), Mutex::new(None));
         let progress = |event| bars.show(&config.name, &train_bar, &eval_bar, event);
         crate::rss::reset_peak();
-        let mut outcome =
-            run_experiment_in(config, &paths, scope, &progress).with_context(|| {
+        let mut outcome = run_experiment_in(config, &paths, scope.clone(), &progress)
+            .with_context(|| {
                 format!(
                     "running experiment '{}' of {}",
                     config.name,
@@ -281,9 +291,9 @@ pub fn run(options: Options) -> Result<()> {
         summaries.extend(outcome.summaries);
         episodes.extend(outcome.episodes);
     }
-    if scope.shard.is_some() || scope.stage == Stage::Train {
-        // A part of a run: the report is the merge's (or the evaluation's) to write.
-        say_part_done(scope, episodes.len(), &paths.out_dir);
+    if scope.shard.is_some() || scope.stage == Stage::Train || scope.conditions.is_some() {
+        // A part of a run: the report is the merge's (or the whole run's) to write.
+        say_part_done(&scope, episodes.len(), &paths.out_dir);
         return Ok(());
     }
     crate::report::write_all(&paths.out_dir, &summaries, &episodes, &commit)?;
@@ -301,14 +311,16 @@ fn scope_of(options: &Options) -> Result<RunScope> {
             Some(StageArg::Train) => Stage::Train,
             Some(StageArg::Evaluate) => Stage::Evaluate,
         },
+        conditions: options.conditions.clone(),
     })
 }
 
 /// What a run of part of an experiment (a shard, a stage) did.
-fn say_part_done(scope: RunScope, episodes: usize, out: &Path) {
-    let what = match scope.shard {
-        Some(shard) => format!("shard {shard}"),
-        None => "this stage".to_owned(),
+fn say_part_done(scope: &RunScope, episodes: usize, out: &Path) {
+    let what = match (scope.shard, &scope.conditions) {
+        (Some(shard), _) => format!("shard {shard}"),
+        (None, Some(names)) => format!("condition(s) {}", names.join(", ")),
+        (None, None) => "this stage".to_owned(),
     };
     let stage = match scope.stage {
         Stage::Train => "trained",
@@ -317,6 +329,10 @@ fn say_part_done(scope: RunScope, episodes: usize, out: &Path) {
     let merge = match scope.shard {
         Some(_) => {
             "; when every shard has finished, `cargo xtask merge OUT` writes the run's report"
+        }
+        None if scope.conditions.is_some() => {
+            "; `cargo xtask report CONFIG --out OUT` reports on the finished episodes, and a \
+             run without --conditions evaluates the rest and writes the run's report"
         }
         None => "",
     };

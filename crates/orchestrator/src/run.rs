@@ -55,14 +55,43 @@ pub enum Stage {
     Evaluate,
 }
 
-/// What part of a run of an experiment a process does: which stages, and of which
-/// shard (all of the run when `None`).
-#[derive(Debug, Clone, Copy, Default)]
+/// What part of a run of an experiment a process does: which stages, of which shard
+/// (all of the run when `None`), and of which conditions (all when `None`).
+#[derive(Debug, Clone, Default)]
 pub struct RunScope {
     /// The shard, or the whole run.
     pub shard: Option<Shard>,
     /// The stages.
     pub stage: Stage,
+    /// The names of the conditions (`[[evaluation]] name`) to train for and evaluate,
+    /// or every condition. The results folder is the whole run's: a later run of the
+    /// other conditions (or of all) resumes there.
+    pub conditions: Option<Vec<String>>,
+}
+
+impl RunScope {
+    /// The indices of `config`'s conditions in this scope, in config order; an error
+    /// names a condition the config does not have.
+    pub fn condition_indices(&self, config: &ExperimentConfig) -> Result<Vec<usize>, RunError> {
+        let all = 0..config.evaluation.len();
+        let Some(names) = &self.conditions else {
+            return Ok(all.collect());
+        };
+        if let Some(unknown) = names
+            .iter()
+            .find(|n| !config.evaluation.iter().any(|e| &e.name == *n))
+        {
+            let known: Vec<&str> = config.evaluation.iter().map(|e| e.name.as_str()).collect();
+            return Err(RunError::UnknownCondition {
+                experiment: config.name.clone(),
+                name: unknown.clone(),
+                known: known.join(", "),
+            });
+        }
+        Ok(all
+            .filter(|&i| names.contains(&config.evaluation[i].name))
+            .collect())
+    }
 }
 
 /// Runs every condition of `config`, resuming from `OUT/episodes.jsonl`.
@@ -90,14 +119,15 @@ pub fn run_experiment_in(
     // Unknown objects are reported before anything is written, so that the corrected
     // config can use the same results folder.
     let training_objects = objects(config, &training_env_config(config, paths)?)?;
+    let selected = scope.condition_indices(config)?;
     if let (Some(record), true) = (
         &paths.record,
-        scope.shard.is_some() || scope.stage != Stage::All,
+        scope.shard.is_some() || scope.stage != Stage::All || scope.conditions.is_some(),
     ) {
         return Err(file_err(
             record,
             "--record writes the stream of a whole run, training and evaluation: it cannot \
-             be combined with --shard or --stage",
+             be combined with --shard, --stage or --conditions",
         ));
     }
     // The stream is written as the run goes, into a temporary file beside its target
@@ -113,7 +143,7 @@ pub fn run_experiment_in(
     std::fs::create_dir_all(&paths.out_dir).map_err(|e| file_err(&paths.out_dir, e))?;
     let _folder = claim_folder(config, &paths.out_dir, scope.shard)?;
     if scope.stage == Stage::Train {
-        train_only(config, paths, scope.shard, progress)?;
+        train_only(config, paths, scope.shard, &selected, progress)?;
         return Ok(ExperimentOutcome {
             summaries: Vec::new(),
             episodes: Vec::new(),
@@ -137,7 +167,7 @@ pub fn run_experiment_in(
     // Conditions with the same training setup share one training (and its models).
     let mut trainings: Vec<(TrainingSetup, Trained)> = Vec::new();
     let mut training_flops = Vec::new();
-    for index in 0..config.evaluation.len() {
+    for index in selected {
         let condition_started = Instant::now();
         let condition_config = config.for_condition(index);
         let ids = condition_config.training_setup();
@@ -227,16 +257,17 @@ pub fn import_assets(config: &ExperimentConfig, paths: &RunPaths) -> Result<usiz
     Ok(count)
 }
 
-/// [`Stage::Train`]: every training setup of `config`'s conditions, whole or the
-/// shard's objects.
+/// [`Stage::Train`]: every training setup of `config`'s conditions `selected`, whole or
+/// the shard's objects.
 fn train_only(
     config: &ExperimentConfig,
     paths: &RunPaths,
     shard: Option<Shard>,
+    selected: &[usize],
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<(), RunError> {
     let mut setups: Vec<TrainingSetup> = Vec::new();
-    for index in 0..config.evaluation.len() {
+    for &index in selected {
         let condition_config = config.for_condition(index);
         let ids = condition_config.training_setup();
         if setups.contains(&ids) {

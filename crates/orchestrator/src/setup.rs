@@ -92,6 +92,16 @@ pub enum RunError {
     /// What was asked for is not implemented for this kind of condition.
     #[error("{0}")]
     Unsupported(String),
+    /// A condition asked for by name that the config does not have.
+    #[error("experiment '{experiment}' has no condition '{name}' (its conditions: {known})")]
+    UnknownCondition {
+        /// The experiment.
+        experiment: String,
+        /// The name asked for.
+        name: String,
+        /// Its conditions' names, comma-separated.
+        known: String,
+    },
     /// A YCB experiment without a YCB directory.
     #[error("experiment '{0}' uses YCB objects: pass --ycb-dir DIR")]
     NoYcbDir(String),

@@ -237,6 +237,7 @@ fn sharded_checkpoints_merge_to_the_unsharded_model_files() {
             let scope = RunScope {
                 shard: Some(Shard::new(i, 2).unwrap()),
                 stage,
+                ..RunScope::default()
             };
             run_experiment_in(&both, &sharded, scope, &|_| {}).unwrap();
         }
@@ -260,4 +261,62 @@ fn sharded_checkpoints_merge_to_the_unsharded_model_files() {
         e.iter().map(support::outcome).collect()
     };
     assert_eq!(outcome(&merged.episodes), outcome(&unsharded.episodes));
+}
+
+/// `--conditions`: a run of some conditions trains for and evaluates only those, in the
+/// whole run's folder; a later whole run resumes it (the finished condition is not run
+/// again) and ends with the episodes of an uninterrupted whole run. A name the config
+/// does not have is refused, naming the config's conditions, before anything is written.
+#[test]
+fn a_run_of_some_conditions_is_part_of_the_whole_run() {
+    use orchestrator::run::{run_experiment_in, Progress, RunError, RunScope};
+    use std::sync::Mutex;
+    let conditions = format!(
+        "{ONE_CONDITION}name = \"after_1\"\ncheckpoint = 1\n{ONE_CONDITION}name = \"after_3\"\n"
+    );
+    let both = config("checkpoints = [1, 2]", &conditions);
+    let dir = tempfile::tempdir().unwrap();
+    let whole = paths(&dir.path().join("whole"), "out");
+    let uninterrupted = run_experiment(&both, &whole, &|_| {}).unwrap();
+    let parts = paths(&dir.path().join("parts"), "out");
+    let scope = |names: &[&str]| RunScope {
+        conditions: Some(names.iter().map(|n| n.to_string()).collect()),
+        ..RunScope::default()
+    };
+    let err = run_experiment_in(&both, &parts, scope(&["after_2"]), &|_| {}).unwrap_err();
+    assert!(matches!(err, RunError::UnknownCondition { .. }), "{err}");
+    assert!(
+        err.to_string()
+            .contains("has no condition 'after_2' (its conditions: after_1, after_3)"),
+        "{err}"
+    );
+    assert!(
+        !parts.out_dir.exists(),
+        "nothing is written for a refused run"
+    );
+    let first = run_experiment_in(&both, &parts, scope(&["after_3"]), &|_| {}).unwrap();
+    assert_eq!(first.summaries.len(), 1);
+    assert!(first.episodes.iter().all(|e| e.condition == "after_3"));
+    assert!(!first.episodes.is_empty());
+    let started = Mutex::new(Vec::new());
+    let record = |p: Progress| {
+        if let Progress::ConditionStarted { name, done, .. } = p {
+            started.lock().unwrap().push((name, done));
+        }
+    };
+    let resumed = run_experiment(&both, &parts, &record).unwrap();
+    let started = started.into_inner().unwrap();
+    assert_eq!(started.len(), 2, "{started:?}");
+    assert_eq!(started[0].1, 0, "after_1 had not run: {started:?}");
+    assert_eq!(
+        started[1].1,
+        first.episodes.len(),
+        "after_3 resumed: {started:?}"
+    );
+    let outcome = |e: &Vec<orchestrator::results::EpisodeResult>| -> Vec<String> {
+        e.iter()
+            .map(|e| format!("{} {}", e.condition, support::outcome(e)))
+            .collect()
+    };
+    assert_eq!(outcome(&resumed.episodes), outcome(&uninterrupted.episodes));
 }

@@ -159,6 +159,7 @@ fn a_sharded_run_counts_as_the_unsharded_one() {
             let scope = RunScope {
                 shard: Some(Shard::new(i, 2).unwrap()),
                 stage,
+                ..RunScope::default()
             };
             run_experiment_in(&config(true), &sharded, scope, &|_| {}).unwrap();
         }
