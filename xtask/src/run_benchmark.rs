@@ -132,7 +132,7 @@ pub struct Options {
     /// run, like a shard, so it writes no summary; `cargo xtask report CONFIG --out OUT`
     /// reports on what is finished, and a run without --conditions resumes the rest and
     /// writes the run's report.
-    #[arg(long, value_name = "NAME,...", value_delimiter = ',', num_args = 1..)]
+    #[arg(long, value_name = "NAME,...", value_delimiter = ',')]
     pub conditions: Option<Vec<String>>,
 }
 
@@ -302,6 +302,12 @@ pub fn run(options: Options) -> Result<()> {
 
 /// `--shard` and `--stage`.
 fn scope_of(options: &Options) -> Result<RunScope> {
+    if options.conditions.is_some() && options.shard.is_some() {
+        bail!(
+            "--conditions cannot be combined with --shard: the merge of a sharded run needs \
+             every condition's episodes"
+        );
+    }
     Ok(RunScope {
         shard: (options.shard.as_deref())
             .map(orchestrator::shard::Shard::parse)
@@ -569,5 +575,39 @@ mod tests {
         let elsewhere = dir.path().join("elsewhere");
         std::fs::create_dir_all(&elsewhere).unwrap();
         assert_eq!(find_root(&elsewhere), elsewhere);
+    }
+
+    #[derive(Debug, clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        options: Options,
+    }
+
+    fn parse(args: &[&str]) -> Options {
+        <Cli as clap::Parser>::try_parse_from(
+            std::iter::once("run-benchmark").chain(args.iter().copied()),
+        )
+        .unwrap()
+        .options
+    }
+
+    /// `--conditions a,b` takes one comma-separated value (a config name after it stays a
+    /// config), and is refused with `--shard`, whose merge needs every condition.
+    #[test]
+    fn conditions_are_one_list_and_not_a_shard() {
+        let options = parse(&["--conditions", "a,b", "paper_fig7_fewshot"]);
+        assert_eq!(options.configs, ["paper_fig7_fewshot"]);
+        assert_eq!(
+            options.conditions,
+            Some(vec!["a".to_owned(), "b".to_owned()])
+        );
+        assert_eq!(scope_of(&options).unwrap().conditions, options.conditions);
+        let sharded = parse(&["x", "--conditions", "a", "--shard", "0/2"]);
+        let err = scope_of(&sharded).unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("--conditions cannot be combined with --shard"),
+            "{err}"
+        );
     }
 }

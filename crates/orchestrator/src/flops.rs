@@ -77,8 +77,9 @@ pub fn sum_objects(model: &Path, objects: &[Option<TrainingFlops>]) -> Option<Tr
 }
 
 /// Writes the run's training counts, those that were counted, into
-/// `OUT/NAME.training-flops.json`; nothing when none was counted (the report then says
-/// how to count them).
+/// `OUT/NAME.training-flops.json`, beside the counts an earlier run of the experiment
+/// wrote there for other model files (a run of some conditions counts only their
+/// trainings); nothing when none was counted (the report then says how to count them).
 pub fn write_training(
     out_dir: &Path,
     experiment: &str,
@@ -88,7 +89,26 @@ pub fn write_training(
     if counted.is_empty() {
         return Ok(());
     }
-    write(&in_results(out_dir, experiment), &counted)
+    let path = in_results(out_dir, experiment);
+    let mut all = read_training(&path)?;
+    all.retain(|earlier| counted.iter().all(|c| c.model != earlier.model));
+    all.extend(counted);
+    write(&path, &all)
+}
+
+/// The counts [`write_training`] wrote to `path`; none when there is no such file.
+pub fn read_training(path: &Path) -> Result<Vec<TrainingFlops>, RunError> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(file_err(path, e)),
+    };
+    serde_json::from_str(&text).map_err(|e| {
+        file_err(
+            path,
+            format!("not a list of trainings' operation counts ({e}); delete it to count again"),
+        )
+    })
 }
 
 /// Writes the counts of one object's training (`episodes` episodes) beside its
@@ -109,4 +129,37 @@ pub(crate) fn write_object(
         flops,
     };
     write(&beside_model(file), &counts)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn counts(model: &str, sensor_module: u64) -> TrainingFlops {
+        TrainingFlops {
+            model: model.to_owned(),
+            objects: 1,
+            episodes: 2,
+            flops: Flops {
+                sensor_module,
+                ..Flops::default()
+            },
+        }
+    }
+
+    /// A run of some conditions writes its trainings' counts beside the other model
+    /// files' that an earlier run wrote, and replaces those of the same model file.
+    #[test]
+    fn training_counts_of_other_models_are_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path();
+        write_training(out, "e", vec![Some(counts("a", 1)), Some(counts("b", 2))]).unwrap();
+        write_training(out, "e", vec![Some(counts("b", 3)), None]).unwrap();
+        write_training(out, "e", vec![None]).unwrap();
+        let read = read_training(&in_results(out, "e")).unwrap();
+        assert_eq!(read, vec![counts("a", 1), counts("b", 3)]);
+        std::fs::write(in_results(out, "e"), "{").unwrap();
+        let err = write_training(out, "e", vec![Some(counts("c", 1))]).unwrap_err();
+        assert!(err.to_string().contains("e.training-flops.json"), "{err}");
+    }
 }
