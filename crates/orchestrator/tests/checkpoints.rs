@@ -216,6 +216,15 @@ fn a_condition_with_its_own_training_gets_its_own_models() {
     );
 }
 
+/// A training checkpointed after epochs 1 and 2, with two conditions: `after_1` on the
+/// first epoch's models and `after_3` on the full training's.
+fn after_1_and_after_3() -> ExperimentConfig {
+    let conditions = format!(
+        "{ONE_CONDITION}name = \"after_1\"\ncheckpoint = 1\n{ONE_CONDITION}name = \"after_3\"\n"
+    );
+    config("checkpoints = [1, 2]", &conditions)
+}
+
 /// A sharded run of a checkpointed training merges to the unsharded run's model files,
 /// although the merge writes the earlier epochs' models (and removes their checkpoints)
 /// before the full models; the same state as a training killed between the two.
@@ -223,10 +232,7 @@ fn a_condition_with_its_own_training_gets_its_own_models() {
 fn sharded_checkpoints_merge_to_the_unsharded_model_files() {
     use orchestrator::run::{run_experiment_in, RunScope, Stage};
     use orchestrator::shard::Shard;
-    let conditions = format!(
-        "{ONE_CONDITION}name = \"after_1\"\ncheckpoint = 1\n{ONE_CONDITION}name = \"after_3\"\n"
-    );
-    let both = config("checkpoints = [1, 2]", &conditions);
+    let both = after_1_and_after_3();
     let dir = tempfile::tempdir().unwrap();
     let whole = paths(&dir.path().join("whole"), "out");
     let unsharded = run_experiment(&both, &whole, &|_| {}).unwrap();
@@ -271,10 +277,7 @@ fn sharded_checkpoints_merge_to_the_unsharded_model_files() {
 fn a_run_of_some_conditions_is_part_of_the_whole_run() {
     use orchestrator::run::{run_experiment_in, Progress, RunError, RunScope};
     use std::sync::Mutex;
-    let conditions = format!(
-        "{ONE_CONDITION}name = \"after_1\"\ncheckpoint = 1\n{ONE_CONDITION}name = \"after_3\"\n"
-    );
-    let both = config("checkpoints = [1, 2]", &conditions);
+    let both = after_1_and_after_3();
     let dir = tempfile::tempdir().unwrap();
     let whole = paths(&dir.path().join("whole"), "out");
     let uninterrupted = run_experiment(&both, &whole, &|_| {}).unwrap();
