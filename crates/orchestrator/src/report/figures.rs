@@ -365,8 +365,7 @@ pub fn plot_curves(
     let pad = ((x_hi - x_lo) * 0.05).max(0.5);
     render_png(path, (900, HEADER_PX + 330 * panels.len() as u32), |root| {
         let (header, body) = root.split_vertically(HEADER_PX);
-        let subtitle = "blue: ours; orange markers: the paper's values";
-        draw_header(&header, title, subtitle)?;
+        draw_header(&header, title, curves_subtitle(panels))?;
         let areas = body.split_evenly((panels.len(), 1));
         for (area, (y_desc, curves)) in areas.iter().zip(panels) {
             draw_curves(
@@ -379,6 +378,15 @@ pub fn plot_curves(
         }
         Ok(())
     })
+}
+
+/// The subtitle of [`plot_curves`]: the paper's markers are named only where a curve
+/// has them (Fig. 7b has none).
+fn curves_subtitle(panels: &[(String, Vec<Curve>)]) -> &'static str {
+    match (panels.iter()).any(|(_, curves)| curves.iter().any(|c| c.paper)) {
+        true => "blue: ours; orange markers: the paper's values",
+        false => "blue: ours (the paper gives no values to draw)",
+    }
 }
 
 /// One panel of [`plot_curves`] over the (transformed) x range `x`.
@@ -676,8 +684,12 @@ mod tests {
                 paper: true,
             },
         ];
-        plot_curves(&p, "t", "rotations", true, &[("% correct".into(), curves)]).unwrap();
+        let panels = [("% correct".to_owned(), curves)];
+        plot_curves(&p, "t", "rotations", true, &panels).unwrap();
         assert!(inspect_png(&p).2 > 0.01);
+        assert!(curves_subtitle(&panels).contains("orange markers"));
+        let ours_only = [("% correct".to_owned(), panels[0].1[..1].to_vec())];
+        assert!(!curves_subtitle(&ours_only).contains("orange"));
         let p = dir.path().join("heat.png");
         plot_heat_map(
             &p,
