@@ -45,17 +45,23 @@ pub fn write<T: Serialize>(path: &Path, counts: &T) -> Result<(), RunError> {
 
 /// Reads a training's counts written by [`write`]; `None` when there is no such file.
 pub fn read(path: &Path) -> Result<Option<TrainingFlops>, RunError> {
+    read_json(path, "a training's operation counts")
+}
+
+/// The JSON `T` at `path` (`what` names it in the error), `None` when there is no such
+/// file.
+fn read_json<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    what: &str,
+) -> Result<Option<T>, RunError> {
     let text = match std::fs::read_to_string(path) {
         Ok(text) => text,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
         Err(e) => return Err(file_err(path, e)),
     };
-    serde_json::from_str(&text).map(Some).map_err(|e| {
-        file_err(
-            path,
-            format!("not a training's operation counts ({e}); delete it to count again"),
-        )
-    })
+    serde_json::from_str(&text)
+        .map(Some)
+        .map_err(|e| file_err(path, format!("not {what} ({e}); delete it to count again")))
 }
 
 /// The counts of a training from its objects' counts (`None` if any object's is
@@ -98,17 +104,7 @@ pub fn write_training(
 
 /// The counts [`write_training`] wrote to `path`; none when there is no such file.
 pub fn read_training(path: &Path) -> Result<Vec<TrainingFlops>, RunError> {
-    let text = match std::fs::read_to_string(path) {
-        Ok(text) => text,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-        Err(e) => return Err(file_err(path, e)),
-    };
-    serde_json::from_str(&text).map_err(|e| {
-        file_err(
-            path,
-            format!("not a list of trainings' operation counts ({e}); delete it to count again"),
-        )
-    })
+    Ok(read_json(path, "a list of trainings' operation counts")?.unwrap_or_default())
 }
 
 /// Writes the counts of one object's training (`episodes` episodes) beside its
