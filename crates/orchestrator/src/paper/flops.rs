@@ -93,18 +93,12 @@ pub(crate) fn fig8(run: &PaperRun, out: &Path, md: &mut String) -> Result<(), Pa
     plot(run, out, md)
 }
 
-/// The run's training counts, `None` when it wrote none.
+/// The run's training counts, `None` when it wrote none (a file that is there but cannot
+/// be read, or is not such a list, is an error naming it).
 fn training_flops(run: &PaperRun) -> Result<Option<Vec<TrainingFlops>>, PaperError> {
     let path = crate::flops::in_results(&run.folder, &run.config.name);
-    let Ok(text) = std::fs::read_to_string(&path) else {
-        return Ok(None);
-    };
-    serde_json::from_str::<Vec<TrainingFlops>>(&text)
-        .map(|t| (!t.is_empty()).then_some(t))
-        .map_err(|e| PaperError::Flops {
-            path,
-            message: e.to_string(),
-        })
+    let training = crate::flops::read_training(&path)?;
+    Ok((!training.is_empty()).then_some(training))
 }
 
 /// One row per trained model file, and their sum when there are several.

@@ -35,14 +35,6 @@ pub enum PaperError {
         /// The parser's message.
         message: String,
     },
-    /// A run's training FLOPs file is not one.
-    #[error("{path}: not a training FLOPs file: {message}")]
-    Flops {
-        /// The file.
-        path: PathBuf,
-        /// The parser's message.
-        message: String,
-    },
 }
 
 /// The paper's experiments, in report order.
@@ -920,6 +912,22 @@ mod tests {
         assert!(
             md.contains("Note: the training is counted only when"),
             "{md}"
+        );
+    }
+
+    #[test]
+    fn a_training_flops_file_that_is_not_one_is_an_error_naming_it() {
+        let root = tempfile::tempdir().unwrap();
+        let fig8 = shipped("paper_fig8_flops");
+        folder(root.path(), &fig8, &[of(&fig8, "nohyp", 0, "bowl", true)]);
+        let path = crate::flops::in_results(&root.path().join(&fig8.name), &fig8.name);
+        std::fs::write(&path, "{\"model\": 3}").unwrap();
+        let err = write_report(root.path(), &root.path().join("report"), None).unwrap_err();
+        let message = err.to_string();
+        assert!(message.contains(&path.display().to_string()), "{message}");
+        assert!(
+            message.contains("not a list of trainings' operation counts"),
+            "{message}"
         );
     }
 }
