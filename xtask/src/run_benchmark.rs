@@ -105,7 +105,8 @@ pub struct Options {
     /// Run only shard I of N (`I/N`, 0 <= I < N): the objects and the episodes whose
     /// index is congruent to I mod N; episodes go to OUT/episodes.shard-I-of-N.jsonl,
     /// and `cargo xtask merge OUT` assembles the run. `slurm` takes I and N from the
-    /// Slurm array task (SLURM_ARRAY_TASK_ID, SLURM_ARRAY_TASK_COUNT).
+    /// Slurm array task (SLURM_ARRAY_TASK_ID minus SLURM_ARRAY_TASK_MIN, and
+    /// SLURM_ARRAY_TASK_COUNT).
     #[arg(long, value_name = "I/N")]
     pub shard: Option<String>,
     /// The environment backend, overriding each config's `[environment] backend`:

@@ -1,9 +1,9 @@
 //! `cargo xtask slurm submit|status`: a run as Slurm job arrays. `submit` writes three
 //! job scripts to `OUT/slurm/` and submits them with the real `sbatch`: a training
-//! array (one task per shard, `run-benchmark --shard slurm --stage train`), an
-//! evaluation array that starts when every training task has succeeded (`afterok`), and
-//! a merge job when every evaluation task has ended (`afterany`: it checks the shards
-//! itself). Tasks are requeueable and resume from their shard files, so
+//! array (one task per shard, `run-benchmark --shard "$SLURM_ARRAY_TASK_ID/N" --stage
+//! train`, N fixed at submission), an evaluation array that starts when every training
+//! task has succeeded (`afterok`), and a merge job when every evaluation task has ended
+//! (`afterany`: it checks the shards itself). Tasks are requeueable and resume from their shard files, so
 //! a preempted or requeued task redoes only what it had not finished. Slurm allocates,
 //! queues and retries; the project only splits the work and merges it.
 
