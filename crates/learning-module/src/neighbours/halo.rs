@@ -4,7 +4,7 @@
 
 use std::ops::RangeInclusive;
 
-use super::{voxel_starts, NeighbourIndex, Neighbours, CHUNK, GAP_SLACK, MARGIN};
+use super::{voxel_starts, NeighbourIndex, Neighbours, GAP_SLACK, MARGIN};
 
 /// Per voxel of a finer grid (edge `radius / 2`), every slot within `radius` plus the
 /// voxel's half diagonal of the voxel centre, in ascending slot order: all points that
@@ -20,6 +20,8 @@ pub(super) struct Halo {
     /// Voxel `(ix * dims[1] + iy) * dims[2] + iz` lists `slots[starts[v]..starts[v + 1]]`.
     pub(super) starts: Vec<u32>,
     pub(super) slots: Vec<u16>,
+    /// The slots' coordinates, `[x, y, z, 0]` per slot: one vector load per candidate.
+    pub(super) coordinates: Vec<[f64; 4]>,
 }
 
 /// Halo lists are built only for models of at most this many points (slots are `u16`)
@@ -50,6 +52,11 @@ impl Halo {
             dims,
             starts: Vec::new(),
             slots: Vec::new(),
+            coordinates: index
+                .positions
+                .iter()
+                .map(|p| [p[0], p[1], p[2], 0.0])
+                .collect(),
         };
         let pairs = halo.voxel_slot_pairs(&index.positions, halo.reach(&hi));
         // Counting sort by voxel; slots stay in ascending order within a voxel.
@@ -162,38 +169,137 @@ impl Halo {
             return;
         };
         let r2 = self.radius * self.radius;
-        let [qx, qy, qz] = *query;
-        // A slice of its own, so that its pointer and length stay in registers (read
-        // through `index`, they were reloaded after every store into `out`).
-        let positions: &[[f64; 3]] = &index.positions;
-        let mut found = 0usize;
-        for chunk in list.chunks(CHUNK) {
-            out.reserve(found, CHUNK);
-            let d: &mut [f64; CHUNK] = (&mut out.distance_sq[found..found + CHUNK])
-                .try_into()
-                .expect("reserved");
-            let s: &mut [u32; CHUNK] = (&mut out.slot[found..found + CHUNK])
-                .try_into()
-                .expect("reserved");
-            // As in the main grid: the same distance arithmetic, branch-free append.
-            let mut n = 0;
-            for &slot in chunk {
-                let p = positions[usize::from(slot)];
-                let dx = p[0] - qx;
-                let dy = p[1] - qy;
-                let dz = p[2] - qz;
-                let d2 = dx * dx + dy * dy + dz * dz;
-                d[n % CHUNK] = d2;
-                s[n % CHUNK] = u32::from(slot);
-                n += usize::from(d2 < r2);
-            }
-            found += n;
-        }
+        // Room for the whole list, and a group's four entries past the last found.
+        out.reserve(0, list.len());
+        let found = scan(&self.coordinates, list, query, r2, out);
         out.len = found;
         if found > k {
             out.select(k, r2, &index.index);
         }
     }
+}
+
+/// Without vector instructions, [`scan`] is the portable loop.
+#[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+use scan_portable as scan;
+
+/// The in-radius candidates of `list` for `query`, appended to `out` (reserved for the
+/// list) in list order; returns how many. Each squared distance is `(dx^2 + dy^2) +
+/// dz^2` (`d = p - q`), tested with `d2 < r2`, as in the main grid.
+///
+/// Portable version: a branch-free append, every candidate written, the count advanced
+/// only for those in radius.
+#[cfg(any(test, not(all(target_arch = "x86_64", target_feature = "avx2"))))]
+#[inline]
+fn scan_portable(
+    coordinates: &[[f64; 4]],
+    list: &[u16],
+    query: &[f64; 3],
+    r2: f64,
+    out: &mut Neighbours,
+) -> usize {
+    let [qx, qy, qz] = *query;
+    let distances = &mut out.distance_sq[..list.len()];
+    let slots = &mut out.slot[..list.len()];
+    let mut found = 0usize;
+    for (t, &slot) in list.iter().enumerate() {
+        let p = coordinates[usize::from(slot)];
+        let dx = p[0] - qx;
+        let dy = p[1] - qy;
+        let dz = p[2] - qz;
+        let d2 = dx * dx + dy * dy + dz * dz;
+        // `found <= t`: the entry is written at the front, counted if in radius.
+        distances[found.min(t)] = d2;
+        slots[found.min(t)] = u32::from(slot);
+        found += usize::from(d2 < r2);
+    }
+    found
+}
+
+/// [`scan_portable`]'s AVX2 version: per group of four candidates, each one's `[x, y,
+/// z, 0]` in one vector load, their squared differences from the query transposed into
+/// x, y and z vectors (moves only, so the sums are the portable loop's bits), and the
+/// main grid's packing append. The last group repeats its last slot in lanes that are
+/// masked off.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline]
+fn scan(
+    coordinates: &[[f64; 4]],
+    list: &[u16],
+    query: &[f64; 3],
+    r2: f64,
+    out: &mut Neighbours,
+) -> usize {
+    use super::BLOCK;
+    let [qx, qy, qz] = *query;
+    let q = safe_arch::m256d::from([qx, qy, qz, 0.0]);
+    let r2 = safe_arch::set_splat_m256d(r2);
+    // Every group writes BLOCK entries from the found count, at most the list's length.
+    let room = list.len() + BLOCK;
+    let (distances, slots) = (&mut out.distance_sq[..room], &mut out.slot[..room]);
+    let groups = list.chunks_exact(BLOCK);
+    let rest = groups.remainder();
+    let mut found = 0usize;
+    for g in groups {
+        let group = [g[0], g[1], g[2], g[3]];
+        let block = super::BlockOut {
+            distance_sq: (&mut distances[found..found + BLOCK])
+                .try_into()
+                .expect("room"),
+            slot: (&mut slots[found..found + BLOCK]).try_into().expect("room"),
+        };
+        found += append_group(coordinates, q, r2, group, BLOCK, block);
+    }
+    if let Some(&last) = rest.last() {
+        let group = std::array::from_fn(|t| rest.get(t).copied().unwrap_or(last));
+        let block = super::BlockOut {
+            distance_sq: (&mut distances[found..found + BLOCK])
+                .try_into()
+                .expect("room"),
+            slot: (&mut slots[found..found + BLOCK]).try_into().expect("room"),
+        };
+        found += append_group(coordinates, q, r2, group, rest.len(), block);
+    }
+    found
+}
+
+/// One group of [`scan`]: the squared distances of the four `slots` from `q` (their
+/// fourth lanes are 0 - 0), and the first `valid` of them in radius appended to `out`.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline(always)]
+fn append_group(
+    coordinates: &[[f64; 4]],
+    q: safe_arch::m256d,
+    r2: safe_arch::m256d,
+    slots: [u16; super::BLOCK],
+    valid: usize,
+    out: super::BlockOut<'_>,
+) -> usize {
+    use safe_arch::*;
+    let squares = |slot: u16| {
+        let d = sub_m256d(load_unaligned_m256d(&coordinates[usize::from(slot)]), q);
+        mul_m256d(d, d)
+    };
+    let (a, b, c, d) = (
+        squares(slots[0]),
+        squares(slots[1]),
+        squares(slots[2]),
+        squares(slots[3]),
+    );
+    // (ax bx az bz), (ay by 0 0), (cx dx cz dz), (cy dy 0 0).
+    let (ab_xz, ab_y) = (unpack_lo_m256d(a, b), unpack_hi_m256d(a, b));
+    let (cd_xz, cd_y) = (unpack_lo_m256d(c, d), unpack_hi_m256d(c, d));
+    let x = permute2z_m256d::<0x20>(ab_xz, cd_xz);
+    let y = permute2z_m256d::<0x20>(ab_y, cd_y);
+    let z = permute2z_m256d::<0x31>(ab_xz, cd_xz);
+    let d2 = add_m256d(add_m256d(x, y), z);
+    let slots = m128i::from([
+        i32::from(slots[0]),
+        i32::from(slots[1]),
+        i32::from(slots[2]),
+        i32::from(slots[3]),
+    ]);
+    super::append_in_radius(d2, r2, slots, valid, out)
 }
 
 /// The bounding box of `positions` widened by `margin` on every side, or `None` when a
@@ -211,4 +317,46 @@ fn widened_bounds(positions: &[[f64; 3]], margin: f64) -> Option<([f64; 3], [f64
         }
     }
     Some((lo, hi))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// The halo scan (the vector version in an AVX2 build) finds the same entries, in
+    /// the same order and with the same bits, as the portable loop: lattice coordinates
+    /// (squared distances equal to r2 exactly), NaN coordinates and queries, repeated
+    /// slots, and every list length of a group.
+    #[test]
+    fn the_scan_equals_the_portable_loop() {
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let value = |rng: &mut ChaCha8Rng| match rng.gen_range(0..12) {
+            0 => f64::NAN,
+            v => f64::from(v - 6) * 0.25,
+        };
+        let points = 40;
+        let coordinates: Vec<[f64; 4]> = (0..points)
+            .map(|_| [value(&mut rng), value(&mut rng), value(&mut rng), 0.0])
+            .collect();
+        let (mut out, mut portable) = (Neighbours::default(), Neighbours::default());
+        for trial in 0..20_000 {
+            let query = [0, 1, 2].map(|_| value(&mut rng));
+            let len = rng.gen_range(0..=13);
+            let list: Vec<u16> = (0..len).map(|_| rng.gen_range(0..points as u16)).collect();
+            out.reserve(0, list.len());
+            portable.reserve(0, list.len());
+            let n = scan(&coordinates, &list, &query, 1.0, &mut out);
+            let np = scan_portable(&coordinates, &list, &query, 1.0, &mut portable);
+            assert_eq!(n, np, "trial {trial}");
+            let bits = |d: &[f64]| d.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(&out.distance_sq[..n]),
+                bits(&portable.distance_sq[..n]),
+                "trial {trial}"
+            );
+            assert_eq!(out.slot[..n], portable.slot[..n], "trial {trial}");
+        }
+    }
 }

@@ -12,9 +12,11 @@
 //! packed into the found buffer by a table permutation (AVX2 through `safe_arch`; a
 //! portable loop elsewhere, tested to agree). For objects with many
 //! queries in a step, *halo lists* (built on
-//! first use, about 200 bytes per point) give per voxel of half the radius every point
+//! first use, about 230 bytes per point) give per voxel of half the radius every point
 //! that can be in radius of a query inside it, in one list: about half the candidates
-//! of the 3 x 3 x 3 voxel block and no run bookkeeping.
+//! of the 3 x 3 x 3 voxel block and no run bookkeeping. Their scan loads each
+//! candidate's `[x, y, z, 0]` as one vector and transposes four of them into the
+//! main grid's distance vector and packing append.
 //!
 //! Among the candidates in radius, the `k` nearest are selected by buckets of the
 //! squared distances (the bucket is monotone in the distance, so only the boundary
@@ -585,16 +587,32 @@ fn append_block(scan: &BlockScan, block: &Block, out: BlockOut<'_>) -> usize {
         add_m256d(mul_m256d(dx, dx), mul_m256d(dy, dy)),
         mul_m256d(dz, dz),
     );
-    // Ordered, non-signalling `<`: NaN is never in radius, as with `d2 < r2`.
-    let inside = cmp_op_mask_m256d::<{ cmp_op!(LessThanOrdered) }>(d2, set_splat_m256d(scan.r2));
-    let mask = (move_mask_m256d(inside) as usize) & VALID_LANES[block.valid.min(BLOCK)];
-    let packed = shuffle_av_i32_all_m256(cast_to_m256_from_m256d(d2), m256i::from(PACK_F64[mask]));
-    store_unaligned_m256d(out.distance_sq, cast_to_m256d_from_m256(packed));
     // Slots as 32-bit lanes: the same bits for any slot below 2^32.
     let slots = add_i32_m128i(
         set_splat_i32_m128i(block.first as i32),
         m128i::from([0i32, 1, 2, 3]),
     );
+    append_in_radius(d2, set_splat_m256d(scan.r2), slots, block.valid, out)
+}
+
+/// The lanes of `d2` below `r2` among the first `valid`, with their `slots`, moved to the
+/// front of `out` by a table permutation (one vector store each); returns how many.
+/// Shared by the main grid's blocks and the halo lists' groups.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline(always)]
+fn append_in_radius(
+    d2: safe_arch::m256d,
+    r2: safe_arch::m256d,
+    slots: safe_arch::m128i,
+    valid: usize,
+    out: BlockOut<'_>,
+) -> usize {
+    use safe_arch::*;
+    // Ordered, non-signalling `<`: NaN is never in radius, as with `d2 < r2`.
+    let inside = cmp_op_mask_m256d::<{ cmp_op!(LessThanOrdered) }>(d2, r2);
+    let mask = (move_mask_m256d(inside) as usize) & VALID_LANES[valid.min(BLOCK)];
+    let packed = shuffle_av_i32_all_m256(cast_to_m256_from_m256d(d2), m256i::from(PACK_F64[mask]));
+    store_unaligned_m256d(out.distance_sq, cast_to_m256d_from_m256(packed));
     let packed =
         shuffle_av_f32_all_m128(cast_to_m128_from_m128i(slots), m128i::from(PACK_U32[mask]));
     *out.slot = <[u32; BLOCK]>::from(cast_to_m128i_from_m128(packed));
