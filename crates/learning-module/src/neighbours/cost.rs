@@ -14,8 +14,9 @@ impl NeighbourIndex {
     /// The operations of [`Self::nearest_within`] (`halo = false`) or
     /// [`Self::nearest_within_cached`] (`halo = true`, through the halo lists when they
     /// are built for `radius`) for `query`: every squared distance the scan computes
-    /// (whole blocks of the main grid, padding included, or the whole halo list) and
-    /// the main grid's column gaps.
+    /// (whole blocks of the main grid, padding included, or the whole halo list: its
+    /// candidates, not the masked-off lanes of the vector scan's last group) and the
+    /// main grid's column gaps.
     pub(crate) fn query_flops(&self, query: &[f64; 3], radius: f64, halo: bool) -> u64 {
         if self.index.is_empty() {
             return 0;

@@ -170,7 +170,7 @@ impl Halo {
         };
         let r2 = self.radius * self.radius;
         // Room for the whole list, and a group's four entries past the last found.
-        out.reserve(0, list.len());
+        out.reserve(0, list.len() + super::BLOCK);
         let found = scan(&self.coordinates, list, query, r2, out);
         out.len = found;
         if found > k {
@@ -321,6 +321,7 @@ fn widened_bounds(positions: &[[f64; 3]], margin: f64) -> Option<([f64; 3], [f64
 
 #[cfg(test)]
 mod tests {
+    use super::super::BLOCK;
     use super::*;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
@@ -332,9 +333,12 @@ mod tests {
     #[test]
     fn the_scan_equals_the_portable_loop() {
         let mut rng = ChaCha8Rng::seed_from_u64(31);
-        let value = |rng: &mut ChaCha8Rng| match rng.gen_range(0..12) {
+        // Lattice values (exact sums, ties at r2 = 1) and arbitrary ones (where a
+        // different order of the sums would show in the bits).
+        let value = |rng: &mut ChaCha8Rng| match rng.gen_range(0..16) {
             0 => f64::NAN,
-            v => f64::from(v - 6) * 0.25,
+            v @ 1..=11 => f64::from(v - 6) * 0.25,
+            _ => rng.gen_range(-1.3..1.3),
         };
         let points = 40;
         let coordinates: Vec<[f64; 4]> = (0..points)
@@ -345,8 +349,8 @@ mod tests {
             let query = [0, 1, 2].map(|_| value(&mut rng));
             let len = rng.gen_range(0..=13);
             let list: Vec<u16> = (0..len).map(|_| rng.gen_range(0..points as u16)).collect();
-            out.reserve(0, list.len());
-            portable.reserve(0, list.len());
+            out.reserve(0, list.len() + BLOCK);
+            portable.reserve(0, list.len() + BLOCK);
             let n = scan(&coordinates, &list, &query, 1.0, &mut out);
             let np = scan_portable(&coordinates, &list, &query, 1.0, &mut portable);
             assert_eq!(n, np, "trial {trial}");

@@ -60,8 +60,8 @@ const MARGIN: f64 = 1e-6;
 /// about 1e-16 of it).
 const GAP_SLACK: f64 = 1e-12;
 
-/// Candidates scanned per block of the halo lists' branch-free append (and the growth
-/// step of the found buffer).
+/// The slack the found buffer keeps past what a scan asks for (and its least growth
+/// step).
 const CHUNK: usize = 64;
 
 /// Slots per block of the main grid's scan: the coordinate columns are padded by this
@@ -83,8 +83,9 @@ pub(crate) struct NeighbourIndex {
     dims: [usize; 3],
     /// Voxel `(ix * dims[1] + iy) * dims[2] + iz` holds slots `starts[v]..starts[v + 1]`.
     starts: Vec<u32>,
-    /// Locations in slot order (the halo lists' gathers read these; the main grid and
-    /// the evidence update read the columns, which the scan has just brought in).
+    /// Locations in slot order (the halo lists are built from these and keep their own
+    /// `[x, y, z, 0]` copy for their scan; the main grid and the evidence update read
+    /// the columns).
     positions: Vec<[f64; 3]>,
     /// The same locations by coordinate (x, y, z columns), each followed by `BLOCK`
     /// padding entries, for the main grid's vectorised scan.
@@ -184,7 +185,7 @@ impl Neighbours {
     }
 
     /// Makes room for `extra` more entries after the first `found`, plus `CHUNK` of
-    /// slack for a scan's last block or chunk.
+    /// slack.
     #[inline]
     fn reserve(&mut self, found: usize, extra: usize) {
         let need = found + extra + CHUNK;
@@ -619,7 +620,8 @@ fn append_in_radius(
     mask.count_ones() as usize
 }
 
-/// The lanes of a block that lie in the run, by the number that do (1 to 4).
+/// The lanes of a block that lie in the run (or of a halo list's last group that hold
+/// its candidates), by the number that do (1 to 4).
 #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
 const VALID_LANES: [usize; BLOCK + 1] = [0b0000, 0b0001, 0b0011, 0b0111, 0b1111];
 
