@@ -32,14 +32,15 @@ const HALO_MAX_VOXELS_PER_POINT: usize = 128;
 impl Halo {
     /// The lists for `radius`, or `None` when the model is too large for them.
     pub(super) fn new(index: &NeighbourIndex, radius: f64) -> Option<Self> {
-        let n = index.positions.len();
+        let positions = index.slot_locations();
+        let n = positions.len();
         if n == 0 || n > HALO_MAX_POINTS || !(radius > 0.0 && radius.is_finite()) {
             return None;
         }
         let cell = radius / 2.0;
         // Every query with a point within `radius` lies within `radius` of the points'
         // bounding box; the grid covers that box (queries outside find nothing).
-        let (lo, hi) = widened_bounds(&index.positions, radius * 1.01)?;
+        let (lo, hi) = widened_bounds(&positions, radius * 1.01)?;
         let dims = [0, 1, 2].map(|a| ((hi[a] - lo[a]) / cell) as usize + 1);
         let total = dims[0].saturating_mul(dims[1]).saturating_mul(dims[2]);
         if total > n.saturating_mul(HALO_MAX_VOXELS_PER_POINT).max(1 << 16) {
@@ -52,13 +53,9 @@ impl Halo {
             dims,
             starts: Vec::new(),
             slots: Vec::new(),
-            coordinates: index
-                .positions
-                .iter()
-                .map(|p| [p[0], p[1], p[2], 0.0])
-                .collect(),
+            coordinates: positions.iter().map(|p| [p[0], p[1], p[2], 0.0]).collect(),
         };
-        let pairs = halo.voxel_slot_pairs(&index.positions, halo.reach(&hi));
+        let pairs = halo.voxel_slot_pairs(&positions, halo.reach(&hi));
         // Counting sort by voxel; slots stay in ascending order within a voxel.
         let starts = voxel_starts(total, pairs.iter().map(|&(v, _)| v as usize));
         let mut slots = vec![0u16; pairs.len()];

@@ -83,12 +83,9 @@ pub(crate) struct NeighbourIndex {
     dims: [usize; 3],
     /// Voxel `(ix * dims[1] + iy) * dims[2] + iz` holds slots `starts[v]..starts[v + 1]`.
     starts: Vec<u32>,
-    /// Locations in slot order (the halo lists are built from these and keep their own
-    /// `[x, y, z, 0]` copy for their scan; the main grid and the evidence update read
-    /// the columns).
-    positions: Vec<[f64; 3]>,
-    /// The same locations by coordinate (x, y, z columns), each followed by `BLOCK`
-    /// padding entries, for the main grid's vectorised scan.
+    /// The locations in slot order by coordinate (x, y, z columns), each followed by
+    /// `BLOCK` padding entries, for the main grid's vectorised scan and the evidence
+    /// update (the halo lists keep their own `[x, y, z, 0]` copy).
     columns: [Vec<f64>; 3],
     /// The model's point index of each slot.
     index: Vec<u32>,
@@ -251,6 +248,14 @@ impl NeighbourIndex {
         grid
     }
 
+    /// The locations in slot order, from the columns.
+    fn slot_locations(&self) -> Vec<[f64; 3]> {
+        let [xs, ys, zs] = &self.columns;
+        (0..self.index.len())
+            .map(|s| [xs[s], ys[s], zs[s]])
+            .collect()
+    }
+
     /// The voxel of a point (a coordinate that is not finite counts as 0), clamped to
     /// the grid.
     fn voxel(&self, p: &[f64; 3]) -> usize {
@@ -265,7 +270,6 @@ impl NeighbourIndex {
     fn fill_slots(&mut self, points: &PointColumns<'_>, order: Vec<u32>) {
         for &i in &order {
             let i = i as usize;
-            self.positions.push(points.locations[i]);
             for (column, v) in self.columns.iter_mut().zip(points.locations[i]) {
                 column.push(v);
             }
