@@ -238,26 +238,33 @@ fn scan(
     let rest = groups.remainder();
     let mut found = 0usize;
     for g in groups {
-        let group = [g[0], g[1], g[2], g[3]];
-        let block = super::BlockOut {
-            distance_sq: (&mut distances[found..found + BLOCK])
-                .try_into()
-                .expect("room"),
-            slot: (&mut slots[found..found + BLOCK]).try_into().expect("room"),
-        };
-        found += append_group(coordinates, q, r2, group, BLOCK, block);
+        let block = block_at(distances, slots, found);
+        found += append_group(coordinates, q, r2, [g[0], g[1], g[2], g[3]], BLOCK, block);
     }
     if let Some(&last) = rest.last() {
         let group = std::array::from_fn(|t| rest.get(t).copied().unwrap_or(last));
-        let block = super::BlockOut {
-            distance_sq: (&mut distances[found..found + BLOCK])
-                .try_into()
-                .expect("room"),
-            slot: (&mut slots[found..found + BLOCK]).try_into().expect("room"),
-        };
+        let block = block_at(distances, slots, found);
         found += append_group(coordinates, q, r2, group, rest.len(), block);
     }
     found
+}
+
+/// The four entries of `distances` and `slots` from `found`, as one group's output
+/// (`Neighbours::block_at` on local slices, whose lengths then stay in registers).
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline(always)]
+fn block_at<'a>(
+    distances: &'a mut [f64],
+    slots: &'a mut [u32],
+    found: usize,
+) -> super::BlockOut<'a> {
+    use super::BLOCK;
+    super::BlockOut {
+        distance_sq: (&mut distances[found..found + BLOCK])
+            .try_into()
+            .expect("room"),
+        slot: (&mut slots[found..found + BLOCK]).try_into().expect("room"),
+    }
 }
 
 /// One group of [`scan`]: the squared distances of the four `slots` from `q` (their
